@@ -1,0 +1,198 @@
+//! The working-mode decision (Fig. 3) and its outcome, shared by both methods.
+//!
+//! [`decide`] runs one whole Phase 1 exchange offline: the agent's request, each idle
+//! neighbour's answer and the agent's choice, by calling the same functions a robot calls
+//! when the messages travel over the mesh ([`crate::passive`], [`crate::active`]).
+
+use crate::{active, passive, Method};
+use capmesh_protocol::{JobSpec, RobotSpec};
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::fmt;
+
+/// The four working modes of Sec. II-B.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum WorkingMode {
+    /// The agent works alone.
+    Solo,
+    /// The agent and a helper that could each do the job share it equally.
+    Partnership,
+    /// Robots stack to add up their capabilities.
+    Assembly,
+    /// The job is handed to a helper that does it solo.
+    Subcontract,
+}
+
+impl fmt::Display for WorkingMode {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            WorkingMode::Solo => "solo",
+            WorkingMode::Partnership => "partnership",
+            WorkingMode::Assembly => "assembly",
+            WorkingMode::Subcontract => "subcontract",
+        })
+    }
+}
+
+/// One possible team the agent scored.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Candidate {
+    /// The mode this team would work in.
+    pub mode: WorkingMode,
+    /// The helpers, in the order they join (for an assembly: bottom to top).
+    pub members: Vec<String>,
+    /// For an assembly, the whole tower bottom to top, agent included; else empty.
+    pub stack: Vec<String>,
+    /// `θ` (eq. 17) or `θ-hat` (eq. 20).
+    pub score: f64,
+}
+
+impl Candidate {
+    /// The key in [`Decision::scores`]: the helper's id, or the tower joined by `+`.
+    pub fn label(&self) -> String {
+        if self.stack.is_empty() {
+            self.members.join("+")
+        } else {
+            self.stack.join("+")
+        }
+    }
+
+    /// Best first: higher score, then fewer members, then ids.
+    pub(crate) fn rank(a: &Candidate, b: &Candidate) -> std::cmp::Ordering {
+        b.score
+            .total_cmp(&a.score)
+            .then(a.members.len().cmp(&b.members.len()))
+            .then_with(|| a.label().cmp(&b.label()))
+    }
+}
+
+/// The agent's decision for one job.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Decision {
+    /// Which method decided.
+    pub method: Method,
+    /// The job.
+    pub job: String,
+    /// The robot that received the job.
+    pub agent: String,
+    /// A team (possibly the agent alone) can do the job.
+    pub feasible: bool,
+    /// The chosen working mode, if feasible.
+    pub mode: Option<WorkingMode>,
+    /// The chosen helpers, in the order they join.
+    pub members: Vec<String>,
+    /// For an assembly, the tower bottom to top, agent included.
+    pub stack: Vec<String>,
+    /// Every scored candidate's score, by [`Candidate::label`].
+    pub scores: BTreeMap<String, f64>,
+    /// Every scored candidate, best first.
+    pub candidates: Vec<Candidate>,
+    /// `C_req` as `[s, q, x, y, z]` rows (Method 1 only).
+    pub c_req: Option<Vec<[i64; 5]>>,
+    /// Why the job cannot be done, naming what is missing (when infeasible).
+    pub reason: Option<String>,
+    /// One line on how the decision was reached.
+    pub why: String,
+    /// Idle neighbours that answered (grants for Method 1, replies for Method 2).
+    pub responsive: usize,
+    /// Teams whose capability was checked (Method 2's search effort; 0 for Method 1).
+    pub teams_checked: usize,
+}
+
+impl Decision {
+    pub(crate) fn new(method: Method, job: &JobSpec, agent: &RobotSpec) -> Self {
+        Self {
+            method,
+            job: job.id.clone(),
+            agent: agent.id.clone(),
+            feasible: false,
+            mode: None,
+            members: Vec::new(),
+            stack: Vec::new(),
+            scores: BTreeMap::new(),
+            candidates: Vec::new(),
+            c_req: None,
+            reason: None,
+            why: String::new(),
+            responsive: 0,
+            teams_checked: 0,
+        }
+    }
+
+    /// Records the candidates (sorted best first) and takes the best, if any.
+    pub(crate) fn choose(&mut self, mut candidates: Vec<Candidate>) -> bool {
+        candidates.sort_by(Candidate::rank);
+        self.scores = candidates.iter().map(|c| (c.label(), c.score)).collect();
+        if let Some(best) = candidates.first() {
+            self.feasible = true;
+            self.mode = Some(best.mode);
+            self.members = best.members.clone();
+            self.stack = best.stack.clone();
+        }
+        self.candidates = candidates;
+        self.feasible
+    }
+
+    pub(crate) fn solo(&mut self, why: String) {
+        self.feasible = true;
+        self.mode = Some(WorkingMode::Solo);
+        self.why = why;
+    }
+
+    pub(crate) fn infeasible(&mut self, reason: String) {
+        self.feasible = false;
+        self.mode = None;
+        self.why = reason.clone();
+        self.reason = Some(reason);
+    }
+}
+
+/// Knobs of the decision, the same on the mesh and offline.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct DecideOptions {
+    /// Largest team Method 2's assembly search builds, agent included.
+    pub max_team_size: usize,
+    /// Method 2: treat neighbours with identical hardware as one choice (picking the lowest
+    /// id). Gives the same decisions; off only to measure the unpruned search.
+    pub collapse_equivalent: bool,
+}
+
+impl Default for DecideOptions {
+    fn default() -> Self {
+        Self {
+            max_team_size: 6,
+            collapse_equivalent: true,
+        }
+    }
+}
+
+/// Runs one Phase 1 offline: `neighbours` are the robots in the agent's neighbourhood (those
+/// that are not idle decline, as they would on the mesh).
+pub fn decide(
+    method: Method,
+    agent: &RobotSpec,
+    neighbours: &[&RobotSpec],
+    job: &JobSpec,
+    options: &DecideOptions,
+) -> Decision {
+    let others = neighbours.iter().copied().filter(|n| n.id != agent.id);
+    match method {
+        Method::Passive => {
+            let plan = passive::PassiveAgent::new(agent, job);
+            let request = plan.favor_request(1);
+            let grants: Vec<_> = others
+                .filter_map(|n| passive::favor_check(&request, n))
+                .collect();
+            plan.select(&grants)
+        }
+        Method::Active => {
+            let plan = active::ActiveAgent::new(agent, job);
+            let request = plan.capability_request(1);
+            let replies: Vec<_> = others
+                .filter_map(|n| active::configuration_reply(&request, n))
+                .collect();
+            plan.decide(&replies, options)
+        }
+    }
+}
