@@ -1,1 +1,39 @@
-//! placeholder
+//! # capmesh-orchestrator
+//!
+//! The `capmesh` command line and what it needs beside the robots themselves:
+//!
+//! - [`cases`]: the paper's reference cases as data, run through the robots' decision code;
+//! - [`report`]: decisions as a table for people and as JSON for scripts;
+//! - [`select_neighbours`]: the neighbourhood an offline decision sees.
+//!
+//! Later layers add job injection, the physics stub and whole simulations here; the robot
+//! logic itself stays in `capmesh-agent`.
+
+pub mod cases;
+pub mod report;
+
+use anyhow::{bail, Result};
+use capmesh_protocol::RobotSpec;
+
+/// The agent's neighbourhood: the robots named in `ids`, or every robot but the agent.
+pub fn select_neighbours<'a>(
+    robots: &'a [RobotSpec],
+    agent: &RobotSpec,
+    ids: Option<&[String]>,
+) -> Result<Vec<&'a RobotSpec>> {
+    let Some(ids) = ids else {
+        return Ok(robots.iter().filter(|r| r.id != agent.id).collect());
+    };
+    let mut out = Vec::with_capacity(ids.len());
+    for id in ids {
+        if id == &agent.id {
+            bail!("neighbours: `{id}` is the agent itself");
+        }
+        match robots.iter().find(|r| &r.id == id) {
+            Some(r) if !out.iter().any(|o: &&RobotSpec| o.id == r.id) => out.push(r),
+            Some(_) => bail!("neighbours: `{id}` is named twice"),
+            None => bail!("neighbours: unknown robot `{id}`"),
+        }
+    }
+    Ok(out)
+}

@@ -1,1 +1,195 @@
-fn main() {}
+//! `capmesh`: the fleet's command line.
+//!
+//! - `capmesh match`: one Phase 1 decision offline, by the code a robot runs on the mesh;
+//! - `capmesh cases`: every reference case of the paper, the paper's outcome beside capmesh's.
+//!
+//! Exit codes: 0 on success (an infeasible job is a decision, not an error), 2 on bad input
+//! (unreadable or invalid files, unknown ids, bad arguments), with a message naming the file
+//! and the field.
+
+use anyhow::{Context, Result};
+use capmesh_agent::spec::{self, Scenario};
+use capmesh_agent::{decide, passive, DecideOptions, Method};
+use capmesh_orchestrator::{cases, report, select_neighbours};
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(name = "capmesh", version, about = "Capability matching for heterogeneous robot fleets")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Decide one job offline: the agent, its idle neighbours, the working mode and team.
+    Match(MatchArgs),
+    /// Run the paper's reference cases and compare with the paper's outcomes.
+    Cases(CasesArgs),
+}
+
+#[derive(clap::Args)]
+struct MatchArgs {
+    /// Scenario file (fleet and jobs).
+    #[arg(long, default_value = "orchestrator/scenarios/paper.toml")]
+    scenario: PathBuf,
+    /// Job id.
+    #[arg(long)]
+    job: String,
+    /// The robot that receives the job.
+    #[arg(long)]
+    agent: String,
+    /// passive (Method 1, strength levels) or active (Method 2, types).
+    #[arg(long, default_value = "passive")]
+    method: Method,
+    /// The agent's neighbours, comma-separated; default: every other robot.
+    #[arg(long, value_delimiter = ',')]
+    neighbours: Option<Vec<String>>,
+    /// Override a robot's battery, `ID=PCT` (repeatable); below 30% a robot is not idle.
+    #[arg(long, value_parser = parse_battery)]
+    battery: Vec<(String, f64)>,
+    /// Largest team Method 2's assembly search builds, agent included.
+    #[arg(long, default_value_t = DecideOptions::default().max_team_size)]
+    max_team_size: usize,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(clap::Args)]
+struct CasesArgs {
+    /// Scenario file (fleet and jobs).
+    #[arg(long, default_value = "orchestrator/scenarios/paper.toml")]
+    scenario: PathBuf,
+    /// Reference cases.
+    #[arg(long, default_value = "orchestrator/scenarios/paper-cases.toml")]
+    cases: PathBuf,
+    /// Print the markdown report (docs/paper-cases.md).
+    #[arg(long)]
+    markdown: bool,
+}
+
+fn parse_battery(s: &str) -> Result<(String, f64), String> {
+    let (id, pct) = s
+        .split_once('=')
+        .ok_or_else(|| format!("`{s}`: expected ID=PCT"))?;
+    let pct: f64 = pct
+        .parse()
+        .map_err(|_| format!("`{s}`: battery `{pct}` is not a number"))?;
+    if !(0.0..=100.0).contains(&pct) {
+        return Err(format!("`{s}`: battery must be within 0..=100"));
+    }
+    Ok((id.to_string(), pct))
+}
+
+fn load(path: &std::path::Path) -> Result<Scenario> {
+    Ok(spec::load_scenario(path)?)
+}
+
+fn run_match(args: MatchArgs) -> Result<()> {
+    let scenario = load(&args.scenario)?;
+    let mut robots = scenario.robots.clone();
+    for (id, pct) in &args.battery {
+        let robot = robots
+            .iter_mut()
+            .find(|r| &r.id == id)
+            .with_context(|| format!("--battery: unknown robot `{id}`"))?;
+        robot.battery_pct = *pct;
+    }
+    let job = scenario.job(&args.job).with_context(|| {
+        format!(
+            "--job: no job `{}` in {} (jobs: {})",
+            args.job,
+            args.scenario.display(),
+            scenario.jobs.iter().map(|j| j.id.as_str()).collect::<Vec<_>>().join(", ")
+        )
+    })?;
+    let agent = robots.iter().find(|r| r.id == args.agent).with_context(|| {
+        format!("--agent: no robot `{}` in {}", args.agent, args.scenario.display())
+    })?;
+    let neighbours = select_neighbours(&robots, agent, args.neighbours.as_deref())
+        .map_err(|e| anyhow::anyhow!("--{e}"))?;
+    let options = DecideOptions {
+        max_team_size: args.max_team_size.max(1),
+        ..DecideOptions::default()
+    };
+    let decision = decide(args.method, agent, &neighbours, job, &options);
+    if args.json {
+        println!("{}", report::json(&decision));
+    } else {
+        let domains: Vec<_> = passive::job_matrix(job)
+            .structure()
+            .rows()
+            .iter()
+            .map(|&(d, _)| d)
+            .collect();
+        print!("{}", report::table(&decision, &domains));
+    }
+    Ok(())
+}
+
+fn run_cases(args: CasesArgs) -> Result<()> {
+    let scenario = load(&args.scenario)?;
+    let file = cases::load(&args.cases)?;
+    let mut rows = Vec::new();
+    for case in file.cases {
+        let d = cases::run(&scenario, &case)?;
+        rows.push((case, d));
+    }
+    if args.markdown {
+        print!(
+            "{}",
+            cases::markdown(
+                &args.scenario.display().to_string(),
+                &args.cases.display().to_string(),
+                &rows
+            )
+        );
+        return Ok(());
+    }
+    let mut disagree = 0;
+    for (case, d) in &rows {
+        let got = cases::outcome(d);
+        let status = if got != case.expect {
+            "CHANGED"
+        } else if case.agrees {
+            "agrees"
+        } else {
+            disagree += 1;
+            "differs"
+        };
+        println!(
+            "{:<8} {:<22} {:<7} paper: {}\n{:<39} capmesh: {}",
+            status,
+            case.id,
+            case.method.to_string(),
+            case.paper,
+            "",
+            cases::summary(d)
+        );
+    }
+    println!(
+        "\n{} case(s): {} agree with the paper, {} differ (see docs/paper-cases.md)",
+        rows.len(),
+        rows.len() - disagree,
+        disagree
+    );
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Match(args) => run_match(args),
+        Command::Cases(args) => run_cases(args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
