@@ -96,7 +96,8 @@ impl<'a> PassiveAgent<'a> {
             let Some(c_fav) = CapabilityMatrix::from_wire(&grant.c_fav) else {
                 continue;
             };
-            if grant.covers_job && capability::verify(&self.c_job, &helper.model.components).covers()
+            if grant.covers_job
+                && capability::verify(&self.c_job, &helper.model.components).covers()
             {
                 candidates.push(Candidate {
                     mode: single_mode,
@@ -163,7 +164,10 @@ impl<'a> PassiveAgent<'a> {
                 self.agent.id
             )
         } else {
-            format!("{lacks}; {asked} covering C_job, or C_req in a tower with {}", self.agent.id)
+            format!(
+                "{lacks}; {asked} covering C_job, or C_req in a tower with {}",
+                self.agent.id
+            )
         }
     }
 }
@@ -184,17 +188,135 @@ pub fn favor_check(request: &FavorRequest, me: &RobotSpec) -> Option<FavorGrant>
             team::connectors_meet(
                 Method::Passive,
                 (offer.collaborability_level, &offer.collaborability_types),
-                (me.model.collaborability_level, &me.model.collaborability_types),
+                (
+                    me.model.collaborability_level,
+                    &me.model.collaborability_types,
+                ),
             ) && capability::verify(&c_req, &me.model.components).covers()
         }
         _ => false,
     };
     (covers_job || covers_req).then(|| FavorGrant {
         request_id: request.request_id,
-        c_fav: CapabilityMatrix::from_components(c_job.structure(), &me.model.components)
-            .to_wire(),
+        c_fav: CapabilityMatrix::from_components(c_job.structure(), &me.model.components).to_wire(),
         covers_job,
         covers_req,
         helper: me.clone(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::spec::load_scenario;
+    use capmesh_protocol::{Domain, LevelStructureSpec};
+    use std::path::Path;
+
+    fn paper() -> crate::spec::Scenario {
+        let path =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../orchestrator/scenarios/paper.toml");
+        load_scenario(&path).unwrap()
+    }
+
+    /// A job on another level structure: every robot rebuilds its own `C` for the levels the
+    /// request carries, so a robot whose components sit at levels 1 and 3 still answers a
+    /// job written with levels [2, 5].
+    #[test]
+    fn synchronization_mapping_rebuilds_c_for_the_request_structure() {
+        let s = paper();
+        let mut job = s.job("job2").unwrap().clone();
+        job.levels = LevelStructureSpec {
+            perception: Some(vec![1, 3]),
+            manipulation: Some(vec![1]),
+            locomotion: Some(vec![1, 2]),
+        };
+        for r in &mut job.requirements {
+            if r.domain == Domain::Locomotion {
+                r.level = 2;
+            }
+        }
+        let agent = s.robot("S1").unwrap();
+        let plan = PassiveAgent::new(agent, &job);
+        assert!(!plan.can_solo(), "S1's locomotion is level 1");
+        let request = plan.favor_request(7);
+        assert_eq!(request.c_job.rows.len(), 5);
+        let m1 = s.robot("M1").unwrap();
+        let grant = favor_check(&request, m1).expect("M1 has level-2 locomotion");
+        assert!(grant.covers_job);
+        let levels: Vec<(Domain, u32)> = grant
+            .c_fav
+            .rows
+            .iter()
+            .map(|r| (r.domain, r.level))
+            .collect();
+        assert_eq!(
+            levels,
+            [
+                (Domain::Perception, 1),
+                (Domain::Perception, 3),
+                (Domain::Manipulation, 1),
+                (Domain::Locomotion, 1),
+                (Domain::Locomotion, 2)
+            ]
+        );
+        assert_eq!(grant.c_fav.rows[1].quantity, 0, "M1 has no level-3 sensor");
+        let d = plan.select(&[grant]);
+        assert_eq!(d.mode, Some(WorkingMode::Subcontract));
+    }
+
+    /// A grant's claims are checked against the helper's own components: a neighbour that
+    /// wrongly claims it can do the job does not get it.
+    #[test]
+    fn a_false_grant_is_not_a_candidate() {
+        let s = paper();
+        let job = s.job("job4").unwrap();
+        let agent = s.robot("M1").unwrap();
+        let plan = PassiveAgent::new(agent, job);
+        let liar = s.robot("S1").unwrap();
+        let forged = FavorGrant {
+            request_id: 1,
+            c_fav: CapabilityMatrix::from_components(
+                plan.c_job().structure(),
+                &liar.model.components,
+            )
+            .to_wire(),
+            covers_job: true,
+            covers_req: true,
+            helper: liar.clone(),
+        };
+        let d = plan.select(&[forged]);
+        assert!(!d.feasible, "{d:?}");
+        assert!(d
+            .reason
+            .unwrap()
+            .contains("manipulation level >= 2: needs 1, has 0"));
+    }
+
+    /// A robot at 30% battery or less is not idle and declines.
+    #[test]
+    fn a_robot_low_on_battery_declines() {
+        let s = paper();
+        let job = s.job("job2").unwrap();
+        let plan = PassiveAgent::new(s.robot("M2").unwrap(), job);
+        let mut m1 = s.robot("M1").unwrap().clone();
+        assert!(favor_check(&plan.favor_request(1), &m1).is_some());
+        m1.battery_pct = 30.0;
+        assert!(favor_check(&plan.favor_request(1), &m1).is_none());
+    }
+
+    /// `C_req` travels only when the agent can assemble.
+    #[test]
+    fn c_req_is_sent_only_when_assembly_is_possible() {
+        let s = paper();
+        let job = s.job("job1").unwrap();
+        let to_m = PassiveAgent::new(s.robot("M1").unwrap(), job).favor_request(1);
+        assert!(to_m.c_req.is_some() && to_m.assembly.is_some());
+        let to_b = PassiveAgent::new(s.robot("B1").unwrap(), job).favor_request(1);
+        assert!(
+            to_b.c_req.is_none() && to_b.assembly.is_none(),
+            "B is non-assemblable"
+        );
+        let to_s2 = PassiveAgent::new(s.robot("S2").unwrap(), job).favor_request(1);
+        assert!(to_s2.c_req.is_none(), "S2 has no free port");
+    }
 }

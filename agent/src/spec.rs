@@ -22,15 +22,15 @@ pub struct Scenario {
 #[derive(Debug, thiserror::Error)]
 pub enum LoadError {
     /// The file could not be read.
-    #[error("{path}: cannot read: {source}")]
+    #[error("{path}: cannot read: {cause}")]
     Read {
         /// The file.
         path: PathBuf,
         /// The I/O error.
-        source: std::io::Error,
+        cause: std::io::Error,
     },
-    /// Not TOML, or a field is missing or of the wrong kind. The message (from the TOML
-    /// parser) names the field and the line.
+    /// Not TOML, or a field is missing or of the wrong kind. The message names the field
+    /// (its path in the document) and the parser's message points at the line.
     #[error("{path}: {message}")]
     Parse {
         /// The file.
@@ -75,16 +75,26 @@ fn full_battery() -> f64 {
 }
 
 fn read(path: &Path) -> Result<String, LoadError> {
-    std::fs::read_to_string(path).map_err(|source| LoadError::Read {
+    std::fs::read_to_string(path).map_err(|cause| LoadError::Read {
         path: path.to_path_buf(),
-        source,
+        cause,
     })
 }
 
+/// Deserializes TOML, naming the field an error is about (`models[0].components[2].level`)
+/// before the parser's own message, which points at the line.
 fn parse<T: serde::de::DeserializeOwned>(path: &Path, text: &str) -> Result<T, LoadError> {
-    toml::from_str(text).map_err(|e| LoadError::Parse {
-        path: path.to_path_buf(),
-        message: e.to_string().trim_end().to_string(),
+    serde_path_to_error::deserialize(toml::Deserializer::new(text)).map_err(|e| {
+        let field = e.path().to_string();
+        let message = e.into_inner().to_string().trim_end().to_string();
+        LoadError::Parse {
+            path: path.to_path_buf(),
+            message: if field.is_empty() || field == "." {
+                message
+            } else {
+                format!("{field}: {message}")
+            },
+        }
     })
 }
 
@@ -100,10 +110,15 @@ pub fn parse_scenario(path: &Path, text: &str) -> Result<Scenario, LoadError> {
         path: path.to_path_buf(),
         error,
     };
-    unique_ids("models", file.models.iter().map(|m| m.name.as_str()))
-        .map_err(|e| invalid(SpecError { field: e.field.replace(".id", ".name"), ..e }))?;
+    unique_ids("models", file.models.iter().map(|m| m.name.as_str())).map_err(|e| {
+        invalid(SpecError {
+            field: e.field.replace(".id", ".name"),
+            ..e
+        })
+    })?;
     for (i, m) in file.models.iter().enumerate() {
-        m.validate().map_err(|e| invalid(e.within(&format!("models[{i}]"))))?;
+        m.validate()
+            .map_err(|e| invalid(e.within(&format!("models[{i}]"))))?;
     }
     unique_ids("robots", file.robots.iter().map(|r| r.id.as_str())).map_err(invalid)?;
     let mut robots = Vec::with_capacity(file.robots.len());
@@ -130,7 +145,8 @@ pub fn parse_scenario(path: &Path, text: &str) -> Result<Scenario, LoadError> {
     }
     unique_ids("jobs", file.jobs.iter().map(|j| j.id.as_str())).map_err(invalid)?;
     for (i, j) in file.jobs.iter().enumerate() {
-        j.validate().map_err(|e| invalid(e.within(&format!("jobs[{i}]"))))?;
+        j.validate()
+            .map_err(|e| invalid(e.within(&format!("jobs[{i}]"))))?;
     }
     Ok(Scenario {
         name: file.name,
@@ -158,5 +174,91 @@ impl Scenario {
     /// The job with this id.
     pub fn job(&self, id: &str) -> Option<&JobSpec> {
         self.jobs.iter().find(|j| j.id == id)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn workspace(rel: &str) -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel)
+    }
+
+    #[test]
+    fn paper_scenario_loads_with_its_ids() {
+        let s = load_scenario(&workspace("orchestrator/scenarios/paper.toml")).unwrap();
+        let ids: Vec<&str> = s.robots.iter().map(|r| r.id.as_str()).collect();
+        assert_eq!(
+            ids,
+            ["B1", "B2", "L1", "M1", "M2", "M3", "S1", "S2", "O1", "O2", "O3", "O4"]
+        );
+        let jobs: Vec<&str> = s.jobs.iter().map(|j| j.id.as_str()).collect();
+        assert_eq!(
+            jobs,
+            ["job1", "job2", "job3a", "job3b", "job3c", "job4", "job5"]
+        );
+        assert!(!s.robot("B1").unwrap().is_assemblable());
+        assert_eq!(s.robot("L1").unwrap().model.ports, 3);
+    }
+
+    #[test]
+    fn robot_file_matches_the_scenario_robot() {
+        let robot = load_robot(&workspace("deploy/robots/M1.toml")).unwrap();
+        let s = load_scenario(&workspace("orchestrator/scenarios/paper.toml")).unwrap();
+        assert_eq!(&robot, s.robot("M1").unwrap());
+    }
+
+    #[test]
+    fn robot_file_errors_name_the_field() {
+        let path = Path::new("robot.toml");
+        let text = std::fs::read_to_string(workspace("deploy/robots/M1.toml")).unwrap();
+        let err = |t: &str| {
+            let robot: Result<RobotSpec, _> = parse(path, t);
+            match robot {
+                Err(e) => e.to_string(),
+                Ok(r) => match r.validate() {
+                    Err(e) => format!("{}: {e}", path.display()),
+                    Ok(()) => panic!("accepted: {t}"),
+                },
+            }
+        };
+        let e = err(&text.replace("battery_pct = 100.0", "battery_pct = 140.0"));
+        assert_eq!(e, "robot.toml: battery_pct: must be within 0..=100");
+        let e = err(&text.replace("ports = 2\n", "ports = 2\nwheels = 4\n"));
+        assert!(e.contains("unknown field `wheels`"), "{e}");
+        let e = err(&text.replace(
+            "position = [1, 3, 1] },\n  { domain = \"manipulation\"",
+            "position = [1, 0, 1] },\n  { domain = \"manipulation\"",
+        ));
+        assert!(e.contains("components[0].position"), "{e}");
+    }
+
+    #[test]
+    fn job_levels_must_hold_every_requirement() {
+        let text = r#"
+            name = "t"
+            models = []
+            robots = []
+            [[jobs]]
+            id = "j"
+            levels = { perception = [1, 2] }
+            requirements = [{ domain = "perception", level = 3, type = 3, position = [1, 1, 1] }]
+        "#;
+        let e = parse_scenario(Path::new("t.toml"), text)
+            .unwrap_err()
+            .to_string();
+        assert_eq!(
+            e,
+            "t.toml: jobs[0].requirements[0].level: level 3 is not in levels.perception"
+        );
+        let dup = text.replace(
+            "[[jobs]]",
+            "[[jobs]]\nid = \"j\"\nrequirements = []\n[[jobs]]",
+        );
+        let e = parse_scenario(Path::new("t.toml"), &dup)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("jobs[1].id: duplicate id `j`"), "{e}");
     }
 }

@@ -36,7 +36,13 @@ pub fn table(d: &Decision, c_req_domains: &[Domain]) -> String {
     if !d.candidates.is_empty() {
         let _ = writeln!(out, "\n{:>9}  {:<12} team", "score", "mode");
         for c in d.candidates.iter().take(12) {
-            let _ = writeln!(out, "{:>9.1}  {:<12} {}", c.score, c.mode.to_string(), c.label());
+            let _ = writeln!(
+                out,
+                "{:>9.1}  {:<12} {}",
+                c.score,
+                c.mode.to_string(),
+                c.label()
+            );
         }
         if d.candidates.len() > 12 {
             let _ = writeln!(out, "{:>9}  ({} more)", "...", d.candidates.len() - 12);
@@ -44,7 +50,11 @@ pub fn table(d: &Decision, c_req_domains: &[Domain]) -> String {
     }
     if let Some(rows) = &d.c_req {
         let _ = writeln!(out, "\nC_req = [s q P]:");
-        let _ = writeln!(out, "  {:<13} {:>2} {:>2}  {:>2} {:>2} {:>2}", "domain", "s", "q", "x", "y", "z");
+        let _ = writeln!(
+            out,
+            "  {:<13} {:>2} {:>2}  {:>2} {:>2} {:>2}",
+            "domain", "s", "q", "x", "y", "z"
+        );
         for (row, domain) in rows.iter().zip(c_req_domains) {
             let _ = writeln!(
                 out,

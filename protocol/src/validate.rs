@@ -1,6 +1,7 @@
-//! Checks on values that serde accepts but capmesh cannot use (a level of 0, a robot with two
-//! components... of zero count). Every error names the field it is about, as a path like
-//! `robots[3].components[1].level`, so file loaders can prefix the file name.
+//! Checks on values that serde accepts but capmesh cannot use (a level of 0, a count of 0, a
+//! battery of 140%, a job level missing from its level structure). Every error names the
+//! field it is about, as a path like `components[1].level`, which loaders prefix with where
+//! the value sits (`robots[3].`) and the file name.
 
 use crate::model::{Component, Domain, JobSpec, RobotModel, RobotSpec};
 use std::collections::BTreeSet;
@@ -138,10 +139,7 @@ impl JobSpec {
 }
 
 /// Fails on the first id that appears twice, naming `what[index].id`.
-pub fn unique_ids<'a>(
-    what: &str,
-    ids: impl IntoIterator<Item = &'a str>,
-) -> Result<(), SpecError> {
+pub fn unique_ids<'a>(what: &str, ids: impl IntoIterator<Item = &'a str>) -> Result<(), SpecError> {
     let mut seen = BTreeSet::new();
     for (i, id) in ids.into_iter().enumerate() {
         if !seen.insert(id) {

@@ -1,1 +1,63 @@
-//! placeholder
+//! # capmesh-viz
+//!
+//! Turns capmesh state into pictures people can read. Today: capability matrices as
+//! greyscale images in the manner of the paper's Fig. 14 (each entry of `[s q P]` one pixel,
+//! brighter for larger values, on a scale shared by every matrix compared). The rerun bridge
+//! (poses, knowledge graphs, favor traffic) will live here too, as one more mesh session, so
+//! that the robot binary never links rerun.
+
+/// A row-major 8-bit greyscale image.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct MatrixImage {
+    /// Pixels per row (the matrix's columns).
+    pub width: usize,
+    /// Rows.
+    pub height: usize,
+    /// `width * height` luminance values, row by row.
+    pub luminance: Vec<u8>,
+}
+
+/// The largest entry of several matrices: the shared scale of a side-by-side comparison.
+pub fn shared_scale<'a>(matrices: impl IntoIterator<Item = &'a [[i64; 5]]>) -> i64 {
+    matrices
+        .into_iter()
+        .flat_map(|m| m.iter().flatten().copied())
+        .max()
+        .unwrap_or(0)
+}
+
+/// Maps a capability matrix (rows `[s, q, x, y, z]`) onto `[0, 255]`: 0 stays black,
+/// `scale_max` (and anything above it) is white, negative entries count as 0.
+pub fn capability_image(rows: &[[i64; 5]], scale_max: i64) -> MatrixImage {
+    let top = scale_max.max(1) as f64;
+    let luminance = rows
+        .iter()
+        .flatten()
+        .map(|&v| ((v.clamp(0, scale_max.max(1)) as f64 / top) * 255.0).round() as u8)
+        .collect();
+    MatrixImage {
+        width: 5,
+        height: rows.len(),
+        luminance,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shared_scale_maps_the_largest_entry_to_white() {
+        let job = [[1, 1, 1, 4, 1], [2, 0, 0, 0, 0]];
+        let own = [[1, 1, 2, 3, 2], [2, 0, 0, 0, 0]];
+        let scale = shared_scale([&job[..], &own[..]]);
+        assert_eq!(scale, 4);
+        let img = capability_image(&job, scale);
+        assert_eq!((img.width, img.height), (5, 2));
+        assert_eq!(img.luminance, vec![64, 64, 64, 255, 64, 128, 0, 0, 0, 0]);
+        assert_eq!(
+            capability_image(&[[-3, 9, 0, 0, 0]], 4).luminance[..2],
+            [0, 255]
+        );
+    }
+}

@@ -16,7 +16,11 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "capmesh", version, about = "Capability matching for heterogeneous robot fleets")]
+#[command(
+    name = "capmesh",
+    version,
+    about = "Capability matching for heterogeneous robot fleets"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -44,7 +48,7 @@ struct MatchArgs {
     /// passive (Method 1, strength levels) or active (Method 2, types).
     #[arg(long, default_value = "passive")]
     method: Method,
-    /// The agent's neighbours, comma-separated; default: every other robot.
+    /// The agent's neighbours, comma-separated (`''` for none); default: every other robot.
     #[arg(long, value_delimiter = ',')]
     neighbours: Option<Vec<String>>,
     /// Override a robot's battery, `ID=PCT` (repeatable); below 30% a robot is not idle.
@@ -103,13 +107,28 @@ fn run_match(args: MatchArgs) -> Result<()> {
             "--job: no job `{}` in {} (jobs: {})",
             args.job,
             args.scenario.display(),
-            scenario.jobs.iter().map(|j| j.id.as_str()).collect::<Vec<_>>().join(", ")
+            scenario
+                .jobs
+                .iter()
+                .map(|j| j.id.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
         )
     })?;
-    let agent = robots.iter().find(|r| r.id == args.agent).with_context(|| {
-        format!("--agent: no robot `{}` in {}", args.agent, args.scenario.display())
-    })?;
-    let neighbours = select_neighbours(&robots, agent, args.neighbours.as_deref())
+    let agent = robots
+        .iter()
+        .find(|r| r.id == args.agent)
+        .with_context(|| {
+            format!(
+                "--agent: no robot `{}` in {}",
+                args.agent,
+                args.scenario.display()
+            )
+        })?;
+    let named: Option<Vec<String>> = args
+        .neighbours
+        .map(|ids| ids.into_iter().filter(|id| !id.is_empty()).collect());
+    let neighbours = select_neighbours(&robots, agent, named.as_deref())
         .map_err(|e| anyhow::anyhow!("--{e}"))?;
     let options = DecideOptions {
         max_team_size: args.max_team_size.max(1),
@@ -151,14 +170,14 @@ fn run_cases(args: CasesArgs) -> Result<()> {
     }
     let mut disagree = 0;
     for (case, d) in &rows {
-        let got = cases::outcome(d);
-        let status = if got != case.expect {
-            "CHANGED"
-        } else if case.agrees {
-            "agrees"
-        } else {
-            disagree += 1;
-            "differs"
+        let status = match (case.expect.check(d), case.agrees) {
+            (Err(_), _) => "CHANGED",
+            (Ok(()), Some(true)) => "agrees",
+            (Ok(()), None) => "n/a",
+            (Ok(()), Some(false)) => {
+                disagree += 1;
+                "differs"
+            }
         };
         println!(
             "{:<8} {:<22} {:<7} paper: {}\n{:<39} capmesh: {}",
@@ -170,12 +189,19 @@ fn run_cases(args: CasesArgs) -> Result<()> {
             cases::summary(d)
         );
     }
+    let agree = rows.iter().filter(|(c, _)| c.agrees == Some(true)).count();
+    let changed = rows
+        .iter()
+        .filter(|(c, d)| c.expect.check(d).is_err())
+        .count();
     println!(
-        "\n{} case(s): {} agree with the paper, {} differ (see docs/paper-cases.md)",
-        rows.len(),
-        rows.len() - disagree,
-        disagree
+        "\n{} case(s): {agree} agree with the paper, {disagree} differ (see docs/paper-cases.md), \
+         {changed} no longer decide as the case file expects",
+        rows.len()
     );
+    if changed > 0 {
+        anyhow::bail!("{changed} case(s) changed outcome: update the case file or fix the code");
+    }
     Ok(())
 }
 
