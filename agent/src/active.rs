@@ -10,20 +10,64 @@
 //!   while the team has a free port (the root needs `A_P >= 1`, every team `A_P >= 0`,
 //!   eq. 19), solved when some tower order is valid and meets the job.
 //!
-//! Pruning that keeps the smallest team and its best score:
-//! - neighbours with identical hardware (components, height, ports, connectors) are one
-//!   *class*; a team takes the lowest ids of a class, so layer k enumerates multisets of
-//!   classes instead of subsets of robots (9 classes in the paper's fleet, whatever its size);
-//! - a counting bound starts the search at the first layer that could supply the missing
-//!   number of components of each (domain, type), and a whole-neighbourhood check stops it
-//!   at once when even all helpers together lack a type;
-//! - cheap port checks (at most one one-port member, on top) run before any tower order.
+//! # Pruning
+//!
+//! Two kinds of rule. *Bounds* skip only teams, or whole layers, that contain no solution:
+//! with or without them the search ends at the same layer with the same solutions, scores
+//! and choice (the candidate list included). *Classes* skip copies of a kept team (the same
+//! tower with other ids, so the same validity and `θ-hat`): the layer that ends the search,
+//! its best score and the chosen team are those of the search over all subsets, only the
+//! copies drop out of the candidate list. Either way the smallest team and its best `θ-hat`
+//! are never lost. `teams_checked` counts the single neighbours of layer 1 plus the teams
+//! that reach the tower check ([`team::arrange`], the expensive step); the rules make it
+//! smaller.
+//!
+//! Always on:
+//! - *counting bound*: a layer whose helpers, each bringing the most components of a
+//!   (domain, type) any helper brings, could not make up what the agent lacks of it has no
+//!   solution, so the search starts at the first layer that could;
+//! - *whole-neighbourhood check*: when even the agent with every helper lacks a type (or
+//!   enough of it), no team can meet the job: the search stops at once;
+//! - *port checks*: `A_P >= 0` (eq. 19) and at most one one-port member (a one-port member
+//!   can only be the top of a tower), before any tower order: [`team::tower_valid`] would
+//!   reject every order of such a team.
+//!
+//! With [`DecideOptions::collapse_equivalent`] (the default; off only to measure the
+//! unpruned search):
+//! - *classes*: neighbours with identical hardware (components, height, ports, connectors)
+//!   are one class, and a team takes the lowest ids of a class, so layer k enumerates
+//!   multisets of classes instead of subsets of robots (9 classes in the paper's fleet,
+//!   whatever its size). Swapping a member for an identical robot gives the same tower
+//!   (only the ids change), so each skipped team is a copy of a kept one;
+//! - *reach bound* (per team): in a tower a member's components are lifted by the heights
+//!   below it, at most the team's total height minus its own; locomotion works only on the
+//!   ground (lifted by 0). A team in which some required component has no member with a
+//!   component of its domain and type that fits on x and z and, lifted that much, reaches
+//!   the required y cannot meet the job in any order: it is skipped before any tower order;
+//! - *count bound* (per team): the team's components of each required (domain, type) (only
+//!   one member's locomotion: the bottom's) must be at least as many as the job requires,
+//!   or no order meets it;
+//! - *reach bound* (per layer): the tallest team of a layer (the agent and the tallest
+//!   helpers) bounds every team's height in it, so a layer in which even that height is too
+//!   low for some required component (given the best lift any robot's component needs) has
+//!   no solution and is skipped; if no layer up to `max_team_size` is tall enough, the job is
+//!   infeasible without enumerating any team (a job out of reach costs no search).
+//!
+//! Not used: dominance between *different* hardware (dropping a helper because another one
+//! has everything it has). A dominated helper's team can still be a solution, and `θ-hat`
+//! penalises components the job did not ask for, so it can even score higher; dropping it
+//! would change the candidates and possibly the choice.
+//!
+//! [`team::arrange`] itself skips tower orders with an invalid prefix and orders that only
+//! swap identical robots (see there), and the job's requirements are grouped once
+//! ([`TypeRequirements`]) for the many checks of one decision.
 
-use crate::decision::{Candidate, DecideOptions, Decision, WorkingMode};
+use crate::decision::{Candidate, DecideOptions, Decision};
 use crate::team;
-use crate::types::{self, TypeCounts, TypeVerification};
+use crate::types::{self, TypeCounts, TypeRequirements, TypeVerification};
 use crate::Method;
-use capmesh_protocol::{CapabilityRequest, Component, ConfigurationReply, JobSpec, RobotSpec};
+use crate::WorkingMode;
+use capmesh_protocol::{CapabilityRequest, ConfigurationReply, Domain, JobSpec, RobotSpec};
 use std::collections::BTreeMap;
 
 /// The agent's side of Method 2 for one job.
@@ -32,6 +76,7 @@ pub struct ActiveAgent<'a> {
     agent: &'a RobotSpec,
     job: &'a JobSpec,
     job_counts: TypeCounts,
+    needs: TypeRequirements,
     own: TypeVerification,
 }
 
@@ -47,30 +92,12 @@ pub fn configuration_reply(
     })
 }
 
-fn meets(job: &JobSpec, components: &[Component]) -> bool {
-    types::verify_types(&job.requirements, components).covers()
-}
+/// Hardware that makes two robots interchangeable for the search: height, ports, and the
+/// rest of the hardware in [`team::hardware_key`]'s canonical form.
+type ClassKey = (u32, u32, team::HardwareKey);
 
-/// Hardware that makes two robots interchangeable for the search.
-fn class_key(r: &RobotSpec) -> String {
-    let mut comps: Vec<String> = r
-        .model
-        .components
-        .iter()
-        .map(|c| format!("{:?}", (c.domain, c.level, c.kind, c.position, c.count)))
-        .collect();
-    comps.sort();
-    let mut types = r.model.collaborability_types.clone();
-    types.sort_unstable();
-    types.dedup();
-    format!(
-        "{}|{}|{}|{:?}|{}",
-        r.model.height_units,
-        r.model.ports,
-        r.model.collaborability_level,
-        types,
-        comps.join(",")
-    )
+fn class_key(r: &RobotSpec) -> ClassKey {
+    (r.model.height_units, r.model.ports, team::hardware_key(r))
 }
 
 impl<'a> ActiveAgent<'a> {
@@ -80,6 +107,7 @@ impl<'a> ActiveAgent<'a> {
             agent,
             job,
             job_counts: types::type_counts(&job.requirements),
+            needs: TypeRequirements::new(&job.requirements),
             own: types::verify_types(&job.requirements, &agent.model.components),
         }
     }
@@ -116,7 +144,7 @@ impl<'a> ActiveAgent<'a> {
         };
         let singles: Vec<Candidate> = neighbours
             .iter()
-            .filter(|n| meets(self.job, &n.model.components))
+            .filter(|n| self.needs.met_by(&n.model.components))
             .map(|n| Candidate {
                 mode: single_mode,
                 members: vec![n.id.clone()],
@@ -184,14 +212,17 @@ impl<'a> ActiveAgent<'a> {
             .collect();
 
         // Whole-neighbourhood check: types and counts, positions aside.
-        let mut everyone: Vec<Component> = self.agent.model.components.clone();
-        everyone.extend(helpers.iter().flat_map(|h| h.model.components.iter().cloned()));
-        let pooled = types::type_counts(&everyone);
+        let mut pooled = types::type_counts(&self.agent.model.components);
+        for c in helpers.iter().flat_map(|h| &h.model.components) {
+            *pooled.entry((c.domain, c.kind)).or_default() += c.count;
+        }
         let mut never = Vec::new();
         for (&(domain, kind), &need) in &self.job_counts {
             let have = pooled.get(&(domain, kind)).copied().unwrap_or(0);
             if have < need {
-                never.push(format!("{domain} type {kind} (needs {need}, all have {have})"));
+                never.push(format!(
+                    "{domain} type {kind} (needs {need}, all have {have})"
+                ));
             }
         }
         if !never.is_empty() {
@@ -204,30 +235,41 @@ impl<'a> ActiveAgent<'a> {
             return;
         }
 
-        // Classes of interchangeable helpers, each with its robots by id.
-        let mut by_key: BTreeMap<String, Vec<&RobotSpec>> = BTreeMap::new();
-        for (i, h) in helpers.iter().enumerate() {
-            let key = if options.collapse_equivalent {
-                class_key(h)
-            } else {
-                format!("{i:08}")
-            };
-            by_key.entry(key).or_default().push(h);
-        }
-        let mut classes: Vec<Vec<&RobotSpec>> = by_key.into_values().collect();
+        // Classes of interchangeable helpers, each with its robots by id (one robot each
+        // without collapsing).
+        let mut classes: Vec<Vec<&RobotSpec>> = if options.collapse_equivalent {
+            let mut by_key: BTreeMap<ClassKey, Vec<&RobotSpec>> = BTreeMap::new();
+            for h in &helpers {
+                by_key.entry(class_key(h)).or_default().push(h);
+            }
+            by_key.into_values().collect()
+        } else {
+            helpers.iter().map(|&h| vec![h]).collect()
+        };
         for c in &mut classes {
             c.sort_by(|a, b| a.id.cmp(&b.id));
         }
         // Deterministic class order, by each class's lowest id.
         classes.sort_by(|a, b| a[0].id.cmp(&b[0].id));
 
-        let first_layer = self.counting_bound(&classes);
+        let class_counts: Vec<TypeCounts> = classes
+            .iter()
+            .map(|c| types::type_counts(&c[0].model.components))
+            .collect();
         let max_helpers = options.max_team_size.saturating_sub(1);
+        let mut first_layer = self.counting_bound(&class_counts);
+        let bounds = options
+            .collapse_equivalent
+            .then(|| Bounds::new(self.agent, &self.needs, &classes));
+        if let Some(b) = &bounds {
+            first_layer = first_layer.max(b.reach_layer.unwrap_or(max_helpers + 1));
+        }
         let mut search = Search {
-            job: self.job,
+            needs: &self.needs,
             job_counts: &self.job_counts,
             agent: self.agent,
             classes: &classes,
+            bounds: bounds.as_ref(),
             chosen: Vec::new(),
             solutions: Vec::new(),
             teams_checked: 0,
@@ -263,7 +305,7 @@ impl<'a> ActiveAgent<'a> {
 
     /// The fewest helpers that could make up the agent's missing counts per (domain, type),
     /// if every helper brought the most any class brings: no smaller layer can be a solution.
-    fn counting_bound(&self, classes: &[Vec<&RobotSpec>]) -> usize {
+    fn counting_bound(&self, class_counts: &[TypeCounts]) -> usize {
         let own = types::type_counts(&self.agent.model.components);
         let mut bound = 0;
         for (key, &need) in &self.job_counts {
@@ -271,9 +313,9 @@ impl<'a> ActiveAgent<'a> {
             if missing == 0 {
                 continue;
             }
-            let best = classes
+            let best = class_counts
                 .iter()
-                .map(|c| types::type_counts(&c[0].model.components).get(key).copied().unwrap_or(0))
+                .map(|c| c.get(key).copied().unwrap_or(0))
                 .max()
                 .unwrap_or(0);
             if best > 0 {
@@ -284,12 +326,154 @@ impl<'a> ActiveAgent<'a> {
     }
 }
 
+/// What the per-team and per-layer bounds need to know of one robot (the agent, or a class's
+/// robots), for the job's requirements.
+#[derive(Debug, Clone)]
+struct Profile {
+    height: i64,
+    /// Components of each required (domain, type), in the order of
+    /// [`TypeRequirements::groups`].
+    counts: Vec<u32>,
+    /// For each required component (one per physical component, groups in order): the
+    /// largest `y − height` of this robot's components that could serve it (its domain and
+    /// type, fitting on x and z); `None` when none could. A member of a team of height `H`
+    /// is lifted by at most `H − height`, so such a component reaches at most `lift + H`.
+    /// Locomotion only works on the ground (never lifted): `READY` when one fits as it is.
+    lift: Vec<Option<i64>>,
+}
+
+/// Locomotion that meets a required position without being lifted.
+const READY: i64 = i64::MAX / 4;
+
+impl Profile {
+    fn new(robot: &RobotSpec, needs: &TypeRequirements) -> Self {
+        let comps = &robot.model.components;
+        let height = i64::from(robot.model.height_units);
+        let mut counts = Vec::new();
+        let mut lift = Vec::new();
+        for ((domain, kind), need) in needs.groups() {
+            let of_type = || {
+                comps
+                    .iter()
+                    .filter(move |c| c.domain == domain && c.kind == kind && c.count > 0)
+            };
+            counts.push(of_type().map(|c| c.count).sum());
+            for p in need {
+                let mut fit = of_type().filter(|c| c.position[0] >= p[0] && c.position[2] >= p[2]);
+                lift.push(if domain == Domain::Locomotion {
+                    fit.any(|c| c.position[1] >= p[1]).then_some(READY)
+                } else {
+                    fit.map(|c| i64::from(c.position[1]) - height).max()
+                });
+            }
+        }
+        Self {
+            height,
+            counts,
+            lift,
+        }
+    }
+}
+
+/// The pruning bounds of [`DecideOptions::collapse_equivalent`] (see the module doc).
+struct Bounds {
+    agent: Profile,
+    classes: Vec<Profile>,
+    /// Per requirement group: components required, and whether it is locomotion.
+    need_counts: Vec<u32>,
+    locomotion: Vec<bool>,
+    /// Per required component: the required y.
+    need_y: Vec<i64>,
+    /// The first layer (number of helpers) tall enough for every required component;
+    /// `None`: none is.
+    reach_layer: Option<usize>,
+}
+
+impl Bounds {
+    fn new(agent: &RobotSpec, needs: &TypeRequirements, classes: &[Vec<&RobotSpec>]) -> Self {
+        let agent_profile = Profile::new(agent, needs);
+        let profiles: Vec<Profile> = classes.iter().map(|c| Profile::new(c[0], needs)).collect();
+        let mut need_counts = Vec::new();
+        let mut locomotion = Vec::new();
+        let mut need_y = Vec::new();
+        for ((domain, _), need) in needs.groups() {
+            need_counts.push(need.len() as u32);
+            locomotion.push(domain == Domain::Locomotion);
+            need_y.extend(need.iter().map(|p| i64::from(p[1])));
+        }
+        // The least team height any required component needs, with the best lift of all.
+        let mut min_height = Some(i64::MIN);
+        for (j, &y) in need_y.iter().enumerate() {
+            let best = std::iter::once(&agent_profile)
+                .chain(&profiles)
+                .map(|p| p.lift[j])
+                .max()
+                .flatten();
+            min_height = match (min_height, best) {
+                (Some(h), Some(lift)) => Some(h.max(y - lift)),
+                _ => None,
+            };
+        }
+        // The tallest team of k helpers: the agent and the k tallest helpers.
+        let mut heights: Vec<i64> = classes
+            .iter()
+            .zip(&profiles)
+            .flat_map(|(c, p)| std::iter::repeat_n(p.height, c.len()))
+            .collect();
+        heights.sort_unstable_by(|a, b| b.cmp(a));
+        let reach_layer = min_height.and_then(|need| {
+            let mut tallest = agent_profile.height;
+            (0..=heights.len()).find(|&k| {
+                if k > 0 {
+                    tallest += heights[k - 1];
+                }
+                tallest >= need
+            })
+        });
+        Self {
+            agent: agent_profile,
+            classes: profiles,
+            need_counts,
+            locomotion,
+            need_y,
+            reach_layer,
+        }
+    }
+
+    /// The reach and count bounds of one team (the agent and `chosen`): false when no tower
+    /// order of it can meet the job.
+    fn may_meet(&self, chosen: &[(usize, usize)]) -> bool {
+        let members = || chosen.iter().map(|&(c, n)| (&self.classes[c], n));
+        let height = self.agent.height + members().map(|(p, n)| p.height * n as i64).sum::<i64>();
+        for (g, &need) in self.need_counts.iter().enumerate() {
+            let have = if self.locomotion[g] {
+                // Only the bottom member's locomotion is usable.
+                members()
+                    .map(|(p, _)| p.counts[g])
+                    .fold(self.agent.counts[g], u32::max)
+            } else {
+                self.agent.counts[g] + members().map(|(p, n)| p.counts[g] * n as u32).sum::<u32>()
+            };
+            if have < need {
+                return false;
+            }
+        }
+        self.need_y.iter().enumerate().all(|(j, &y)| {
+            members()
+                .map(|(p, _)| p.lift[j])
+                .fold(self.agent.lift[j], Option::max)
+                .is_some_and(|lift| lift.saturating_add(height) >= y)
+        })
+    }
+}
+
 /// The state of one layer's enumeration: multisets of classes, `chosen[i]` = (class, n).
 struct Search<'s, 'r> {
-    job: &'s JobSpec,
+    needs: &'s TypeRequirements,
     job_counts: &'s TypeCounts,
     agent: &'r RobotSpec,
     classes: &'s [Vec<&'r RobotSpec>],
+    bounds: Option<&'s Bounds>,
     chosen: Vec<(usize, usize)>,
     solutions: Vec<Candidate>,
     teams_checked: usize,
@@ -313,19 +497,34 @@ impl Search<'_, '_> {
     }
 
     fn check(&mut self) {
+        // Cheap port checks before any tower order: A_P >= 0 (eq. 19), and a tower has room
+        // for one one-port member (on top). A class's robots all have its first one's ports.
+        let ports = |r: &RobotSpec| i64::from(r.model.ports);
+        let (mut sum, mut f, mut one_port) = (
+            ports(self.agent),
+            1i64,
+            u32::from(self.agent.model.ports == 1),
+        );
+        for &(class, n) in &self.chosen {
+            let r = self.classes[class][0];
+            sum += ports(r) * n as i64;
+            f += n as i64;
+            if r.model.ports == 1 {
+                one_port += n as u32;
+            }
+        }
+        if sum - 2 * (f - 1) - 1 < 0 || one_port > 1 {
+            return;
+        }
+        if self.bounds.is_some_and(|b| !b.may_meet(&self.chosen)) {
+            return;
+        }
+        self.teams_checked += 1;
         let mut members: Vec<&RobotSpec> = vec![self.agent];
         for &(class, n) in &self.chosen {
             members.extend(self.classes[class].iter().take(n).copied());
         }
-        // Cheap port checks before any tower order: A_P >= 0, and a tower has room for one
-        // one-port member (on top).
-        if team::available_ports(members.iter().copied()) < 0
-            || members.iter().filter(|m| m.model.ports == 1).count() > 1
-        {
-            return;
-        }
-        self.teams_checked += 1;
-        let Some(order) = team::arrange(&members, Method::Active, |comps| meets(self.job, comps))
+        let Some(order) = team::arrange(&members, Method::Active, |comps| self.needs.met_by(comps))
         else {
             return;
         };
@@ -341,5 +540,106 @@ impl Search<'_, '_> {
             stack: tower.iter().map(|r| r.id.clone()).collect(),
             score: types::score_hat(&counts, self.job_counts),
         });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::{decide, DecideOptions, Method};
+    use capmesh_protocol::{Domain, JobSpec, RobotSpec};
+
+    use crate::spec::tests::paper_scenario as paper;
+
+    fn at_height(job: &JobSpec, count: u32, y: u32) -> JobSpec {
+        let mut job = job.clone();
+        job.id = format!("{}-{count}x{y}", job.id);
+        for r in &mut job.requirements {
+            if r.domain == Domain::Manipulation {
+                r.count = count;
+                r.position[1] = y;
+            }
+        }
+        job
+    }
+
+    /// A job out of reach of every tower of `max_team_size` is infeasible without any team
+    /// being checked: only the single neighbours of layer 1 count.
+    #[test]
+    fn reach_bound_answers_a_job_out_of_reach() {
+        let s = paper();
+        let job = at_height(s.job("job3c").unwrap(), 1, 30);
+        let agent = s.robot("M1").unwrap();
+        let neighbours: Vec<&RobotSpec> = s.robots.iter().filter(|r| r.id != "M1").collect();
+        let d = decide(
+            Method::Active,
+            agent,
+            &neighbours,
+            &job,
+            &DecideOptions::default(),
+        );
+        assert!(!d.feasible);
+        assert_eq!(d.teams_checked, neighbours.len());
+        let unpruned = DecideOptions {
+            collapse_equivalent: false,
+            ..DecideOptions::default()
+        };
+        let plain = decide(Method::Active, agent, &neighbours, &job, &unpruned);
+        assert_eq!(plain.reason, d.reason);
+        assert!(plain.teams_checked > d.teams_checked);
+    }
+
+    /// With and without pruning, every agent of the paper's fleet decides every job (and
+    /// harder variants) the same way: mode, team, tower, best score, reason.
+    #[test]
+    fn pruning_keeps_the_decision() {
+        let s = paper();
+        let job3c = s.job("job3c").unwrap();
+        let mut jobs = s.jobs.clone();
+        jobs.extend([
+            at_height(job3c, 1, 12),
+            at_height(job3c, 3, 9),
+            at_height(job3c, 4, 11),
+            at_height(job3c, 1, 30),
+        ]);
+        let unpruned = DecideOptions {
+            collapse_equivalent: false,
+            ..DecideOptions::default()
+        };
+        for job in &jobs {
+            for agent in &s.robots {
+                let neighbours: Vec<&RobotSpec> = s.robots.iter().collect();
+                let a = decide(
+                    Method::Active,
+                    agent,
+                    &neighbours,
+                    job,
+                    &DecideOptions::default(),
+                );
+                let b = decide(Method::Active, agent, &neighbours, job, &unpruned);
+                let best = |d: &crate::Decision| d.candidates.first().map(|c| c.score);
+                assert_eq!(
+                    (
+                        a.feasible,
+                        a.mode,
+                        &a.members,
+                        &a.stack,
+                        best(&a),
+                        &a.reason
+                    ),
+                    (
+                        b.feasible,
+                        b.mode,
+                        &b.members,
+                        &b.stack,
+                        best(&b),
+                        &b.reason
+                    ),
+                    "{} to {}",
+                    job.id,
+                    agent.id
+                );
+                assert!(a.teams_checked <= b.teams_checked);
+            }
+        }
     }
 }

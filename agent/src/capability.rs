@@ -195,12 +195,12 @@ impl CapabilityMatrix {
     /// From the wire form; `None` when the rows are not grouped by domain with strictly
     /// ascending levels (such a message does not describe a level structure).
     pub fn from_wire(rows: &CapabilityRows) -> Option<Self> {
-        let layout: Vec<(Domain, u32)> = rows.rows.iter().map(|r| (r.domain, r.level)).collect();
-        let structure = LevelStructure::new(layout.clone());
-        if structure.rows() != layout.as_slice() {
+        let layout = || rows.rows.iter().map(|r| (r.domain, r.level));
+        let structure = LevelStructure::new(layout().collect());
+        if !structure.rows().iter().copied().eq(layout()) {
             return None;
         }
-        let n = layout.len();
+        let n = rows.rows.len();
         Some(Self {
             structure,
             s: DVector::from_iterator(n, rows.rows.iter().map(|r| i64::from(r.level))),
@@ -211,15 +211,24 @@ impl CapabilityMatrix {
 
     /// The condensed vector `k` (eq. 16): `k_j = s_j q_j (x_j + y_j + z_j)`.
     pub fn condensed(&self) -> DVector<i64> {
-        let p_sum = &self.p * DVector::from_element(3, 1);
-        self.s.component_mul(&self.q).component_mul(&p_sum)
+        DVector::from_fn(self.s.len(), |i, _| self.condensed_at(i))
+    }
+
+    /// `k_i`, one entry of [`CapabilityMatrix::condensed`].
+    fn condensed_at(&self, i: usize) -> i64 {
+        self.s[i] * self.q[i] * (self.p[(i, 0)] + self.p[(i, 1)] + self.p[(i, 2)])
     }
 }
 
 /// The similarity score `θ` (eq. 17) of a favor `C_fav` against a target (`C_job` or
 /// `C_req`) with the same layout: `1000 / (1 + ‖k_fav − k_target‖)`.
 pub fn score(fav: &CapabilityMatrix, target: &CapabilityMatrix) -> f64 {
-    let d = (fav.condensed() - target.condensed()).cast::<f64>();
+    let n = fav.s.len();
+    assert_eq!(n, target.s.len(), "score: the two layouts differ");
+    // One vector instead of five: the same integers, the same norm.
+    let d = DVector::from_fn(n, |i, _| {
+        (fav.condensed_at(i) - target.condensed_at(i)) as f64
+    });
     1000.0 / (1.0 + d.norm())
 }
 
@@ -296,16 +305,19 @@ pub fn verify<'a>(
     job: &CapabilityMatrix,
     components: impl IntoIterator<Item = &'a Component> + Clone,
 ) -> Verification {
-    let own = CapabilityMatrix::from_components(job.structure(), components.clone());
-    verify_with(job, &own.q, |i| {
-        let (domain, level) = job.structure().rows()[i];
+    let rows = job.structure().rows();
+    let of_row = |i: usize| {
+        let (domain, level) = rows[i];
         components
             .clone()
             .into_iter()
-            .filter(|c| c.domain == domain && c.level >= level)
-            .map(|c| planes(c.position))
-            .collect()
-    })
+            .filter(move |c| c.domain == domain && c.level >= level)
+    };
+    // `q` of `C_self` (the only part of it verification reads), as `from_components` counts.
+    let q_self = DVector::from_fn(rows.len(), |i, _| {
+        of_row(i).map(|c| i64::from(c.count)).sum::<i64>()
+    });
+    verify_with(job, &q_self, |i| of_row(i).map(|c| planes(c.position)))
 }
 
 /// Verifies a robot given only as a matrix `C_self` (as in the paper's worked example):
@@ -321,20 +333,20 @@ pub fn verify_matrix(job: &CapabilityMatrix, own: &CapabilityMatrix) -> Option<V
             .rows()
             .iter()
             .enumerate()
-            .filter(|&(r, &(d, l))| d == domain && l >= level && own.q[r] > 0)
+            .filter(move |&(r, &(d, l))| d == domain && l >= level && own.q[r] > 0)
             .map(|(r, _)| own.row_position(r))
-            .collect()
     }))
 }
 
-fn verify_with(
+fn verify_with<I: IntoIterator<Item = [i64; 3]>>(
     job: &CapabilityMatrix,
     q_self: &DVector<i64>,
-    candidates: impl Fn(usize) -> Vec<[i64; 3]>,
+    candidates: impl Fn(usize) -> I,
 ) -> Verification {
     let n = job.structure().len();
+    assert_eq!(q_self.len(), n, "verify: the two layouts differ");
     // eq. 6
-    let delta_q = (&job.q - q_self).map(|v| v.max(0));
+    let delta_q = DVector::from_fn(n, |i, _| (job.q[i] - q_self[i]).max(0));
     // eq. 7-8
     let mut p_req = DMatrix::zeros(n, 3);
     let mut r_mins = vec![[0i64; 3]; n];
@@ -353,7 +365,7 @@ fn verify_with(
         }
     }
     // eq. 9
-    let m_p = &p_req * DVector::from_element(3, 1);
+    let m_p = DVector::from_fn(n, |i, _| p_req[(i, 0)] + p_req[(i, 1)] + p_req[(i, 2)]);
     let bin = |v: i64| i64::from(v > 0);
     // eq. 10
     let b = DVector::from_fn(n, |i, _| {
@@ -448,10 +460,23 @@ mod tests {
 
     #[test]
     fn quantity_counts_higher_levels_and_positions_take_the_farthest() {
-        let structure = LevelStructure::new(vec![(Domain::Manipulation, 1), (Domain::Manipulation, 2)]);
+        let structure =
+            LevelStructure::new(vec![(Domain::Manipulation, 1), (Domain::Manipulation, 2)]);
         let comps = [
-            Component { domain: Domain::Manipulation, level: 2, kind: 2, count: 1, position: [1, 2, 1] },
-            Component { domain: Domain::Manipulation, level: 1, kind: 1, count: 2, position: [1, 5, 1] },
+            Component {
+                domain: Domain::Manipulation,
+                level: 2,
+                kind: 2,
+                count: 1,
+                position: [1, 2, 1],
+            },
+            Component {
+                domain: Domain::Manipulation,
+                level: 1,
+                kind: 1,
+                count: 2,
+                position: [1, 5, 1],
+            },
         ];
         let c = CapabilityMatrix::from_components(&structure, &comps);
         assert_eq!(c.matrix(), dmatrix![1, 3, 1, 5, 1; 2, 1, 1, 2, 1]);
@@ -461,15 +486,29 @@ mod tests {
     #[test]
     fn missing_component_is_a_quantity_only_demand() {
         let structure = LevelStructure::new(vec![(Domain::Perception, 1), (Domain::Perception, 3)]);
-        let job_comp = Component { domain: Domain::Perception, level: 3, kind: 3, count: 1, position: [1, 1, 1] };
+        let job_comp = Component {
+            domain: Domain::Perception,
+            level: 3,
+            kind: 3,
+            count: 1,
+            position: [1, 1, 1],
+        };
         let job = CapabilityMatrix::from_components(&structure, [&job_comp]);
-        let own = Component { domain: Domain::Perception, level: 1, kind: 1, count: 1, position: [1, 3, 1] };
+        let own = Component {
+            domain: Domain::Perception,
+            level: 1,
+            kind: 1,
+            count: 1,
+            position: [1, 3, 1],
+        };
         let v = verify(&job, [&own]);
         // The level-1 row is met; the level-3 row is missing entirely: r_min = 0, so
         // P_req = r_job and the row is demanded in full.
         assert_eq!(v.delta_q, DVector::from_vec(vec![0, 1]));
         assert_eq!(v.c_req.as_rows(), vec![[1, 0, 0, 0, 0], [3, 1, 1, 1, 1]]);
-        assert!(v.describe().contains("perception level >= 3: needs 1, has 0"));
+        assert!(v
+            .describe()
+            .contains("perception level >= 3: needs 1, has 0"));
     }
 
     #[test]

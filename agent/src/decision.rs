@@ -4,36 +4,10 @@
 //! neighbour's answer and the agent's choice, by calling the same functions a robot calls
 //! when the messages travel over the mesh ([`crate::passive`], [`crate::active`]).
 
-use crate::{active, passive, Method};
+use crate::{active, passive, Method, WorkingMode};
 use capmesh_protocol::{JobSpec, RobotSpec};
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use std::collections::BTreeMap;
-use std::fmt;
-
-/// The four working modes of Sec. II-B.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum WorkingMode {
-    /// The agent works alone.
-    Solo,
-    /// The agent and a helper that could each do the job share it equally.
-    Partnership,
-    /// Robots stack to add up their capabilities.
-    Assembly,
-    /// The job is handed to a helper that does it solo.
-    Subcontract,
-}
-
-impl fmt::Display for WorkingMode {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(match self {
-            WorkingMode::Solo => "solo",
-            WorkingMode::Partnership => "partnership",
-            WorkingMode::Assembly => "assembly",
-            WorkingMode::Subcontract => "subcontract",
-        })
-    }
-}
 
 /// One possible team the agent scored.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -153,8 +127,10 @@ impl Decision {
 pub struct DecideOptions {
     /// Largest team Method 2's assembly search builds, agent included.
     pub max_team_size: usize,
-    /// Method 2: treat neighbours with identical hardware as one choice (picking the lowest
-    /// id). Gives the same decisions; off only to measure the unpruned search.
+    /// Method 2's pruning: neighbours with identical hardware are one choice (the lowest id
+    /// is taken), and per-team and per-layer reach and count bounds skip teams that cannot be
+    /// solutions (see [`crate::active`]). The same decision either way; off only to measure
+    /// the plain subset search.
     pub collapse_equivalent: bool,
 }
 

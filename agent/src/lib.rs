@@ -18,41 +18,14 @@ pub mod active;
 pub mod capability;
 pub mod decision;
 pub mod passive;
+#[cfg(test)]
+mod properties;
 pub mod spec;
 pub mod team;
 pub mod types;
 
-pub use decision::{decide, DecideOptions, Decision, WorkingMode};
+pub use decision::{decide, DecideOptions, Decision};
 
-use serde::{Deserialize, Serialize};
-
-/// The two capability-matching methods of the paper.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Method {
-    /// Method 1 (Sec. IV): strength levels; neighbours check themselves.
-    Passive,
-    /// Method 2 (Sec. V): types; the agent searches over all neighbours' configurations.
-    Active,
-}
-
-impl std::str::FromStr for Method {
-    type Err = String;
-
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s {
-            "passive" | "1" => Ok(Method::Passive),
-            "active" | "2" => Ok(Method::Active),
-            other => Err(format!("unknown method `{other}` (expected passive or active)")),
-        }
-    }
-}
-
-impl std::fmt::Display for Method {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(match self {
-            Method::Passive => "passive",
-            Method::Active => "active",
-        })
-    }
-}
+/// The two methods and the four working modes are shared with every peer, so they live in
+/// the protocol crate.
+pub use capmesh_protocol::{Method, WorkingMode};

@@ -10,9 +10,10 @@
 //! from scratch as a tower before it can win.
 
 use crate::capability::{self, CapabilityMatrix, LevelStructure, Verification};
-use crate::decision::{Candidate, Decision, WorkingMode};
+use crate::decision::{Candidate, Decision};
 use crate::team;
 use crate::Method;
+use crate::WorkingMode;
 use capmesh_protocol::{AssemblyOffer, FavorGrant, FavorRequest, JobSpec, RobotSpec};
 
 /// The agent's side of Method 1 for one job.
@@ -208,15 +209,9 @@ pub fn favor_check(request: &FavorRequest, me: &RobotSpec) -> Option<FavorGrant>
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::spec::load_scenario;
     use capmesh_protocol::{Domain, LevelStructureSpec};
-    use std::path::Path;
 
-    fn paper() -> crate::spec::Scenario {
-        let path =
-            Path::new(env!("CARGO_MANIFEST_DIR")).join("../orchestrator/scenarios/paper.toml");
-        load_scenario(&path).unwrap()
-    }
+    use crate::spec::tests::paper_scenario as paper;
 
     /// A job on another level structure: every robot rebuilds its own `C` for the levels the
     /// request carries, so a robot whose components sit at levels 1 and 3 still answers a

@@ -178,11 +178,16 @@ impl Scenario {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     fn workspace(rel: &str) -> PathBuf {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel)
+    }
+
+    /// The paper's scenario, for the unit tests of every module.
+    pub(crate) fn paper_scenario() -> Scenario {
+        load_scenario(&workspace("orchestrator/scenarios/paper.toml")).unwrap()
     }
 
     #[test]

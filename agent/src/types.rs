@@ -153,6 +153,88 @@ pub fn verify_types<'a>(
     TypeVerification { shortfalls }
 }
 
+/// A job's required components, grouped once by (domain, type) for checking many teams
+/// against the same job: [`TypeRequirements::met_by`] answers exactly
+/// `verify_types(required, own).covers()`, without building the shortfalls and, unless a
+/// type is required at several different positions, without a matching or an allocation.
+/// Method 2's search calls it for every tower order it tries.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct TypeRequirements {
+    groups: Vec<TypeGroup>,
+}
+
+/// The required components of one (domain, type).
+#[derive(Debug, Clone, PartialEq, Eq)]
+struct TypeGroup {
+    key: (Domain, u32),
+    /// One position per physical component, as in [`verify_types`].
+    need: Vec<[u32; 3]>,
+    /// The least of the positions on every axis: a component that serves any of them
+    /// fits it.
+    least: [u32; 3],
+    /// Every position is the same (so any `need.len()` fitting components serve).
+    same: bool,
+}
+
+impl TypeRequirements {
+    /// Groups the required components (honouring `count`).
+    pub fn new<'a>(required: impl IntoIterator<Item = &'a Component>) -> Self {
+        let mut wanted: BTreeMap<(Domain, u32), Vec<[u32; 3]>> = BTreeMap::new();
+        for c in required {
+            let list = wanted.entry((c.domain, c.kind)).or_default();
+            list.extend(std::iter::repeat_n(c.position, c.count as usize));
+        }
+        let groups = wanted
+            .into_iter()
+            .map(|(key, need)| {
+                let least = [0, 1, 2].map(|i| need.iter().map(|p| p[i]).min().unwrap_or(0));
+                let same = need.iter().all(|p| *p == least);
+                TypeGroup {
+                    key,
+                    need,
+                    least,
+                    same,
+                }
+            })
+            .collect();
+        Self { groups }
+    }
+
+    /// Per required (domain, type), the required positions (one per physical component).
+    pub fn groups(&self) -> impl Iterator<Item = ((Domain, u32), &[[u32; 3]])> + '_ {
+        self.groups.iter().map(|g| (g.key, g.need.as_slice()))
+    }
+
+    /// `own` meets every requirement: type, quantity and position, by a matching (the same
+    /// answer as [`verify_types`]`(..).covers()`).
+    pub fn met_by(&self, own: &[Component]) -> bool {
+        self.groups.iter().all(|g| {
+            let (domain, kind) = g.key;
+            let of_type = || {
+                own.iter()
+                    .filter(move |c| c.domain == domain && c.kind == kind && c.count > 0)
+            };
+            // Every matched component fits `least`: fewer such components than required
+            // components means no full matching. When all required positions are `least`,
+            // enough of them is a full matching.
+            let fitting: usize = of_type()
+                .filter(|c| fits(g.least, c.position))
+                .map(|c| c.count as usize)
+                .sum();
+            if fitting < g.need.len() {
+                return false;
+            }
+            if g.same {
+                return true;
+            }
+            let have: Vec<[u32; 3]> = of_type()
+                .flat_map(|c| std::iter::repeat_n(c.position, c.count as usize))
+                .collect();
+            max_matching(&g.need, &have) as usize == g.need.len()
+        })
+    }
+}
+
 /// Size of a maximum matching of required positions to own positions (Kuhn's algorithm;
 /// both sides are a handful of components).
 fn max_matching(need: &[[u32; 3]], have: &[[u32; 3]]) -> u32 {
@@ -191,7 +273,13 @@ mod tests {
     use super::*;
 
     fn comp(domain: Domain, kind: u32, count: u32, y: u32) -> Component {
-        Component { domain, level: kind, kind, count, position: [1, y, 1] }
+        Component {
+            domain,
+            level: kind,
+            kind,
+            count,
+            position: [1, y, 1],
+        }
     }
 
     #[test]
@@ -222,8 +310,14 @@ mod tests {
     fn matching_does_not_count_one_gripper_twice() {
         // Two required grippers: one high, one anywhere. One high gripper and one low one
         // meet it only if the high one goes to the high requirement.
-        let job = [comp(Domain::Manipulation, 1, 1, 1), comp(Domain::Manipulation, 1, 1, 9)];
-        let own = [comp(Domain::Manipulation, 1, 1, 10), comp(Domain::Manipulation, 1, 1, 2)];
+        let job = [
+            comp(Domain::Manipulation, 1, 1, 1),
+            comp(Domain::Manipulation, 1, 1, 9),
+        ];
+        let own = [
+            comp(Domain::Manipulation, 1, 1, 10),
+            comp(Domain::Manipulation, 1, 1, 2),
+        ];
         assert!(verify_types(&job, &own).covers());
         let low = [comp(Domain::Manipulation, 1, 2, 2)];
         assert!(!verify_types(&job, &low).covers());
@@ -239,10 +333,51 @@ mod tests {
         let (t, q) = type_matrices(&type_counts(&own));
         assert_eq!(t, nalgebra::dmatrix![1, 2; 1, 0; 0, 0]);
         assert_eq!(q, nalgebra::dmatrix![1, 1; 2, 0; 0, 0]);
-        let job = type_counts(&[comp(Domain::Perception, 1, 1, 1), comp(Domain::Manipulation, 1, 1, 1)]);
+        let job = type_counts(&[
+            comp(Domain::Perception, 1, 1, 1),
+            comp(Domain::Manipulation, 1, 1, 1),
+        ]);
         // Differences: perception t2 by 1, manipulation t1 by 1: distance sqrt(2).
         let expected = 1000.0 / (1.0 + 2f64.sqrt());
         assert!((score_hat(&type_counts(&own), &job) - expected).abs() < 1e-9);
         assert!((score_hat(&job, &job) - 1000.0).abs() < 1e-9);
+    }
+
+    /// The grouped requirements answer what `verify_types` answers, for one and for several
+    /// required components of a type, at equal and at different positions.
+    #[test]
+    fn grouped_requirements_agree_with_verification() {
+        let m = Domain::Manipulation;
+        let jobs = [
+            vec![comp(m, 1, 1, 4)],
+            vec![comp(m, 1, 3, 4)],
+            vec![comp(m, 1, 1, 2), comp(m, 1, 1, 5)],
+            vec![
+                comp(m, 1, 2, 1),
+                comp(m, 1, 1, 6),
+                comp(Domain::Perception, 2, 1, 3),
+            ],
+            vec![comp(m, 1, 0, 3)],
+        ];
+        let mut owns = Vec::new();
+        for a in 0..6 {
+            for b in 0..6 {
+                owns.push(vec![
+                    comp(m, 1, 1 + a % 2, 1 + a),
+                    comp(m, 1, 1, 1 + b),
+                    comp(Domain::Perception, 2, b % 2, 3),
+                ]);
+            }
+        }
+        for job in &jobs {
+            let needs = TypeRequirements::new(job);
+            for own in &owns {
+                assert_eq!(
+                    needs.met_by(own),
+                    verify_types(job, own).covers(),
+                    "{job:?} {own:?}"
+                );
+            }
+        }
     }
 }

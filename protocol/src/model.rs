@@ -6,6 +6,9 @@
 //! components it *requires* in the same form, so `C_job` is built by exactly the code that
 //! builds `C_self` from a robot's components.
 //!
+//! Every type here also travels in bincode (`crate::wire`), so none may use serde features
+//! that need a self-describing format (`flatten`, `skip_serializing_if`, untagged enums).
+//!
 //! Frames: a component's position is in the robot's own frame (`robot_from_component`), with
 //! `y` the vertical axis, so `position[1]` is a height in units. When robots stack, the team
 //! code shifts `y` by the heights of the robots below.
@@ -106,8 +109,7 @@ pub struct RobotSpec {
     pub id: String,
     /// Battery state of charge in percent (0..=100). Below 30 the robot is not idle.
     pub battery_pct: f64,
-    /// Model data, flattened so a robot file reads like a row of Table II.
-    #[serde(flatten)]
+    /// Model data: a row of Tables II and III (`[model]` in a robot file).
     pub model: RobotModel,
 }
 
@@ -166,13 +168,13 @@ pub const DEFAULT_LEVELS: [u32; 3] = [1, 2, 3];
 #[serde(deny_unknown_fields)]
 pub struct LevelStructureSpec {
     /// Levels of the perception rows.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(default)]
     pub perception: Option<Vec<u32>>,
     /// Levels of the manipulation rows.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(default)]
     pub manipulation: Option<Vec<u32>>,
     /// Levels of the locomotion rows.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(default)]
     pub locomotion: Option<Vec<u32>>,
 }
 
@@ -185,5 +187,63 @@ impl LevelStructureSpec {
             Domain::Locomotion => &self.locomotion,
         };
         given.clone().unwrap_or_else(|| DEFAULT_LEVELS.to_vec())
+    }
+}
+
+/// The two capability-matching methods of the paper.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Method {
+    /// Method 1 (Sec. IV): strength levels; neighbours check themselves.
+    Passive,
+    /// Method 2 (Sec. V): types; the agent searches over all neighbours' configurations.
+    Active,
+}
+
+impl std::str::FromStr for Method {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "passive" | "1" => Ok(Method::Passive),
+            "active" | "2" => Ok(Method::Active),
+            other => Err(format!(
+                "unknown method `{other}` (expected passive or active)"
+            )),
+        }
+    }
+}
+
+impl fmt::Display for Method {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Method::Passive => "passive",
+            Method::Active => "active",
+        })
+    }
+}
+
+/// The four working modes of Sec. II-B.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum WorkingMode {
+    /// The agent works alone.
+    Solo,
+    /// The agent and a helper that could each do the job share it equally.
+    Partnership,
+    /// Robots stack to add up their capabilities.
+    Assembly,
+    /// The job is handed to a helper that does it solo.
+    Subcontract,
+}
+
+impl fmt::Display for WorkingMode {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            WorkingMode::Solo => "solo",
+            WorkingMode::Partnership => "partnership",
+            WorkingMode::Assembly => "assembly",
+            WorkingMode::Subcontract => "subcontract",
+        })
     }
 }

@@ -1,0 +1,172 @@
+//! Every key expression capmesh uses, built in one place: `capmesh/<fleet>/...`.
+//!
+//! | key expression | kind | carries |
+//! |---|---|---|
+//! | `capmesh/<fleet>/scope/<scope>/favor` | queryable of each robot listening on `<scope>` | favor and capability requests (Phase 1 rounds) |
+//! | `capmesh/<fleet>/robot/<id>/rpc` | queryable of robot `<id>` | job offers, acceptances, releases, team commits |
+//! | `capmesh/<fleet>/robot/<id>/status` | publication of robot `<id>` | state, LED, pose, battery |
+//! | `capmesh/<fleet>/robot/<id>/decision` | publication of robot `<id>` | each Phase 1 outcome it reached as an agent |
+//! | `capmesh/<fleet>/alive/<id>` | liveliness token of robot `<id>` | presence |
+//!
+//! *Scopes* are how a favor request reaches only the agent's neighbourhood: a robot answers
+//! requests on the scopes it listens to, and an agent asks on its own scope only. In a
+//! simulation the scopes are cells of a grid as wide as the communication range, and a robot
+//! listens to the 3 x 3 cells around its own, so every robot within range hears the agent
+//! (the router routes the query to those queryables and no others). On a real network the
+//! scope is configured (`"lab"`, say), and whoever listens on it is a neighbour.
+
+/// The first chunk of every capmesh key expression.
+pub const ROOT: &str = "capmesh";
+
+/// Key expressions of one fleet.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Keys {
+    fleet: String,
+}
+
+/// A fleet, robot or scope name that cannot be one chunk of a key expression.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("`{0}` is not a valid key expression chunk (use letters, digits, '-', '_' or '.')")]
+pub struct BadChunk(pub String);
+
+/// Checks that `name` can stand as one chunk: non-empty, no `/`, no wildcard characters.
+pub fn check_chunk(name: &str) -> Result<(), BadChunk> {
+    let ok = !name.is_empty()
+        && name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'));
+    if ok {
+        Ok(())
+    } else {
+        Err(BadChunk(name.to_string()))
+    }
+}
+
+impl Keys {
+    /// The keys of `fleet`.
+    pub fn new(fleet: &str) -> Result<Self, BadChunk> {
+        check_chunk(fleet)?;
+        Ok(Self {
+            fleet: fleet.to_string(),
+        })
+    }
+
+    /// The fleet's name.
+    pub fn fleet(&self) -> &str {
+        &self.fleet
+    }
+
+    /// Where favor and capability requests for a scope are asked.
+    pub fn favor(&self, scope: &str) -> String {
+        format!("{ROOT}/{}/scope/{scope}/favor", self.fleet)
+    }
+
+    /// A robot's request/reply endpoint.
+    pub fn rpc(&self, robot: &str) -> String {
+        format!("{ROOT}/{}/robot/{robot}/rpc", self.fleet)
+    }
+
+    /// A robot's status publications.
+    pub fn status(&self, robot: &str) -> String {
+        format!("{ROOT}/{}/robot/{robot}/status", self.fleet)
+    }
+
+    /// Every robot's status.
+    pub fn all_status(&self) -> String {
+        format!("{ROOT}/{}/robot/*/status", self.fleet)
+    }
+
+    /// A robot's Phase 1 outcomes.
+    pub fn decision(&self, robot: &str) -> String {
+        format!("{ROOT}/{}/robot/{robot}/decision", self.fleet)
+    }
+
+    /// Every robot's Phase 1 outcomes.
+    pub fn all_decisions(&self) -> String {
+        format!("{ROOT}/{}/robot/*/decision", self.fleet)
+    }
+
+    /// A robot's liveliness token.
+    pub fn alive(&self, robot: &str) -> String {
+        format!("{ROOT}/{}/alive/{robot}", self.fleet)
+    }
+
+    /// Every robot's liveliness token.
+    pub fn all_alive(&self) -> String {
+        format!("{ROOT}/{}/alive/*", self.fleet)
+    }
+
+    /// The robot id in a key expression of this fleet (`.../robot/<id>/...` or
+    /// `.../alive/<id>`).
+    pub fn robot_of<'k>(&self, key: &'k str) -> Option<&'k str> {
+        let rest = key.strip_prefix(ROOT)?.strip_prefix('/')?;
+        let rest = rest.strip_prefix(self.fleet.as_str())?.strip_prefix('/')?;
+        let mut parts = rest.split('/');
+        match parts.next()? {
+            "robot" | "alive" => parts.next(),
+            _ => None,
+        }
+    }
+}
+
+/// The scope of a grid cell (`c<x>_<y>`, negative coordinates allowed as `m<n>`).
+pub fn cell_scope(cx: i64, cy: i64) -> String {
+    let part = |v: i64| {
+        if v < 0 {
+            format!("m{}", -v)
+        } else {
+            v.to_string()
+        }
+    };
+    format!("c{}_{}", part(cx), part(cy))
+}
+
+/// The cell of a floor position for a grid of `cell_units` (the communication range).
+pub fn cell_of(x_units: f64, y_units: f64, cell_units: f64) -> (i64, i64) {
+    let size = if cell_units > 0.0 { cell_units } else { 1.0 };
+    (
+        (x_units / size).floor() as i64,
+        (y_units / size).floor() as i64,
+    )
+}
+
+/// The 3 x 3 cells a robot in cell `(cx, cy)` listens to.
+pub fn listening_scopes(cx: i64, cy: i64) -> Vec<String> {
+    let mut out = Vec::with_capacity(9);
+    for dy in -1..=1 {
+        for dx in -1..=1 {
+            out.push(cell_scope(cx + dx, cy + dy));
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keys_are_scoped_by_fleet_and_robot() {
+        let k = Keys::new("paper").unwrap();
+        assert_eq!(k.favor("c3_4"), "capmesh/paper/scope/c3_4/favor");
+        assert_eq!(k.rpc("M1"), "capmesh/paper/robot/M1/rpc");
+        assert_eq!(k.robot_of("capmesh/paper/robot/M1/status"), Some("M1"));
+        assert_eq!(k.robot_of("capmesh/paper/alive/O4"), Some("O4"));
+        assert_eq!(k.robot_of("capmesh/other/alive/O4"), None);
+        assert!(Keys::new("a/b").is_err());
+        assert!(Keys::new("*").is_err());
+        assert!(check_chunk("").is_err());
+    }
+
+    #[test]
+    fn cells_and_their_neighbourhood() {
+        assert_eq!(cell_of(25.0, -0.5, 10.0), (2, -1));
+        assert_eq!(cell_scope(2, -1), "c2_m1");
+        let scopes = listening_scopes(0, 0);
+        assert_eq!(scopes.len(), 9);
+        assert!(scopes.contains(&"c0_0".to_string()) && scopes.contains(&"cm1_1".to_string()));
+        for s in &scopes {
+            check_chunk(s).unwrap();
+        }
+    }
+}

@@ -1,0 +1,216 @@
+//! The one encoding of the whole protocol: a 4-byte header (`CM` and the protocol version,
+//! little endian) followed by the bincode 2 encoding of a [`Message`], with a size limit on
+//! both sides. A message of another version, or one that does not decode, is an error the
+//! receiver logs, counts and drops; it never panics and never allocates what a forged
+//! length claims.
+
+use crate::messages::{agent_to_neighbour, neighbour_to_agent, robot_to_observer, to_robot};
+use serde::{Deserialize, Serialize};
+
+/// Bumped on every incompatible change of [`Message`].
+pub const PROTOCOL_VERSION: u16 = 1;
+
+/// The first two bytes of every capmesh message.
+pub const MAGIC: [u8; 2] = *b"CM";
+
+/// The largest message capmesh sends or accepts, header included.
+pub const MAX_MESSAGE_BYTES: usize = 64 * 1024;
+
+const HEADER_BYTES: usize = 4;
+
+/// Everything that travels on the mesh.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Message {
+    /// A job for a robot.
+    JobOffer(to_robot::JobOffer),
+    /// A Phase 1 request on a neighbourhood scope.
+    Ask(agent_to_neighbour::Routed),
+    /// An answer to an [`Message::Ask`].
+    Answer(neighbour_to_agent::Answer),
+    /// The agent accepts a helper.
+    Accept(agent_to_neighbour::Accept),
+    /// The helper's answer to an acceptance.
+    AcceptAck(neighbour_to_agent::AcceptAck),
+    /// A helper is free again.
+    Release(agent_to_neighbour::Release),
+    /// A robot's state.
+    Status(robot_to_observer::Status),
+    /// A Phase 1 outcome (also the reply to a job offer).
+    PhaseOne(robot_to_observer::PhaseOneRecord),
+    /// A plain acknowledgement.
+    Ack,
+}
+
+impl Message {
+    /// A short name for logs and drop counters.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Message::JobOffer(_) => "job_offer",
+            Message::Ask(_) => "ask",
+            Message::Answer(_) => "answer",
+            Message::Accept(_) => "accept",
+            Message::AcceptAck(_) => "accept_ack",
+            Message::Release(_) => "release",
+            Message::Status(_) => "status",
+            Message::PhaseOne(_) => "phase_one",
+            Message::Ack => "ack",
+        }
+    }
+}
+
+/// Why bytes are not a message this peer can use.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum WireError {
+    /// Larger than [`MAX_MESSAGE_BYTES`].
+    #[error("message of {len} bytes exceeds the {max}-byte limit")]
+    TooLarge {
+        /// Its size.
+        len: usize,
+        /// The limit.
+        max: usize,
+    },
+    /// No capmesh header.
+    #[error("not a capmesh message ({len} bytes, no `CM` header)")]
+    NotCapmesh {
+        /// Its size.
+        len: usize,
+    },
+    /// Another protocol version: an incompatible peer.
+    #[error("protocol version {theirs}, this peer speaks {ours}")]
+    Version {
+        /// The sender's version.
+        theirs: u16,
+        /// Ours.
+        ours: u16,
+    },
+    /// The header is right but the body does not decode.
+    #[error("malformed message body: {0}")]
+    Malformed(String),
+}
+
+impl WireError {
+    /// A short name for drop counters.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            WireError::TooLarge { .. } => "too_large",
+            WireError::NotCapmesh { .. } => "not_capmesh",
+            WireError::Version { .. } => "version",
+            WireError::Malformed(_) => "malformed",
+        }
+    }
+}
+
+fn config() -> impl bincode::config::Config {
+    bincode::config::standard().with_limit::<MAX_MESSAGE_BYTES>()
+}
+
+/// Encodes a message (header and body). Fails only if the message is larger than the
+/// limit, which the receiver would refuse anyway.
+pub fn encode(message: &Message) -> Result<Vec<u8>, WireError> {
+    let mut out = Vec::with_capacity(256);
+    out.extend_from_slice(&MAGIC);
+    out.extend_from_slice(&PROTOCOL_VERSION.to_le_bytes());
+    let body = bincode::serde::encode_to_vec(message, config())
+        .map_err(|e| WireError::Malformed(e.to_string()))?;
+    out.extend_from_slice(&body);
+    if out.len() > MAX_MESSAGE_BYTES {
+        return Err(WireError::TooLarge {
+            len: out.len(),
+            max: MAX_MESSAGE_BYTES,
+        });
+    }
+    Ok(out)
+}
+
+/// Decodes a message, checking size, header, version and that the body is used whole.
+pub fn decode(bytes: &[u8]) -> Result<Message, WireError> {
+    if bytes.len() > MAX_MESSAGE_BYTES {
+        return Err(WireError::TooLarge {
+            len: bytes.len(),
+            max: MAX_MESSAGE_BYTES,
+        });
+    }
+    if bytes.len() < HEADER_BYTES || bytes[..2] != MAGIC {
+        return Err(WireError::NotCapmesh { len: bytes.len() });
+    }
+    let theirs = u16::from_le_bytes([bytes[2], bytes[3]]);
+    if theirs != PROTOCOL_VERSION {
+        return Err(WireError::Version {
+            theirs,
+            ours: PROTOCOL_VERSION,
+        });
+    }
+    let (message, used): (Message, usize) =
+        bincode::serde::decode_from_slice(&bytes[HEADER_BYTES..], config())
+            .map_err(|e| WireError::Malformed(e.to_string()))?;
+    if used != bytes.len() - HEADER_BYTES {
+        return Err(WireError::Malformed(format!(
+            "{} trailing byte(s)",
+            bytes.len() - HEADER_BYTES - used
+        )));
+    }
+    Ok(message)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::favor::CapabilityRequest;
+    use crate::messages::agent_to_neighbour::{Ask, Routed};
+
+    fn ask() -> Message {
+        Message::Ask(Routed {
+            ask: Ask::Capability(CapabilityRequest {
+                request_id: 42,
+                agent: "M3".into(),
+            }),
+            hops_left: 2,
+            budget_ms: 250,
+            path: vec!["M3".into()],
+        })
+    }
+
+    #[test]
+    fn round_trip() {
+        let bytes = encode(&ask()).unwrap();
+        assert_eq!(&bytes[..4], &[b'C', b'M', 1, 0]);
+        assert_eq!(decode(&bytes).unwrap(), ask());
+    }
+
+    #[test]
+    fn other_versions_and_garbage_are_told_apart() {
+        let mut bytes = encode(&ask()).unwrap();
+        bytes[2] = 9;
+        assert_eq!(
+            decode(&bytes),
+            Err(WireError::Version { theirs: 9, ours: 1 })
+        );
+        assert_eq!(decode(b"hello"), Err(WireError::NotCapmesh { len: 5 }));
+        assert_eq!(decode(b""), Err(WireError::NotCapmesh { len: 0 }));
+        let mut truncated = encode(&ask()).unwrap();
+        truncated.truncate(8);
+        assert_eq!(decode(&truncated).unwrap_err().kind(), "malformed");
+        let mut trailing = encode(&ask()).unwrap();
+        trailing.push(0);
+        assert_eq!(decode(&trailing).unwrap_err().kind(), "malformed");
+    }
+
+    #[test]
+    fn forged_lengths_do_not_allocate() {
+        // A path vector claiming u64::MAX entries: bincode's limit refuses it instead of
+        // allocating.
+        let mut bytes = MAGIC.to_vec();
+        bytes.extend_from_slice(&PROTOCOL_VERSION.to_le_bytes());
+        bytes.push(1); // variant Ask
+        bytes.push(1); // Ask::Capability
+        bytes.push(42); // request_id
+        bytes.push(0); // agent: empty string
+        bytes.push(2); // hops_left
+        bytes.push(250); // budget_ms
+        bytes.push(253); // varint marker: a u64 follows
+        bytes.extend_from_slice(&u64::MAX.to_le_bytes());
+        assert_eq!(decode(&bytes).unwrap_err().kind(), "malformed");
+        let huge = vec![0u8; MAX_MESSAGE_BYTES + 1];
+        assert_eq!(decode(&huge).unwrap_err().kind(), "too_large");
+    }
+}
