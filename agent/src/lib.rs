@@ -1,8 +1,8 @@
 //! # capmesh-agent
 //!
-//! Everything one robot decides for itself. Nothing here does I/O on a network: the mesh
-//! layer moves the favor messages of [`capmesh_protocol`] and calls these functions, and the
-//! offline `capmesh match` calls the very same ones ([`decision::decide`]).
+//! Everything one robot is. The decision modules do no I/O: [`robot`] moves their messages
+//! over the robot's own zenoh session and calls them, and the offline `capmesh match` calls
+//! the very same ones ([`decision::decide`]).
 //!
 //! - [`capability`]: Method 1's strength-based matrix `C = [s q P]`, verification and `C_req`
 //!   (eq. 2-12), condensed vector and score `θ` (eq. 16-18);
@@ -12,14 +12,18 @@
 //! - [`passive`]: Method 1's exchange (agent request, neighbour favor check, selection);
 //! - [`active`]: Method 2's exchange and the modified assembly search tree;
 //! - [`decision`]: working modes, the decision record, and the offline Phase 1 runner;
-//! - [`spec`]: robots, fleets and jobs from TOML.
+//! - [`spec`]: robots, fleets and jobs from TOML;
+//! - [`mesh`]: zenoh configurations per topology, decoding with drop counters;
+//! - [`robot`]: one robot on the mesh: state machine, favor rounds, acceptances, timeouts.
 
 pub mod active;
 pub mod capability;
 pub mod decision;
+pub mod mesh;
 pub mod passive;
 #[cfg(test)]
 mod properties;
+pub mod robot;
 pub mod spec;
 pub mod team;
 pub mod types;

@@ -3,6 +3,7 @@
 //! The `capmesh` command line and what it needs beside the robots themselves:
 //!
 //! - [`cases`]: the paper's reference cases as data, run through the robots' decision code;
+//! - [`fleet`]: a whole fleet in one process, every robot its own zenoh session;
 //! - [`report`]: decisions as a table for people and as JSON for scripts;
 //! - [`select_neighbours`]: the neighbourhood an offline decision sees.
 //!
@@ -10,6 +11,7 @@
 //! logic itself stays in `capmesh-agent`.
 
 pub mod cases;
+pub mod fleet;
 pub mod report;
 
 use anyhow::{bail, Result};

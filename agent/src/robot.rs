@@ -1,0 +1,871 @@
+//! One robot on the mesh: its own zenoh session, a state machine (idle, agent, seeking help,
+//! helper, busy, low battery) and the handlers of Phase 1. The decisions are the ones of
+//! [`crate::passive`] and [`crate::active`]; this module only moves their messages.
+//!
+//! What a robot declares (key expressions from [`capmesh_protocol::keys`]):
+//! - a queryable on `favor(scope)` for every scope it listens to: Phase 1 requests;
+//! - a queryable on `rpc(id)`: job offers, acceptances, releases;
+//! - a liveliness token `alive(id)`, and publications on `status(id)` and `decision(id)`.
+//!
+//! # Phase 1 on the mesh
+//! 1. A job offer arrives on `rpc(id)`; the robot, if idle, becomes the agent.
+//! 2. It asks once on its own scope with `get` (all queryables, no consolidation): a
+//!    [`Routed`] favor request (Method 1) or capability request (Method 2), with a hop limit
+//!    and a time budget. The router delivers it only to the robots listening on that scope.
+//! 3. Every robot answers: a grant or configuration (and it is then *held* for this agent),
+//!    or a decline. A Method 1 neighbour that cannot help forwards the request on its own
+//!    scope while hops and budget are left, and relays the grants it gathers, so grants
+//!    reach the agent whatever the number of hops. Requests seen before are declined as
+//!    duplicates. The `get` ends when every queryable has answered, so the common case never
+//!    waits out the timer; a neighbour that stays silent costs at most the budget.
+//! 4. The agent decides, sends an acceptance to each chosen helper (acknowledged), and
+//!    releases every other robot that answered with help. A helper that hears nothing within
+//!    its hold time is free again (timeout means rejection). A held or busy robot declines
+//!    every other agent, so no robot is ever committed to two teams.
+//! 5. The agent reports a [`PhaseOneRecord`] (reply to the offer, and on `decision(id)`), then
+//!    the team works; until the execution layer lands, work is a wait of `work_ms`.
+
+use crate::decision::{DecideOptions, Decision};
+use crate::mesh::{encode, DropCounter};
+use crate::{active, passive, Method, WorkingMode};
+use capmesh_protocol::keys::Keys;
+use capmesh_protocol::messages::agent_to_neighbour::{Accept, Ask, Release, Routed};
+use capmesh_protocol::messages::neighbour_to_agent::{AcceptAck, Answer, DeclineReason};
+use capmesh_protocol::messages::robot_to_observer::{
+    JobStatus, PhaseOneRecord, RobotState, Status,
+};
+use capmesh_protocol::messages::to_robot::JobOffer;
+use capmesh_protocol::{ConfigurationReply, FavorGrant, Message, RobotSpec};
+use std::collections::{BTreeMap, HashSet, VecDeque};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+use zenoh::query::{ConsolidationMode, Query, QueryTarget};
+use zenoh::Session;
+
+/// Timeouts and limits of the protocol.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Timing {
+    /// The longest an agent gathers answers in one round.
+    pub round_timeout_ms: u64,
+    /// How long a helper that answered with help stays held without an acceptance.
+    pub hold_ms: u64,
+    /// The longest an acceptance (or release) round trip may take.
+    pub rpc_timeout_ms: u64,
+    /// How many times a favor request may be forwarded.
+    pub hop_limit: u8,
+    /// Time a forwarder keeps back for relaying its answers, per hop.
+    pub forward_margin_ms: u64,
+    /// Rounds an agent runs before it gives up on a job (acceptances refused, helpers lost).
+    pub max_rounds: u32,
+    /// How long a committed team works (until the execution layer lands).
+    pub work_ms: u64,
+}
+
+impl Default for Timing {
+    fn default() -> Self {
+        Self {
+            round_timeout_ms: 500,
+            hold_ms: 2_000,
+            rpc_timeout_ms: 500,
+            hop_limit: 2,
+            forward_margin_ms: 50,
+            max_rounds: 3,
+            work_ms: 0,
+        }
+    }
+}
+
+/// Where a robot asks and listens (see [`capmesh_protocol::keys`]).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Scopes {
+    /// The scope its own requests go to.
+    pub ask: String,
+    /// The scopes whose requests it answers.
+    pub listen: Vec<String>,
+}
+
+impl Scopes {
+    /// One scope for everything: every robot on the network is a neighbour.
+    pub fn single(name: &str) -> Self {
+        Self {
+            ask: name.to_string(),
+            listen: vec![name.to_string()],
+        }
+    }
+}
+
+/// Everything a robot needs to run.
+#[derive(Debug, Clone)]
+pub struct RobotConfig {
+    /// The fleet's key expressions.
+    pub keys: Keys,
+    /// The robot.
+    pub spec: RobotSpec,
+    /// Its neighbourhood.
+    pub scopes: Scopes,
+    /// `world_from_robot` pose: x, y (units), heading (rad).
+    pub pose: [f64; 3],
+    /// Protocol timing.
+    pub timing: Timing,
+    /// Decision knobs (the same as offline).
+    pub options: DecideOptions,
+}
+
+/// A robot's counters, for tests and benchmarks.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct RobotStats {
+    /// Messages dropped, by reason.
+    pub dropped: BTreeMap<String, u64>,
+    /// Requests answered with help (grants and configurations).
+    pub helped: u64,
+    /// Requests declined.
+    pub declined: u64,
+    /// Requests forwarded.
+    pub forwarded: u64,
+    /// Acceptances taken (teams joined).
+    pub joined: u64,
+}
+
+/// Errors that stop a robot from starting.
+#[derive(Debug, thiserror::Error)]
+pub enum RobotError {
+    /// A zenoh declaration failed.
+    #[error("robot {robot}: cannot declare {what}: {message}")]
+    Declare {
+        /// The robot.
+        robot: String,
+        /// What it tried to declare.
+        what: String,
+        /// zenoh's error.
+        message: String,
+    },
+}
+
+#[derive(Debug, Clone)]
+struct Hold {
+    agent: String,
+    request_id: u64,
+    until: Instant,
+}
+
+#[derive(Debug)]
+struct State {
+    mode: RobotState,
+    /// Held for an agent's round (answered with help, no acceptance yet).
+    hold: Option<Hold>,
+    /// The agent whose team it is in (its own id when it is the agent).
+    team_of: Option<String>,
+    battery_pct: f64,
+    seen: HashSet<(String, u64)>,
+    seen_order: VecDeque<(String, u64)>,
+    stats: RobotStats,
+}
+
+const SEEN_CAPACITY: usize = 4096;
+
+impl State {
+    fn remember(&mut self, agent: &str, request_id: u64) -> bool {
+        let key = (agent.to_string(), request_id);
+        if !self.seen.insert(key.clone()) {
+            return false;
+        }
+        self.seen_order.push_back(key);
+        if self.seen_order.len() > SEEN_CAPACITY {
+            if let Some(old) = self.seen_order.pop_front() {
+                self.seen.remove(&old);
+            }
+        }
+        true
+    }
+
+    /// Frees an expired hold.
+    fn expire(&mut self, now: Instant) {
+        if self.hold.as_ref().is_some_and(|h| h.until <= now) {
+            self.hold = None;
+            if self.mode == RobotState::Helper && self.team_of.is_none() {
+                self.mode = RobotState::Idle;
+            }
+        }
+    }
+
+    fn low_battery(&self) -> bool {
+        self.battery_pct <= capmesh_protocol::model::IDLE_BATTERY_PCT
+    }
+}
+
+struct Inner {
+    cfg: RobotConfig,
+    session: Session,
+    state: Mutex<State>,
+    drops: DropCounter,
+    next_request: AtomicU64,
+}
+
+impl Inner {
+    fn state(&self) -> MutexGuard<'_, State> {
+        // A poisoned lock means a handler panicked mid-update; the state is still the best
+        // information there is, so keep going rather than take the robot down.
+        self.state.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    fn id(&self) -> &str {
+        &self.cfg.spec.id
+    }
+
+    fn spec_now(&self) -> RobotSpec {
+        let mut spec = self.cfg.spec.clone();
+        spec.battery_pct = self.state().battery_pct;
+        spec
+    }
+
+    async fn publish_status(&self) {
+        let status = {
+            let s = self.state();
+            Status {
+                robot: self.id().to_string(),
+                state: s.mode,
+                led: s.mode.led(),
+                pose: self.cfg.pose,
+                battery_pct: s.battery_pct,
+                team_of: s.team_of.clone(),
+            }
+        };
+        let key = self.cfg.keys.status(self.id());
+        if let Err(e) = self
+            .session
+            .put(key, encode(&Message::Status(status)))
+            .await
+        {
+            tracing::debug!(robot = self.id(), error = %e, "status not published");
+        }
+    }
+
+    fn set_mode(&self, mode: RobotState) {
+        self.state().mode = mode;
+    }
+}
+
+/// A running robot. Dropping it does not stop it: call [`Robot::stop`].
+pub struct Robot {
+    inner: Arc<Inner>,
+    tasks: Vec<tokio::task::JoinHandle<()>>,
+    _token: zenoh::liveliness::LivelinessToken,
+}
+
+impl Robot {
+    /// Declares the robot on `session` and starts its handlers.
+    pub async fn start(session: Session, cfg: RobotConfig) -> Result<Robot, RobotError> {
+        let robot_id = cfg.spec.id.clone();
+        let declare = |what: String| {
+            let robot = robot_id.clone();
+            move |e: zenoh::Error| RobotError::Declare {
+                robot,
+                what,
+                message: e.to_string(),
+            }
+        };
+        let inner = Arc::new(Inner {
+            state: Mutex::new(State {
+                mode: if cfg.spec.has_idle_battery() {
+                    RobotState::Idle
+                } else {
+                    RobotState::LowBattery
+                },
+                hold: None,
+                team_of: None,
+                battery_pct: cfg.spec.battery_pct,
+                seen: HashSet::new(),
+                seen_order: VecDeque::new(),
+                stats: RobotStats::default(),
+            }),
+            drops: DropCounter::default(),
+            next_request: AtomicU64::new(seed_request_ids(&cfg.spec.id)),
+            session: session.clone(),
+            cfg,
+        });
+        let mut tasks = Vec::new();
+        for scope in inner.cfg.scopes.listen.clone() {
+            let key = inner.cfg.keys.favor(&scope);
+            let queryable = session
+                .declare_queryable(&key)
+                .await
+                .map_err(declare(key.clone()))?;
+            let inner = inner.clone();
+            tasks.push(tokio::spawn(async move {
+                while let Ok(query) = queryable.recv_async().await {
+                    let inner = inner.clone();
+                    tokio::spawn(async move { handle_ask(inner, query).await });
+                }
+            }));
+        }
+        let rpc_key = inner.cfg.keys.rpc(inner.id());
+        let rpc = session
+            .declare_queryable(&rpc_key)
+            .await
+            .map_err(declare(rpc_key.clone()))?;
+        {
+            let inner = inner.clone();
+            tasks.push(tokio::spawn(async move {
+                while let Ok(query) = rpc.recv_async().await {
+                    let inner = inner.clone();
+                    tokio::spawn(async move { handle_rpc(inner, query).await });
+                }
+            }));
+        }
+        let alive_key = inner.cfg.keys.alive(inner.id());
+        let token = session
+            .liveliness()
+            .declare_token(&alive_key)
+            .await
+            .map_err(declare(alive_key))?;
+        inner.publish_status().await;
+        Ok(Robot {
+            inner,
+            tasks,
+            _token: token,
+        })
+    }
+
+    /// The robot's id.
+    pub fn id(&self) -> &str {
+        self.inner.id()
+    }
+
+    /// Its current state.
+    pub fn state(&self) -> RobotState {
+        let mut s = self.inner.state();
+        s.expire(Instant::now());
+        s.mode
+    }
+
+    /// The agent whose team it is in, if any.
+    pub fn team_of(&self) -> Option<String> {
+        self.inner.state().team_of.clone()
+    }
+
+    /// Its counters so far.
+    pub fn stats(&self) -> RobotStats {
+        let mut stats = self.inner.state().stats.clone();
+        stats.dropped = self.inner.drops.counts();
+        stats
+    }
+
+    /// Sets the battery (the physics stub's business once it exists).
+    pub fn set_battery(&self, pct: f64) {
+        let mut s = self.inner.state();
+        s.battery_pct = pct;
+        if s.low_battery() && s.mode == RobotState::Idle {
+            s.mode = RobotState::LowBattery;
+        } else if !s.low_battery() && s.mode == RobotState::LowBattery {
+            s.mode = RobotState::Idle;
+        }
+    }
+
+    /// Stops the handlers and closes the session (the liveliness token goes with it).
+    pub async fn stop(self) {
+        for t in &self.tasks {
+            t.abort();
+        }
+        let _ = self.inner.session.close().await;
+    }
+}
+
+/// Runs a robot until `shutdown` completes, then closes its session (the mini-redis shape:
+/// the caller owns the shutdown signal).
+pub async fn run(
+    session: Session,
+    cfg: RobotConfig,
+    shutdown: impl std::future::Future<Output = ()>,
+) -> Result<RobotStats, RobotError> {
+    let robot = Robot::start(session, cfg).await?;
+    tracing::info!(robot = robot.id(), "on the mesh");
+    shutdown.await;
+    let stats = robot.stats();
+    robot.stop().await;
+    Ok(stats)
+}
+
+/// Request ids start from a per-robot, per-start seed so that two runs of a robot do not
+/// reuse ids that peers may still remember.
+fn seed_request_ids(id: &str) -> u64 {
+    use std::hash::{Hash, Hasher};
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    id.hash(&mut h);
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0);
+    (h.finish() ^ nanos) & 0x0000_ffff_ffff_ffff
+}
+
+async fn reply(query: &Query, message: &Message) {
+    if let Err(e) = query.reply(query.key_expr().clone(), encode(message)).await {
+        tracing::debug!(error = %e, "reply not sent");
+    }
+}
+
+fn payload(query: &Query) -> Vec<u8> {
+    query
+        .payload()
+        .map(|p| p.to_bytes().into_owned())
+        .unwrap_or_default()
+}
+
+// ---------------------------------------------------------------- neighbour side
+
+enum Verdict {
+    Help(Answer),
+    Decline(DeclineReason),
+    Forward,
+}
+
+async fn handle_ask(inner: Arc<Inner>, query: Query) {
+    let started = Instant::now();
+    let key = query.key_expr().to_string();
+    let Some(message) = inner.drops.decode(&key, &payload(&query)) else {
+        return; // dropping the query sends the final reply
+    };
+    let Message::Ask(routed) = message else {
+        inner.drops.unexpected(&key, &message);
+        return;
+    };
+    let agent = routed.ask.agent().to_string();
+    let request_id = routed.ask.request_id();
+    if agent == inner.id() {
+        return; // its own request, heard on its own scope
+    }
+    let me = inner.spec_now();
+    let verdict = {
+        let mut s = inner.state();
+        s.expire(Instant::now());
+        if !s.remember(&agent, request_id) {
+            Verdict::Decline(DeclineReason::Duplicate)
+        } else if s.team_of.as_deref() == Some(agent.as_str()) {
+            // Already in this agent's team: it asks again to replace a lost member; keep
+            // offering help without a new hold.
+            help(&me, &routed).map_or(Verdict::Decline(DeclineReason::CannotHelp), Verdict::Help)
+        } else if s.low_battery() {
+            Verdict::Decline(DeclineReason::LowBattery)
+        } else if let Some(h) = &s.hold {
+            Verdict::Decline(DeclineReason::Held {
+                agent: h.agent.clone(),
+            })
+        } else if s.mode != RobotState::Idle {
+            Verdict::Decline(DeclineReason::Busy)
+        } else if let Some(answer) = help(&me, &routed) {
+            s.hold = Some(Hold {
+                agent: agent.clone(),
+                request_id,
+                until: Instant::now() + Duration::from_millis(inner.cfg.timing.hold_ms),
+            });
+            s.mode = RobotState::Helper;
+            Verdict::Help(answer)
+        } else if matches!(routed.ask, Ask::Favor(_)) && routed.hops_left > 0 {
+            Verdict::Forward
+        } else {
+            Verdict::Decline(DeclineReason::CannotHelp)
+        }
+    };
+    match verdict {
+        Verdict::Help(answer) => {
+            inner.state().stats.helped += 1;
+            reply(&query, &Message::Answer(answer)).await;
+            inner.publish_status().await;
+        }
+        Verdict::Decline(reason) => {
+            inner.state().stats.declined += 1;
+            let decline = Answer::Decline {
+                request_id,
+                robot: inner.id().to_string(),
+                reason,
+            };
+            reply(&query, &Message::Answer(decline)).await;
+        }
+        Verdict::Forward => forward(&inner, &query, routed, started).await,
+    }
+}
+
+/// What this robot offers for a request, if anything (the same checks as offline).
+fn help(me: &RobotSpec, routed: &Routed) -> Option<Answer> {
+    match &routed.ask {
+        Ask::Favor(request) => passive::favor_check(request, me).map(Answer::Grant),
+        Ask::Capability(request) => {
+            active::configuration_reply(request, me).map(Answer::Configuration)
+        }
+    }
+}
+
+/// Passes a request on to this robot's own scope and relays every grant it gathers, then
+/// declines for itself (Fig. 5).
+async fn forward(inner: &Arc<Inner>, query: &Query, mut routed: Routed, started: Instant) {
+    let request_id = routed.ask.request_id();
+    let spent = started.elapsed().as_millis() as u64 + inner.cfg.timing.forward_margin_ms;
+    let budget = u64::from(routed.budget_ms).saturating_sub(spent);
+    if budget > inner.cfg.timing.forward_margin_ms {
+        routed.hops_left -= 1;
+        routed.budget_ms = budget as u32;
+        routed.path.push(inner.id().to_string());
+        inner.state().stats.forwarded += 1;
+        let answers = ask_scope(inner, &routed, Duration::from_millis(budget)).await;
+        for answer in answers {
+            if matches!(answer, Answer::Grant(_)) {
+                reply(query, &Message::Answer(answer)).await;
+            }
+        }
+    }
+    inner.state().stats.declined += 1;
+    let decline = Answer::Decline {
+        request_id,
+        robot: inner.id().to_string(),
+        reason: DeclineReason::CannotHelp,
+    };
+    reply(query, &Message::Answer(decline)).await;
+}
+
+/// One `get` on this robot's own scope: every answer that arrives before the round closes.
+async fn ask_scope(inner: &Inner, routed: &Routed, timeout: Duration) -> Vec<Answer> {
+    let key = inner.cfg.keys.favor(&inner.cfg.scopes.ask);
+    let replies = match inner
+        .session
+        .get(&key)
+        .payload(encode(&Message::Ask(routed.clone())))
+        .target(QueryTarget::All)
+        .consolidation(ConsolidationMode::None)
+        .timeout(timeout)
+        .await
+    {
+        Ok(r) => r,
+        Err(e) => {
+            tracing::warn!(robot = inner.id(), error = %e, "favor round not sent");
+            return Vec::new();
+        }
+    };
+    let mut answers = Vec::new();
+    while let Ok(reply) = replies.recv_async().await {
+        let Ok(sample) = reply.result() else { continue };
+        let bytes = sample.payload().to_bytes();
+        match inner.drops.decode(sample.key_expr().as_str(), &bytes) {
+            Some(Message::Answer(a)) => answers.push(a),
+            Some(other) => inner.drops.unexpected(sample.key_expr().as_str(), &other),
+            None => {}
+        }
+    }
+    answers
+}
+
+async fn handle_rpc(inner: Arc<Inner>, query: Query) {
+    let key = query.key_expr().to_string();
+    let Some(message) = inner.drops.decode(&key, &payload(&query)) else {
+        return;
+    };
+    match message {
+        Message::JobOffer(offer) => {
+            let record = run_job(&inner, offer).await;
+            reply(&query, &Message::PhaseOne(record)).await;
+        }
+        Message::Accept(accept) => {
+            let ack = take_acceptance(&inner, &accept);
+            reply(&query, &Message::AcceptAck(ack)).await;
+            inner.publish_status().await;
+        }
+        Message::Release(release) => {
+            release_from(&inner, &release);
+            reply(&query, &Message::Ack).await;
+            inner.publish_status().await;
+        }
+        other => inner.drops.unexpected(&key, &other),
+    }
+}
+
+fn take_acceptance(inner: &Inner, accept: &Accept) -> AcceptAck {
+    let mut s = inner.state();
+    s.expire(Instant::now());
+    let held_for_it = s
+        .hold
+        .as_ref()
+        .is_some_and(|h| h.agent == accept.agent && h.request_id == accept.request_id);
+    let already_in = s.team_of.as_deref() == Some(accept.agent.as_str());
+    let accepted = held_for_it || already_in;
+    if accepted {
+        s.hold = None;
+        s.team_of = Some(accept.agent.clone());
+        s.mode = RobotState::Helper;
+        s.stats.joined += u64::from(held_for_it);
+    }
+    AcceptAck {
+        request_id: accept.request_id,
+        robot: inner.id().to_string(),
+        accepted,
+    }
+}
+
+fn release_from(inner: &Inner, release: &Release) {
+    let mut s = inner.state();
+    if s.hold.as_ref().is_some_and(|h| h.agent == release.agent) {
+        s.hold = None;
+    }
+    if s.team_of.as_deref() == Some(release.agent.as_str()) {
+        s.team_of = None;
+    }
+    if s.hold.is_none() && s.team_of.is_none() && s.mode == RobotState::Helper {
+        s.mode = if s.low_battery() {
+            RobotState::LowBattery
+        } else {
+            RobotState::Idle
+        };
+    }
+}
+
+// ---------------------------------------------------------------- agent side
+
+async fn run_job(inner: &Arc<Inner>, offer: JobOffer) -> PhaseOneRecord {
+    let started = Instant::now();
+    let mut record = PhaseOneRecord {
+        job: offer.job.id.clone(),
+        agent: inner.id().to_string(),
+        method: offer.method,
+        mode: None,
+        members: Vec::new(),
+        stack: Vec::new(),
+        phase1_ms: 0.0,
+        status: JobStatus::Failed,
+        reason: None,
+        responsive: 0,
+        rounds: 0,
+    };
+    let refusal = {
+        let mut s = inner.state();
+        s.expire(Instant::now());
+        if let Err(e) = offer.job.validate() {
+            Some(format!("job {}: {e}", offer.job.id))
+        } else if s.low_battery() {
+            Some(format!("{} is low on battery", inner.id()))
+        } else if s.mode != RobotState::Idle || s.hold.is_some() {
+            Some(format!("{} is not idle ({:?})", inner.id(), s.mode))
+        } else {
+            s.mode = RobotState::Agent;
+            s.team_of = Some(inner.id().to_string());
+            None
+        }
+    };
+    if let Some(reason) = refusal {
+        record.reason = Some(reason);
+        return record;
+    }
+    inner.publish_status().await;
+
+    let mut outcome = None;
+    while record.rounds < inner.cfg.timing.max_rounds {
+        record.rounds += 1;
+        let (decision, answered, request_id) = phase_one_round(inner, &offer).await;
+        record.responsive = answered.len() as u32;
+        let committed = commit(inner, &decision, &answered, request_id).await;
+        if committed || !decision.feasible {
+            outcome = Some(decision);
+            break;
+        }
+        tracing::info!(robot = inner.id(), job = %offer.job.id, "an acceptance failed; asking again");
+    }
+    record.phase1_ms = started.elapsed().as_secs_f64() * 1e3;
+    match outcome {
+        Some(d) if d.feasible => {
+            record.status = JobStatus::Committed;
+            record.mode = d.mode;
+            record.members = d.members.clone();
+            record.stack = d.stack.clone();
+            inner.set_mode(RobotState::Busy);
+            spawn_work(inner.clone(), offer.clone(), record.clone(), d);
+        }
+        Some(d) => {
+            record.status = JobStatus::Infeasible;
+            record.reason = d.reason;
+            finish_as_agent(inner);
+        }
+        None => {
+            record.reason = Some(format!(
+                "no team after {} round(s): acceptances kept failing",
+                record.rounds
+            ));
+            finish_as_agent(inner);
+        }
+    }
+    publish_record(inner, &record).await;
+    inner.publish_status().await;
+    record
+}
+
+fn finish_as_agent(inner: &Inner) {
+    let mut s = inner.state();
+    s.team_of = None;
+    s.mode = if s.low_battery() {
+        RobotState::LowBattery
+    } else {
+        RobotState::Idle
+    };
+}
+
+async fn publish_record(inner: &Inner, record: &PhaseOneRecord) {
+    let key = inner.cfg.keys.decision(inner.id());
+    if let Err(e) = inner
+        .session
+        .put(key, encode(&Message::PhaseOne(record.clone())))
+        .await
+    {
+        tracing::debug!(robot = inner.id(), error = %e, "decision not published");
+    }
+}
+
+/// The helpers that answered with help: id to their description.
+type Answered = BTreeMap<String, RobotSpec>;
+
+/// One favor round: ask, gather, decide.
+async fn phase_one_round(inner: &Arc<Inner>, offer: &JobOffer) -> (Decision, Answered, u64) {
+    let me = inner.spec_now();
+    let request_id = inner.next_request.fetch_add(1, Ordering::Relaxed);
+    let timing = &inner.cfg.timing;
+    let ask = match offer.method {
+        Method::Passive => {
+            Ask::Favor(passive::PassiveAgent::new(&me, &offer.job).favor_request(request_id))
+        }
+        Method::Active => Ask::Capability(
+            active::ActiveAgent::new(&me, &offer.job).capability_request(request_id),
+        ),
+    };
+    let routed = Routed {
+        ask,
+        hops_left: timing.hop_limit,
+        budget_ms: timing.round_timeout_ms.min(u64::from(u32::MAX)) as u32,
+        path: vec![me.id.clone()],
+    };
+    inner.set_mode(RobotState::SeekingHelp);
+    inner.publish_status().await;
+    let answers = ask_scope(
+        inner,
+        &routed,
+        Duration::from_millis(timing.round_timeout_ms),
+    )
+    .await;
+    let mut grants: Vec<FavorGrant> = Vec::new();
+    let mut configs: Vec<ConfigurationReply> = Vec::new();
+    let mut answered = Answered::new();
+    for answer in answers {
+        match answer {
+            Answer::Grant(g)
+                if g.request_id == request_id && !answered.contains_key(&g.helper.id) =>
+            {
+                answered.insert(g.helper.id.clone(), g.helper.clone());
+                grants.push(g);
+            }
+            Answer::Configuration(c)
+                if c.request_id == request_id && !answered.contains_key(&c.robot.id) =>
+            {
+                answered.insert(c.robot.id.clone(), c.robot.clone());
+                configs.push(c);
+            }
+            _ => {}
+        }
+    }
+    inner.set_mode(RobotState::Agent);
+    let decision = match offer.method {
+        Method::Passive => passive::PassiveAgent::new(&me, &offer.job).select(&grants),
+        Method::Active => {
+            active::ActiveAgent::new(&me, &offer.job).decide(&configs, &inner.cfg.options)
+        }
+    };
+    (decision, answered, request_id)
+}
+
+/// Accepts the chosen helpers and releases everyone else who answered. True when every
+/// chosen helper acknowledged (or none was needed).
+async fn commit(inner: &Arc<Inner>, d: &Decision, answered: &Answered, request_id: u64) -> bool {
+    let chosen: Vec<String> = if d.feasible {
+        d.members.clone()
+    } else {
+        Vec::new()
+    };
+    let mut acks = tokio::task::JoinSet::new();
+    for helper in &chosen {
+        let accept = Accept {
+            request_id,
+            agent: inner.id().to_string(),
+            job: d.job.clone(),
+            mode: d.mode.unwrap_or(WorkingMode::Solo),
+            stack: d.stack.clone(),
+        };
+        let inner = inner.clone();
+        let helper = helper.clone();
+        acks.spawn(async move {
+            let reply = rpc(&inner, &helper, &Message::Accept(accept)).await;
+            (
+                helper,
+                matches!(reply, Some(Message::AcceptAck(a)) if a.accepted),
+            )
+        });
+    }
+    let mut accepted = Vec::new();
+    let mut all = true;
+    while let Some(joined) = acks.join_next().await {
+        match joined {
+            Ok((helper, true)) => accepted.push(helper),
+            _ => all = false,
+        }
+    }
+    let to_release: Vec<String> = answered
+        .keys()
+        .filter(|id| !all || !chosen.contains(id))
+        .cloned()
+        .collect();
+    for id in to_release {
+        let inner = inner.clone();
+        tokio::spawn(async move { release(&inner, &id, request_id).await });
+    }
+    all
+}
+
+async fn release(inner: &Inner, helper: &str, request_id: u64) {
+    let release = Release {
+        request_id,
+        agent: inner.id().to_string(),
+    };
+    let _ = rpc(inner, helper, &Message::Release(release)).await;
+}
+
+/// One request/reply to a robot's `rpc` key.
+async fn rpc(inner: &Inner, robot: &str, message: &Message) -> Option<Message> {
+    let key = inner.cfg.keys.rpc(robot);
+    let replies = inner
+        .session
+        .get(&key)
+        .payload(encode(message))
+        .target(QueryTarget::All)
+        .consolidation(ConsolidationMode::None)
+        .timeout(Duration::from_millis(inner.cfg.timing.rpc_timeout_ms))
+        .await
+        .ok()?;
+    while let Ok(reply) = replies.recv_async().await {
+        if let Ok(sample) = reply.result() {
+            let bytes = sample.payload().to_bytes();
+            if let Some(m) = inner.drops.decode(sample.key_expr().as_str(), &bytes) {
+                return Some(m);
+            }
+        }
+    }
+    None
+}
+
+/// The team works (a wait, until the execution layer lands), then the agent releases its
+/// helpers and reports the job done.
+fn spawn_work(inner: Arc<Inner>, offer: JobOffer, mut record: PhaseOneRecord, d: Decision) {
+    tokio::spawn(async move {
+        tokio::time::sleep(Duration::from_millis(inner.cfg.timing.work_ms)).await;
+        for helper in &d.members {
+            release(&inner, helper, 0).await;
+        }
+        finish_as_agent(&inner);
+        record.status = JobStatus::Done;
+        tracing::info!(robot = inner.id(), job = %offer.job.id, "job done");
+        publish_record(&inner, &record).await;
+        inner.publish_status().await;
+    });
+}

@@ -1,0 +1,262 @@
+//! A fleet in one process: an embedded zenoh router (or a peer mesh), one zenoh session per
+//! robot, and a client session to offer jobs and watch. Used by `capmesh sim`, by
+//! `capmesh bench` and by the end-to-end tests, so all three run the same mesh.
+
+use anyhow::{anyhow, Context, Result};
+use capmesh_agent::mesh::{self, Topology};
+use capmesh_agent::robot::{Robot, RobotConfig, Scopes, Timing};
+use capmesh_agent::DecideOptions;
+use capmesh_protocol::keys::Keys;
+use capmesh_protocol::messages::robot_to_observer::PhaseOneRecord;
+use capmesh_protocol::messages::to_robot::JobOffer;
+use capmesh_protocol::{JobSpec, Message, Method, RobotSpec};
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Duration;
+use zenoh::query::{ConsolidationMode, QueryTarget};
+use zenoh::Session;
+
+/// One robot to start: its description, where it asks and listens, its pose.
+#[derive(Debug, Clone)]
+pub struct Member {
+    /// The robot.
+    pub spec: RobotSpec,
+    /// Its neighbourhood.
+    pub scopes: Scopes,
+    /// `world_from_robot`: x, y (units), heading (rad).
+    pub pose: [f64; 3],
+}
+
+/// How the sessions connect.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mesh {
+    /// Every robot a client of a router embedded in this process (large fleets).
+    EmbeddedRouter,
+    /// Every robot a peer, each connected to every other by explicit endpoints (small
+    /// fleets; zenoh peers do not route for each other).
+    Peers,
+}
+
+/// Fleet-wide settings.
+#[derive(Debug, Clone)]
+pub struct FleetOptions {
+    /// The fleet's name in key expressions.
+    pub name: String,
+    /// Protocol timing for every robot.
+    pub timing: Timing,
+    /// Decision knobs for every robot.
+    pub options: DecideOptions,
+    /// Topology.
+    pub mesh: Mesh,
+    /// How many sessions open at once while the fleet starts.
+    pub open_concurrency: usize,
+}
+
+impl Default for FleetOptions {
+    fn default() -> Self {
+        Self {
+            name: "capmesh".into(),
+            timing: Timing::default(),
+            options: DecideOptions::default(),
+            mesh: Mesh::EmbeddedRouter,
+            open_concurrency: 32,
+        }
+    }
+}
+
+/// A running fleet.
+pub struct Fleet {
+    keys: Keys,
+    router: Option<Session>,
+    client: Session,
+    robots: BTreeMap<String, Robot>,
+    next_offer: AtomicU64,
+    offer_timeout: Duration,
+}
+
+async fn open(topology: &Topology) -> Result<Session> {
+    let config = topology.config()?;
+    zenoh::open(config)
+        .await
+        .map_err(|e| anyhow!("cannot open a zenoh session: {e}"))
+}
+
+impl Fleet {
+    /// Starts the mesh and every robot; returns once all are declared.
+    pub async fn start(members: Vec<Member>, opts: &FleetOptions) -> Result<Fleet> {
+        let keys = Keys::new(&opts.name).map_err(|e| anyhow!("fleet name: {e}"))?;
+        let (router, topologies, client_topology) = match opts.mesh {
+            Mesh::EmbeddedRouter => {
+                let port = mesh::free_local_port()?;
+                let endpoint = format!("tcp/127.0.0.1:{port}");
+                let router = open(&Topology::Router {
+                    listen: vec![endpoint.clone()],
+                })
+                .await
+                .context("embedded router")?;
+                let client = Topology::Client {
+                    connect: vec![endpoint],
+                };
+                (Some(router), vec![client.clone(); members.len()], client)
+            }
+            Mesh::Peers => {
+                let ports = (0..=members.len())
+                    .map(|_| mesh::free_local_port())
+                    .collect::<std::io::Result<Vec<u16>>>()?;
+                let endpoint = |p: u16| format!("tcp/127.0.0.1:{p}");
+                let peer = |i: usize| Topology::Peer {
+                    listen: vec![endpoint(ports[i])],
+                    connect: ports[..i].iter().map(|&p| endpoint(p)).collect(),
+                    multicast: false,
+                };
+                let topologies = (1..=members.len()).map(peer).collect();
+                (None, topologies, peer(0))
+            }
+        };
+        let client = open(&client_topology).await.context("fleet client")?;
+        let mut robots = BTreeMap::new();
+        let mut pending = members.into_iter().zip(topologies).collect::<Vec<_>>();
+        pending.reverse();
+        while !pending.is_empty() {
+            let mut batch = tokio::task::JoinSet::new();
+            for _ in 0..opts.open_concurrency.max(1) {
+                let Some((member, topology)) = pending.pop() else {
+                    break;
+                };
+                let cfg = RobotConfig {
+                    keys: keys.clone(),
+                    spec: member.spec,
+                    scopes: member.scopes,
+                    pose: member.pose,
+                    timing: opts.timing.clone(),
+                    options: opts.options.clone(),
+                };
+                batch.spawn(async move {
+                    let id = cfg.spec.id.clone();
+                    let session = open(&topology)
+                        .await
+                        .with_context(|| format!("robot {id}"))?;
+                    let robot = Robot::start(session, cfg).await?;
+                    anyhow::Ok(robot)
+                });
+            }
+            while let Some(joined) = batch.join_next().await {
+                let robot = joined.map_err(|e| anyhow!("robot task: {e}"))??;
+                robots.insert(robot.id().to_string(), robot);
+            }
+        }
+        // Let declarations propagate through the router before the first request.
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        Ok(Fleet {
+            keys,
+            router,
+            client,
+            robots,
+            next_offer: AtomicU64::new(1),
+            offer_timeout: Duration::from_secs(30),
+        })
+    }
+
+    /// The fleet's key expressions.
+    pub fn keys(&self) -> &Keys {
+        &self.keys
+    }
+
+    /// The session that offers jobs and watches (not a robot).
+    pub fn client(&self) -> &Session {
+        &self.client
+    }
+
+    /// A running robot.
+    pub fn robot(&self, id: &str) -> Option<&Robot> {
+        self.robots.get(id)
+    }
+
+    /// Every running robot, by id.
+    pub fn robots(&self) -> &BTreeMap<String, Robot> {
+        &self.robots
+    }
+
+    /// Offers a job to `agent` and waits for its Phase 1 outcome.
+    pub async fn offer(
+        &self,
+        job: &JobSpec,
+        agent: &str,
+        method: Method,
+    ) -> Result<PhaseOneRecord> {
+        offer(
+            &self.client,
+            &self.keys,
+            job,
+            agent,
+            method,
+            self.next_offer.fetch_add(1, Ordering::Relaxed),
+            self.offer_timeout,
+        )
+        .await
+    }
+
+    /// Stops one robot: its session closes and its liveliness token vanishes.
+    pub async fn kill(&mut self, id: &str) -> bool {
+        match self.robots.remove(id) {
+            Some(robot) => {
+                robot.stop().await;
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// Stops every robot, the client and the router.
+    pub async fn stop(self) {
+        for (_, robot) in self.robots {
+            robot.stop().await;
+        }
+        let _ = self.client.close().await;
+        if let Some(router) = self.router {
+            let _ = router.close().await;
+        }
+    }
+}
+
+/// Offers a job to a robot over any session and waits for the Phase 1 outcome.
+pub async fn offer(
+    session: &Session,
+    keys: &Keys,
+    job: &JobSpec,
+    agent: &str,
+    method: Method,
+    offer_id: u64,
+    timeout: Duration,
+) -> Result<PhaseOneRecord> {
+    let message = Message::JobOffer(JobOffer {
+        offer_id,
+        job: job.clone(),
+        method,
+    });
+    let bytes = capmesh_protocol::wire::encode(&message)?;
+    let replies = session
+        .get(keys.rpc(agent))
+        .payload(bytes)
+        .target(QueryTarget::All)
+        .consolidation(ConsolidationMode::None)
+        .timeout(timeout)
+        .await
+        .map_err(|e| anyhow!("offer to {agent}: {e}"))?;
+    while let Ok(reply) = replies.recv_async().await {
+        let Ok(sample) = reply.result() else { continue };
+        match capmesh_protocol::wire::decode(&sample.payload().to_bytes()) {
+            Ok(Message::PhaseOne(record)) => return Ok(record),
+            Ok(other) => return Err(anyhow!("{agent} answered the offer with {}", other.kind())),
+            Err(e) => {
+                return Err(anyhow!(
+                    "{agent} answered the offer with bytes that do not decode: {e}"
+                ))
+            }
+        }
+    }
+    Err(anyhow!(
+        "no robot `{agent}` answered within {} s",
+        timeout.as_secs()
+    ))
+}

@@ -1,0 +1,231 @@
+//! Many robots on a real zenoh mesh on loopback (an embedded router, one session per
+//! robot): the decisions reached by messages are the offline ones, favors travel two hops,
+//! no robot joins two teams, and bad messages are dropped without harm. Every await that
+//! could hang is under a timeout.
+
+use capmesh_agent::robot::{Scopes, Timing};
+use capmesh_agent::spec::{load_scenario, Scenario};
+use capmesh_orchestrator::cases;
+use capmesh_orchestrator::fleet::{Fleet, FleetOptions, Member};
+use capmesh_protocol::messages::robot_to_observer::JobStatus;
+use capmesh_protocol::{Method, RobotSpec};
+use capmesh_tests::workspace_file;
+use std::collections::BTreeMap;
+use std::future::Future;
+use std::sync::Arc;
+use std::time::Duration;
+
+const DEADLINE: Duration = Duration::from_secs(60);
+
+async fn within<T>(what: &str, f: impl Future<Output = T>) -> T {
+    match tokio::time::timeout(DEADLINE, f).await {
+        Ok(v) => v,
+        Err(_) => panic!("{what}: no answer within {DEADLINE:?}"),
+    }
+}
+
+fn paper() -> Scenario {
+    load_scenario(&workspace_file("orchestrator/scenarios/paper.toml")).unwrap()
+}
+
+fn member(spec: &RobotSpec, ask: &str, listen: &[&str]) -> Member {
+    Member {
+        spec: spec.clone(),
+        scopes: Scopes {
+            ask: ask.to_string(),
+            listen: listen.iter().map(|s| s.to_string()).collect(),
+        },
+        pose: [0.0, 0.0, 0.0],
+    }
+}
+
+fn options(name: &str) -> FleetOptions {
+    FleetOptions {
+        name: name.to_string(),
+        timing: Timing {
+            round_timeout_ms: 2_000,
+            ..Timing::default()
+        },
+        ..FleetOptions::default()
+    }
+}
+
+/// Every reference case, with the case's neighbourhood as the agent's scope: the mesh
+/// reaches the decision `capmesh match` reaches.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn paper_cases_decide_the_same_on_the_mesh() {
+    let scenario = paper();
+    let file = cases::load(&workspace_file("orchestrator/scenarios/paper-cases.toml")).unwrap();
+    let mut failures = Vec::new();
+    for case in &file.cases {
+        let robots = cases::fleet_for(&scenario, case).unwrap();
+        let neighbourhood: Vec<&str> = match &case.neighbours {
+            Some(n) => n.iter().map(String::as_str).collect(),
+            None => robots
+                .iter()
+                .map(|r| r.id.as_str())
+                .filter(|id| *id != case.agent)
+                .collect(),
+        };
+        // The agent and its neighbours share a scope; everyone else is out of range.
+        let members: Vec<Member> = robots
+            .iter()
+            .map(|r| {
+                if r.id == case.agent || neighbourhood.contains(&r.id.as_str()) {
+                    member(r, "near", &["near"])
+                } else {
+                    member(r, "far", &["far"])
+                }
+            })
+            .collect();
+        let fleet = within("start", Fleet::start(members, &options("cases")))
+            .await
+            .unwrap();
+        let job = scenario.job(&case.job).unwrap();
+        let record = within(&case.id, fleet.offer(job, &case.agent, case.method))
+            .await
+            .unwrap();
+        let offline = cases::run(&scenario, case).unwrap();
+        let same = record.mode == offline.mode
+            && record.members == offline.members
+            && record.stack == offline.stack
+            && (record.status == JobStatus::Infeasible) != offline.feasible;
+        if !same {
+            failures.push(format!(
+                "{}: mesh {record:?}\n  offline {:?} {:?}",
+                case.id, offline.mode, offline.members
+            ));
+        }
+        within("stop", fleet.stop()).await;
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
+
+/// A neighbour that cannot help forwards the request; the helper two hops away is found
+/// and accepted.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_helper_two_hops_away_is_found() {
+    let s = paper();
+    let m1 = s.robot("M1").unwrap();
+    let s1 = s.robot("S1").unwrap(); // cannot do job1 and cannot lift a heat sensor
+    let o1 = s.robot("O1").unwrap(); // the only heat sensor, out of M1's range
+    let members = vec![
+        member(m1, "a", &["a"]),
+        member(s1, "b", &["a", "b"]),
+        member(o1, "b", &["b"]),
+    ];
+    let fleet = within("start", Fleet::start(members, &options("hops")))
+        .await
+        .unwrap();
+    let job = s.job("job1").unwrap();
+    let record = within("job1", fleet.offer(job, "M1", Method::Passive))
+        .await
+        .unwrap();
+    assert_eq!(record.status, JobStatus::Committed, "{record:?}");
+    assert_eq!(record.members, vec!["O1".to_string()]);
+    assert_eq!(record.stack, vec!["M1".to_string(), "O1".to_string()]);
+    assert_eq!(fleet.robot("S1").unwrap().stats().forwarded, 1);
+    assert_eq!(fleet.robot("O1").unwrap().team_of().as_deref(), Some("M1"));
+    within("stop", fleet.stop()).await;
+}
+
+/// Many agents ask at once in one neighbourhood: every robot ends in at most one team.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn no_robot_joins_two_teams() {
+    let s = paper();
+    // Four copies of the paper fleet, all in range of each other.
+    let mut members = Vec::new();
+    for copy in 0..4 {
+        for r in &s.robots {
+            let mut spec = r.clone();
+            spec.id = format!("{}-{copy}", r.id);
+            members.push(member(&spec, "all", &["all"]));
+        }
+    }
+    let mut opts = options("crowd");
+    opts.timing.work_ms = 5_000; // teams stay together while the others decide
+    let fleet = Arc::new(within("start", Fleet::start(members, &opts)).await.unwrap());
+    let jobs = [
+        "job1", "job2", "job3b", "job5", "job2", "job1", "job3a", "job4",
+    ];
+    let agents = [
+        "M1-0", "M2-0", "L1-0", "L1-1", "M1-1", "M1-2", "M2-3", "M3-3",
+    ];
+    let methods = [Method::Passive, Method::Active];
+    let mut offers = tokio::task::JoinSet::new();
+    for (i, (job, agent)) in jobs.iter().zip(agents).enumerate() {
+        let job = s.job(job).unwrap().clone();
+        let fleet = fleet.clone();
+        offers.spawn(async move { fleet.offer(&job, agent, methods[i % 2]).await });
+    }
+    let mut records = Vec::new();
+    while let Some(done) = within("offers", offers.join_next()).await {
+        records.push(done.unwrap().unwrap());
+    }
+    let mut member_of: BTreeMap<String, String> = BTreeMap::new();
+    let mut committed = 0;
+    for record in records {
+        if record.status != JobStatus::Committed {
+            continue;
+        }
+        committed += 1;
+        for m in record.members.iter().chain(std::iter::once(&record.agent)) {
+            if let Some(other) = member_of.insert(m.clone(), record.agent.clone()) {
+                panic!("{m} is in the teams of {other} and {}", record.agent);
+            }
+        }
+        for m in &record.members {
+            assert_eq!(
+                fleet.robot(m).unwrap().team_of().as_deref(),
+                Some(record.agent.as_str())
+            );
+        }
+    }
+    assert!(committed >= 4, "only {committed} team(s) formed");
+    let Ok(fleet) = Arc::try_unwrap(fleet) else {
+        panic!("fleet still shared")
+    };
+    within("stop", fleet.stop()).await;
+}
+
+/// Malformed, oversized and wrong-version messages are dropped, counted and logged; the
+/// robot that received them keeps working.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_messages_are_dropped_and_counted() {
+    let s = paper();
+    let members = vec![
+        member(s.robot("M2").unwrap(), "all", &["all"]),
+        member(s.robot("M1").unwrap(), "all", &["all"]),
+    ];
+    let fleet = within("start", Fleet::start(members, &options("bad")))
+        .await
+        .unwrap();
+    let keys = fleet.keys().clone();
+    let mut wrong_version =
+        capmesh_protocol::wire::encode(&capmesh_protocol::Message::Ack).unwrap();
+    wrong_version[2] = 99;
+    let oversized = vec![b'C'; capmesh_protocol::wire::MAX_MESSAGE_BYTES + 10];
+    let garbage = b"CM\x01\x00\xff\xff\xff\xff".to_vec();
+    for bytes in [wrong_version, oversized, garbage, b"hello".to_vec()] {
+        let replies = fleet
+            .client()
+            .get(keys.favor("all"))
+            .payload(bytes)
+            .timeout(Duration::from_secs(5))
+            .await
+            .unwrap();
+        while within("drain", replies.recv_async()).await.is_ok() {}
+    }
+    let dropped = fleet.robot("M1").unwrap().stats().dropped;
+    assert_eq!(dropped.get("version"), Some(&1), "{dropped:?}");
+    assert_eq!(dropped.get("too_large"), Some(&1), "{dropped:?}");
+    assert_eq!(dropped.get("malformed"), Some(&1), "{dropped:?}");
+    assert_eq!(dropped.get("not_capmesh"), Some(&1), "{dropped:?}");
+    // Still working: job2 to M2 is a partnership with M1.
+    let job = s.job("job2").unwrap();
+    let record = within("job2", fleet.offer(job, "M2", Method::Passive))
+        .await
+        .unwrap();
+    assert_eq!(record.members, vec!["M1".to_string()], "{record:?}");
+    within("stop", fleet.stop()).await;
+}
