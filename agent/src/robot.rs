@@ -332,6 +332,16 @@ impl Robot {
         self.inner.id()
     }
 
+    /// The robot's zenoh session (benchmarks declare a raw echo on it to measure the floor).
+    pub fn session(&self) -> &Session {
+        &self.inner.session
+    }
+
+    /// Where it asks and listens.
+    pub fn scopes(&self) -> &Scopes {
+        &self.inner.cfg.scopes
+    }
+
     /// Its current state.
     pub fn state(&self) -> RobotState {
         let mut s = self.inner.state();

@@ -16,6 +16,20 @@ pub struct Scenario {
     pub robots: Vec<RobotSpec>,
     /// Jobs, in file order.
     pub jobs: Vec<JobSpec>,
+    /// Which robot receives which job when the scenario is simulated, in order.
+    pub injections: Vec<Injection>,
+}
+
+/// One job given to one robot in a simulation.
+#[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Injection {
+    /// The job's id.
+    pub job: String,
+    /// The robot that receives it (the agent).
+    pub agent: String,
+    /// The method it matches with.
+    pub method: capmesh_protocol::Method,
 }
 
 /// Why a file could not be used.
@@ -59,6 +73,8 @@ struct ScenarioFile {
     robots: Vec<RobotEntry>,
     #[serde(default)]
     jobs: Vec<JobSpec>,
+    #[serde(default)]
+    injections: Vec<Injection>,
 }
 
 #[derive(Deserialize)]
@@ -148,10 +164,25 @@ pub fn parse_scenario(path: &Path, text: &str) -> Result<Scenario, LoadError> {
         j.validate()
             .map_err(|e| invalid(e.within(&format!("jobs[{i}]"))))?;
     }
+    for (i, inj) in file.injections.iter().enumerate() {
+        if !file.jobs.iter().any(|j| j.id == inj.job) {
+            return Err(invalid(SpecError::new(
+                format!("injections[{i}].job"),
+                format!("unknown job `{}`", inj.job),
+            )));
+        }
+        if !robots.iter().any(|r| r.id == inj.agent) {
+            return Err(invalid(SpecError::new(
+                format!("injections[{i}].agent"),
+                format!("unknown robot `{}`", inj.agent),
+            )));
+        }
+    }
     Ok(Scenario {
         name: file.name,
         robots,
         jobs: file.jobs,
+        injections: file.injections,
     })
 }
 

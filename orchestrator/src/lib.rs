@@ -4,14 +4,18 @@
 //!
 //! - [`cases`]: the paper's reference cases as data, run through the robots' decision code;
 //! - [`fleet`]: a whole fleet in one process, every robot its own zenoh session;
+//! - [`placement`]: where a simulated fleet stands, and so who hears whom;
 //! - [`report`]: decisions as a table for people and as JSON for scripts;
+//! - [`cmd`]: the mesh subcommands of `capmesh` (`sim`, `inject`, `bench`);
 //! - [`select_neighbours`]: the neighbourhood an offline decision sees.
 //!
 //! Later layers add job injection, the physics stub and whole simulations here; the robot
 //! logic itself stays in `capmesh-agent`.
 
 pub mod cases;
+pub mod cmd;
 pub mod fleet;
+pub mod placement;
 pub mod report;
 
 use anyhow::{bail, Result};

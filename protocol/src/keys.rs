@@ -61,6 +61,12 @@ impl Keys {
         format!("{ROOT}/{}/scope/{scope}/favor", self.fleet)
     }
 
+    /// A benchmark's raw echo on a scope: the same routing as [`Keys::favor`], no capmesh
+    /// logic, so a round on it is the floor a favor round is measured against.
+    pub fn raw(&self, scope: &str) -> String {
+        format!("{ROOT}/{}/scope/{scope}/raw", self.fleet)
+    }
+
     /// A robot's request/reply endpoint.
     pub fn rpc(&self, robot: &str) -> String {
         format!("{ROOT}/{}/robot/{robot}/rpc", self.fleet)

@@ -1,7 +1,10 @@
 //! `capmesh`: the fleet's command line.
 //!
 //! - `capmesh match`: one Phase 1 decision offline, by the code a robot runs on the mesh;
-//! - `capmesh cases`: every reference case of the paper, the paper's outcome beside capmesh's.
+//! - `capmesh cases`: every reference case of the paper, the paper's outcome beside capmesh's;
+//! - `capmesh sim`: a whole fleet on an embedded zenoh mesh, the scenario's jobs injected;
+//! - `capmesh inject`: one job into a running mesh;
+//! - `capmesh bench phase1`: Phase 1 on the mesh against a raw zenoh round.
 //!
 //! Exit codes: 0 on success (an infeasible job is a decision, not an error), 2 on bad input
 //! (unreadable or invalid files, unknown ids, bad arguments), with a message naming the file
@@ -10,6 +13,7 @@
 use anyhow::{Context, Result};
 use capmesh_agent::spec::{self, Scenario};
 use capmesh_agent::{decide, passive, DecideOptions, Method};
+use capmesh_orchestrator::cmd::{bench, inject, sim};
 use capmesh_orchestrator::{cases, report, select_neighbours};
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -32,6 +36,13 @@ enum Command {
     Match(MatchArgs),
     /// Run the paper's reference cases and compare with the paper's outcomes.
     Cases(CasesArgs),
+    /// Simulate a fleet on an embedded zenoh mesh and inject the scenario's jobs.
+    Sim(sim::Args),
+    /// Send a job into a running mesh and report its outcome.
+    Inject(inject::Args),
+    /// Benchmarks on the mesh.
+    #[command(subcommand)]
+    Bench(bench::Command),
 }
 
 #[derive(clap::Args)]
@@ -205,11 +216,30 @@ fn run_cases(args: CasesArgs) -> Result<()> {
     Ok(())
 }
 
+/// The mesh commands run on a multi-threaded tokio runtime.
+fn on_runtime<F: std::future::Future<Output = Result<()>>>(f: F) -> Result<()> {
+    tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("cannot start the async runtime")?
+        .block_on(f)
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
     let result = match cli.command {
         Command::Match(args) => run_match(args),
         Command::Cases(args) => run_cases(args),
+        Command::Sim(args) => on_runtime(sim::run(args)),
+        Command::Inject(args) => on_runtime(inject::run(args)),
+        Command::Bench(command) => on_runtime(bench::run(command)),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,9 @@
+//! `capmesh inject` (being written).
+use anyhow::Result;
+/// Arguments.
+#[derive(clap::Args)]
+pub struct Args {}
+/// Runs it.
+pub async fn run(_args: Args) -> Result<()> {
+    anyhow::bail!("not written yet")
+}

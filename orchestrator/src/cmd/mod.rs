@@ -1,0 +1,6 @@
+//! The subcommands of `capmesh` that run on the mesh, one module each, each with its clap
+//! arguments and an async `run`.
+
+pub mod bench;
+pub mod inject;
+pub mod sim;
