@@ -16,6 +16,9 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::Mutex;
 
+/// The most client sessions an embedded router admits.
+pub const ROUTER_MAX_SESSIONS: usize = 10_000;
+
 /// How a session joins the mesh.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Topology {
@@ -94,6 +97,15 @@ impl Topology {
         // adminspace is not needed by capmesh.
         c.insert_json5("adminspace/enabled", "false")
             .map_err(err("adminspace/enabled"))?;
+        if mode == "router" {
+            // zenoh's default admits 1000 sessions; a simulated fleet of 1000 robots plus
+            // the orchestrator's own session needs more.
+            c.insert_json5(
+                "transport/unicast/max_sessions",
+                &ROUTER_MAX_SESSIONS.to_string(),
+            )
+            .map_err(err("transport/unicast/max_sessions"))?;
+        }
         Ok(c)
     }
 }

@@ -9,13 +9,15 @@
 //!
 //! # Phase 1 on the mesh
 //! 1. A job offer arrives on `rpc(id)`; the robot, if idle, becomes the agent.
-//! 2. It asks once on its own scope with `get` (all queryables, no consolidation): a
-//!    [`Routed`] favor request (Method 1) or capability request (Method 2), with a hop limit
-//!    and a time budget. The router delivers it only to the robots listening on that scope.
+//! 2. It asks on its own scope with `get` (all queryables, no consolidation): a [`Routed`]
+//!    favor request (Method 1) or capability request (Method 2), with a hop limit and a time
+//!    budget. The first round has no hops; only if the neighbourhood cannot make a team does
+//!    a Method 1 agent ask again with hops (an expanding ring). The router delivers it only to the robots listening on that scope.
 //! 3. Every robot answers: a grant or configuration (and it is then *held* for this agent),
 //!    or a decline. A Method 1 neighbour that cannot help forwards the request on its own
-//!    scope while hops and budget are left, and relays the grants it gathers, so grants
-//!    reach the agent whatever the number of hops. Requests seen before are declined as
+//!    scope while hops and budget are left (and its scope was not asked already: its
+//!    neighbours have heard the request), and relays the grants it gathers, so grants reach
+//!    the agent whatever the number of hops. Requests seen before are declined as
 //!    duplicates. The `get` ends when every queryable has answered, so the common case never
 //!    waits out the timer; a neighbour that stays silent costs at most the budget.
 //! 4. The agent decides, sends an acceptance to each chosen helper (acknowledged), and
@@ -30,7 +32,7 @@ use crate::mesh::{encode, DropCounter};
 use crate::{active, passive, Method, WorkingMode};
 use capmesh_protocol::keys::Keys;
 use capmesh_protocol::messages::agent_to_neighbour::{Accept, Ask, Release, Routed};
-use capmesh_protocol::messages::neighbour_to_agent::{AcceptAck, Answer, DeclineReason};
+use capmesh_protocol::messages::neighbour_to_agent::{AcceptAck, Answer, DeclineReason, Leave};
 use capmesh_protocol::messages::robot_to_observer::{
     JobStatus, PhaseOneRecord, RobotState, Status,
 };
@@ -52,7 +54,8 @@ pub struct Timing {
     pub hold_ms: u64,
     /// The longest an acceptance (or release) round trip may take.
     pub rpc_timeout_ms: u64,
-    /// How many times a favor request may be forwarded.
+    /// How many times a favor request may be forwarded (in the second round, when the
+    /// agent's own neighbourhood cannot make a team; 1 reaches helpers two hops away).
     pub hop_limit: u8,
     /// Time a forwarder keeps back for relaying its answers, per hop.
     pub forward_margin_ms: u64,
@@ -68,7 +71,7 @@ impl Default for Timing {
             round_timeout_ms: 500,
             hold_ms: 2_000,
             rpc_timeout_ms: 500,
-            hop_limit: 2,
+            hop_limit: 1,
             forward_margin_ms: 50,
             max_rounds: 3,
             work_ms: 0,
@@ -200,6 +203,8 @@ struct Inner {
     state: Mutex<State>,
     drops: DropCounter,
     next_request: AtomicU64,
+    /// While this robot's team works: where lost helpers are reported.
+    lost: Mutex<Option<tokio::sync::mpsc::UnboundedSender<String>>>,
 }
 
 impl Inner {
@@ -280,6 +285,7 @@ impl Robot {
                 stats: RobotStats::default(),
             }),
             drops: DropCounter::default(),
+            lost: Mutex::new(None),
             next_request: AtomicU64::new(seed_request_ids(&cfg.spec.id)),
             session: session.clone(),
             cfg,
@@ -361,15 +367,36 @@ impl Robot {
         stats
     }
 
-    /// Sets the battery (the physics stub's business once it exists).
-    pub fn set_battery(&self, pct: f64) {
-        let mut s = self.inner.state();
-        s.battery_pct = pct;
-        if s.low_battery() && s.mode == RobotState::Idle {
-            s.mode = RobotState::LowBattery;
-        } else if !s.low_battery() && s.mode == RobotState::LowBattery {
-            s.mode = RobotState::Idle;
+    /// Sets the battery (the physics stub's business once it exists). A helper whose
+    /// battery falls to the idle threshold or below leaves its team and tells its agent.
+    pub async fn set_battery(&self, pct: f64) {
+        let leaving = {
+            let mut s = self.inner.state();
+            s.battery_pct = pct;
+            let leaving = match &s.team_of {
+                Some(agent) if s.low_battery() && agent != self.id() => Some(agent.clone()),
+                _ => None,
+            };
+            if leaving.is_some() {
+                s.team_of = None;
+                s.hold = None;
+            }
+            if s.low_battery() && matches!(s.mode, RobotState::Idle | RobotState::Helper) {
+                s.mode = RobotState::LowBattery;
+            } else if !s.low_battery() && s.mode == RobotState::LowBattery {
+                s.mode = RobotState::Idle;
+            }
+            leaving
+        };
+        if let Some(agent) = leaving {
+            let leave = Leave {
+                robot: self.id().to_string(),
+                agent: agent.clone(),
+                reason: format!("battery at {pct:.0}%"),
+            };
+            let _ = rpc(&self.inner, &agent, &Message::Leave(leave)).await;
         }
+        self.inner.publish_status().await;
     }
 
     /// Stops the handlers and closes the session (the liveliness token goes with it).
@@ -457,11 +484,11 @@ async fn handle_ask(inner: Arc<Inner>, query: Query) {
             help(&me, &routed).map_or(Verdict::Decline(DeclineReason::CannotHelp), Verdict::Help)
         } else if s.low_battery() {
             Verdict::Decline(DeclineReason::LowBattery)
-        } else if let Some(h) = &s.hold {
+        } else if let Some(h) = s.hold.as_ref().filter(|h| h.agent != agent) {
             Verdict::Decline(DeclineReason::Held {
                 agent: h.agent.clone(),
             })
-        } else if s.mode != RobotState::Idle {
+        } else if s.mode != RobotState::Idle && s.hold.is_none() {
             Verdict::Decline(DeclineReason::Busy)
         } else if let Some(answer) = help(&me, &routed) {
             s.hold = Some(Hold {
@@ -471,7 +498,10 @@ async fn handle_ask(inner: Arc<Inner>, query: Query) {
             });
             s.mode = RobotState::Helper;
             Verdict::Help(answer)
-        } else if matches!(routed.ask, Ask::Favor(_)) && routed.hops_left > 0 {
+        } else if matches!(routed.ask, Ask::Favor(_))
+            && routed.hops_left > 0
+            && !routed.asked.contains(&inner.cfg.scopes.ask)
+        {
             Verdict::Forward
         } else {
             Verdict::Decline(DeclineReason::CannotHelp)
@@ -516,6 +546,7 @@ async fn forward(inner: &Arc<Inner>, query: &Query, mut routed: Routed, started:
         routed.hops_left -= 1;
         routed.budget_ms = budget as u32;
         routed.path.push(inner.id().to_string());
+        routed.asked.push(inner.cfg.scopes.ask.clone());
         inner.state().stats.forwarded += 1;
         let answers = ask_scope(inner, &routed, Duration::from_millis(budget)).await;
         for answer in answers {
@@ -576,8 +607,26 @@ async fn handle_rpc(inner: Arc<Inner>, query: Query) {
         }
         Message::Accept(accept) => {
             let ack = take_acceptance(&inner, &accept);
+            let joined = ack.accepted;
             reply(&query, &Message::AcceptAck(ack)).await;
             inner.publish_status().await;
+            if joined {
+                watch_agent(inner.clone(), accept.agent.clone());
+            }
+        }
+        Message::Leave(leave) => {
+            if leave.agent == inner.id() {
+                tracing::info!(robot = inner.id(), helper = %leave.robot, reason = %leave.reason, "a helper left");
+                if let Some(tx) = inner
+                    .lost
+                    .lock()
+                    .unwrap_or_else(|p| p.into_inner())
+                    .as_ref()
+                {
+                    let _ = tx.send(leave.robot.clone());
+                }
+            }
+            reply(&query, &Message::Ack).await;
         }
         Message::Release(release) => {
             release_from(&inner, &release);
@@ -665,16 +714,31 @@ async fn run_job(inner: &Arc<Inner>, offer: JobOffer) -> PhaseOneRecord {
     }
     inner.publish_status().await;
 
+    // An expanding ring: the first round asks the neighbourhood only; requests are
+    // forwarded (up to the hop limit) only when the neighbourhood cannot make a team, so
+    // the common case costs one round and no forwarding storm.
     let mut outcome = None;
+    let mut hops = 0;
     while record.rounds < inner.cfg.timing.max_rounds {
         record.rounds += 1;
-        let (decision, answered, request_id) = phase_one_round(inner, &offer).await;
+        let (decision, answered, request_id) = phase_one_round(inner, &offer, hops).await;
         record.responsive = answered.len() as u32;
-        let committed = commit(inner, &decision, &answered, request_id).await;
-        if committed || !decision.feasible {
+        // Not feasible: `commit` only releases everyone who answered.
+        let committed = commit(inner, &decision, &answered, request_id).await && decision.feasible;
+        if committed {
             outcome = Some(decision);
             break;
         }
+        if !decision.feasible {
+            if hops < inner.cfg.timing.hop_limit && offer.method == Method::Passive {
+                hops = inner.cfg.timing.hop_limit;
+                outcome = Some(decision);
+                continue;
+            }
+            outcome = Some(decision);
+            break;
+        }
+        outcome = None;
         tracing::info!(robot = inner.id(), job = %offer.job.id, "an acceptance failed; asking again");
     }
     record.phase1_ms = started.elapsed().as_secs_f64() * 1e3;
@@ -730,7 +794,11 @@ async fn publish_record(inner: &Inner, record: &PhaseOneRecord) {
 type Answered = BTreeMap<String, RobotSpec>;
 
 /// One favor round: ask, gather, decide.
-async fn phase_one_round(inner: &Arc<Inner>, offer: &JobOffer) -> (Decision, Answered, u64) {
+async fn phase_one_round(
+    inner: &Arc<Inner>,
+    offer: &JobOffer,
+    hops: u8,
+) -> (Decision, Answered, u64) {
     let me = inner.spec_now();
     let request_id = inner.next_request.fetch_add(1, Ordering::Relaxed);
     let timing = &inner.cfg.timing;
@@ -744,9 +812,10 @@ async fn phase_one_round(inner: &Arc<Inner>, offer: &JobOffer) -> (Decision, Ans
     };
     let routed = Routed {
         ask,
-        hops_left: timing.hop_limit,
+        hops_left: hops,
         budget_ms: timing.round_timeout_ms.min(u64::from(u32::MAX)) as u32,
         path: vec![me.id.clone()],
+        asked: vec![inner.cfg.scopes.ask.clone()],
     };
     inner.set_mode(RobotState::SeekingHelp);
     inner.publish_status().await;
@@ -864,18 +933,156 @@ async fn rpc(inner: &Inner, robot: &str, message: &Message) -> Option<Message> {
     None
 }
 
-/// The team works (a wait, until the execution layer lands), then the agent releases its
-/// helpers and reports the job done.
+/// A helper watches its agent's liveliness token while in its team: if the agent vanishes,
+/// the helper frees itself.
+fn watch_agent(inner: Arc<Inner>, agent: String) {
+    tokio::spawn(async move {
+        let key = inner.cfg.keys.alive(&agent);
+        let Ok(sub) = inner
+            .session
+            .liveliness()
+            .declare_subscriber(&key)
+            .history(true)
+            .await
+        else {
+            return;
+        };
+        loop {
+            let still_in = inner.state().team_of.as_deref() == Some(agent.as_str());
+            if !still_in {
+                return;
+            }
+            match tokio::time::timeout(Duration::from_millis(500), sub.recv_async()).await {
+                Ok(Ok(sample)) if sample.kind() == zenoh::sample::SampleKind::Delete => {
+                    tracing::info!(robot = inner.id(), agent = %agent, "agent vanished; free again");
+                    release_from(
+                        &inner,
+                        &Release {
+                            request_id: 0,
+                            agent: agent.clone(),
+                        },
+                    );
+                    inner.publish_status().await;
+                    return;
+                }
+                Ok(Ok(_)) | Err(_) => {}
+                Ok(Err(_)) => return,
+            }
+        }
+    });
+}
+
+/// The team works (a wait of `work_ms`, until the execution layer lands) while the agent
+/// watches its helpers: a helper whose liveliness token vanishes, or that leaves (low
+/// battery), is replaced by a new favor round (the remaining members answer it too), and
+/// the job goes on. Then the agent releases its helpers and reports the job done, or failed
+/// when no replacement could be found.
 fn spawn_work(inner: Arc<Inner>, offer: JobOffer, mut record: PhaseOneRecord, d: Decision) {
     tokio::spawn(async move {
-        tokio::time::sleep(Duration::from_millis(inner.cfg.timing.work_ms)).await;
-        for helper in &d.members {
+        let (tx, mut lost_rx) = tokio::sync::mpsc::unbounded_channel();
+        *inner.lost.lock().unwrap_or_else(|p| p.into_inner()) = Some(tx.clone());
+        let deadline =
+            tokio::time::Instant::now() + Duration::from_millis(inner.cfg.timing.work_ms);
+        let mut members = d.members.clone();
+        let mut watchers = watch_helpers(&inner, &members, &tx).await;
+        let mut failure = None;
+        loop {
+            tokio::select! {
+                _ = tokio::time::sleep_until(deadline) => break,
+                Some(lost) = lost_rx.recv() => {
+                    if !members.contains(&lost) {
+                        continue;
+                    }
+                    tracing::info!(robot = inner.id(), helper = %lost, job = %offer.job.id, "lost a helper; recruiting");
+                    for w in watchers.drain(..) {
+                        w.abort();
+                    }
+                    let (decision, answered, request_id) = phase_one_round(&inner, &offer, 0).await;
+                    record.rounds += 1;
+                    if decision.feasible && commit(&inner, &decision, &answered, request_id).await {
+                        for old in members.iter().filter(|m| !decision.members.contains(m)) {
+                            release(&inner, old, 0).await;
+                        }
+                        members = decision.members.clone();
+                        record.mode = decision.mode;
+                        record.members = decision.members.clone();
+                        record.stack = decision.stack.clone();
+                        watchers = watch_helpers(&inner, &members, &tx).await;
+                        inner.set_mode(RobotState::Busy);
+                    } else {
+                        failure = Some(format!("lost helper {lost} and found no replacement: {}", decision.reason.unwrap_or_else(|| "acceptance failed".into())));
+                        break;
+                    }
+                }
+            }
+        }
+        for w in watchers {
+            w.abort();
+        }
+        *inner.lost.lock().unwrap_or_else(|p| p.into_inner()) = None;
+        for helper in &members {
             release(&inner, helper, 0).await;
         }
         finish_as_agent(&inner);
-        record.status = JobStatus::Done;
-        tracing::info!(robot = inner.id(), job = %offer.job.id, "job done");
+        match failure {
+            None => {
+                record.status = JobStatus::Done;
+                tracing::info!(robot = inner.id(), job = %offer.job.id, "job done");
+            }
+            Some(reason) => {
+                record.status = JobStatus::Failed;
+                tracing::warn!(robot = inner.id(), job = %offer.job.id, %reason, "job failed");
+                record.reason = Some(reason);
+            }
+        }
         publish_record(&inner, &record).await;
         inner.publish_status().await;
     });
+}
+
+/// Whether a liveliness token is declared right now.
+async fn is_alive(inner: &Inner, key: &str) -> bool {
+    let timeout = Duration::from_millis(inner.cfg.timing.rpc_timeout_ms);
+    match inner.session.liveliness().get(key).timeout(timeout).await {
+        Ok(replies) => replies.recv_async().await.is_ok(),
+        Err(_) => false,
+    }
+}
+
+/// One liveliness watcher per helper, reporting a vanished token on `lost`.
+async fn watch_helpers(
+    inner: &Arc<Inner>,
+    members: &[String],
+    lost: &tokio::sync::mpsc::UnboundedSender<String>,
+) -> Vec<tokio::task::JoinHandle<()>> {
+    let mut watchers = Vec::new();
+    for helper in members {
+        let key = inner.cfg.keys.alive(helper);
+        let Ok(sub) = inner
+            .session
+            .liveliness()
+            .declare_subscriber(&key)
+            .history(true)
+            .await
+        else {
+            continue;
+        };
+        let lost = lost.clone();
+        let helper = helper.clone();
+        // A helper that vanished before the subscriber existed sends no `Delete`: check that
+        // its token is there at all.
+        if !is_alive(inner, &key).await {
+            let _ = lost.send(helper.clone());
+            continue;
+        }
+        watchers.push(tokio::spawn(async move {
+            while let Ok(sample) = sub.recv_async().await {
+                if sample.kind() == zenoh::sample::SampleKind::Delete {
+                    let _ = lost.send(helper.clone());
+                    return;
+                }
+            }
+        }));
+    }
+    watchers
 }

@@ -98,10 +98,16 @@ mod tests {
         assert_eq!(fleet[12].id, "B1-1");
         assert_eq!(fleet[29].id, "M3-2");
         let few = fill(&s.robots, 3);
-        assert_eq!(few.iter().map(|r| r.id.as_str()).collect::<Vec<_>>(), ["B1", "B2", "L1"]);
+        assert_eq!(
+            few.iter().map(|r| r.id.as_str()).collect::<Vec<_>>(),
+            ["B1", "B2", "L1"]
+        );
         let a = place(fleet.clone(), &Layout::default());
         let b = place(fleet, &Layout::default());
-        assert_eq!(a.iter().map(|m| m.pose).collect::<Vec<_>>(), b.iter().map(|m| m.pose).collect::<Vec<_>>());
+        assert_eq!(
+            a.iter().map(|m| m.pose).collect::<Vec<_>>(),
+            b.iter().map(|m| m.pose).collect::<Vec<_>>()
+        );
         let side = floor_side_units(30, &Layout::default());
         for m in &a {
             assert!((0.0..side).contains(&m.pose[0]) && (0.0..side).contains(&m.pose[1]));

@@ -66,6 +66,9 @@ pub mod agent_to_neighbour {
         pub budget_ms: u32,
         /// The robots it passed through, agent first.
         pub path: Vec<String>,
+        /// The scopes it was already asked on: a robot whose own scope is among them does
+        /// not forward (its neighbours have heard the request already).
+        pub asked: Vec<String>,
     }
 
     /// The agent chose this helper (the favor acceptance of Sec. IV-D). Asked on the
@@ -133,6 +136,18 @@ pub mod neighbour_to_agent {
             /// Why.
             reason: DeclineReason,
         },
+    }
+
+    /// A helper leaves its team (battery at or below the idle threshold, or shutting down):
+    /// the agent recruits a replacement. Sent on the agent's `rpc` key.
+    #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+    pub struct Leave {
+        /// The helper.
+        pub robot: String,
+        /// The agent whose team it leaves.
+        pub agent: String,
+        /// Why.
+        pub reason: String,
     }
 
     /// The helper's answer to an acceptance.

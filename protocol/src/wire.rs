@@ -33,6 +33,8 @@ pub enum Message {
     AcceptAck(neighbour_to_agent::AcceptAck),
     /// A helper is free again.
     Release(agent_to_neighbour::Release),
+    /// A helper leaves its team.
+    Leave(neighbour_to_agent::Leave),
     /// A robot's state.
     Status(robot_to_observer::Status),
     /// A Phase 1 outcome (also the reply to a job offer).
@@ -51,6 +53,7 @@ impl Message {
             Message::Accept(_) => "accept",
             Message::AcceptAck(_) => "accept_ack",
             Message::Release(_) => "release",
+            Message::Leave(_) => "leave",
             Message::Status(_) => "status",
             Message::PhaseOne(_) => "phase_one",
             Message::Ack => "ack",
@@ -167,6 +170,7 @@ mod tests {
             hops_left: 2,
             budget_ms: 250,
             path: vec!["M3".into()],
+            asked: vec!["c1_1".into()],
         })
     }
 

@@ -229,3 +229,107 @@ async fn bad_messages_are_dropped_and_counted() {
     assert_eq!(record.members, vec!["M1".to_string()], "{record:?}");
     within("stop", fleet.stop()).await;
 }
+
+/// Waits for the agent's record with `status` on the fleet's decision key.
+async fn record_with(
+    sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    agent: &str,
+    status: JobStatus,
+) -> capmesh_protocol::messages::robot_to_observer::PhaseOneRecord {
+    loop {
+        let sample = within("decision record", sub.recv_async()).await.unwrap();
+        if let Ok(capmesh_protocol::Message::PhaseOne(r)) =
+            capmesh_protocol::wire::decode(&sample.payload().to_bytes())
+        {
+            if r.agent == agent && matches!(r.status, JobStatus::Done | JobStatus::Failed) {
+                assert_eq!(r.status, status, "{r:?}");
+                return r;
+            }
+        }
+    }
+}
+
+fn three_ms(work_ms: u64, name: &str) -> (Vec<Member>, FleetOptions) {
+    let s = paper();
+    let members = ["M2", "M1", "M3"]
+        .iter()
+        .map(|id| member(s.robot(id).unwrap(), "all", &["all"]))
+        .collect();
+    let mut opts = options(name);
+    opts.timing.work_ms = work_ms;
+    (members, opts)
+}
+
+/// A helper killed mid-job (its session closes, its liveliness token vanishes) is replaced
+/// by a new favor round, and the job still ends.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_killed_helper_is_replaced_and_the_job_ends() {
+    let (members, opts) = three_ms(3_000, "kill");
+    let mut fleet = within("start", Fleet::start(members, &opts)).await.unwrap();
+    let sub = fleet
+        .client()
+        .declare_subscriber(fleet.keys().all_decisions())
+        .await
+        .unwrap();
+    let job = paper().job("job2").unwrap().clone();
+    let record = within("job2", fleet.offer(&job, "M2", Method::Passive))
+        .await
+        .unwrap();
+    assert_eq!(record.members, vec!["M1".to_string()], "{record:?}");
+    assert!(within("kill", fleet.kill("M1")).await);
+    let done = record_with(&sub, "M2", JobStatus::Done).await;
+    assert_eq!(done.members, vec!["M3".to_string()], "{done:?}");
+    assert!(done.rounds >= 2, "{done:?}");
+    assert_eq!(
+        fleet.robot("M3").unwrap().team_of(),
+        None,
+        "released after the job"
+    );
+    within("stop", fleet.stop()).await;
+}
+
+/// A helper whose battery falls to 30% leaves the team; the agent recruits another.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_helper_low_on_battery_is_replaced() {
+    let (members, opts) = three_ms(3_000, "battery");
+    let fleet = within("start", Fleet::start(members, &opts)).await.unwrap();
+    let sub = fleet
+        .client()
+        .declare_subscriber(fleet.keys().all_decisions())
+        .await
+        .unwrap();
+    let job = paper().job("job2").unwrap().clone();
+    let record = within("job2", fleet.offer(&job, "M2", Method::Passive))
+        .await
+        .unwrap();
+    assert_eq!(record.members, vec!["M1".to_string()], "{record:?}");
+    within("battery", fleet.robot("M1").unwrap().set_battery(25.0)).await;
+    let done = record_with(&sub, "M2", JobStatus::Done).await;
+    assert_eq!(done.members, vec!["M3".to_string()], "{done:?}");
+    within("stop", fleet.stop()).await;
+}
+
+/// A helper whose agent vanishes frees itself.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_helper_whose_agent_vanished_is_free_again() {
+    let (members, opts) = three_ms(60_000, "orphan");
+    let mut fleet = within("start", Fleet::start(members, &opts)).await.unwrap();
+    let job = paper().job("job2").unwrap().clone();
+    let record = within("job2", fleet.offer(&job, "M2", Method::Passive))
+        .await
+        .unwrap();
+    assert_eq!(record.members, vec!["M1".to_string()], "{record:?}");
+    assert_eq!(fleet.robot("M1").unwrap().team_of().as_deref(), Some("M2"));
+    assert!(within("kill", fleet.kill("M2")).await);
+    within("free again", async {
+        while fleet.robot("M1").unwrap().team_of().is_some() {
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    })
+    .await;
+    assert_eq!(
+        fleet.robot("M1").unwrap().state(),
+        capmesh_protocol::messages::robot_to_observer::RobotState::Idle
+    );
+    within("stop", fleet.stop()).await;
+}
