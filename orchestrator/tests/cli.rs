@@ -287,3 +287,46 @@ fn unknown_ids_and_unreadable_files() {
         "no/such/file.toml: cannot read",
     );
 }
+
+#[test]
+fn sim_runs_the_paper_scenario_and_writes_records() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("records.json");
+    let out = capmesh(&["sim", "--json", path.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = stdout(&out);
+    assert!(text.contains("9 job(s):"), "{text}");
+    let records: Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    let records = records.as_array().unwrap();
+    assert_eq!(records.len(), 9);
+    for r in records {
+        for field in [
+            "job",
+            "agent",
+            "mode",
+            "members",
+            "phase1_ms",
+            "status",
+            "reason",
+        ] {
+            assert!(r.get(field).is_some(), "{field} missing in {r}");
+        }
+    }
+    // Job 1 to M1 assembles with O1 (the only heat sensor is in range on this floor); Job 1
+    // to B1 cannot be done.
+    assert_eq!(records[0]["stack"], serde_json::json!(["M1", "O1"]));
+    assert_eq!(records[1]["status"], "infeasible");
+    assert!(records[1]["reason"]
+        .as_str()
+        .unwrap()
+        .contains("non-assemblable"));
+}
+
+#[test]
+fn sim_rejects_bad_input() {
+    fails_with(
+        &["sim", "--scenario", "missing.toml"],
+        "missing.toml: cannot read",
+    );
+    fails_with(&["sim", "--robots", "0"], "--robots");
+}

@@ -333,3 +333,23 @@ async fn a_helper_whose_agent_vanished_is_free_again() {
     );
     within("stop", fleet.stop()).await;
 }
+
+/// The same exchange on a peer mesh (explicit endpoints, no router).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_peer_mesh_decides_too() {
+    let (members, mut opts) = three_ms(0, "peers");
+    opts.mesh = capmesh_orchestrator::fleet::Mesh::Peers;
+    let fleet = within("start", Fleet::start(members, &opts)).await.unwrap();
+    let job = paper().job("job2").unwrap().clone();
+    let record = within("job2", fleet.offer(&job, "M2", Method::Active))
+        .await
+        .unwrap();
+    assert_eq!(
+        record.mode,
+        Some(capmesh_protocol::WorkingMode::Partnership),
+        "{record:?}"
+    );
+    assert_eq!(record.members, vec!["M1".to_string()]);
+    assert_eq!(record.responsive, 2);
+    within("stop", fleet.stop()).await;
+}
