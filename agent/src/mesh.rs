@@ -1,5 +1,6 @@
-//! Getting a robot onto the mesh: zenoh configurations for the topologies capmesh uses, and
-//! the one place where received bytes become messages (decoding, logging and counting drops).
+//! Getting a robot onto the mesh: zenoh configurations for the topologies capmesh uses, the
+//! zenoh flags its command-line tools share ([`MeshArgs`]), and the one place where received
+//! bytes become messages (decoding, logging and counting drops).
 //!
 //! Topologies (see `../shared/notes/stack-facts.md` for why):
 //! - **client of a router**: every robot is a client session of one router (embedded in the
@@ -10,6 +11,12 @@
 //!   every pair that talks needs a link: for small fleets and real networks.
 //!
 //! Any zenoh configuration file can be used instead (`Topology::File`).
+//!
+//! [`MeshArgs`] is what zenoh's own examples call `CommonArgs`: `--zenoh-config FILE`,
+//! `--mode peer|client`, `--listen ENDPOINT`..., `--connect ENDPOINT`... and `--multicast`,
+//! flattened into `capmesh-agent` and `capmesh inject`, and turned into one
+//! `zenoh::Config` by [`MeshArgs::zenoh_config`]. [`tidy`] drops the Rust source locations
+//! zenoh puts in its error text.
 
 use capmesh_protocol::wire::{self, Message, WireError};
 use std::collections::BTreeMap;
@@ -45,12 +52,36 @@ pub enum Topology {
     File(PathBuf),
 }
 
-/// A configuration that zenoh refused.
+/// A configuration that zenoh refused, or flags that make none. The message names what was
+/// refused (the configuration key, the file, or the command-line flag), with zenoh's text
+/// [`tidy`]-ed.
 #[derive(Debug, thiserror::Error)]
-#[error("zenoh configuration {what}: {message}")]
+#[error("{what}: {message}")]
 pub struct ConfigError {
     what: String,
     message: String,
+}
+
+/// What zenoh refused while a [`Topology`] was being turned into a configuration.
+struct Refused {
+    /// The configuration key, or the file's path.
+    what: String,
+    error: zenoh::Error,
+}
+
+impl Refused {
+    fn message(&self) -> String {
+        tidy(&self.error.to_string())
+    }
+}
+
+impl From<Refused> for ConfigError {
+    fn from(r: Refused) -> Self {
+        ConfigError {
+            message: r.message(),
+            what: format!("zenoh configuration {}", r.what),
+        }
+    }
 }
 
 fn json_list(items: &[String]) -> String {
@@ -58,18 +89,49 @@ fn json_list(items: &[String]) -> String {
     format!("[{}]", quoted.join(","))
 }
 
+/// Zenoh ends each cause of an error with the Rust source location (` at /.../config.rs:86.`),
+/// which tells a user nothing: this drops those and leaves the rest of the text alone.
+pub fn tidy(message: &str) -> String {
+    let mut out = String::with_capacity(message.len());
+    let mut rest = message;
+    while let Some(i) = rest.find(" at /") {
+        out.push_str(&rest[..i]);
+        let tail = &rest[i + " at ".len()..];
+        match tail.find(".rs:") {
+            Some(j) if !tail[..j].contains(char::is_whitespace) => {
+                let after = &tail[j + ".rs:".len()..];
+                let digits = after.chars().take_while(char::is_ascii_digit).count();
+                let after = &after[digits..];
+                rest = after.strip_prefix('.').unwrap_or(after);
+            }
+            _ => {
+                out.push_str(" at ");
+                rest = tail;
+            }
+        }
+    }
+    out.push_str(rest);
+    out
+}
+
 impl Topology {
     /// The zenoh configuration for this topology.
     pub fn config(&self) -> Result<zenoh::Config, ConfigError> {
-        let err = |what: &str| {
-            let what = what.to_string();
-            move |e: zenoh::Error| ConfigError {
-                what: what.clone(),
-                message: e.to_string(),
-            }
-        };
+        Ok(self.build()?)
+    }
+
+    fn build(&self) -> Result<zenoh::Config, Refused> {
+        fn insert(c: &mut zenoh::Config, key: &str, json: &str) -> Result<(), Refused> {
+            c.insert_json5(key, json).map_err(|error| Refused {
+                what: key.to_string(),
+                error,
+            })
+        }
         if let Topology::File(path) = self {
-            return zenoh::Config::from_file(path).map_err(err(&path.display().to_string()));
+            return zenoh::Config::from_file(path).map_err(|error| Refused {
+                what: path.display().to_string(),
+                error,
+            });
         }
         let mut c = zenoh::Config::default();
         let (mode, listen, connect, multicast) = match self {
@@ -82,31 +144,175 @@ impl Topology {
             } => ("peer", listen.clone(), connect.clone(), *multicast),
             Topology::File(_) => unreachable!("handled above"),
         };
-        c.insert_json5("mode", &format!("{mode:?}"))
-            .map_err(err("mode"))?;
-        c.insert_json5("listen/endpoints", &json_list(&listen))
-            .map_err(err("listen/endpoints"))?;
-        c.insert_json5("connect/endpoints", &json_list(&connect))
-            .map_err(err("connect/endpoints"))?;
-        c.insert_json5(
+        insert(&mut c, "mode", &format!("{mode:?}"))?;
+        insert(&mut c, "listen/endpoints", &json_list(&listen))?;
+        insert(&mut c, "connect/endpoints", &json_list(&connect))?;
+        insert(
+            &mut c,
             "scouting/multicast/enabled",
             if multicast { "true" } else { "false" },
-        )
-        .map_err(err("scouting/multicast/enabled"))?;
+        )?;
         // Queries and their replies stay on this host in tests and simulations; the
         // adminspace is not needed by capmesh.
-        c.insert_json5("adminspace/enabled", "false")
-            .map_err(err("adminspace/enabled"))?;
+        insert(&mut c, "adminspace/enabled", "false")?;
         if mode == "router" {
             // zenoh's default admits 1000 sessions; a simulated fleet of 1000 robots plus
             // the orchestrator's own session needs more.
-            c.insert_json5(
+            insert(
+                &mut c,
                 "transport/unicast/max_sessions",
                 &ROUTER_MAX_SESSIONS.to_string(),
-            )
-            .map_err(err("transport/unicast/max_sessions"))?;
+            )?;
         }
         Ok(c)
+    }
+}
+
+/// Zenoh mode of a session started from the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Mode {
+    /// Listens and connects directly to other peers (zenoh 1.9+ peers do not route for
+    /// each other: every pair of sessions that talks needs a link).
+    Peer,
+    /// A client of a router (a `zenohd`) or of a peer.
+    Client,
+}
+
+impl Mode {
+    /// Zenoh's name for the mode.
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Peer => "peer",
+            Mode::Client => "client",
+        }
+    }
+}
+
+/// The zenoh flags capmesh's command-line tools share (zenoh's examples call theirs
+/// `CommonArgs`); `#[command(flatten)]` them into a tool's arguments.
+///
+/// Without `--zenoh-config` the session is built from the flags: `--mode` (the tool's
+/// default, `peer` for both capmesh tools, which is what `--mode`'s help says), `--listen`,
+/// `--connect`, and multicast scouting off unless `--multicast`. With `--zenoh-config FILE`
+/// the file is used as it is and each flag that is given overrides that one setting
+/// (`--listen`/`--connect` replace the file's whole endpoint list, `--multicast` turns
+/// scouting on; a flag that is not given leaves the file's setting alone).
+#[derive(clap::Args, Debug, Clone, Default, PartialEq, Eq)]
+// Without these, clap makes the comment above the long help of the tool that flattens this.
+#[command(about = None, long_about = None)]
+pub struct MeshArgs {
+    /// A zenoh configuration file (JSON5 or YAML), used as it is; --mode, --listen,
+    /// --connect and --multicast override the settings they name.
+    #[arg(long, value_name = "FILE")]
+    pub zenoh_config: Option<PathBuf>,
+    /// Zenoh mode [default without --zenoh-config: peer].
+    #[arg(long, value_enum)]
+    pub mode: Option<Mode>,
+    /// An endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable; peers only).
+    #[arg(long, value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+    /// An endpoint to connect to, e.g. tcp/192.168.1.20:7447: a peer's --listen endpoint or
+    /// a router (repeatable).
+    #[arg(long, value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// Enable multicast scouting (often blocked on Wi-Fi: keep --connect too).
+    #[arg(long)]
+    pub multicast: bool,
+}
+
+fn flag_error(flag: &str, message: String) -> ConfigError {
+    ConfigError {
+        what: flag.to_string(),
+        message,
+    }
+}
+
+/// Sets one setting of a loaded file for the flag that overrides it.
+fn set(config: &mut zenoh::Config, flag: &str, key: &str, json: &str) -> Result<(), ConfigError> {
+    config.insert_json5(key, json).map_err(|e| {
+        flag_error(
+            flag,
+            format!("zenoh refuses {key} = {json}: {}", tidy(&e.to_string())),
+        )
+    })
+}
+
+impl MeshArgs {
+    /// True when nothing lets another session reach this one or this one reach another: no
+    /// configuration file, no endpoint to listen on or connect to, no multicast scouting.
+    pub fn reaches_nothing(&self) -> bool {
+        self.zenoh_config.is_none()
+            && self.listen.is_empty()
+            && self.connect.is_empty()
+            && !self.multicast
+    }
+
+    /// The zenoh configuration from the file and the flags (see [`MeshArgs`]); `default_mode`
+    /// is the mode without `--mode` and without a file. Nothing touches the network.
+    pub fn zenoh_config(&self, default_mode: Mode) -> Result<zenoh::Config, ConfigError> {
+        let mut config = match &self.zenoh_config {
+            Some(path) => {
+                let mut config = Topology::File(path.clone()).config()?;
+                if let Some(mode) = self.mode {
+                    set(&mut config, "--mode", "mode", &format!("{:?}", mode.name()))?;
+                }
+                if !self.listen.is_empty() {
+                    set(
+                        &mut config,
+                        "--listen",
+                        "listen/endpoints",
+                        &json_list(&self.listen),
+                    )?;
+                }
+                if !self.connect.is_empty() {
+                    set(
+                        &mut config,
+                        "--connect",
+                        "connect/endpoints",
+                        &json_list(&self.connect),
+                    )?;
+                }
+                config
+            }
+            None => {
+                let topology =
+                    match self.mode.unwrap_or(default_mode) {
+                        Mode::Peer => Topology::Peer {
+                            listen: self.listen.clone(),
+                            connect: self.connect.clone(),
+                            multicast: self.multicast,
+                        },
+                        Mode::Client if !self.listen.is_empty() => return Err(flag_error(
+                            "--listen",
+                            "a client session does not listen (use --mode peer, or drop --listen)"
+                                .to_string(),
+                        )),
+                        Mode::Client => Topology::Client {
+                            connect: self.connect.clone(),
+                        },
+                    };
+                // The topology's config inserts the endpoints; zenoh checks each one there.
+                topology.build().map_err(|r| {
+                    let flag = match r.what.as_str() {
+                        "listen/endpoints" => "--listen",
+                        "connect/endpoints" => "--connect",
+                        "mode" => "--mode",
+                        "scouting/multicast/enabled" => "--multicast",
+                        _ => "--listen/--connect",
+                    };
+                    flag_error(flag, ConfigError::from(r).to_string())
+                })?
+            }
+        };
+        if self.multicast {
+            set(
+                &mut config,
+                "--multicast",
+                "scouting/multicast/enabled",
+                "true",
+            )?;
+        }
+        Ok(config)
     }
 }
 
@@ -170,4 +376,65 @@ pub fn encode(message: &Message) -> Vec<u8> {
 pub fn free_local_port() -> std::io::Result<u16> {
     let listener = std::net::TcpListener::bind("127.0.0.1:0")?;
     Ok(listener.local_addr()?.port())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn zenoh_source_locations_are_dropped() {
+        assert_eq!(
+            tidy("bad endpoint: foo at /root/.cargo/x/endpoint.rs:615. at /root/y/config.rs:86."),
+            "bad endpoint: foo"
+        );
+        assert_eq!(tidy("look at /etc/hosts"), "look at /etc/hosts");
+    }
+
+    fn args(mode: Option<Mode>, listen: &[&str], connect: &[&str]) -> MeshArgs {
+        MeshArgs {
+            mode,
+            listen: listen.iter().map(|s| s.to_string()).collect(),
+            connect: connect.iter().map(|s| s.to_string()).collect(),
+            ..MeshArgs::default()
+        }
+    }
+
+    #[test]
+    fn mesh_args_errors_name_the_flag() {
+        let err = |a: MeshArgs| a.zenoh_config(Mode::Peer).unwrap_err().to_string();
+        let e = err(args(None, &[], &["nowhere"]));
+        assert!(
+            e.starts_with("--connect: zenoh configuration connect/endpoints: "),
+            "{e}"
+        );
+        let e = err(args(None, &["nowhere"], &[]));
+        assert!(e.starts_with("--listen: "), "{e}");
+        let e = err(args(None, &["tcp/127.0.0.1:7447"], &["nowhere"]));
+        assert!(e.starts_with("--connect: "), "{e}");
+        let e = err(args(Some(Mode::Client), &["tcp/127.0.0.1:7447"], &[]));
+        assert!(
+            e.starts_with("--listen: a client session does not listen"),
+            "{e}"
+        );
+        let e = err(MeshArgs {
+            zenoh_config: Some(PathBuf::from("no/such/zenoh.json5")),
+            ..MeshArgs::default()
+        });
+        assert!(
+            e.starts_with("zenoh configuration no/such/zenoh.json5: "),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn mesh_args_default_mode_applies_without_mode() {
+        let a = args(None, &[], &["tcp/127.0.0.1:7447"]);
+        let mode = |c: zenoh::Config| c.get_json("mode").unwrap();
+        assert_eq!(mode(a.zenoh_config(Mode::Client).unwrap()), "\"client\"");
+        assert_eq!(mode(a.zenoh_config(Mode::Peer).unwrap()), "\"peer\"");
+        let a = args(Some(Mode::Client), &[], &["tcp/127.0.0.1:7447"]);
+        assert_eq!(mode(a.zenoh_config(Mode::Peer).unwrap()), "\"client\"");
+        assert!(!a.reaches_nothing() && MeshArgs::default().reaches_nothing());
+    }
 }

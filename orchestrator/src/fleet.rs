@@ -256,7 +256,7 @@ pub async fn offer(
         }
     }
     Err(anyhow!(
-        "no robot `{agent}` answered within {} s",
-        timeout.as_secs()
+        "no robot `{agent}` answered within {} ms",
+        timeout.as_millis()
     ))
 }

@@ -330,3 +330,44 @@ fn sim_rejects_bad_input() {
     );
     fails_with(&["sim", "--robots", "0"], "--robots");
 }
+
+#[test]
+fn inject_exit_codes() {
+    // Bad input: 2, naming the flag, before any session opens.
+    fails_with(
+        &["inject", "--job", "job9", "--to", "M1"],
+        "--job: no job `job9`",
+    );
+    // Nothing listens on the port: the client session cannot open, which is the mesh not
+    // delivering (1), not bad input. A peer session opens, but sees no robot.
+    let port = capmesh_agent::mesh::free_local_port().unwrap();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    for (mode, needle) in [
+        ("client", "cannot open the zenoh session"),
+        ("peer", "no robot `M1` on fleet `capmesh`"),
+    ] {
+        let args = [
+            "inject",
+            "--job",
+            "job2",
+            "--to",
+            "M1",
+            "--mode",
+            mode,
+            "--connect",
+            &endpoint,
+            "--timeout-ms",
+            "1500",
+        ];
+        let out = capmesh(&args);
+        let err = stderr(&out);
+        assert_eq!(out.status.code(), Some(1), "{args:?}: {err}");
+        // zenoh's own warnings may come first.
+        assert!(
+            err.lines()
+                .any(|l| l.starts_with("error: ") && l.contains(needle)),
+            "{args:?}: {err}"
+        );
+        assert!(!err.contains("panicked"), "{err}");
+    }
+}

@@ -6,9 +6,15 @@
 //! - `capmesh inject`: one job into a running mesh;
 //! - `capmesh bench phase1`: Phase 1 on the mesh against a raw zenoh round.
 //!
-//! Exit codes: 0 on success (an infeasible job is a decision, not an error), 2 on bad input
-//! (unreadable or invalid files, unknown ids, bad arguments), with a message naming the file
-//! and the field.
+//! Exit codes, each error printed to stderr as `error: ...`:
+//! - **0** on success (an infeasible job is a decision, not an error; so is a robot's
+//!   `infeasible` or `failed` outcome in `capmesh inject`);
+//! - **1** when `capmesh inject` gets no outcome from the mesh: the session cannot open, the
+//!   robot is not seen within `--timeout-ms`, or it does not answer the offer
+//!   ([`inject::InjectError::Mesh`]);
+//! - **2** on bad input (unreadable or invalid files, unknown ids, bad arguments, a zenoh
+//!   configuration or endpoint zenoh refuses), with a message naming the file or flag and the
+//!   field, and on every other error.
 
 use anyhow::{Context, Result};
 use capmesh_agent::spec::{self, Scenario};
@@ -245,7 +251,10 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
-            ExitCode::from(2)
+            let code = e
+                .downcast_ref::<inject::InjectError>()
+                .map_or(inject::EXIT_BAD_INPUT, inject::InjectError::exit_code);
+            ExitCode::from(code)
         }
     }
 }

@@ -1,0 +1,250 @@
+//! `capmesh-agent`: one robot per process, the binary a Raspberry Pi runs.
+//!
+//! ```text
+//! capmesh-agent --robot FILE [--zenoh-config FILE] [--fleet NAME] [--scope NAME]
+//!               [--mode peer|client] [--listen ENDPOINT]... [--connect ENDPOINT]... [--multicast]
+//! ```
+//!
+//! It loads the robot file ([`capmesh_agent::spec::load_robot`]), opens its own zenoh session
+//! and runs [`capmesh_agent::robot::run`] until SIGINT (Ctrl-C) or SIGTERM, then closes the
+//! session (its liveliness token vanishes with it). It links no rerun and no orchestrator.
+//!
+//! The zenoh configuration, as in zenoh's own examples (the flags are
+//! [`capmesh_agent::mesh::MeshArgs`], shared with `capmesh inject`):
+//! - without `--zenoh-config`, it is built from the flags: `--mode` (default `peer`),
+//!   `--listen`, `--connect`, and multicast scouting **off** unless `--multicast`;
+//! - with `--zenoh-config FILE`, the file is loaded as it is, and each flag that is given
+//!   overrides that one setting of the file (`--listen`/`--connect` replace the file's whole
+//!   endpoint list, `--multicast` turns scouting on; a flag that is not given leaves the
+//!   file's setting alone).
+//!
+//! Logs go to stderr through `tracing-subscriber`, filtered by `RUST_LOG` (default
+//! `info,zenoh=warn`).
+//!
+//! Exit codes: 0 after a signal (the robot left the mesh cleanly); 2 on bad input (bad
+//! arguments, an unreadable or invalid robot file, a fleet or scope name that cannot be a key
+//! expression chunk, a zenoh configuration file or endpoint zenoh refuses), with `error: ...`
+//! naming the file or flag and the field; 1 when the mesh fails at run time (the session
+//! cannot open, e.g. a listen port in use; a declaration fails; the session does not close).
+
+use anyhow::anyhow;
+use capmesh_agent::mesh::{tidy, MeshArgs, Mode};
+use capmesh_agent::robot::{self, RobotConfig, Scopes, Timing};
+use capmesh_agent::{spec, DecideOptions};
+use capmesh_protocol::keys::{check_chunk, Keys};
+use clap::Parser;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+/// How long the session may take to close after the shutdown signal.
+const SHUTDOWN_GRACE: Duration = Duration::from_secs(10);
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "capmesh-agent",
+    version,
+    about = "One capmesh robot on a zenoh mesh (the binary a Raspberry Pi runs)",
+    after_help = "Without --zenoh-config the session is built from the flags (mode peer, \
+                  multicast scouting off unless --multicast). With --zenoh-config the file is \
+                  used as it is and every flag given overrides that one setting.\n\
+                  Exit codes: 0 after SIGINT/SIGTERM, 2 bad input, 1 mesh failure at run time."
+)]
+struct Cli {
+    /// The robot file (one robot, e.g. deploy/robots/M1.toml).
+    #[arg(long, value_name = "FILE")]
+    robot: PathBuf,
+    /// The fleet: `capmesh/<fleet>/...` in every key expression.
+    #[arg(long, value_name = "NAME", default_value = "capmesh")]
+    fleet: String,
+    /// The neighbourhood scope this robot asks on and listens to.
+    #[arg(long, value_name = "NAME", default_value = "lab")]
+    scope: String,
+    /// The zenoh session: --zenoh-config, --mode, --listen, --connect, --multicast.
+    #[command(flatten)]
+    mesh: MeshArgs,
+}
+
+/// Without `--mode` and `--zenoh-config`, a robot is a peer.
+const DEFAULT_MODE: Mode = Mode::Peer;
+
+/// Why the process stops with an error.
+enum Failure {
+    /// Exit code 2.
+    Input(anyhow::Error),
+    /// Exit code 1.
+    Mesh(anyhow::Error),
+}
+
+fn input(e: impl Into<anyhow::Error>) -> Failure {
+    Failure::Input(e.into())
+}
+
+fn mesh(e: impl Into<anyhow::Error>) -> Failure {
+    Failure::Mesh(e.into())
+}
+
+/// Everything checked before the process touches the network.
+struct Prepared {
+    config: zenoh::Config,
+    robot: RobotConfig,
+}
+
+fn prepare(cli: &Cli) -> Result<Prepared, Failure> {
+    let spec = spec::load_robot(&cli.robot).map_err(input)?;
+    check_chunk(&spec.id).map_err(|e| input(anyhow!("{}: id: {e}", cli.robot.display())))?;
+    let keys = Keys::new(&cli.fleet).map_err(|e| input(anyhow!("--fleet: {e}")))?;
+    check_chunk(&cli.scope).map_err(|e| input(anyhow!("--scope: {e}")))?;
+    let config = cli.mesh.zenoh_config(DEFAULT_MODE).map_err(input)?;
+    if cli.mesh.reaches_nothing() {
+        tracing::warn!(
+            "no --listen, --connect, --multicast or --zenoh-config: no other robot can reach this one"
+        );
+    }
+    Ok(Prepared {
+        config,
+        robot: RobotConfig {
+            keys,
+            spec,
+            scopes: Scopes::single(&cli.scope),
+            pose: [0.0, 0.0, 0.0],
+            timing: Timing::default(),
+            options: DecideOptions::default(),
+        },
+    })
+}
+
+/// SIGINT and SIGTERM, registered before the session opens so that neither is missed.
+struct Signals {
+    #[cfg(unix)]
+    interrupt: tokio::signal::unix::Signal,
+    #[cfg(unix)]
+    terminate: tokio::signal::unix::Signal,
+}
+
+impl Signals {
+    fn new() -> std::io::Result<Self> {
+        #[cfg(unix)]
+        {
+            use tokio::signal::unix::{signal, SignalKind};
+            Ok(Self {
+                interrupt: signal(SignalKind::interrupt())?,
+                terminate: signal(SignalKind::terminate())?,
+            })
+        }
+        #[cfg(not(unix))]
+        Ok(Self {})
+    }
+
+    /// The next signal's name.
+    async fn recv(&mut self) -> &'static str {
+        #[cfg(unix)]
+        {
+            tokio::select! {
+                Some(()) = self.interrupt.recv() => "SIGINT",
+                Some(()) = self.terminate.recv() => "SIGTERM",
+                else => std::future::pending().await,
+            }
+        }
+        #[cfg(not(unix))]
+        {
+            match tokio::signal::ctrl_c().await {
+                Ok(()) => "Ctrl-C",
+                Err(_) => std::future::pending().await,
+            }
+        }
+    }
+}
+
+/// Opens the session and runs the robot until a signal.
+async fn serve(prepared: Prepared, mut signals: Signals) -> Result<(), Failure> {
+    let Prepared { config, robot: cfg } = prepared;
+    let id = cfg.spec.id.clone();
+    tracing::info!(
+        robot = %id,
+        fleet = cfg.keys.fleet(),
+        scope = %cfg.scopes.ask,
+        "opening the zenoh session"
+    );
+    let session = tokio::select! {
+        opened = zenoh::open(config) => opened
+            .map_err(|e| mesh(anyhow!(
+                "robot {id}: cannot open the zenoh session: {}",
+                tidy(&e.to_string())
+            )))?,
+        signal = signals.recv() => {
+            tracing::info!(robot = %id, signal, "stopped before joining the mesh");
+            return Ok(());
+        }
+    };
+    tracing::info!(robot = %id, zid = %session.zid(), "zenoh session open");
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let mut run = std::pin::pin!(robot::run(session, cfg, async move {
+        let _ = stopped.await;
+    }));
+    let signal = tokio::select! {
+        done = &mut run => {
+            return Err(mesh(match done {
+                Ok(_) => anyhow!("robot {id} stopped without a signal"),
+                Err(e) => anyhow!(e),
+            }));
+        }
+        signal = signals.recv() => signal,
+    };
+    tracing::info!(robot = %id, signal, "leaving the mesh");
+    let _ = stop.send(());
+    tokio::select! {
+        done = &mut run => match done {
+            Ok(stats) => {
+                tracing::info!(robot = %id, ?stats, "left the mesh");
+                Ok(())
+            }
+            Err(e) => Err(mesh(e)),
+        },
+        again = signals.recv() => Err(mesh(anyhow!(
+            "robot {id}: {again} again: exiting before the session closed"
+        ))),
+        () = tokio::time::sleep(SHUTDOWN_GRACE) => Err(mesh(anyhow!(
+            "robot {id}: the session did not close within {} s",
+            SHUTDOWN_GRACE.as_secs()
+        ))),
+    }
+}
+
+fn run(cli: &Cli) -> Result<(), Failure> {
+    let prepared = prepare(cli)?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| mesh(anyhow!("cannot start the async runtime: {e}")))?;
+    let result = runtime.block_on(async {
+        let signals =
+            Signals::new().map_err(|e| mesh(anyhow!("cannot install signal handlers: {e}")))?;
+        serve(prepared, signals).await
+    });
+    runtime.shutdown_timeout(Duration::from_secs(1));
+    result
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn")),
+        )
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .init();
+    match run(&cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(Failure::Input(e)) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+        Err(Failure::Mesh(e)) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}
