@@ -9,6 +9,9 @@
 //! - [`types`]: Method 2's type-based `T`, `q-hat`, `P-hat`, verification and `θ-hat`
 //!   (eq. 20);
 //! - [`team`]: tower assemblies: ports `A_P` (eq. 19), connectors, the team's capability;
+//! - [`odkg`]: the two-layer knowledge graph `G^R` + `G^job` (Sec. III), shared updates, job
+//!   completion by the job layer's Laplacian;
+//! - [`control`]: hardware control (Sec. VI-A): `W(G^R)` and the least-cost component;
 //! - [`passive`]: Method 1's exchange (agent request, neighbour favor check, selection);
 //! - [`active`]: Method 2's exchange and the modified assembly search tree;
 //! - [`decision`]: working modes, the decision record, and the offline Phase 1 runner;
@@ -18,8 +21,10 @@
 
 pub mod active;
 pub mod capability;
+pub mod control;
 pub mod decision;
 pub mod mesh;
+pub mod odkg;
 pub mod passive;
 #[cfg(test)]
 mod properties;
