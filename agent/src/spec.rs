@@ -206,6 +206,15 @@ impl Scenario {
     pub fn job(&self, id: &str) -> Option<&JobSpec> {
         self.jobs.iter().find(|j| j.id == id)
     }
+
+    /// The job with this id, or a message for people naming the scenario file (`origin`)
+    /// and the jobs it has.
+    pub fn require_job(&self, id: &str, origin: &Path) -> Result<&JobSpec, String> {
+        self.job(id).ok_or_else(|| {
+            let ids: Vec<&str> = self.jobs.iter().map(|j| j.id.as_str()).collect();
+            format!("no job `{id}` in {} (jobs: {})", origin.display(), ids.join(", "))
+        })
+    }
 }
 
 #[cfg(test)]

@@ -119,19 +119,9 @@ fn run_match(args: MatchArgs) -> Result<()> {
             .with_context(|| format!("--battery: unknown robot `{id}`"))?;
         robot.battery_pct = *pct;
     }
-    let job = scenario.job(&args.job).with_context(|| {
-        format!(
-            "--job: no job `{}` in {} (jobs: {})",
-            args.job,
-            args.scenario.display(),
-            scenario
-                .jobs
-                .iter()
-                .map(|j| j.id.as_str())
-                .collect::<Vec<_>>()
-                .join(", ")
-        )
-    })?;
+    let job = scenario
+        .require_job(&args.job, &args.scenario)
+        .map_err(|e| anyhow::anyhow!("--job: {e}"))?;
     let agent = robots
         .iter()
         .find(|r| r.id == args.agent)

@@ -131,19 +131,9 @@ pub async fn run(args: Args) -> Result<()> {
 /// errors themselves).
 pub async fn inject(args: &Args) -> Result<PhaseOneRecord, InjectError> {
     let scenario = spec::load_scenario(&args.scenario).map_err(input)?;
-    let job = scenario.job(&args.job).ok_or_else(|| {
-        input(anyhow!(
-            "--job: no job `{}` in {} (jobs: {})",
-            args.job,
-            args.scenario.display(),
-            scenario
-                .jobs
-                .iter()
-                .map(|j| j.id.as_str())
-                .collect::<Vec<_>>()
-                .join(", ")
-        ))
-    })?;
+    let job = scenario
+        .require_job(&args.job, &args.scenario)
+        .map_err(|e| input(anyhow!("--job: {e}")))?;
     let keys = Keys::new(&args.fleet).map_err(|e| input(anyhow!("--fleet: {e}")))?;
     check_chunk(&args.to).map_err(|e| input(anyhow!("--to: {e}")))?;
     if args.timeout_ms == 0 {
