@@ -203,6 +203,10 @@ struct Inner {
     state: Mutex<State>,
     drops: DropCounter,
     next_request: AtomicU64,
+    /// Declared once: a put on a declared publisher costs the router far less than a put
+    /// on a bare key (measured: 4.4 vs 6.5 ms Phase 1 p50 at 1000 robots).
+    status_pub: zenoh::pubsub::Publisher<'static>,
+    decision_pub: zenoh::pubsub::Publisher<'static>,
     /// While this robot's team works: where lost helpers are reported.
     lost: Mutex<Option<tokio::sync::mpsc::UnboundedSender<String>>>,
 }
@@ -236,12 +240,7 @@ impl Inner {
                 team_of: s.team_of.clone(),
             }
         };
-        let key = self.cfg.keys.status(self.id());
-        if let Err(e) = self
-            .session
-            .put(key, encode(&Message::Status(status)))
-            .await
-        {
+        if let Err(e) = self.status_pub.put(encode(&Message::Status(status))).await {
             tracing::debug!(robot = self.id(), error = %e, "status not published");
         }
     }
@@ -270,7 +269,19 @@ impl Robot {
                 message: e.to_string(),
             }
         };
+        let status_key = cfg.keys.status(&cfg.spec.id);
+        let status_pub = session
+            .declare_publisher(status_key.clone())
+            .await
+            .map_err(declare(status_key))?;
+        let decision_key = cfg.keys.decision(&cfg.spec.id);
+        let decision_pub = session
+            .declare_publisher(decision_key.clone())
+            .await
+            .map_err(declare(decision_key))?;
         let inner = Arc::new(Inner {
+            status_pub,
+            decision_pub,
             state: Mutex::new(State {
                 mode: if cfg.spec.has_idle_battery() {
                     RobotState::Idle
@@ -780,10 +791,9 @@ fn finish_as_agent(inner: &Inner) {
 }
 
 async fn publish_record(inner: &Inner, record: &PhaseOneRecord) {
-    let key = inner.cfg.keys.decision(inner.id());
     if let Err(e) = inner
-        .session
-        .put(key, encode(&Message::PhaseOne(record.clone())))
+        .decision_pub
+        .put(encode(&Message::PhaseOne(record.clone())))
         .await
     {
         tracing::debug!(robot = inner.id(), error = %e, "decision not published");
@@ -1040,15 +1050,6 @@ fn spawn_work(inner: Arc<Inner>, offer: JobOffer, mut record: PhaseOneRecord, d:
     });
 }
 
-/// Whether a liveliness token is declared right now.
-async fn is_alive(inner: &Inner, key: &str) -> bool {
-    let timeout = Duration::from_millis(inner.cfg.timing.rpc_timeout_ms);
-    match inner.session.liveliness().get(key).timeout(timeout).await {
-        Ok(replies) => replies.recv_async().await.is_ok(),
-        Err(_) => false,
-    }
-}
-
 /// One liveliness watcher per helper, reporting a vanished token on `lost`.
 async fn watch_helpers(
     inner: &Arc<Inner>,
@@ -1069,9 +1070,15 @@ async fn watch_helpers(
         };
         let lost = lost.clone();
         let helper = helper.clone();
-        // A helper that vanished before the subscriber existed sends no `Delete`: check that
-        // its token is there at all.
-        if !is_alive(inner, &key).await {
+        // A helper that vanished before the subscriber existed sends no `Delete`: the
+        // subscriber's history must show its token (a liveliness `get` right after declaring
+        // the subscriber was seen to answer nothing, so wait for the first sample instead).
+        let first = tokio::time::timeout(
+            Duration::from_millis(inner.cfg.timing.rpc_timeout_ms),
+            sub.recv_async(),
+        )
+        .await;
+        if !matches!(&first, Ok(Ok(s)) if s.kind() == zenoh::sample::SampleKind::Put) {
             let _ = lost.send(helper.clone());
             continue;
         }

@@ -212,7 +212,11 @@ impl Scenario {
     pub fn require_job(&self, id: &str, origin: &Path) -> Result<&JobSpec, String> {
         self.job(id).ok_or_else(|| {
             let ids: Vec<&str> = self.jobs.iter().map(|j| j.id.as_str()).collect();
-            format!("no job `{id}` in {} (jobs: {})", origin.display(), ids.join(", "))
+            format!(
+                "no job `{id}` in {} (jobs: {})",
+                origin.display(),
+                ids.join(", ")
+            )
         })
     }
 }

@@ -1,9 +1,729 @@
-//! `capmesh bench` (being written).
-use anyhow::Result;
-/// Benchmarks.
+//! `capmesh bench`: benchmarks on the mesh.
+//!
+//! `capmesh bench phase1 --robots N` starts a fleet of N in this process (an embedded zenoh
+//! router on loopback, one client session per robot, placed on a floor that grows with N so
+//! that each robot hears the 3 x 3 cells around it), then repeats Phase 1: a job offered to
+//! an agent, timed from the job received to the team committed (acceptances included, the
+//! agent's own `phase1_ms`). In the same run, after each Phase 1 sample, it times a *raw*
+//! round from the same agent's session over the same neighbours: one `get` on
+//! `Keys::raw(ask scope)` (all queryables, no consolidation) that every robot listening on
+//! that scope answers at once with its id, from a zenoh callback. That raw round is the floor
+//! for one broadcast and one reply round on this machine; Phase 1 needs that round plus the
+//! acceptances, so it cannot beat it and should not be far above it.
+//!
+//! Before every timed round the bench waits until every robot is idle again (helpers that
+//! granted a favor are released asynchronously right after the commit, and the agent releases
+//! its team once the zero-length work is done), then leaves the fleet a short gap.
+//! The process's peak RSS is `VmHWM` from `/proc/self/status`.
+//!
+//! To see where Phase 1's time goes, `--echo task` and `--echo task-put` make the raw echo
+//! answer the way a robot answers a favor request (a tokio task per query; then a status-sized
+//! put before the query is dropped), and `--watch-status` subscribes to every robot's status
+//! as a viewer would. The figures and findings are in `docs/benchmarks.md`.
+
+use crate::fleet::{Fleet, FleetOptions, Member};
+use crate::placement::{self, Layout};
+use anyhow::{anyhow, bail, Context, Result};
+use capmesh_agent::spec;
+use capmesh_agent::{decide, DecideOptions};
+use capmesh_protocol::messages::robot_to_observer::{JobStatus, PhaseOneRecord, RobotState};
+use capmesh_protocol::{wire, JobSpec, Message, Method, RobotSpec};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use rand::rngs::StdRng;
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use serde_json::json;
+use std::collections::BTreeMap;
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use zenoh::query::{ConsolidationMode, QueryTarget, Queryable};
+use zenoh::{Session, Wait};
+
+/// Benchmarks on the mesh.
 #[derive(clap::Subcommand)]
-pub enum Command {}
-/// Runs one.
+pub enum Command {
+    /// Phase 1 on a fleet of N in one process, beside a raw zenoh round over the same
+    /// neighbours: p50/p99 in ms and the process's peak RSS.
+    Phase1(Phase1Args),
+}
+
+/// Arguments of `capmesh bench phase1`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct Phase1Args {
+    /// Scenario file: the robots the fleet is drawn from, and the job.
+    #[arg(long, default_value = "orchestrator/scenarios/paper.toml")]
+    pub scenario: PathBuf,
+    /// Fleet size: the scenario's robots, then copies cycling through them.
+    #[arg(long, default_value_t = 24)]
+    pub robots: usize,
+    /// passive (Method 1, strength levels) or active (Method 2, types).
+    #[arg(long, default_value = "passive")]
+    pub method: Method,
+    /// The job offered in every sample.
+    #[arg(long, default_value = "job2")]
+    pub job: String,
+    /// Timed samples (each one Phase 1 and one raw round).
+    #[arg(long, default_value_t = 200)]
+    pub rounds: usize,
+    /// Untimed samples first (routes and caches warm up).
+    #[arg(long, default_value_t = 10)]
+    pub warmup: usize,
+    /// Seed of the placement and of the order in which agents are picked.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Pause after the fleet is idle again, before each timed round, in ms.
+    #[arg(long, default_value_t = 5)]
+    pub gap_ms: u64,
+    /// How the raw echo answers: callback is the floor; task and task-put answer the way a
+    /// robot's favor queryable does, to see where Phase 1's time goes.
+    #[arg(long, value_enum, default_value = "callback")]
+    pub echo: Echo,
+    /// Subscribe to every robot's status on the fleet's client, as a viewer would (robots'
+    /// status puts then have somewhere to go).
+    #[arg(long)]
+    pub watch_status: bool,
+    /// Print one JSON object instead of a table (and no progress bar).
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Runs one benchmark.
 pub async fn run(command: Command) -> Result<()> {
-    match command {}
+    match command {
+        Command::Phase1(args) => phase1(args).await,
+    }
+}
+
+/// What a raw round's request carries: about the size of a favor request.
+const RAW_REQUEST_BYTES: usize = 100;
+/// About the size of an encoded status message.
+const STATUS_BYTES: usize = 64;
+/// The longest a raw round may take (a lost echo shows up as a round this long).
+const RAW_TIMEOUT: Duration = Duration::from_secs(2);
+/// The longest the bench waits for the fleet to be idle again before a round.
+const SETTLE_LIMIT: Duration = Duration::from_secs(5);
+
+/// Percentiles and extremes of a series, in ms.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct Summary {
+    p50: f64,
+    p99: f64,
+    mean: f64,
+    min: f64,
+    max: f64,
+}
+
+/// Nearest-rank percentiles (p50 of 200 samples is the 100th smallest, p99 the 198th).
+fn summarize(values: &[f64]) -> Summary {
+    if values.is_empty() {
+        return Summary::default();
+    }
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    let rank = |p: f64| {
+        let r = (p / 100.0 * v.len() as f64).ceil() as usize;
+        v[r.clamp(1, v.len()) - 1]
+    };
+    Summary {
+        p50: rank(50.0),
+        p99: rank(99.0),
+        mean: v.iter().sum::<f64>() / v.len() as f64,
+        min: v[0],
+        max: v[v.len() - 1],
+    }
+}
+
+fn round3(x: f64) -> f64 {
+    (x * 1000.0).round() / 1000.0
+}
+
+impl Summary {
+    fn json(&self) -> serde_json::Value {
+        json!({
+            "p50_ms": round3(self.p50),
+            "p99_ms": round3(self.p99),
+            "mean_ms": round3(self.mean),
+            "min_ms": round3(self.min),
+            "max_ms": round3(self.max),
+        })
+    }
+}
+
+/// Peak and current resident set of this process, in MB (`VmHWM`, `VmRSS`).
+fn memory_mb() -> (Option<f64>, Option<f64>) {
+    let Ok(status) = std::fs::read_to_string("/proc/self/status") else {
+        return (None, None);
+    };
+    let field = |name: &str| {
+        status
+            .lines()
+            .find_map(|l| l.strip_prefix(name))
+            .and_then(|rest| {
+                rest.trim()
+                    .trim_end_matches("kB")
+                    .trim()
+                    .parse::<f64>()
+                    .ok()
+            })
+            .map(|kb| kb / 1024.0)
+    };
+    (field("VmHWM:"), field("VmRSS:"))
+}
+
+/// Robots that listen on `scope`, the one asking excluded.
+fn listeners(members: &[Member], scope: &str, asking: &str) -> usize {
+    members
+        .iter()
+        .filter(|m| m.spec.id != asking && m.scopes.listen.iter().any(|s| s == scope))
+        .count()
+}
+
+/// The agents, in the order they are offered the job: every robot idle enough to take a job
+/// that could also do it alone, so every sample ends in a committed team (solo at worst)
+/// unless the messaging fails. Shuffled by the seed.
+fn agents(members: &[Member], job: &JobSpec, method: Method, seed: u64) -> Vec<String> {
+    let options = DecideOptions::default();
+    let none: [&RobotSpec; 0] = [];
+    let mut ids: Vec<String> = members
+        .iter()
+        .filter(|m| m.spec.has_idle_battery())
+        .filter(|m| decide(method, &m.spec, &none, job, &options).feasible)
+        .map(|m| m.spec.id.clone())
+        .collect();
+    ids.shuffle(&mut StdRng::seed_from_u64(seed ^ 0x5eed_a6e7));
+    ids
+}
+
+/// How the raw echo answers.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Echo {
+    /// From zenoh's callback, at once: the floor.
+    Callback,
+    /// As a robot's favor queryable does: a tokio task per queryable, a task per query,
+    /// the reply awaited.
+    Task,
+    /// As `task`, then a put of about a status message's size to an undeclared key under
+    /// the robot's status key before the query is dropped (and so before zenoh's final
+    /// reply), as a robot that grants a favor publishes its status today.
+    TaskPut,
+}
+
+impl Echo {
+    fn name(self) -> &'static str {
+        match self {
+            Echo::Callback => "callback",
+            Echo::Task => "task",
+            Echo::TaskPut => "task-put",
+        }
+    }
+}
+
+/// The raw echoes: undeclared when dropped.
+struct Echoes {
+    callbacks: Vec<Queryable<()>>,
+    tasks: Vec<tokio::task::JoinHandle<()>>,
+}
+
+impl Drop for Echoes {
+    fn drop(&mut self) {
+        for t in &self.tasks {
+            t.abort();
+        }
+        self.callbacks.clear();
+    }
+}
+
+/// On every robot's session, one queryable on `Keys::raw(scope)` per scope it listens to,
+/// answering the robot's id.
+async fn declare_echoes(fleet: &Fleet, echo: Echo) -> Result<Echoes> {
+    let mut echoes = Echoes {
+        callbacks: Vec::new(),
+        tasks: Vec::new(),
+    };
+    for robot in fleet.robots().values() {
+        for scope in &robot.scopes().listen {
+            let key = fleet.keys().raw(scope);
+            let id = robot.id().as_bytes().to_vec();
+            let declared =
+                |e: zenoh::Error| anyhow!("robot {}: cannot declare {key}: {e}", robot.id());
+            if echo == Echo::Callback {
+                let queryable = robot
+                    .session()
+                    .declare_queryable(&key)
+                    .callback(move |query| {
+                        if let Err(e) = query.reply(query.key_expr().clone(), id.clone()).wait() {
+                            tracing::debug!(error = %e, "raw echo not sent");
+                        }
+                    })
+                    .await
+                    .map_err(declared)?;
+                echoes.callbacks.push(queryable);
+                continue;
+            }
+            let queryable = robot
+                .session()
+                .declare_queryable(&key)
+                .await
+                .map_err(declared)?;
+            let session = robot.session().clone();
+            let put_key = (echo == Echo::TaskPut)
+                .then(|| format!("{}/bench", fleet.keys().status(robot.id())));
+            echoes.tasks.push(tokio::spawn(async move {
+                while let Ok(query) = queryable.recv_async().await {
+                    let (id, session, put_key) = (id.clone(), session.clone(), put_key.clone());
+                    tokio::spawn(async move {
+                        if let Err(e) = query.reply(query.key_expr().clone(), id).await {
+                            tracing::debug!(error = %e, "raw echo not sent");
+                        }
+                        if let Some(key) = put_key {
+                            let _ = session.put(key, vec![0u8; STATUS_BYTES]).await;
+                        }
+                    });
+                }
+            }));
+        }
+    }
+    Ok(echoes)
+}
+
+/// One raw round: a `get` to every echo on `key`; the time until the last reply (zenoh's
+/// final reply) and how many robots other than `me` answered.
+async fn raw_round(session: &Session, key: &str, me: &str) -> Result<(f64, usize)> {
+    let started = Instant::now();
+    let replies = session
+        .get(key)
+        .payload(vec![0u8; RAW_REQUEST_BYTES])
+        .target(QueryTarget::All)
+        .consolidation(ConsolidationMode::None)
+        .timeout(RAW_TIMEOUT)
+        .await
+        .map_err(|e| anyhow!("raw round on {key}: {e}"))?;
+    let mut answered = 0;
+    while let Ok(reply) = replies.recv_async().await {
+        if let Ok(sample) = reply.result() {
+            if sample.payload().to_bytes().as_ref() != me.as_bytes() {
+                answered += 1;
+            }
+        }
+    }
+    Ok((started.elapsed().as_secs_f64() * 1e3, answered))
+}
+
+/// Waits until no robot is held, seeking help, an agent or busy; false if that took longer
+/// than [`SETTLE_LIMIT`]. Then pauses `gap`.
+async fn settle(fleet: &Fleet, gap: Duration) -> bool {
+    let started = Instant::now();
+    let settled = loop {
+        let idle = fleet
+            .robots()
+            .values()
+            .all(|r| matches!(r.state(), RobotState::Idle | RobotState::LowBattery));
+        if idle {
+            break true;
+        }
+        if started.elapsed() > SETTLE_LIMIT {
+            break false;
+        }
+        tokio::time::sleep(Duration::from_millis(1)).await;
+    };
+    tokio::time::sleep(gap).await;
+    settled
+}
+
+/// Counters summed over the fleet.
+fn fleet_counters(fleet: &Fleet) -> (u64, u64, u64, u64) {
+    fleet.robots().values().fold((0, 0, 0, 0), |acc, r| {
+        let s = r.stats();
+        let dropped: u64 = s.dropped.values().sum();
+        (
+            acc.0 + s.helped,
+            acc.1 + s.declined,
+            acc.2 + s.forwarded,
+            acc.3 + dropped,
+        )
+    })
+}
+
+#[derive(Default)]
+struct Samples {
+    phase1: Vec<f64>,
+    offer: Vec<f64>,
+    raw: Vec<f64>,
+    raw_answered: Vec<usize>,
+    neighbours: Vec<usize>,
+    responsive: Vec<u32>,
+    modes: BTreeMap<String, usize>,
+    failures: Vec<String>,
+    retried: usize,
+    raw_short: usize,
+    unsettled: usize,
+}
+
+fn load(path: &Path) -> Result<spec::Scenario> {
+    Ok(spec::load_scenario(path)?)
+}
+
+fn progress(len: u64, hidden: bool) -> ProgressBar {
+    if hidden || !std::io::stderr().is_terminal() {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::with_draw_target(Some(len), ProgressDrawTarget::stderr());
+    if let Ok(style) =
+        ProgressStyle::with_template("{prefix} [{bar:32}] {pos}/{len} {msg} ({elapsed})")
+    {
+        bar.set_style(style.progress_chars("=> "));
+    }
+    bar
+}
+
+async fn phase1(args: Phase1Args) -> Result<()> {
+    if args.robots == 0 {
+        bail!("--robots: a fleet needs at least one robot");
+    }
+    if args.rounds == 0 {
+        bail!("--rounds: at least one sample");
+    }
+    let scenario = load(&args.scenario)?;
+    let job = scenario.job(&args.job).cloned().with_context(|| {
+        format!(
+            "--job: no job `{}` in {} (jobs: {})",
+            args.job,
+            args.scenario.display(),
+            scenario
+                .jobs
+                .iter()
+                .map(|j| j.id.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        )
+    })?;
+    let robots = placement::fill(&scenario.robots, args.robots);
+    if robots.len() < args.robots {
+        bail!(
+            "{}: no robots to fill a fleet with",
+            args.scenario.display()
+        );
+    }
+    let layout = Layout {
+        seed: args.seed,
+        ..Layout::default()
+    };
+    let members = placement::place(robots, &layout);
+    let agents = agents(&members, &job, args.method, args.seed);
+    if agents.is_empty() {
+        bail!(
+            "no robot of the fleet can take {} and do it alone; pick another --job",
+            job.id
+        );
+    }
+    let ask_scope: BTreeMap<String, String> = members
+        .iter()
+        .map(|m| (m.spec.id.clone(), m.scopes.ask.clone()))
+        .collect();
+    let neighbours: BTreeMap<String, usize> = agents
+        .iter()
+        .map(|a| (a.clone(), listeners(&members, &ask_scope[a], a)))
+        .collect();
+
+    let bar = progress((args.warmup + args.rounds) as u64, args.json);
+    bar.set_prefix(format!("phase1 {} robots", args.robots));
+    bar.set_message("opening the fleet");
+    let opened = Instant::now();
+    let fleet = Fleet::start(members.clone(), &FleetOptions::default()).await?;
+    let open_s = opened.elapsed().as_secs_f64();
+    let echoes = declare_echoes(&fleet, args.echo).await?;
+    // Let the echoes' declarations reach the router before the first raw round.
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let (rss_open, _) = memory_mb();
+    // Jobs whose record comes back `Done` with more rounds than it was committed with ran a
+    // helper-replacement round after the commit (outside `phase1_ms`, but on the fleet).
+    let statuses = Arc::new(AtomicUsize::new(0));
+    let _statuses = if args.watch_status {
+        let statuses = statuses.clone();
+        Some(
+            fleet
+                .client()
+                .declare_subscriber(fleet.keys().all_status())
+                .callback(move |_| {
+                    statuses.fetch_add(1, Ordering::Relaxed);
+                })
+                .await
+                .map_err(|e| anyhow!("cannot watch the statuses: {e}"))?,
+        )
+    } else {
+        None
+    };
+    let replaced = Arc::new(AtomicUsize::new(0));
+    let _done = {
+        let replaced = replaced.clone();
+        fleet
+            .client()
+            .declare_subscriber(fleet.keys().all_decisions())
+            .callback(move |sample| {
+                if let Ok(Message::PhaseOne(r)) = wire::decode(&sample.payload().to_bytes()) {
+                    if r.status != JobStatus::Committed && r.rounds > 1 {
+                        replaced.fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+            })
+            .await
+            .map_err(|e| anyhow!("cannot watch the decisions: {e}"))?
+    };
+
+    let gap = Duration::from_millis(args.gap_ms);
+    let mut s = Samples::default();
+    let mut counters_start = fleet_counters(&fleet);
+    let bench_started = Instant::now();
+    for i in 0..args.warmup + args.rounds {
+        let timed = i >= args.warmup;
+        if i == args.warmup {
+            counters_start = fleet_counters(&fleet);
+            replaced.store(0, Ordering::Relaxed);
+            statuses.store(0, Ordering::Relaxed);
+            bar.set_message("");
+        }
+        let agent = &agents[i % agents.len()];
+        let expected = neighbours[agent];
+
+        s.unsettled += usize::from(!settle(&fleet, gap).await);
+        let sent = Instant::now();
+        let outcome = fleet.offer(&job, agent, args.method).await;
+        let offer_ms = sent.elapsed().as_secs_f64() * 1e3;
+
+        s.unsettled += usize::from(!settle(&fleet, gap).await);
+        let robot = fleet
+            .robot(agent)
+            .with_context(|| format!("robot {agent} is not running"))?;
+        let key = fleet.keys().raw(&robot.scopes().ask);
+        let raw = raw_round(robot.session(), &key, agent).await;
+
+        if !timed {
+            bar.inc(1);
+            continue;
+        }
+        match outcome {
+            Ok(PhaseOneRecord {
+                status: JobStatus::Committed,
+                phase1_ms,
+                mode,
+                responsive,
+                rounds,
+                ..
+            }) => {
+                s.phase1.push(phase1_ms);
+                s.offer.push(offer_ms);
+                s.responsive.push(responsive);
+                s.retried += usize::from(rounds > 1);
+                let mode = mode.map_or_else(|| "none".to_string(), |m| m.to_string());
+                *s.modes.entry(mode).or_default() += 1;
+            }
+            Ok(record) => s.failures.push(format!(
+                "{agent}: {:?} after {:.1} ms: {}",
+                record.status,
+                record.phase1_ms,
+                record.reason.unwrap_or_default()
+            )),
+            Err(e) => s.failures.push(format!("{agent}: {e:#}")),
+        }
+        match raw {
+            Ok((ms, answered)) => {
+                s.raw.push(ms);
+                s.raw_answered.push(answered);
+                s.raw_short += usize::from(answered < expected);
+            }
+            Err(e) => s.failures.push(format!("{agent} raw: {e:#}")),
+        }
+        s.neighbours.push(expected);
+        if s.phase1.len() % 10 == 1 {
+            let p = summarize(&s.phase1);
+            let r = summarize(&s.raw);
+            bar.set_message(format!(
+                "phase1 p50 {:.2} ms, raw p50 {:.2} ms",
+                p.p50, r.p50
+            ));
+        }
+        bar.inc(1);
+    }
+    let bench_s = bench_started.elapsed().as_secs_f64();
+    let replaced = replaced.load(Ordering::Relaxed);
+    let statuses = statuses.load(Ordering::Relaxed) as f64 / args.rounds as f64;
+    bar.finish_and_clear();
+    let counters_end = fleet_counters(&fleet);
+    let (peak_rss, rss_end) = memory_mb();
+    drop(echoes);
+    let stopping = Instant::now();
+    fleet.stop().await;
+    let stop_s = stopping.elapsed().as_secs_f64();
+
+    let phase1 = summarize(&s.phase1);
+    let offer = summarize(&s.offer);
+    let raw = summarize(&s.raw);
+    let mean = |v: &[usize]| v.iter().sum::<usize>() as f64 / v.len().max(1) as f64;
+    let nb_mean = mean(&s.neighbours);
+    let nb_min = s.neighbours.iter().copied().min().unwrap_or(0);
+    let nb_max = s.neighbours.iter().copied().max().unwrap_or(0);
+    let answered_mean = mean(&s.raw_answered);
+    let responsive_mean =
+        s.responsive.iter().map(|&r| r as f64).sum::<f64>() / s.responsive.len().max(1) as f64;
+    let per_round = |a: u64, b: u64| (b - a) as f64 / args.rounds as f64;
+    let helped = per_round(counters_start.0, counters_end.0);
+    let declined = per_round(counters_start.1, counters_end.1);
+    let forwarded = per_round(counters_start.2, counters_end.2);
+    let dropped = counters_end.3 - counters_start.3;
+    let ratio = if raw.p50 > 0.0 {
+        phase1.p50 / raw.p50
+    } else {
+        f64::NAN
+    };
+
+    if args.json {
+        let out = json!({
+            "robots": args.robots,
+            "method": args.method.to_string(),
+            "job": job.id,
+            "scenario": args.scenario.display().to_string(),
+            "seed": args.seed,
+            "samples": s.phase1.len(),
+            "warmup": args.warmup,
+            "gap_ms": args.gap_ms,
+            "echo": args.echo.name(),
+            "watch_status": args.watch_status,
+            "statuses_per_round": args.watch_status.then_some(round3(statuses)),
+            "agents": agents.len(),
+            "phase1": phase1.json(),
+            "offer": offer.json(),
+            "raw": raw.json(),
+            "phase1_over_raw_p50": round3(ratio),
+            "neighbours": { "mean": round3(nb_mean), "min": nb_min, "max": nb_max },
+            "raw_answered_mean": round3(answered_mean),
+            "raw_short_rounds": s.raw_short,
+            "responsive_mean": round3(responsive_mean),
+            "per_round": {
+                "helped": round3(helped),
+                "declined": round3(declined),
+                "forwarded": round3(forwarded),
+            },
+            "modes": s.modes,
+            "failures": s.failures.len(),
+            "failure_examples": s.failures.iter().take(5).collect::<Vec<_>>(),
+            "retried": s.retried,
+            "replacement_rounds_after_commit": replaced,
+            "unsettled": s.unsettled,
+            "dropped": dropped,
+            "open_s": round3(open_s),
+            "bench_s": round3(bench_s),
+            "stop_s": round3(stop_s),
+            "rss_open_mb": rss_open.map(round3),
+            "rss_end_mb": rss_end.map(round3),
+            "peak_rss_mb": peak_rss.map(round3),
+        });
+        println!("{out}");
+        return Ok(());
+    }
+
+    println!(
+        "phase1 on {} robots: {} ({}), {} samples after {} warm-up, {}, seed {}",
+        args.robots,
+        job.id,
+        args.method,
+        args.rounds,
+        args.warmup,
+        args.scenario.display(),
+        args.seed
+    );
+    println!(
+        "fleet open in {open_s:.2} s; {} agent(s) that can do {} alone, taken in turn; \
+         {nb_mean:.1} neighbours per round (min {nb_min}, max {nb_max})",
+        agents.len(),
+        job.id
+    );
+    println!();
+    println!(
+        "{:<8} {:>9} {:>9} {:>9} {:>9} {:>9}",
+        "ms", "p50", "p99", "mean", "min", "max"
+    );
+    for (name, sm, what) in [
+        (
+            "phase1",
+            phase1,
+            "job received to team committed (the agent's clock)",
+        ),
+        (
+            "offer",
+            offer,
+            "offer sent to record received (the client's clock)",
+        ),
+        (
+            "raw",
+            raw,
+            match args.echo {
+                Echo::Callback => "one get on the agent's scope, every echo in (callback)",
+                Echo::Task => "one get on the agent's scope, every echo in (task)",
+                Echo::TaskPut => "one get on the agent's scope, every echo in (task-put)",
+            },
+        ),
+    ] {
+        println!(
+            "{name:<8} {:>9.2} {:>9.2} {:>9.2} {:>9.2} {:>9.2}  {what}",
+            sm.p50, sm.p99, sm.mean, sm.min, sm.max
+        );
+    }
+    println!();
+    println!("phase1 / raw at p50: {ratio:.2}x");
+    let modes: Vec<String> = s.modes.iter().map(|(m, n)| format!("{m} {n}")).collect();
+    println!(
+        "committed: {} ({}); failures {}; more than one round {}; replacement rounds after \
+         the commit {replaced}; raw rounds short of a neighbour {}; fleet not idle in time {}",
+        s.phase1.len(),
+        modes.join(", "),
+        s.failures.len(),
+        s.retried,
+        s.raw_short,
+        s.unsettled
+    );
+    for f in s.failures.iter().take(5) {
+        println!("  {f}");
+    }
+    println!(
+        "per round: {responsive_mean:.1} helpers answered with help (raw echoes: \
+         {answered_mean:.1}); fleet-wide {helped:.1} helped, {declined:.1} declined, \
+         {forwarded:.1} forwarded; {dropped} message(s) dropped"
+    );
+    if args.watch_status {
+        println!("status publications received by the watching client: {statuses:.1} per sample");
+    }
+    let mb = |v: Option<f64>| v.map_or_else(|| "n/a".to_string(), |v| format!("{v:.1} MB"));
+    println!(
+        "peak RSS {} (VmHWM; {} after the fleet opened, {} at the end); \
+         {bench_s:.1} s of rounds, fleet stopped in {stop_s:.2} s",
+        mb(peak_rss),
+        mb(rss_open),
+        mb(rss_end)
+    );
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nearest_rank_percentiles() {
+        let v: Vec<f64> = (1..=200).map(f64::from).collect();
+        let s = summarize(&v);
+        assert_eq!((s.p50, s.p99, s.min, s.max), (100.0, 198.0, 1.0, 200.0));
+        assert_eq!(summarize(&[3.0]).p99, 3.0);
+        assert_eq!(summarize(&[]), Summary::default());
+    }
+
+    #[test]
+    fn peak_rss_is_read() {
+        let (peak, now) = memory_mb();
+        if cfg!(target_os = "linux") {
+            assert!(peak.unwrap() >= now.unwrap() && now.unwrap() > 0.0);
+        }
+    }
 }
