@@ -308,28 +308,14 @@ impl Robot {
                 .declare_queryable(&key)
                 .await
                 .map_err(declare(key.clone()))?;
-            let inner = inner.clone();
-            tasks.push(tokio::spawn(async move {
-                while let Ok(query) = queryable.recv_async().await {
-                    let inner = inner.clone();
-                    tokio::spawn(async move { handle_ask(inner, query).await });
-                }
-            }));
+            tasks.push(serve(&inner, queryable, handle_ask));
         }
         let rpc_key = inner.cfg.keys.rpc(inner.id());
         let rpc = session
             .declare_queryable(&rpc_key)
             .await
             .map_err(declare(rpc_key.clone()))?;
-        {
-            let inner = inner.clone();
-            tasks.push(tokio::spawn(async move {
-                while let Ok(query) = rpc.recv_async().await {
-                    let inner = inner.clone();
-                    tokio::spawn(async move { handle_rpc(inner, query).await });
-                }
-            }));
-        }
+        tasks.push(serve(&inner, rpc, handle_rpc));
         let alive_key = inner.cfg.keys.alive(inner.id());
         let token = session
             .liveliness()
@@ -417,6 +403,25 @@ impl Robot {
         }
         let _ = self.inner.session.close().await;
     }
+}
+
+/// Handles every query of `queryable` in a task of its own, so a slow one (a forward, a job
+/// offer that runs a whole Phase 1) never holds up the next.
+fn serve<F, Fut>(
+    inner: &Arc<Inner>,
+    queryable: zenoh::query::Queryable<zenoh::handlers::FifoChannelHandler<Query>>,
+    handler: F,
+) -> tokio::task::JoinHandle<()>
+where
+    F: Fn(Arc<Inner>, Query) -> Fut + Send + Copy + 'static,
+    Fut: std::future::Future<Output = ()> + Send + 'static,
+{
+    let inner = inner.clone();
+    tokio::spawn(async move {
+        while let Ok(query) = queryable.recv_async().await {
+            tokio::spawn(handler(inner.clone(), query));
+        }
+    })
 }
 
 /// Runs a robot until `shutdown` completes, then closes its session (the mini-redis shape:

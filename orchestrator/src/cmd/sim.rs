@@ -8,7 +8,6 @@ use capmesh_agent::robot::Timing;
 use capmesh_agent::spec::load_scenario;
 use capmesh_protocol::messages::robot_to_observer::{JobStatus, PhaseOneRecord};
 use indicatif::{ProgressBar, ProgressStyle};
-use serde::Serialize;
 use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -39,48 +38,6 @@ pub struct Args {
     /// Write one JSON record per job to this file.
     #[arg(long)]
     json: Option<PathBuf>,
-}
-
-/// One line of the summary, one record of `--json`.
-#[derive(Debug, Clone, Serialize)]
-pub struct JobRecord {
-    /// The job.
-    pub job: String,
-    /// The robot it was given to.
-    pub agent: String,
-    /// The method.
-    pub method: capmesh_protocol::Method,
-    /// The working mode, when a team was committed.
-    pub mode: Option<capmesh_protocol::WorkingMode>,
-    /// The helpers, in the order they joined.
-    pub members: Vec<String>,
-    /// For an assembly, the tower bottom to top.
-    pub stack: Vec<String>,
-    /// Job received to team committed, acceptances included, in ms.
-    pub phase1_ms: f64,
-    /// `committed`, `infeasible` or `failed`.
-    pub status: JobStatus,
-    /// Why it is infeasible or failed.
-    pub reason: Option<String>,
-    /// Idle robots that answered with help.
-    pub responsive: u32,
-}
-
-impl From<PhaseOneRecord> for JobRecord {
-    fn from(r: PhaseOneRecord) -> Self {
-        Self {
-            job: r.job,
-            agent: r.agent,
-            method: r.method,
-            mode: r.mode,
-            members: r.members,
-            stack: r.stack,
-            phase1_ms: r.phase1_ms,
-            status: r.status,
-            reason: r.reason,
-            responsive: r.responsive,
-        }
-    }
 }
 
 fn bar(len: u64, what: &str) -> ProgressBar {
@@ -161,7 +118,7 @@ pub async fn run(args: Args) -> Result<()> {
             .job(&inj.job)
             .with_context(|| format!("injection of unknown job `{}`", inj.job))?;
         let record = fleet.offer(job, &inj.agent, inj.method).await?;
-        records.push(JobRecord::from(record));
+        records.push(record);
         progress.inc(1);
         // Let the releases of the last round land before the next job.
         tokio::time::sleep(Duration::from_millis(50)).await;
@@ -179,7 +136,7 @@ pub async fn run(args: Args) -> Result<()> {
 }
 
 /// The summary table.
-pub fn summary(records: &[JobRecord]) -> String {
+pub fn summary(records: &[PhaseOneRecord]) -> String {
     use std::fmt::Write as _;
     let mut out = String::new();
     let _ = writeln!(
