@@ -84,6 +84,16 @@ async fn open(topology: &Topology) -> Result<Session> {
 impl Fleet {
     /// Starts the mesh and every robot; returns once all are declared.
     pub async fn start(members: Vec<Member>, opts: &FleetOptions) -> Result<Fleet> {
+        Self::start_with_progress(members, opts, |_| {}).await
+    }
+
+    /// [`Fleet::start`], calling `opened(n)` each time another `n` robots are on the mesh
+    /// (for a progress bar).
+    pub async fn start_with_progress(
+        members: Vec<Member>,
+        opts: &FleetOptions,
+        opened: impl Fn(usize),
+    ) -> Result<Fleet> {
         let keys = Keys::new(&opts.name).map_err(|e| anyhow!("fleet name: {e}"))?;
         let (router, topologies, client_topology) = match opts.mesh {
             Mesh::EmbeddedRouter => {
@@ -143,6 +153,7 @@ impl Fleet {
             while let Some(joined) = batch.join_next().await {
                 let robot = joined.map_err(|e| anyhow!("robot task: {e}"))??;
                 robots.insert(robot.id().to_string(), robot);
+                opened(1);
             }
         }
         // Let declarations propagate through the router before the first request.

@@ -104,7 +104,10 @@ pub async fn run(args: Args) -> Result<()> {
             "embedded router"
         }
     );
-    let fleet = Fleet::start(members, &options).await?;
+    let opening_bar = bar(members.len() as u64, "sessions");
+    let fleet =
+        Fleet::start_with_progress(members, &options, |n| opening_bar.inc(n as u64)).await?;
+    opening_bar.finish_and_clear();
     let open_s = opening.elapsed().as_secs_f64();
     eprintln!(
         "{} robot session(s) open in {open_s:.2} s",
