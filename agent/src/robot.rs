@@ -59,7 +59,8 @@ pub struct Timing {
     pub hop_limit: u8,
     /// Time a forwarder keeps back for relaying its answers, per hop.
     pub forward_margin_ms: u64,
-    /// Rounds an agent runs before it gives up on a job (acceptances refused, helpers lost).
+    /// Rounds an agent runs before it gives up on a job (acceptances refused, neighbours
+    /// held by other agents, the expanding ring).
     pub max_rounds: u32,
     /// How long a committed team works (until the execution layer lands).
     pub work_ms: u64,
@@ -73,7 +74,7 @@ impl Default for Timing {
             rpc_timeout_ms: 500,
             hop_limit: 1,
             forward_margin_ms: 50,
-            max_rounds: 3,
+            max_rounds: 5,
             work_ms: 0,
         }
     }
@@ -159,6 +160,8 @@ struct State {
     hold: Option<Hold>,
     /// The agent whose team it is in (its own id when it is the agent).
     team_of: Option<String>,
+    /// The round in which it joined that team.
+    team_since: u64,
     battery_pct: f64,
     seen: HashSet<(String, u64)>,
     seen_order: VecDeque<(String, u64)>,
@@ -290,6 +293,7 @@ impl Robot {
                 },
                 hold: None,
                 team_of: None,
+                team_since: 0,
                 battery_pct: cfg.spec.battery_pct,
                 seen: HashSet::new(),
                 seen_order: VecDeque::new(),
@@ -449,7 +453,8 @@ fn seed_request_ids(id: &str) -> u64 {
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_nanos() as u64)
         .unwrap_or(0);
-    (h.finish() ^ nanos) & 0x0000_ffff_ffff_ffff
+    // Never 0: a release with request id 0 means "everything this agent holds".
+    ((h.finish() ^ nanos) & 0x0000_ffff_ffff_ffff).max(1)
 }
 
 async fn reply(query: &Query, message: &Message) {
@@ -662,9 +667,11 @@ fn take_acceptance(inner: &Inner, accept: &Accept) -> AcceptAck {
         .is_some_and(|h| h.agent == accept.agent && h.request_id == accept.request_id);
     let already_in = s.team_of.as_deref() == Some(accept.agent.as_str());
     let accepted = held_for_it || already_in;
+
     if accepted {
         s.hold = None;
         s.team_of = Some(accept.agent.clone());
+        s.team_since = accept.request_id;
         s.mode = RobotState::Helper;
         s.stats.joined += u64::from(held_for_it);
     }
@@ -675,12 +682,19 @@ fn take_acceptance(inner: &Inner, accept: &Accept) -> AcceptAck {
     }
 }
 
+/// Frees the robot from `release.agent`'s hold or team. An agent's request ids grow, so a
+/// release from an older round (sent before this robot was asked again or joined) is stale
+/// and ignored; request id 0 releases whatever the agent holds (the job is over).
 fn release_from(inner: &Inner, release: &Release) {
+    let applies = |since: u64| release.request_id == 0 || release.request_id >= since;
     let mut s = inner.state();
-    if s.hold.as_ref().is_some_and(|h| h.agent == release.agent) {
+    if s.hold
+        .as_ref()
+        .is_some_and(|h| h.agent == release.agent && applies(h.request_id))
+    {
         s.hold = None;
     }
-    if s.team_of.as_deref() == Some(release.agent.as_str()) {
+    if s.team_of.as_deref() == Some(release.agent.as_str()) && applies(s.team_since) {
         s.team_of = None;
     }
     if s.hold.is_none() && s.team_of.is_none() && s.mode == RobotState::Helper {
@@ -737,21 +751,28 @@ async fn run_job(inner: &Arc<Inner>, offer: JobOffer) -> PhaseOneRecord {
     let mut hops = 0;
     while record.rounds < inner.cfg.timing.max_rounds {
         record.rounds += 1;
-        let (decision, answered, request_id) = phase_one_round(inner, &offer, hops).await;
-        record.responsive = answered.len() as u32;
+        let round = phase_one_round(inner, &offer, hops).await;
+        record.responsive = round.answered.len() as u32;
+        let decision = round.decision;
         // Not feasible: `commit` only releases everyone who answered.
-        let committed = commit(inner, &decision, &answered, request_id).await && decision.feasible;
+        let committed =
+            commit(inner, &decision, &round.answered, round.request_id).await && decision.feasible;
         if committed {
             outcome = Some(decision);
             break;
         }
         if !decision.feasible {
-            if hops < inner.cfg.timing.hop_limit && offer.method == Method::Passive {
-                hops = inner.cfg.timing.hop_limit;
-                outcome = Some(decision);
+            outcome = Some(decision);
+            if round.contended {
+                // Helpers held by other agents: they may be free in a moment.
+                tracing::info!(robot = inner.id(), job = %offer.job.id, "neighbours held by others; asking again");
+                tokio::time::sleep(backoff(inner.id(), record.rounds)).await;
                 continue;
             }
-            outcome = Some(decision);
+            if hops < inner.cfg.timing.hop_limit && offer.method == Method::Passive {
+                hops = inner.cfg.timing.hop_limit;
+                continue;
+            }
             break;
         }
         outcome = None;
@@ -805,15 +826,30 @@ async fn publish_record(inner: &Inner, record: &PhaseOneRecord) {
     }
 }
 
+/// A pause before asking again, different per robot and round so that agents that
+/// collided do not collide again: 10-60 ms.
+fn backoff(id: &str, round: u32) -> Duration {
+    use std::hash::{Hash, Hasher};
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    (id, round).hash(&mut h);
+    Duration::from_millis(10 + h.finish() % 51)
+}
+
 /// The helpers that answered with help: id to their description.
 type Answered = BTreeMap<String, RobotSpec>;
 
+/// One favor round's outcome.
+struct Round {
+    decision: Decision,
+    answered: Answered,
+    request_id: u64,
+    /// Some robot declined because another agent holds it or it is busy: the round may
+    /// succeed when tried again a moment later.
+    contended: bool,
+}
+
 /// One favor round: ask, gather, decide.
-async fn phase_one_round(
-    inner: &Arc<Inner>,
-    offer: &JobOffer,
-    hops: u8,
-) -> (Decision, Answered, u64) {
+async fn phase_one_round(inner: &Arc<Inner>, offer: &JobOffer, hops: u8) -> Round {
     let me = inner.spec_now();
     let request_id = inner.next_request.fetch_add(1, Ordering::Relaxed);
     let timing = &inner.cfg.timing;
@@ -843,6 +879,7 @@ async fn phase_one_round(
     let mut grants: Vec<FavorGrant> = Vec::new();
     let mut configs: Vec<ConfigurationReply> = Vec::new();
     let mut answered = Answered::new();
+    let mut contended = false;
     for answer in answers {
         match answer {
             Answer::Grant(g)
@@ -857,6 +894,10 @@ async fn phase_one_round(
                 answered.insert(c.robot.id.clone(), c.robot.clone());
                 configs.push(c);
             }
+            Answer::Decline {
+                reason: DeclineReason::Held { .. } | DeclineReason::Busy,
+                ..
+            } => contended = true,
             _ => {}
         }
     }
@@ -867,7 +908,12 @@ async fn phase_one_round(
             active::ActiveAgent::new(&me, &offer.job).decide(&configs, &inner.cfg.options)
         }
     };
-    (decision, answered, request_id)
+    Round {
+        decision,
+        answered,
+        request_id,
+        contended,
+    }
 }
 
 /// Accepts the chosen helpers and releases everyone else who answered. True when every
@@ -1012,9 +1058,28 @@ fn spawn_work(inner: Arc<Inner>, offer: JobOffer, mut record: PhaseOneRecord, d:
                     for w in watchers.drain(..) {
                         w.abort();
                     }
-                    let (decision, answered, request_id) = phase_one_round(&inner, &offer, 0).await;
-                    record.rounds += 1;
-                    if decision.feasible && commit(&inner, &decision, &answered, request_id).await {
+                    // The same retries as the first Phase 1: an acceptance can fail, or
+                    // neighbours can be held by other agents for a moment.
+                    let mut replaced = None;
+                    let mut last_reason = None;
+                    for attempt in 1..=inner.cfg.timing.max_rounds {
+                        let Round { decision, answered, request_id, contended } =
+                            phase_one_round(&inner, &offer, 0).await;
+                        record.rounds += 1;
+                        if decision.feasible && commit(&inner, &decision, &answered, request_id).await {
+                            replaced = Some(decision);
+                            break;
+                        }
+                        if !decision.feasible {
+                            let _ = commit(&inner, &decision, &answered, request_id).await;
+                            last_reason = decision.reason.clone();
+                            if !contended {
+                                break;
+                            }
+                        }
+                        tokio::time::sleep(backoff(inner.id(), attempt)).await;
+                    }
+                    if let Some(decision) = replaced {
                         for old in members.iter().filter(|m| !decision.members.contains(m)) {
                             release(&inner, old, 0).await;
                         }
@@ -1025,7 +1090,11 @@ fn spawn_work(inner: Arc<Inner>, offer: JobOffer, mut record: PhaseOneRecord, d:
                         watchers = watch_helpers(&inner, &members, &tx).await;
                         inner.set_mode(RobotState::Busy);
                     } else {
-                        failure = Some(format!("lost helper {lost} and found no replacement: {}", decision.reason.unwrap_or_else(|| "acceptance failed".into())));
+                        let decision_reason = last_reason;
+                        failure = Some(format!(
+                            "lost helper {lost} and found no replacement: {}",
+                            decision_reason.unwrap_or_else(|| "acceptances kept failing".into())
+                        ));
                         break;
                     }
                 }

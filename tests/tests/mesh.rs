@@ -232,7 +232,7 @@ async fn bad_messages_are_dropped_and_counted() {
 
 /// Waits for the agent's record with `status` on the fleet's decision key.
 async fn record_with(
-    sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    sub: &Decisions,
     agent: &str,
     status: JobStatus,
 ) -> capmesh_protocol::messages::robot_to_observer::PhaseOneRecord {
@@ -260,12 +260,15 @@ fn three_ms(work_ms: u64, name: &str) -> (Vec<Member>, FleetOptions) {
     (members, opts)
 }
 
-/// A helper killed mid-job (its session closes, its liveliness token vanishes) is replaced
-/// by a new favor round, and the job still ends.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_killed_helper_is_replaced_and_the_job_ends() {
-    let (members, opts) = three_ms(3_000, "kill");
-    let mut fleet = within("start", Fleet::start(members, &opts)).await.unwrap();
+type Decisions =
+    zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+
+/// M2, M1 and M3 in one neighbourhood; job2 to M2 is a partnership with M1 (the lowest id
+/// of two identical helpers), which then works for `work_ms`. Returns the fleet and a
+/// subscription to its decision records, declared before the offer.
+async fn m2_partners_with_m1(work_ms: u64, name: &str) -> (Fleet, Decisions) {
+    let (members, opts) = three_ms(work_ms, name);
+    let fleet = within("start", Fleet::start(members, &opts)).await.unwrap();
     let sub = fleet
         .client()
         .declare_subscriber(fleet.keys().all_decisions())
@@ -276,6 +279,14 @@ async fn a_killed_helper_is_replaced_and_the_job_ends() {
         .await
         .unwrap();
     assert_eq!(record.members, vec!["M1".to_string()], "{record:?}");
+    (fleet, sub)
+}
+
+/// A helper killed mid-job (its session closes, its liveliness token vanishes) is replaced
+/// by a new favor round, and the job still ends.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_killed_helper_is_replaced_and_the_job_ends() {
+    let (mut fleet, sub) = m2_partners_with_m1(3_000, "kill").await;
     assert!(within("kill", fleet.kill("M1")).await);
     let done = record_with(&sub, "M2", JobStatus::Done).await;
     assert_eq!(done.members, vec!["M3".to_string()], "{done:?}");
@@ -291,18 +302,7 @@ async fn a_killed_helper_is_replaced_and_the_job_ends() {
 /// A helper whose battery falls to 30% leaves the team; the agent recruits another.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_helper_low_on_battery_is_replaced() {
-    let (members, opts) = three_ms(3_000, "battery");
-    let fleet = within("start", Fleet::start(members, &opts)).await.unwrap();
-    let sub = fleet
-        .client()
-        .declare_subscriber(fleet.keys().all_decisions())
-        .await
-        .unwrap();
-    let job = paper().job("job2").unwrap().clone();
-    let record = within("job2", fleet.offer(&job, "M2", Method::Passive))
-        .await
-        .unwrap();
-    assert_eq!(record.members, vec!["M1".to_string()], "{record:?}");
+    let (fleet, sub) = m2_partners_with_m1(3_000, "battery").await;
     within("battery", fleet.robot("M1").unwrap().set_battery(25.0)).await;
     let done = record_with(&sub, "M2", JobStatus::Done).await;
     assert_eq!(done.members, vec!["M3".to_string()], "{done:?}");
@@ -312,13 +312,7 @@ async fn a_helper_low_on_battery_is_replaced() {
 /// A helper whose agent vanishes frees itself.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_helper_whose_agent_vanished_is_free_again() {
-    let (members, opts) = three_ms(60_000, "orphan");
-    let mut fleet = within("start", Fleet::start(members, &opts)).await.unwrap();
-    let job = paper().job("job2").unwrap().clone();
-    let record = within("job2", fleet.offer(&job, "M2", Method::Passive))
-        .await
-        .unwrap();
-    assert_eq!(record.members, vec!["M1".to_string()], "{record:?}");
+    let (mut fleet, _decisions) = m2_partners_with_m1(60_000, "orphan").await;
     assert_eq!(fleet.robot("M1").unwrap().team_of().as_deref(), Some("M2"));
     assert!(within("kill", fleet.kill("M2")).await);
     within("free again", async {
