@@ -512,6 +512,7 @@ mod tests {
                 component(Domain::Manipulation, 1, 9),
                 component(Domain::Locomotion, 1, 1),
             ],
+            task: None,
         };
         let w = ControlGraph::tower(&[&b, &a, &cc], &job, Method::Passive);
         assert_eq!(w.members(), 3);

@@ -407,6 +407,7 @@ fn job_for(fleet: &Fleet, needs: &[Need]) -> JobSpec {
         description: String::new(),
         levels: Default::default(),
         requirements,
+        task: None,
     }
 }
 
@@ -682,6 +683,7 @@ fn collapsing_keeps_the_best_tower() {
             };
             3
         ],
+        task: None,
     };
     let mut outcomes = Vec::new();
     for collapse_equivalent in [true, false] {

@@ -722,6 +722,10 @@ async fn run_job(inner: &Arc<Inner>, offer: JobOffer) -> PhaseOneRecord {
         reason: None,
         responsive: 0,
         rounds: 0,
+        completion_s: None,
+        actions: 0,
+        why: String::new(),
+        matrices: None,
     };
     let refusal = {
         let mut s = inner.state();

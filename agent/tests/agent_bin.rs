@@ -235,6 +235,8 @@ async fn two_robot_processes_form_the_job2_partnership() {
         offer_id: 1,
         job,
         method: Method::Passive,
+        mode: None,
+        site: None,
     };
     let record = tokio::time::timeout(DEADLINE, offer(&session, &keys, "M2", job_offer))
         .await

@@ -72,6 +72,8 @@ pub struct Fleet {
     robots: BTreeMap<String, Robot>,
     next_offer: AtomicU64,
     offer_timeout: Duration,
+    /// How one more session (the physics stub, the viewer bridge) joins this mesh.
+    observer: Topology,
 }
 
 async fn open(topology: &Topology) -> Result<Session> {
@@ -95,7 +97,7 @@ impl Fleet {
         opened: impl Fn(usize),
     ) -> Result<Fleet> {
         let keys = Keys::new(&opts.name).map_err(|e| anyhow!("fleet name: {e}"))?;
-        let (router, topologies, client_topology) = match opts.mesh {
+        let (router, topologies, client_topology, observer) = match opts.mesh {
             Mesh::EmbeddedRouter => {
                 let port = mesh::free_local_port()?;
                 let endpoint = format!("tcp/127.0.0.1:{port}");
@@ -107,7 +109,13 @@ impl Fleet {
                 let client = Topology::Client {
                     connect: vec![endpoint],
                 };
-                (Some(router), vec![client.clone(); members.len()], client)
+                let observer = client.clone();
+                (
+                    Some(router),
+                    vec![client.clone(); members.len()],
+                    client,
+                    observer,
+                )
             }
             Mesh::Peers => {
                 let ports = (0..=members.len())
@@ -120,7 +128,12 @@ impl Fleet {
                     multicast: false,
                 };
                 let topologies = (1..=members.len()).map(peer).collect();
-                (None, topologies, peer(0))
+                let observer = Topology::Peer {
+                    listen: Vec::new(),
+                    connect: ports.iter().map(|&p| endpoint(p)).collect(),
+                    multicast: false,
+                };
+                (None, topologies, peer(0), observer)
             }
         };
         let client = open(&client_topology).await.context("fleet client")?;
@@ -165,6 +178,7 @@ impl Fleet {
             robots,
             next_offer: AtomicU64::new(1),
             offer_timeout: Duration::from_secs(30),
+            observer,
         })
     }
 
@@ -195,16 +209,37 @@ impl Fleet {
         agent: &str,
         method: Method,
     ) -> Result<PhaseOneRecord> {
+        self.offer_job(
+            agent,
+            JobOffer {
+                offer_id: 0,
+                job: job.clone(),
+                method,
+                mode: None,
+                site: None,
+            },
+        )
+        .await
+    }
+
+    /// Offers `job_offer` (its id replaced by the fleet's next) to `agent` and waits for its
+    /// Phase 1 outcome.
+    pub async fn offer_job(&self, agent: &str, mut job_offer: JobOffer) -> Result<PhaseOneRecord> {
+        job_offer.offer_id = self.next_offer.fetch_add(1, Ordering::Relaxed);
         offer(
             &self.client,
             &self.keys,
-            job,
             agent,
-            method,
-            self.next_offer.fetch_add(1, Ordering::Relaxed),
+            &job_offer,
             self.offer_timeout,
         )
         .await
+    }
+
+    /// Opens one more session on this fleet's mesh (not a robot): for the physics stub or
+    /// the viewer bridge.
+    pub async fn open_session(&self) -> Result<Session> {
+        open(&self.observer).await
     }
 
     /// Stops one robot: its session closes and its liveliness token vanishes.
@@ -234,17 +269,11 @@ impl Fleet {
 pub async fn offer(
     session: &Session,
     keys: &Keys,
-    job: &JobSpec,
     agent: &str,
-    method: Method,
-    offer_id: u64,
+    job_offer: &JobOffer,
     timeout: Duration,
 ) -> Result<PhaseOneRecord> {
-    let message = Message::JobOffer(JobOffer {
-        offer_id,
-        job: job.clone(),
-        method,
-    });
+    let message = Message::JobOffer(job_offer.clone());
     let bytes = capmesh_protocol::wire::encode(&message)?;
     let replies = session
         .get(keys.rpc(agent))

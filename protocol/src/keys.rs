@@ -92,6 +92,21 @@ impl Keys {
         format!("{ROOT}/{}/robot/*/decision", self.fleet)
     }
 
+    /// A robot's events (favor traffic, actions), for the viewer.
+    pub fn event(&self, robot: &str) -> String {
+        format!("{ROOT}/{}/robot/{robot}/event", self.fleet)
+    }
+
+    /// Every robot's events.
+    pub fn all_events(&self) -> String {
+        format!("{ROOT}/{}/robot/*/event", self.fleet)
+    }
+
+    /// Every robot's body state.
+    pub fn all_bodies(&self) -> String {
+        format!("{ROOT}/{}/robot/*/body", self.fleet)
+    }
+
     /// A robot's liveliness token.
     pub fn alive(&self, robot: &str) -> String {
         format!("{ROOT}/{}/alive/{robot}", self.fleet)
@@ -102,6 +117,36 @@ impl Keys {
         format!("{ROOT}/{}/alive/*", self.fleet)
     }
 
+    /// A robot's body: the physics stub (or a real robot's driver) serves actions here.
+    pub fn act(&self, robot: &str) -> String {
+        format!("{ROOT}/{}/robot/{robot}/act", self.fleet)
+    }
+
+    /// Every robot's body (the physics stub serves them all).
+    pub fn all_act(&self) -> String {
+        format!("{ROOT}/{}/robot/*/act", self.fleet)
+    }
+
+    /// A robot's body state (battery, pose), published by its driver.
+    pub fn body(&self, robot: &str) -> String {
+        format!("{ROOT}/{}/robot/{robot}/body", self.fleet)
+    }
+
+    /// The world as observers see it (the physics stub's [`crate::messages::driver_to_robot::Snapshot`]s).
+    pub fn world_snapshot(&self) -> String {
+        format!("{ROOT}/{}/world/snapshot", self.fleet)
+    }
+
+    /// Where the members of `agent`'s team share their ODKG updates.
+    pub fn team_odkg(&self, agent: &str) -> String {
+        format!("{ROOT}/{}/team/{agent}/odkg", self.fleet)
+    }
+
+    /// Every team's ODKG updates.
+    pub fn all_team_odkg(&self) -> String {
+        format!("{ROOT}/{}/team/*/odkg", self.fleet)
+    }
+
     /// The robot id in a key expression of this fleet (`.../robot/<id>/...` or
     /// `.../alive/<id>`).
     pub fn robot_of<'k>(&self, key: &'k str) -> Option<&'k str> {
@@ -109,7 +154,7 @@ impl Keys {
         let rest = rest.strip_prefix(self.fleet.as_str())?.strip_prefix('/')?;
         let mut parts = rest.split('/');
         match parts.next()? {
-            "robot" | "alive" => parts.next(),
+            "robot" | "alive" | "team" => parts.next(),
             _ => None,
         }
     }

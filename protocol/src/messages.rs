@@ -1,7 +1,10 @@
 //! The messages of the mesh, one module per direction of traffic. Every one of them travels
 //! inside a [`crate::wire::Message`], encoded and decoded by [`crate::wire`] alone.
 
-use crate::favor::{CapabilityRequest, ConfigurationReply, FavorGrant, FavorRequest};
+use crate::favor::{
+    CapabilityRequest, CapabilityRows, ConfigurationReply, FavorGrant, FavorRequest,
+};
+use crate::graph::{Edge, ObjectNode, Update};
 use crate::model::{JobSpec, Method, WorkingMode};
 use serde::{Deserialize, Serialize};
 
@@ -19,6 +22,184 @@ pub mod to_robot {
         pub job: JobSpec,
         /// Which method the agent matches with.
         pub method: Method,
+        /// Work only in this mode (experiments that compare modes, Fig. 16): candidates of
+        /// other modes are dropped, and `Solo` ignores every helper. `None`: Fig. 3 decides.
+        pub mode: Option<WorkingMode>,
+        /// Where the job is, `G^job_initial` (Fig. 5: "kinematic graphs ... are sent to
+        /// the agent when assigning a job"). `None` for a job without a task.
+        pub site: Option<Site>,
+    }
+
+    /// `G^job_initial` of a job as the world holds it: the objects (every box's `hot` is
+    /// `false`: nobody knows until a heat sensor looks) and their `on` relations.
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+    pub struct Site {
+        /// The objects: boxes, table, place, ground.
+        pub objects: Vec<ObjectNode>,
+        /// Their kinematic relations (`box on table`, `table on ground`, ...).
+        pub relations: Vec<Edge>,
+        /// The world's clock when the job was issued, in simulated seconds (completion time
+        /// is measured from it).
+        pub issued_s: f64,
+    }
+}
+
+/// From a robot's control software to its body: the physics stub in a simulation, a driver
+/// on a real robot. Asked on the robot's `act` key; the reply, once the action is over, is a
+/// [`driver_to_robot::Outcome`].
+pub mod robot_to_driver {
+    use super::*;
+
+    /// One action for one robot's body.
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+    pub struct Act {
+        /// The robot whose body acts.
+        pub robot: String,
+        /// Unique per robot; the outcome carries it back.
+        pub action_id: u64,
+        /// What to do.
+        pub command: Command,
+    }
+
+    /// The actions of the paper's policies (Sec. VI-B), as a body executes them. Floor
+    /// points are `[x, z]` in the world frame (`y` up, as everywhere in capmesh).
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+    pub enum Command {
+        /// Drive with the force-based planner (carrying whatever stands on the robot) until
+        /// within `within_units` of `goal_units`.
+        MoveTo {
+            /// The goal on the floor.
+            goal_units: [f64; 2],
+            /// How close is close enough.
+            within_units: f64,
+        },
+        /// Look with perception component `component`: the objects in range.
+        Detect {
+            /// Index in the robot's `model.components`.
+            component: u32,
+        },
+        /// Take hold of `object` with manipulation component `component`.
+        Grasp {
+            /// Index in the robot's `model.components`.
+            component: u32,
+            /// The object's id.
+            object: String,
+        },
+        /// Put what component `component` holds onto `onto` (a place or a table).
+        Release {
+            /// Index in the robot's `model.components`.
+            component: u32,
+            /// The support's id.
+            onto: String,
+        },
+        /// Join the tower of robot `onto`, on its top (tower assembly, ground robot at the
+        /// bottom).
+        Assemble {
+            /// A robot of the tower to join.
+            onto: String,
+        },
+        /// Leave the tower: back on the floor beside it (with whatever stands on this
+        /// robot).
+        Detach,
+    }
+}
+
+/// From a robot's body back to its control software (and to whoever watches the world).
+pub mod driver_to_robot {
+    use super::*;
+
+    /// What a body knows about itself.
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+    pub struct Body {
+        /// The robot.
+        pub robot: String,
+        /// `world_from_robot` on the floor: x, z (units) and heading (rad).
+        pub pose: [f64; 3],
+        /// Height of the robot's base above the floor's zero: the floor under it plus the
+        /// robots it stands on.
+        pub base_height_units: f64,
+        /// The robot's own height.
+        pub height_units: f64,
+        /// Battery in percent.
+        pub battery_pct: f64,
+        /// The robot it stands on, in a tower.
+        pub carried_by: Option<String>,
+        /// What its manipulators hold: (component index, object id).
+        pub holding: Vec<(u32, String)>,
+    }
+
+    /// An object as a sensor reports it.
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+    pub struct Seen {
+        /// The object (its `hot` is only meaningful when `hot_known`).
+        pub object: ObjectNode,
+        /// The sensor can tell heat (level 3 / type 3).
+        pub hot_known: bool,
+        /// What it rests on, if anything (`None` while held).
+        pub on: Option<String>,
+    }
+
+    /// How an action ended.
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+    pub struct Outcome {
+        /// The robot.
+        pub robot: String,
+        /// The action's id.
+        pub action_id: u64,
+        /// Why it failed; `None` when it succeeded.
+        pub error: Option<String>,
+        /// The world's clock at the end, in simulated seconds.
+        pub sim_time_s: f64,
+        /// What a `Detect` saw (empty for other actions).
+        pub seen: Vec<Seen>,
+        /// The body after the action.
+        pub body: Body,
+    }
+
+    /// The world as observers (the viewer bridge) see it, published on the world's
+    /// `snapshot` key: the bodies that changed since the last snapshot, and every object.
+    /// A large fleet's bodies come in several snapshots of the same `sim_time_s`.
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+    pub struct Snapshot {
+        /// The world's clock, in simulated seconds.
+        pub sim_time_s: f64,
+        /// Bodies that changed.
+        pub bodies: Vec<Body>,
+        /// The objects of every job site.
+        pub objects: Vec<ObjectNode>,
+        /// Their kinematic relations.
+        pub relations: Vec<Edge>,
+    }
+}
+
+/// Inside a team: the agent hands steps of the plan to members, and every member shares
+/// what it learns.
+pub mod team {
+    use super::*;
+
+    /// The agent asks a member to execute one step of the plan (Phase 3) with its own body.
+    /// Asked on the member's `rpc` key; the reply is the body's
+    /// [`super::driver_to_robot::Outcome`].
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+    pub struct Perform {
+        /// The agent (the member executes only for the team it is in).
+        pub agent: String,
+        /// The job.
+        pub job: String,
+        /// The action, for the member's body.
+        pub act: super::robot_to_driver::Act,
+    }
+
+    /// ODKG updates a member made, published on the team's `odkg` key; every member applies
+    /// them, so each member's graph converges to the team's (Sec. III-B).
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+    pub struct Shared {
+        /// The team's agent.
+        pub agent: String,
+        /// The job.
+        pub job: String,
+        /// The updates, in the order they were made.
+        pub updates: Vec<Update>,
     }
 }
 
@@ -222,7 +403,7 @@ pub mod robot_to_observer {
         pub state: RobotState,
         /// Its LED.
         pub led: Led,
-        /// `world_from_robot`: x, y on the floor (units) and heading (rad).
+        /// `world_from_robot`: x, z on the floor (units) and heading (rad).
         pub pose: [f64; 3],
         /// Battery in percent.
         pub battery_pct: f64,
@@ -269,5 +450,70 @@ pub mod robot_to_observer {
         pub responsive: u32,
         /// Favor rounds run (more than one when acceptances failed or helpers were lost).
         pub rounds: u32,
+        /// For a job that ended `Done` in a world: simulated seconds from the offer's
+        /// `issued_s` to the last box placed.
+        pub completion_s: Option<f64>,
+        /// Actions the team's bodies executed.
+        pub actions: u32,
+        /// One line on how the decision was reached (the decision's `why`).
+        pub why: String,
+        /// The Method 1 matrices of Fig. 14, for the viewer: `C_job`, the agent's `C_self`
+        /// and `C_req` (what the agent lacks), on the job's level structure.
+        pub matrices: Option<Matrices>,
+    }
+
+    /// `C_job`, `C_self` and `C_req` of one decision.
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+    pub struct Matrices {
+        /// What the job requires.
+        pub c_job: CapabilityRows,
+        /// What the agent has.
+        pub c_self: CapabilityRows,
+        /// What the agent lacks.
+        pub c_req: CapabilityRows,
+    }
+
+    /// Something that happened on a robot, for the viewer's event log: favor traffic and
+    /// the team's actions. Published on the robot's `event` key.
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+    pub struct Event {
+        /// The robot it happened on.
+        pub robot: String,
+        /// The job it concerns.
+        pub job: String,
+        /// What happened.
+        pub kind: EventKind,
+        /// The other robot involved (helper, agent), if any.
+        pub peer: Option<String>,
+        /// A human-readable line.
+        pub detail: String,
+    }
+
+    /// The kinds of [`Event`].
+    #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+    #[serde(rename_all = "snake_case")]
+    pub enum EventKind {
+        /// An agent asked its neighbourhood for a favor (a round started).
+        FavorRequested,
+        /// A neighbour answered with help (grant or configuration).
+        FavorGranted,
+        /// A neighbour declined.
+        FavorDeclined,
+        /// A request was passed on to the next neighbourhood.
+        FavorForwarded,
+        /// The agent accepted a helper, which joined.
+        Accepted,
+        /// A helper was released (not chosen, or the job is over).
+        Released,
+        /// A hold ran out without an acceptance (timeout means rejection).
+        HoldExpired,
+        /// A helper vanished or left; the agent recruits.
+        HelperLost,
+        /// A member's body started an action.
+        ActionStarted,
+        /// An action ended well.
+        ActionDone,
+        /// An action failed.
+        ActionFailed,
     }
 }

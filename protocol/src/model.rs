@@ -158,6 +158,28 @@ pub struct JobSpec {
     pub levels: LevelStructureSpec,
     /// The components the job requires (level for Method 1, type for Method 2).
     pub requirements: Vec<Component>,
+    /// What the job moves, when it is executed in a world (the physics stub or real
+    /// robots). A job without one is matched and committed, and its team "works" for
+    /// `Timing::work_ms` (Phase 1 studies need no world).
+    #[serde(default)]
+    pub task: Option<TaskSpec>,
+}
+
+/// A pick-and-place task, as a scenario writes it: boxes on a table go to a place (every job
+/// of the paper is one). Where the table and the place stand is the world's business (the
+/// orchestrator places them); the agent is told with the job offer.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TaskSpec {
+    /// Boxes on the table at the start.
+    pub boxes: u32,
+    /// How many of them are hot: they stay on the table, and only a level-3 / type-3
+    /// sensor tells them from the others (Jobs 1 and 5).
+    #[serde(default)]
+    pub hot_boxes: u32,
+    /// Height of the table top above the floor, where the boxes are picked (Job 3: 4, 8
+    /// or 9 units).
+    pub table_height_units: f64,
 }
 
 /// The levels every domain uses unless a job says otherwise (the paper's three levels).

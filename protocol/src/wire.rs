@@ -4,11 +4,14 @@
 //! receiver logs, counts and drops; it never panics and never allocates what a forged
 //! length claims.
 
-use crate::messages::{agent_to_neighbour, neighbour_to_agent, robot_to_observer, to_robot};
+use crate::messages::{
+    agent_to_neighbour, driver_to_robot, neighbour_to_agent, robot_to_driver, robot_to_observer,
+    team, to_robot,
+};
 use serde::{Deserialize, Serialize};
 
 /// Bumped on every incompatible change of [`Message`].
-pub const PROTOCOL_VERSION: u16 = 1;
+pub const PROTOCOL_VERSION: u16 = 2;
 
 /// The first two bytes of every capmesh message.
 pub const MAGIC: [u8; 2] = *b"CM";
@@ -41,6 +44,20 @@ pub enum Message {
     PhaseOne(robot_to_observer::PhaseOneRecord),
     /// A plain acknowledgement.
     Ack,
+    /// An action for a robot's body.
+    Act(robot_to_driver::Act),
+    /// How an action ended.
+    Outcome(driver_to_robot::Outcome),
+    /// A body's state.
+    Body(driver_to_robot::Body),
+    /// The world, for observers.
+    Snapshot(driver_to_robot::Snapshot),
+    /// The agent hands a step to a member.
+    Perform(team::Perform),
+    /// ODKG updates shared in a team.
+    Shared(team::Shared),
+    /// Something that happened on a robot.
+    Event(robot_to_observer::Event),
 }
 
 impl Message {
@@ -57,6 +74,13 @@ impl Message {
             Message::Status(_) => "status",
             Message::PhaseOne(_) => "phase_one",
             Message::Ack => "ack",
+            Message::Act(_) => "act",
+            Message::Outcome(_) => "outcome",
+            Message::Body(_) => "body",
+            Message::Snapshot(_) => "snapshot",
+            Message::Perform(_) => "perform",
+            Message::Shared(_) => "shared",
+            Message::Event(_) => "event",
         }
     }
 }

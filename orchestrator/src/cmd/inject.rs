@@ -34,6 +34,7 @@ use capmesh_agent::mesh::{tidy, MeshArgs, Mode};
 use capmesh_agent::spec;
 use capmesh_protocol::keys::{check_chunk, Keys};
 use capmesh_protocol::messages::robot_to_observer::{JobStatus, PhaseOneRecord};
+use capmesh_protocol::messages::to_robot::JobOffer;
 use capmesh_protocol::{JobSpec, Method};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -189,7 +190,19 @@ async fn offer(
     // `fleet::offer` is bounded by its own timeout; the outer one is a backstop.
     let answer = tokio::time::timeout(
         left + Duration::from_millis(500),
-        fleet::offer(session, keys, job, &args.to, args.method, offer_id, left),
+        fleet::offer(
+            session,
+            keys,
+            &args.to,
+            &JobOffer {
+                offer_id,
+                job: job.clone(),
+                method: args.method,
+                mode: None,
+                site: None,
+            },
+            left,
+        ),
     )
     .await;
     match answer {
