@@ -201,7 +201,7 @@ mod tests {
     #[test]
     fn round_trip() {
         let bytes = encode(&ask()).unwrap();
-        assert_eq!(&bytes[..4], &[b'C', b'M', 1, 0]);
+        assert_eq!(&bytes[..4], &[b'C', b'M', PROTOCOL_VERSION as u8, 0]);
         assert_eq!(decode(&bytes).unwrap(), ask());
     }
 
@@ -211,7 +211,10 @@ mod tests {
         bytes[2] = 9;
         assert_eq!(
             decode(&bytes),
-            Err(WireError::Version { theirs: 9, ours: 1 })
+            Err(WireError::Version {
+                theirs: 9,
+                ours: PROTOCOL_VERSION
+            })
         );
         assert_eq!(decode(b"hello"), Err(WireError::NotCapmesh { len: 5 }));
         assert_eq!(decode(b""), Err(WireError::NotCapmesh { len: 0 }));
