@@ -108,6 +108,45 @@ impl Decision {
         self.feasible
     }
 
+    /// Keeps only the candidates of `mode`: the experiments that compare working modes
+    /// (Fig. 16) ask an agent to work in one. `Solo` drops every helper and is feasible
+    /// when the agent can do the job alone (`agent_can_solo`). The scores stay those of the
+    /// method; only the choice among them is narrowed.
+    pub fn restrict_to(&mut self, mode: WorkingMode, agent_can_solo: bool) {
+        let before = self.candidates.len();
+        let kept: Vec<Candidate> = std::mem::take(&mut self.candidates)
+            .into_iter()
+            .filter(|c| c.mode == mode)
+            .collect();
+        self.feasible = false;
+        self.mode = None;
+        self.members.clear();
+        self.stack.clear();
+        self.reason = None;
+        if mode == WorkingMode::Solo {
+            self.scores.clear();
+            if agent_can_solo {
+                self.solo(format!("solo, as the offer asks: {} can do {} alone", self.agent, self.job));
+            } else {
+                self.infeasible(format!("the offer asks for solo, but {} cannot do {} alone", self.agent, self.job));
+            }
+            return;
+        }
+        if self.choose(kept) {
+            self.why = format!(
+                "{mode}, as the offer asks: θ = {:.1}, the best of {} {mode} candidate(s) ({} in all)",
+                self.candidates[0].score,
+                self.candidates.len(),
+                before
+            );
+        } else {
+            self.infeasible(format!(
+                "the offer asks for {mode}, and none of the {before} candidate team(s) for {} works in it",
+                self.job
+            ));
+        }
+    }
+
     pub(crate) fn solo(&mut self, why: String) {
         self.feasible = true;
         self.mode = Some(WorkingMode::Solo);

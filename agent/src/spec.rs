@@ -18,6 +18,9 @@ pub struct Scenario {
     pub jobs: Vec<JobSpec>,
     /// Which robot receives which job when the scenario is simulated, in order.
     pub injections: Vec<Injection>,
+    /// The runs `capmesh experiment efficiency` compares (Fig. 16): each a job given to an
+    /// agent and asked to work in one mode.
+    pub efficiency: Vec<Injection>,
 }
 
 /// One job given to one robot in a simulation.
@@ -30,6 +33,9 @@ pub struct Injection {
     pub agent: String,
     /// The method it matches with.
     pub method: capmesh_protocol::Method,
+    /// Work only in this mode (experiments); absent: Fig. 3 decides.
+    #[serde(default)]
+    pub mode: Option<capmesh_protocol::WorkingMode>,
 }
 
 /// Why a file could not be used.
@@ -75,6 +81,8 @@ struct ScenarioFile {
     jobs: Vec<JobSpec>,
     #[serde(default)]
     injections: Vec<Injection>,
+    #[serde(default)]
+    efficiency: Vec<Injection>,
 }
 
 #[derive(Deserialize)]
@@ -164,18 +172,23 @@ pub fn parse_scenario(path: &Path, text: &str) -> Result<Scenario, LoadError> {
         j.validate()
             .map_err(|e| invalid(e.within(&format!("jobs[{i}]"))))?;
     }
-    for (i, inj) in file.injections.iter().enumerate() {
-        if !file.jobs.iter().any(|j| j.id == inj.job) {
-            return Err(invalid(SpecError::new(
-                format!("injections[{i}].job"),
-                format!("unknown job `{}`", inj.job),
-            )));
-        }
-        if !robots.iter().any(|r| r.id == inj.agent) {
-            return Err(invalid(SpecError::new(
-                format!("injections[{i}].agent"),
-                format!("unknown robot `{}`", inj.agent),
-            )));
+    for (what, list) in [
+        ("injections", &file.injections),
+        ("efficiency", &file.efficiency),
+    ] {
+        for (i, inj) in list.iter().enumerate() {
+            if !file.jobs.iter().any(|j| j.id == inj.job) {
+                return Err(invalid(SpecError::new(
+                    format!("{what}[{i}].job"),
+                    format!("unknown job `{}`", inj.job),
+                )));
+            }
+            if !robots.iter().any(|r| r.id == inj.agent) {
+                return Err(invalid(SpecError::new(
+                    format!("{what}[{i}].agent"),
+                    format!("unknown robot `{}`", inj.agent),
+                )));
+            }
         }
     }
     Ok(Scenario {
@@ -183,6 +196,7 @@ pub fn parse_scenario(path: &Path, text: &str) -> Result<Scenario, LoadError> {
         robots,
         jobs: file.jobs,
         injections: file.injections,
+        efficiency: file.efficiency,
     })
 }
 

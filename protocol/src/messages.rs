@@ -178,8 +178,7 @@ pub mod team {
     use super::*;
 
     /// The agent asks a member to execute one step of the plan (Phase 3) with its own body.
-    /// Asked on the member's `rpc` key; the reply is the body's
-    /// [`super::driver_to_robot::Outcome`].
+    /// Asked on the member's `rpc` key; the reply is a [`Performed`].
     #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
     pub struct Perform {
         /// The agent (the member executes only for the team it is in).
@@ -188,6 +187,16 @@ pub mod team {
         pub job: String,
         /// The action, for the member's body.
         pub act: super::robot_to_driver::Act,
+    }
+
+    /// A member's answer to a [`Perform`]: how the action ended and the ODKG updates the
+    /// member made from it (also published on the team's `odkg` key).
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+    pub struct Performed {
+        /// The body's outcome.
+        pub outcome: super::driver_to_robot::Outcome,
+        /// What the member learnt from it, stamped by the member.
+        pub updates: Vec<Update>,
     }
 
     /// ODKG updates a member made, published on the team's `odkg` key; every member applies

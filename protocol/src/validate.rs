@@ -134,9 +134,35 @@ impl JobSpec {
                 ));
             }
         }
+        if let Some(task) = &self.task {
+            if task.boxes == 0 {
+                return Err(SpecError::new("task.boxes", "a task moves at least one box"));
+            }
+            if task.boxes > MAX_TASK_BOXES {
+                return Err(SpecError::new(
+                    "task.boxes",
+                    format!("at most {MAX_TASK_BOXES} boxes per task"),
+                ));
+            }
+            if task.hot_boxes > task.boxes {
+                return Err(SpecError::new(
+                    "task.hot_boxes",
+                    format!("more hot boxes ({}) than boxes ({})", task.hot_boxes, task.boxes),
+                ));
+            }
+            if !(task.table_height_units.is_finite() && task.table_height_units >= 0.0) {
+                return Err(SpecError::new(
+                    "task.table_height_units",
+                    "must be a finite height, 0 or more",
+                ));
+            }
+        }
         Ok(())
     }
 }
+
+/// The most boxes one task may move (the job's site travels in one message).
+pub const MAX_TASK_BOXES: u32 = 64;
 
 /// Fails on the first id that appears twice, naming `what[index].id`.
 pub fn unique_ids<'a>(what: &str, ids: impl IntoIterator<Item = &'a str>) -> Result<(), SpecError> {

@@ -54,6 +54,8 @@ pub enum Message {
     Snapshot(driver_to_robot::Snapshot),
     /// The agent hands a step to a member.
     Perform(team::Perform),
+    /// A member's answer to a [`Message::Perform`].
+    Performed(team::Performed),
     /// ODKG updates shared in a team.
     Shared(team::Shared),
     /// Something that happened on a robot.
@@ -79,6 +81,7 @@ impl Message {
             Message::Body(_) => "body",
             Message::Snapshot(_) => "snapshot",
             Message::Perform(_) => "perform",
+            Message::Performed(_) => "performed",
             Message::Shared(_) => "shared",
             Message::Event(_) => "event",
         }

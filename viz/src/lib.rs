@@ -1,10 +1,34 @@
 //! # capmesh-viz
 //!
-//! Turns capmesh state into pictures people can read. Today: capability matrices as
-//! greyscale images in the manner of the paper's Fig. 14 (each entry of `[s q P]` one pixel,
-//! brighter for larger values, on a scale shared by every matrix compared). The rerun bridge
-//! (poses, knowledge graphs, favor traffic) will live here too, as one more mesh session, so
-//! that the robot binary never links rerun.
+//! Turns capmesh state into pictures people can read:
+//!
+//! - capability matrices as greyscale images in the manner of the paper's Fig. 14 (each
+//!   entry of `[s q P]` one pixel, brighter for larger values, on a scale shared by every
+//!   matrix compared): [`capability_image`], [`shared_scale`];
+//! - the **rerun bridge**, one more mesh session beside the robots (so the robot binary
+//!   never links rerun):
+//!   - [`logger`]: [`Logger`], synchronous, owns a [`rerun::RecordingStream`] and turns
+//!     decoded messages into rerun entities (the fleet as one batch of boxes, job objects,
+//!     each team's two-layer knowledge graph, Phase 1 matrices and decisions, events,
+//!     metrics), on a `sim_time` timeline and the wall-clock `log_time`;
+//!   - [`bridge`]: [`Bridge`], zenoh subscribers feeding one `Logger` on a thread of its
+//!     own, counting what does not decode;
+//!   - [`target`]: [`RerunTarget`], where the recording goes (`save=PATH`, `connect`,
+//!     `connect=URL`, `spawn`, `off`).
+//!
+//! Rerun is built without default features (`sdk` only): no analytics, no server, no
+//! importers. A saved `.rrd` opens in the viewer of the same version
+//! (`pip install rerun-sdk==0.36.3`, then `rerun FILE.rrd`).
+
+pub mod bridge;
+mod error;
+pub mod logger;
+pub mod target;
+
+pub use bridge::{Bridge, BridgeStats};
+pub use error::VizError;
+pub use logger::{Logger, LoggerStats};
+pub use target::RerunTarget;
 
 /// A row-major 8-bit greyscale image.
 #[derive(Debug, Clone, PartialEq, Eq)]

@@ -1,0 +1,609 @@
+//! The rerun bridge end to end without a viewer: synthetic capmesh messages go into a
+//! `Logger` saving to a temporary `.rrd`, and the file is read back with rerun's own
+//! decoder (`re_log_encoding`, re-exported by `rerun`) to check what a viewer would see.
+//! Also: the `--rerun` target parser, and the zenoh subscribers on one loopback session.
+
+use capmesh_agent::odkg::{
+    tower_observations, Edge, JobGraph, NodeKey, Observation, Odkg, PickAndPlace, PickBox,
+    Relation, Update,
+};
+use capmesh_protocol::keys::Keys;
+use capmesh_protocol::messages::driver_to_robot::{Body, Snapshot};
+use capmesh_protocol::messages::robot_to_observer::{
+    Event, EventKind, JobStatus, Matrices, PhaseOneRecord, RobotState, Status,
+};
+use capmesh_protocol::messages::team::Shared;
+use capmesh_protocol::{
+    CapabilityRow, CapabilityRows, Component, Domain, Message, Method, RobotModel, RobotSpec,
+    WorkingMode,
+};
+use capmesh_viz::logger::paths;
+use capmesh_viz::{Bridge, Logger, RerunTarget, VizError};
+use rerun::external::arrow::array::Array as _;
+use rerun::external::re_log_encoding::rrd::DecoderApp;
+use rerun::log::{Chunk, LogMsg};
+use rerun::ComponentIdentifier;
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+// ---- synthetic messages ----
+
+fn robot(id: &str, height: u32, components: Vec<Component>) -> RobotSpec {
+    RobotSpec {
+        id: id.into(),
+        battery_pct: 90.0,
+        model: RobotModel {
+            name: id[..1].into(),
+            height_units: height,
+            ports: 2,
+            collaborability_level: 1,
+            collaborability_types: vec![1],
+            speed_units_per_s: 1.0,
+            components,
+        },
+    }
+}
+
+fn component(domain: Domain, level: u32, position: [u32; 3]) -> Component {
+    Component {
+        domain,
+        level,
+        kind: 1,
+        count: 1,
+        position,
+    }
+}
+
+fn status(id: &str, state: RobotState, pose: [f64; 3]) -> Message {
+    Message::Status(Status {
+        robot: id.into(),
+        state,
+        led: state.led(),
+        pose,
+        battery_pct: 80.0,
+        team_of: None,
+    })
+}
+
+fn body(id: &str, x: f64, z: f64, base: f64, height: f64, on: Option<&str>) -> Body {
+    Body {
+        robot: id.into(),
+        pose: [x, z, 0.3],
+        base_height_units: base,
+        height_units: height,
+        battery_pct: 80.0,
+        carried_by: on.map(str::to_string),
+        holding: vec![],
+    }
+}
+
+fn snapshot(t: f64, bodies: Vec<Body>, job: &JobGraph) -> Message {
+    Message::Snapshot(Snapshot {
+        sim_time_s: t,
+        bodies,
+        objects: job
+            .objects
+            .iter()
+            .map(|(id, a)| capmesh_agent::odkg::ObjectNode {
+                id: id.clone(),
+                attributes: a.clone(),
+            })
+            .collect(),
+        relations: job.relations.iter().cloned().collect(),
+    })
+}
+
+fn rows(rows: &[(Domain, u32, u32, [u32; 3])]) -> CapabilityRows {
+    CapabilityRows {
+        rows: rows
+            .iter()
+            .map(|&(domain, level, quantity, position)| CapabilityRow {
+                domain,
+                level,
+                quantity,
+                position,
+            })
+            .collect(),
+    }
+}
+
+fn record(status: JobStatus) -> Message {
+    Message::PhaseOne(PhaseOneRecord {
+        job: "job3b".into(),
+        agent: "L1".into(),
+        method: Method::Passive,
+        mode: Some(WorkingMode::Assembly),
+        members: vec!["M1".into()],
+        stack: vec!["L1".into(), "M1".into()],
+        phase1_ms: 12.5,
+        status,
+        reason: None,
+        responsive: 1,
+        rounds: 1,
+        completion_s: (status == JobStatus::Done).then_some(42.0),
+        actions: 7,
+        why: "L1 lacks reach; M1 on top reaches the table".into(),
+        matrices: Some(Matrices {
+            c_job: rows(&[
+                (Domain::Perception, 1, 1, [1, 4, 1]),
+                (Domain::Manipulation, 1, 1, [1, 8, 1]),
+            ]),
+            c_self: rows(&[
+                (Domain::Perception, 1, 1, [1, 4, 1]),
+                (Domain::Manipulation, 1, 1, [1, 4, 1]),
+            ]),
+            c_req: rows(&[(Domain::Manipulation, 1, 1, [0, 4, 0])]),
+        }),
+    })
+}
+
+fn event(kind: EventKind, peer: Option<&str>) -> Message {
+    Message::Event(Event {
+        robot: "L1".into(),
+        job: "job3b".into(),
+        kind,
+        peer: peer.map(str::to_string),
+        detail: format!("{kind:?}"),
+    })
+}
+
+/// The team of the test: L1 (4 units) at the bottom, M1 (2 units) on top.
+fn team() -> (RobotSpec, RobotSpec) {
+    let l1 = robot(
+        "L1",
+        4,
+        vec![
+            component(Domain::Perception, 1, [1, 4, 1]),
+            component(Domain::Locomotion, 2, [1, 1, 1]),
+        ],
+    );
+    let m1 = robot(
+        "M1",
+        2,
+        vec![
+            component(Domain::Perception, 1, [1, 2, 1]),
+            component(Domain::Manipulation, 1, [1, 2, 1]),
+        ],
+    );
+    (l1, m1)
+}
+
+fn job() -> JobGraph {
+    JobGraph::initial(&PickAndPlace::new(
+        4.0,
+        vec![PickBox::new("safe", false), PickBox::new("hot", true)],
+    ))
+}
+
+/// The updates L1 and M1 share: the tower's robot layer and the job's initial layer, then
+/// M1's gripper takes the safe box off the table.
+fn shared_updates() -> (Vec<Update>, Vec<Update>) {
+    let (l1, m1) = team();
+    let mut g = Odkg::new();
+    let mut first = g
+        .observe_all("L1", tower_observations(&[&l1, &m1]))
+        .unwrap();
+    first.extend(g.observe_all("L1", job().observations()).unwrap());
+    let grip = Edge::new(
+        Relation::InContact,
+        NodeKey::component("M1", 1),
+        NodeKey::Object("safe".into()),
+    )
+    .unwrap();
+    let second = g
+        .observe_all(
+            "M1",
+            [
+                Observation::PutEdge(grip),
+                Observation::RemoveEdge(Edge::objects(Relation::On, "safe", "table").unwrap()),
+            ],
+        )
+        .unwrap();
+    (first, second)
+}
+
+fn shared(updates: Vec<Update>) -> Message {
+    Message::Shared(Shared {
+        agent: "L1".into(),
+        job: "job3b".into(),
+        updates,
+    })
+}
+
+/// A run of job 3b: statuses, the robots moving, L1 seeking help, M1 climbing onto L1,
+/// Phase 1, the team's graph and the favor traffic. The fleet's batch is logged 4 times:
+/// at t = 0 (the statuses), 0.5 (the first bodies), 1.0 (two snapshots of one tick and a
+/// status change, one batch) and 2.0 (the tower), each when the clock moves on.
+fn run() -> Vec<Message> {
+    let j = job();
+    let (first, second) = shared_updates();
+    vec![
+        status("L1", RobotState::Idle, [0.0, 0.0, 0.0]),
+        status("M1", RobotState::Idle, [3.0, 0.0, 0.0]),
+        status("O4", RobotState::Idle, [6.0, 1.0, 0.0]),
+        snapshot(
+            0.5,
+            vec![
+                body("L1", 0.0, 0.0, 0.0, 4.0, None),
+                body("M1", 3.0, 0.0, 0.0, 2.0, None),
+                body("O4", 6.0, 1.0, 0.0, 2.0, None),
+            ],
+            &j,
+        ),
+        event(EventKind::FavorRequested, None),
+        snapshot(1.0, vec![body("L1", 1.0, 0.0, 0.0, 4.0, None)], &j),
+        // The same tick, the rest of the fleet.
+        snapshot(1.0, vec![body("M1", 2.0, 0.0, 0.0, 2.0, None)], &j),
+        status("L1", RobotState::SeekingHelp, [1.0, 0.0, 0.0]),
+        event(EventKind::FavorGranted, Some("M1")),
+        event(EventKind::FavorDeclined, Some("O4")),
+        event(EventKind::Accepted, Some("M1")),
+        record(JobStatus::Committed),
+        shared(first),
+        // M1 climbs onto L1: same floor point, base at L1's height.
+        snapshot(2.0, vec![body("M1", 1.0, 0.0, 4.0, 2.0, Some("L1"))], &j),
+        status("M1", RobotState::Helper, [1.0, 0.0, 0.0]),
+        event(EventKind::ActionStarted, Some("M1")),
+        shared(second),
+        event(EventKind::ActionDone, Some("M1")),
+        // Not shown by the viewer: counted as ignored.
+        Message::Ack,
+        snapshot(3.0, vec![], &j),
+        event(EventKind::Released, Some("M1")),
+        record(JobStatus::Done),
+    ]
+}
+
+// ---- reading an .rrd back ----
+
+/// Every chunk of the recording (blueprints and store infos left out).
+fn read_rrd(path: &Path) -> Vec<Chunk> {
+    let file = std::io::BufReader::new(std::fs::File::open(path).unwrap());
+    DecoderApp::decode_lazy(file)
+        .map(|msg| msg.expect("the .rrd decodes"))
+        .filter_map(|msg| match msg {
+            LogMsg::ArrowMsg(store, arrow) if store.is_recording() => {
+                Some(Chunk::from_arrow_msg(&arrow).expect("a valid chunk"))
+            }
+            _ => None,
+        })
+        .collect()
+}
+
+fn of<'a>(chunks: &'a [Chunk], entity: &str) -> impl Iterator<Item = &'a Chunk> + 'a {
+    let entity = entity.to_string();
+    chunks
+        .iter()
+        .filter(move |c| c.entity_path().to_string() == entity)
+}
+
+/// Rows of `entity` that carry `component`.
+fn rows_with(chunks: &[Chunk], entity: &str, component: ComponentIdentifier) -> usize {
+    of(chunks, entity)
+        .filter_map(|c| c.components().get_array(component))
+        .map(|a| (0..a.len()).filter(|&i| a.is_valid(i)).count())
+        .sum()
+}
+
+/// How many instances the latest row (by row id) of `entity` has of `component`.
+fn latest_len(chunks: &[Chunk], entity: &str, component: ComponentIdentifier) -> usize {
+    of(chunks, entity)
+        .filter_map(|c| {
+            let a = c.components().get_array(component)?;
+            c.row_ids()
+                .enumerate()
+                .filter(|&(i, _)| a.is_valid(i))
+                .map(|(i, row)| (row, a.value_length(i) as usize))
+                .max()
+        })
+        .max()
+        .map(|(_, len)| len)
+        .unwrap_or_else(|| panic!("{entity} has no {component}"))
+}
+
+/// The centres of the latest `world/robots` row.
+fn latest_centres(chunks: &[Chunk]) -> Vec<[f32; 3]> {
+    let id = rerun::Boxes3D::descriptor_centers().component;
+    of(chunks, "/world/robots")
+        .flat_map(|c| {
+            let rows: Vec<_> = c
+                .iter_component_indices("sim_time".into(), id)
+                .map(|(_, row)| row)
+                .collect();
+            rows.into_iter()
+                .zip(c.iter_component::<rerun::components::Translation3D>(id))
+                .map(|(row, centres)| (row, centres.iter().map(|t| t.0.into()).collect()))
+                .collect::<Vec<(rerun::log::RowId, Vec<[f32; 3]>)>>()
+        })
+        .max_by_key(|(row, _)| *row)
+        .map(|(_, c)| c)
+        .expect("world/robots has centres")
+}
+
+fn temp_rrd(dir: &tempfile::TempDir, name: &str) -> PathBuf {
+    dir.path().join(name)
+}
+
+#[test]
+fn a_run_reads_back_from_the_rrd() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = temp_rrd(&dir, "run.rrd");
+    let rec = RerunTarget::Save(path.clone())
+        .recording("capmesh_viz_test")
+        .unwrap()
+        .expect("save opens a recording");
+    let mut logger = Logger::new(rec).unwrap();
+    for m in run() {
+        logger.log(&m).unwrap();
+    }
+    // The Logger's own view of the team (what the graph entities must show).
+    let odkg = logger.team("L1").expect("L1's team has a graph");
+    assert_eq!(odkg.robots().count(), 2);
+    assert_eq!(odkg.components().count(), 4);
+    let stats = logger.finish().unwrap();
+    assert_eq!(stats.robot_batches, 4, "{stats:?}");
+    assert_eq!(
+        stats.object_batches, 1,
+        "objects did not change after the first snapshot"
+    );
+    assert_eq!(stats.graph_logs, 2);
+    assert_eq!(stats.bad_updates, 0);
+    assert_eq!(stats.ignored, 1);
+    assert_eq!(stats.logged["snapshot"], 5);
+    assert_eq!(stats.logged["status"], 5);
+    assert_eq!(stats.logged["event"], 7);
+    assert_eq!(stats.logged["phase_one"], 2);
+    assert_eq!(stats.logged["shared"], 2);
+
+    let chunks = read_rrd(&path);
+    let entities: BTreeSet<String> = chunks.iter().map(|c| c.entity_path().to_string()).collect();
+    for e in [
+        "/",
+        "/world/robots",
+        "/world/objects",
+        "/teams/L1/robot_layer",
+        "/teams/L1/job_layer",
+        "/teams/L1/cross_layer",
+        "/decisions/L1/c_job",
+        "/decisions/L1/c_self",
+        "/decisions/L1/c_req",
+        "/decisions",
+        "/events",
+        "/metrics/phase1_ms",
+        "/metrics/jobs_done",
+        "/metrics/favor_events",
+        "/metrics/completion_s",
+    ] {
+        assert!(entities.contains(e), "{e} missing from {entities:?}");
+    }
+    // The fleet is one entity, not one per robot.
+    assert!(
+        !entities.iter().any(|e| e.starts_with("/world/robots/")),
+        "{entities:?}"
+    );
+
+    // Pose updates of the fleet: one row per batch, each with every robot.
+    let centers = rerun::Boxes3D::descriptor_centers().component;
+    assert_eq!(rows_with(&chunks, "/world/robots", centers), 4);
+    assert_eq!(latest_len(&chunks, "/world/robots", centers), 3);
+    // Each batch on the clock of the changes it shows (time set and logged together).
+    let mut times: Vec<i64> = of(&chunks, "/world/robots")
+        .flat_map(|c| {
+            c.iter_component_indices("sim_time".into(), centers)
+                .map(|(t, _)| t.as_i64())
+                .collect::<Vec<_>>()
+        })
+        .collect();
+    times.sort();
+    assert_eq!(times, [0, 500_000_000, 1_000_000_000, 2_000_000_000]);
+    // The tower is one stack: M1 above L1 at L1's floor point (L1 4 high, M1 2 high).
+    let c = latest_centres(&chunks);
+    let (l1, m1) = (c[0], c[1]);
+    assert_eq!([l1[0], l1[2]], [m1[0], m1[2]]);
+    assert_eq!((l1[1], m1[1]), (2.0, 5.0));
+
+    // The team's graph as the last Shared left it.
+    let nodes = rerun::GraphNodes::descriptor_node_ids().component;
+    let edges = rerun::GraphEdges::descriptor_edges().component;
+    // Robot layer: 2 robots + 4 components; 4 control edges + 1 collaboration.
+    assert_eq!(latest_len(&chunks, "/teams/L1/robot_layer", nodes), 6);
+    assert_eq!(latest_len(&chunks, "/teams/L1/robot_layer", edges), 5);
+    // Job layer: ground, table, place, two boxes; the safe box is off the table.
+    assert_eq!(latest_len(&chunks, "/teams/L1/job_layer", nodes), 5);
+    assert_eq!(latest_len(&chunks, "/teams/L1/job_layer", edges), 3);
+    assert_eq!(rows_with(&chunks, "/teams/L1/job_layer", nodes), 2);
+    // Cross layer: M1's gripper holds the safe box.
+    assert_eq!(latest_len(&chunks, "/teams/L1/cross_layer", nodes), 2);
+    assert_eq!(latest_len(&chunks, "/teams/L1/cross_layer", edges), 1);
+
+    // Decisions and events: one line each; objects without the ground.
+    let text = rerun::TextLog::descriptor_text().component;
+    assert_eq!(rows_with(&chunks, "/decisions", text), 2);
+    assert_eq!(rows_with(&chunks, "/events", text), 7);
+    let scalars = rerun::Scalars::descriptor_scalars().component;
+    assert_eq!(
+        rows_with(&chunks, "/metrics/phase1_ms", scalars),
+        1,
+        "one point per job"
+    );
+    assert_eq!(rows_with(&chunks, "/metrics/favor_events", scalars), 5);
+    assert_eq!(rows_with(&chunks, "/metrics/jobs_done", scalars), 1);
+    let obj_centers = rerun::Boxes3D::descriptor_centers().component;
+    assert_eq!(latest_len(&chunks, "/world/objects", obj_centers), 4);
+    let buffer = rerun::Image::descriptor_buffer().component;
+    assert_eq!(rows_with(&chunks, "/decisions/L1/c_job", buffer), 2);
+
+    // Every logged row is on the simulated clock.
+    for c in &chunks {
+        if !c.is_static() {
+            assert!(
+                c.timelines().keys().any(|t| t.as_str() == "sim_time"),
+                "{} is not on sim_time",
+                c.entity_path()
+            );
+        }
+    }
+}
+
+#[test]
+fn entity_paths_escape_odd_robot_ids() {
+    assert_eq!(
+        paths::robot_layer("M1").to_string(),
+        "/teams/M1/robot_layer"
+    );
+    assert_eq!(
+        paths::matrix("L-2_a", "c_req").to_string(),
+        "/decisions/L-2_a/c_req"
+    );
+}
+
+#[test]
+fn targets_parse_and_bad_ones_say_what_is_expected() {
+    let ok = |s: &str| s.parse::<RerunTarget>().unwrap();
+    assert_eq!(ok("save=run.rrd"), RerunTarget::Save("run.rrd".into()));
+    assert_eq!(
+        ok(" save = /tmp/a b.rrd "),
+        RerunTarget::Save("/tmp/a b.rrd".into())
+    );
+    assert_eq!(ok("connect"), RerunTarget::Connect(None));
+    assert_eq!(
+        ok("connect=rerun+http://10.0.0.2:9876/proxy"),
+        RerunTarget::Connect(Some("rerun+http://10.0.0.2:9876/proxy".into()))
+    );
+    assert_eq!(ok("spawn"), RerunTarget::Spawn);
+    assert_eq!(ok("off"), RerunTarget::Off);
+    for t in [
+        RerunTarget::Save("x.rrd".into()),
+        RerunTarget::Connect(None),
+        RerunTarget::Connect(Some("rerun+http://h:1/proxy".into())),
+        RerunTarget::Spawn,
+        RerunTarget::Off,
+    ] {
+        assert_eq!(ok(&t.to_string()), t, "Display and FromStr agree");
+    }
+    for bad in [
+        "",
+        "save",
+        "save=",
+        "connect=",
+        "connect=localhost",
+        "spawn=1",
+        "view",
+        "SAVE=x",
+    ] {
+        let err = bad.parse::<RerunTarget>().unwrap_err();
+        assert!(matches!(err, VizError::Target { .. }), "{bad}: {err}");
+        let msg = err.to_string();
+        assert!(
+            msg.contains("save=PATH") && msg.contains("connect=URL"),
+            "{msg}"
+        );
+    }
+    assert!(RerunTarget::Off.recording("x").unwrap().is_none());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_bridge_logs_what_the_mesh_publishes_and_counts_bad_bytes() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = temp_rrd(&dir, "mesh.rrd");
+    let mut config = zenoh::Config::default();
+    config
+        .insert_json5("scouting/multicast/enabled", "false")
+        .unwrap();
+    config
+        .insert_json5("listen/endpoints", r#"["tcp/127.0.0.1:0"]"#)
+        .unwrap();
+    let session = tokio::time::timeout(Duration::from_secs(10), zenoh::open(config))
+        .await
+        .expect("zenoh opens in time")
+        .unwrap();
+    let keys = Keys::new("viztest").unwrap();
+    let rec = RerunTarget::Save(path.clone())
+        .recording("capmesh_viz_mesh_test")
+        .unwrap()
+        .unwrap();
+    let bridge = Bridge::start(session.clone(), keys.clone(), Logger::new(rec).unwrap())
+        .await
+        .unwrap();
+    assert_eq!(bridge.subscribed().len(), 5);
+    let put = |key: String, bytes: Vec<u8>| {
+        let session = session.clone();
+        async move {
+            tokio::time::timeout(Duration::from_secs(5), session.put(key, bytes))
+                .await
+                .expect("put in time")
+                .unwrap();
+        }
+    };
+    let enc = |m: &Message| capmesh_protocol::encode(m).unwrap();
+    put(
+        keys.status("L1"),
+        enc(&status("L1", RobotState::Idle, [0.0, 0.0, 0.0])),
+    )
+    .await;
+    put(
+        keys.world_snapshot(),
+        enc(&snapshot(
+            1.0,
+            vec![body("L1", 1.0, 2.0, 0.0, 4.0, None)],
+            &job(),
+        )),
+    )
+    .await;
+    put(keys.decision("L1"), enc(&record(JobStatus::Committed))).await;
+    put(
+        keys.event("L1"),
+        enc(&event(EventKind::FavorRequested, None)),
+    )
+    .await;
+    put(keys.team_odkg("L1"), enc(&shared(shared_updates().0))).await;
+    // Bytes that are not capmesh, twice on one key, once on another.
+    put(keys.status("X9"), b"hello".to_vec()).await;
+    put(keys.status("X9"), b"hello again".to_vec()).await;
+    put(keys.event("X9"), vec![b'C', b'M', 99, 0, 1, 2]).await;
+    // Give the subscribers a moment; stop logs whatever they already received anyway.
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let stats = tokio::time::timeout(Duration::from_secs(30), bridge.stop())
+        .await
+        .expect("stop in time");
+    assert_eq!(stats.finish_error, None);
+    assert_eq!(stats.log_errors, 0);
+    assert_eq!(stats.bad, 3, "{stats:?}");
+    assert_eq!(stats.bad_by_reason.get("not_capmesh"), Some(&2));
+    assert_eq!(stats.bad_by_reason.get("version"), Some(&1));
+    let logged: BTreeMap<&str, u64> = stats
+        .logger
+        .logged
+        .iter()
+        .map(|(k, v)| (k.as_str(), *v))
+        .collect();
+    assert_eq!(
+        logged,
+        BTreeMap::from([
+            ("event", 1),
+            ("phase_one", 1),
+            ("shared", 1),
+            ("snapshot", 1),
+            ("status", 1)
+        ])
+    );
+    assert_eq!(stats.logged_total(), 5);
+    tokio::time::timeout(Duration::from_secs(10), session.close())
+        .await
+        .expect("close in time")
+        .unwrap();
+
+    // The file is complete when stop returns: bad bytes noted once per key.
+    let chunks = read_rrd(&path);
+    let text = rerun::TextLog::descriptor_text().component;
+    assert_eq!(rows_with(&chunks, "/bridge", text), 2);
+    let nodes = rerun::GraphNodes::descriptor_node_ids().component;
+    assert_eq!(latest_len(&chunks, "/teams/L1/robot_layer", nodes), 6);
+    // Status and snapshot come through different subscribers, in either order: one batch
+    // or two.
+    let centers = rerun::Boxes3D::descriptor_centers().component;
+    let batches = rows_with(&chunks, "/world/robots", centers);
+    assert!((1..=2).contains(&batches), "{batches}");
+    assert_eq!(batches as u64, stats.logger.robot_batches);
+}
