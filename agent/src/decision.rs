@@ -126,9 +126,15 @@ impl Decision {
         if mode == WorkingMode::Solo {
             self.scores.clear();
             if agent_can_solo {
-                self.solo(format!("solo, as the offer asks: {} can do {} alone", self.agent, self.job));
+                self.solo(format!(
+                    "solo, as the offer asks: {} can do {} alone",
+                    self.agent, self.job
+                ));
             } else {
-                self.infeasible(format!("the offer asks for solo, but {} cannot do {} alone", self.agent, self.job));
+                self.infeasible(format!(
+                    "the offer asks for solo, but {} cannot do {} alone",
+                    self.agent, self.job
+                ));
             }
             return;
         }

@@ -12,6 +12,8 @@
 //! - [`odkg`]: the two-layer knowledge graph `G^R` + `G^job` (Sec. III), shared updates, job
 //!   completion by the job layer's Laplacian;
 //! - [`control`]: hardware control (Sec. VI-A): `W(G^R)` and the least-cost component;
+//! - [`plan`]: Phase 2, the team's action policy for pick-and-place jobs (Sec. VI-B):
+//!   lanes per working mode, reactive to the ODKG, every action routed by [`control`];
 //! - [`passive`]: Method 1's exchange (agent request, neighbour favor check, selection);
 //! - [`active`]: Method 2's exchange and the modified assembly search tree;
 //! - [`decision`]: working modes, the decision record, and the offline Phase 1 runner;
@@ -26,6 +28,7 @@ pub mod decision;
 pub mod mesh;
 pub mod odkg;
 pub mod passive;
+pub mod plan;
 #[cfg(test)]
 mod properties;
 pub mod robot;

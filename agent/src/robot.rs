@@ -32,9 +32,10 @@ use crate::mesh::{encode, DropCounter};
 use crate::{active, passive, Method, WorkingMode};
 use capmesh_protocol::keys::Keys;
 use capmesh_protocol::messages::agent_to_neighbour::{Accept, Ask, Release, Routed};
+use capmesh_protocol::messages::driver_to_robot::Body;
 use capmesh_protocol::messages::neighbour_to_agent::{AcceptAck, Answer, DeclineReason, Leave};
 use capmesh_protocol::messages::robot_to_observer::{
-    JobStatus, PhaseOneRecord, RobotState, Status,
+    Event, EventKind, JobStatus, Matrices, PhaseOneRecord, RobotState, Status,
 };
 use capmesh_protocol::messages::to_robot::JobOffer;
 use capmesh_protocol::{ConfigurationReply, FavorGrant, Message, RobotSpec};
@@ -44,6 +45,8 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 use zenoh::query::{ConsolidationMode, Query, QueryTarget};
 use zenoh::Session;
+
+mod execute;
 
 /// Timeouts and limits of the protocol.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -62,8 +65,12 @@ pub struct Timing {
     /// Rounds an agent runs before it gives up on a job (acceptances refused, neighbours
     /// held by other agents, the expanding ring).
     pub max_rounds: u32,
-    /// How long a committed team works (until the execution layer lands).
+    /// How long a committed team "works" on a job that has no task (no world to act in:
+    /// Phase 1 studies).
     pub work_ms: u64,
+    /// The longest one action of a body (a drive across the floor, an assembly) may take,
+    /// in wall time, before the agent counts it failed.
+    pub action_timeout_ms: u64,
 }
 
 impl Default for Timing {
@@ -76,6 +83,7 @@ impl Default for Timing {
             forward_margin_ms: 50,
             max_rounds: 5,
             work_ms: 0,
+            action_timeout_ms: 120_000,
         }
     }
 }
@@ -163,6 +171,14 @@ struct State {
     /// The round in which it joined that team.
     team_since: u64,
     battery_pct: f64,
+    /// `world_from_robot` on the floor: x, z, heading (from the body, once it reports).
+    pose: [f64; 3],
+    /// The body's last report.
+    body: Option<Body>,
+    /// The graph of the team it is in, while it is in one.
+    membership: Option<execute::Membership>,
+    /// The graph of the last team it was in (kept for inspection once the job is over).
+    last_graph: Option<execute::GraphHandle>,
     seen: HashSet<(String, u64)>,
     seen_order: VecDeque<(String, u64)>,
     stats: RobotStats,
@@ -210,6 +226,9 @@ struct Inner {
     /// on a bare key (measured: 4.4 vs 6.5 ms Phase 1 p50 at 1000 robots).
     status_pub: zenoh::pubsub::Publisher<'static>,
     decision_pub: zenoh::pubsub::Publisher<'static>,
+    event_pub: zenoh::pubsub::Publisher<'static>,
+    /// Ids of the actions this robot (as an agent) hands out.
+    next_action: AtomicU64,
     /// While this robot's team works: where lost helpers are reported.
     lost: Mutex<Option<tokio::sync::mpsc::UnboundedSender<String>>>,
 }
@@ -238,7 +257,7 @@ impl Inner {
                 robot: self.id().to_string(),
                 state: s.mode,
                 led: s.mode.led(),
-                pose: self.cfg.pose,
+                pose: s.pose,
                 battery_pct: s.battery_pct,
                 team_of: s.team_of.clone(),
             }
@@ -250,6 +269,100 @@ impl Inner {
 
     fn set_mode(&self, mode: RobotState) {
         self.state().mode = mode;
+    }
+
+    /// Publishes an event for the viewer, off the caller's critical path.
+    async fn event(&self, kind: EventKind, job: &str, peer: Option<&str>, detail: String) {
+        let event = Event {
+            robot: self.id().to_string(),
+            job: job.to_string(),
+            kind,
+            peer: peer.map(str::to_string),
+            detail,
+        };
+        if let Err(e) = self.event_pub.put(encode(&Message::Event(event))).await {
+            tracing::debug!(robot = self.id(), error = %e, "event not published");
+        }
+    }
+
+    /// The body as last reported, or what the robot's description says.
+    fn body_now(&self) -> Body {
+        let s = self.state();
+        s.body.clone().unwrap_or_else(|| Body {
+            robot: self.id().to_string(),
+            pose: s.pose,
+            base_height_units: 0.0,
+            height_units: f64::from(self.cfg.spec.model.height_units),
+            battery_pct: s.battery_pct,
+            carried_by: None,
+            holding: Vec::new(),
+        })
+    }
+
+    /// Takes the body's report: pose (and, through [`Inner::set_battery`], the battery).
+    fn take_body(&self, body: &Body) {
+        let mut s = self.state();
+        s.pose = body.pose;
+        s.body = Some(body.clone());
+    }
+
+    /// The graph of the team it is in, else of the last one.
+    fn team_graph(&self) -> Option<execute::GraphHandle> {
+        let s = self.state();
+        s.membership
+            .as_ref()
+            .map(|m| m.graph.clone())
+            .or_else(|| s.last_graph.clone())
+    }
+
+    /// Leaves the team graph it follows (the graph is kept as the last one).
+    fn end_membership(&self) {
+        let mut s = self.state();
+        if let Some(m) = s.membership.take() {
+            s.last_graph = Some(m.end());
+        }
+    }
+
+    /// Sets the battery. A helper whose battery falls to the idle threshold or below leaves
+    /// its team and tells its agent; a robot at or below it is never idle.
+    async fn set_battery(self: &Arc<Self>, pct: f64) {
+        let leaving = {
+            let mut s = self.state();
+            let was = s.battery_pct;
+            s.battery_pct = pct;
+            let leaving = match &s.team_of {
+                Some(agent) if s.low_battery() && agent != self.id() => Some(agent.clone()),
+                _ => None,
+            };
+            if leaving.is_some() {
+                s.team_of = None;
+                s.hold = None;
+            }
+            let changed_mode =
+                if s.low_battery() && matches!(s.mode, RobotState::Idle | RobotState::Helper) {
+                    s.mode = RobotState::LowBattery;
+                    true
+                } else if !s.low_battery() && s.mode == RobotState::LowBattery {
+                    s.mode = RobotState::Idle;
+                    true
+                } else {
+                    false
+                };
+            if !changed_mode && leaving.is_none() && (was - pct).abs() < 1.0 {
+                return;
+            }
+            leaving
+        };
+        if let Some(agent) = leaving {
+            self.end_membership();
+            let leave = Leave {
+                robot: self.id().to_string(),
+                agent: agent.clone(),
+                reason: format!("battery at {pct:.0}%"),
+            };
+            let _ = rpc(self, &agent, &Message::Leave(leave)).await;
+        }
+        self.publish_status().await;
     }
 }
 
@@ -282,9 +395,16 @@ impl Robot {
             .declare_publisher(decision_key.clone())
             .await
             .map_err(declare(decision_key))?;
+        let event_key = cfg.keys.event(&cfg.spec.id);
+        let event_pub = session
+            .declare_publisher(event_key.clone())
+            .await
+            .map_err(declare(event_key))?;
         let inner = Arc::new(Inner {
             status_pub,
             decision_pub,
+            event_pub,
+            next_action: AtomicU64::new(1),
             state: Mutex::new(State {
                 mode: if cfg.spec.has_idle_battery() {
                     RobotState::Idle
@@ -295,6 +415,10 @@ impl Robot {
                 team_of: None,
                 team_since: 0,
                 battery_pct: cfg.spec.battery_pct,
+                pose: cfg.pose,
+                body: None,
+                membership: None,
+                last_graph: None,
                 seen: HashSet::new(),
                 seen_order: VecDeque::new(),
                 stats: RobotStats::default(),
@@ -320,6 +444,25 @@ impl Robot {
             .await
             .map_err(declare(rpc_key.clone()))?;
         tasks.push(serve(&inner, rpc, handle_rpc));
+        let body_key = inner.cfg.keys.body(inner.id());
+        let bodies = session
+            .declare_subscriber(&body_key)
+            .await
+            .map_err(declare(body_key))?;
+        let body_inner = inner.clone();
+        tasks.push(tokio::spawn(async move {
+            while let Ok(sample) = bodies.recv_async().await {
+                let key = sample.key_expr().as_str().to_string();
+                match body_inner.drops.decode(&key, &sample.payload().to_bytes()) {
+                    Some(Message::Body(body)) if body.robot == body_inner.id() => {
+                        body_inner.take_body(&body);
+                        body_inner.set_battery(body.battery_pct).await;
+                    }
+                    Some(other) => body_inner.drops.unexpected(&key, &other),
+                    None => {}
+                }
+            }
+        }));
         let alive_key = inner.cfg.keys.alive(inner.id());
         let token = session
             .liveliness()
@@ -368,36 +511,16 @@ impl Robot {
         stats
     }
 
-    /// Sets the battery (the physics stub's business once it exists). A helper whose
-    /// battery falls to the idle threshold or below leaves its team and tells its agent.
+    /// Sets the battery (the body's driver reports it; tests set it by hand). A helper
+    /// whose battery falls to the idle threshold or below leaves its team and tells its
+    /// agent.
     pub async fn set_battery(&self, pct: f64) {
-        let leaving = {
-            let mut s = self.inner.state();
-            s.battery_pct = pct;
-            let leaving = match &s.team_of {
-                Some(agent) if s.low_battery() && agent != self.id() => Some(agent.clone()),
-                _ => None,
-            };
-            if leaving.is_some() {
-                s.team_of = None;
-                s.hold = None;
-            }
-            if s.low_battery() && matches!(s.mode, RobotState::Idle | RobotState::Helper) {
-                s.mode = RobotState::LowBattery;
-            } else if !s.low_battery() && s.mode == RobotState::LowBattery {
-                s.mode = RobotState::Idle;
-            }
-            leaving
-        };
-        if let Some(agent) = leaving {
-            let leave = Leave {
-                robot: self.id().to_string(),
-                agent: agent.clone(),
-                reason: format!("battery at {pct:.0}%"),
-            };
-            let _ = rpc(&self.inner, &agent, &Message::Leave(leave)).await;
-        }
-        self.inner.publish_status().await;
+        self.inner.set_battery(pct).await;
+    }
+
+    /// The graph of the team this robot is in, or of the last team it was in.
+    pub fn team_graph(&self) -> Option<crate::odkg::Canonical> {
+        self.inner.team_graph().map(|g| g.lock().odkg.canonical())
     }
 
     /// Stops the handlers and closes the session (the liveliness token goes with it).
@@ -533,17 +656,31 @@ async fn handle_ask(inner: Arc<Inner>, query: Query) {
             inner.state().stats.helped += 1;
             reply(&query, &Message::Answer(answer)).await;
             inner.publish_status().await;
+            let detail = format!("helps {agent} (request {request_id})");
+            inner
+                .event(EventKind::FavorGranted, "", Some(&agent), detail)
+                .await;
         }
         Verdict::Decline(reason) => {
             inner.state().stats.declined += 1;
+            let detail = format!("declines {agent} (request {request_id}): {reason:?}");
             let decline = Answer::Decline {
                 request_id,
                 robot: inner.id().to_string(),
                 reason,
             };
             reply(&query, &Message::Answer(decline)).await;
+            inner
+                .event(EventKind::FavorDeclined, "", Some(&agent), detail)
+                .await;
         }
-        Verdict::Forward => forward(&inner, &query, routed, started).await,
+        Verdict::Forward => {
+            let detail = format!("forwards {agent}'s request {request_id}");
+            forward(&inner, &query, routed, started).await;
+            inner
+                .event(EventKind::FavorForwarded, "", Some(&agent), detail)
+                .await;
+        }
     }
 }
 
@@ -629,9 +766,26 @@ async fn handle_rpc(inner: Arc<Inner>, query: Query) {
         Message::Accept(accept) => {
             let ack = take_acceptance(&inner, &accept);
             let joined = ack.accepted;
+            if joined {
+                // Follow the team's graph before acknowledging, so the agent's first
+                // updates find the subscriber declared.
+                let membership = execute::join_graph(&inner, &accept.agent).await;
+                let old = inner.state().membership.replace(membership);
+                if let Some(old) = old {
+                    old.end();
+                }
+            }
             reply(&query, &Message::AcceptAck(ack)).await;
             inner.publish_status().await;
             if joined {
+                inner
+                    .event(
+                        EventKind::Accepted,
+                        &accept.job,
+                        Some(&accept.agent),
+                        format!("joined {}'s team ({})", accept.agent, accept.mode),
+                    )
+                    .await;
                 watch_agent(inner.clone(), accept.agent.clone());
             }
         }
@@ -650,10 +804,21 @@ async fn handle_rpc(inner: Arc<Inner>, query: Query) {
             reply(&query, &Message::Ack).await;
         }
         Message::Release(release) => {
-            release_from(&inner, &release);
+            let freed = release_from(&inner, &release);
             reply(&query, &Message::Ack).await;
             inner.publish_status().await;
+            if freed {
+                inner
+                    .event(
+                        EventKind::Released,
+                        "",
+                        Some(&release.agent),
+                        format!("released by {}", release.agent),
+                    )
+                    .await;
+            }
         }
+        Message::Perform(perform) => execute::handle_perform(inner, query, perform).await,
         other => inner.drops.unexpected(&key, &other),
     }
 }
@@ -685,17 +850,24 @@ fn take_acceptance(inner: &Inner, accept: &Accept) -> AcceptAck {
 /// Frees the robot from `release.agent`'s hold or team. An agent's request ids grow, so a
 /// release from an older round (sent before this robot was asked again or joined) is stale
 /// and ignored; request id 0 releases whatever the agent holds (the job is over).
-fn release_from(inner: &Inner, release: &Release) {
+/// True when it freed something.
+fn release_from(inner: &Inner, release: &Release) -> bool {
     let applies = |since: u64| release.request_id == 0 || release.request_id >= since;
     let mut s = inner.state();
+    let mut freed = false;
     if s.hold
         .as_ref()
         .is_some_and(|h| h.agent == release.agent && applies(h.request_id))
     {
         s.hold = None;
+        freed = true;
     }
     if s.team_of.as_deref() == Some(release.agent.as_str()) && applies(s.team_since) {
         s.team_of = None;
+        freed = true;
+        if let Some(m) = s.membership.take() {
+            s.last_graph = Some(m.end());
+        }
     }
     if s.hold.is_none() && s.team_of.is_none() && s.mode == RobotState::Helper {
         s.mode = if s.low_battery() {
@@ -704,6 +876,7 @@ fn release_from(inner: &Inner, release: &Release) {
             RobotState::Idle
         };
     }
+    freed
 }
 
 // ---------------------------------------------------------------- agent side
@@ -751,6 +924,7 @@ async fn run_job(inner: &Arc<Inner>, offer: JobOffer) -> PhaseOneRecord {
     // An expanding ring: the first round asks the neighbourhood only; requests are
     // forwarded (up to the hop limit) only when the neighbourhood cannot make a team, so
     // the common case costs one round and no forwarding storm.
+    record.matrices = Some(matrices(&inner.spec_now(), &offer.job));
     let mut outcome = None;
     let mut hops = 0;
     while record.rounds < inner.cfg.timing.max_rounds {
@@ -762,11 +936,11 @@ async fn run_job(inner: &Arc<Inner>, offer: JobOffer) -> PhaseOneRecord {
         let committed =
             commit(inner, &decision, &round.answered, round.request_id).await && decision.feasible;
         if committed {
-            outcome = Some(decision);
+            outcome = Some((decision, round.answered));
             break;
         }
         if !decision.feasible {
-            outcome = Some(decision);
+            outcome = Some((decision, round.answered));
             if round.contended {
                 // Helpers held by other agents: they may be free in a moment.
                 tracing::info!(robot = inner.id(), job = %offer.job.id, "neighbours held by others; asking again");
@@ -784,16 +958,22 @@ async fn run_job(inner: &Arc<Inner>, offer: JobOffer) -> PhaseOneRecord {
     }
     record.phase1_ms = started.elapsed().as_secs_f64() * 1e3;
     match outcome {
-        Some(d) if d.feasible => {
+        Some((d, answered)) if d.feasible => {
             record.status = JobStatus::Committed;
             record.mode = d.mode;
             record.members = d.members.clone();
             record.stack = d.stack.clone();
+            record.why = d.why.clone();
             inner.set_mode(RobotState::Busy);
-            spawn_work(inner.clone(), offer.clone(), record.clone(), d);
+            let membership = execute::join_graph(inner, inner.id()).await;
+            if let Some(old) = inner.state().membership.replace(membership) {
+                old.end();
+            }
+            spawn_work(inner.clone(), offer.clone(), record.clone(), d, answered);
         }
-        Some(d) => {
+        Some((d, _)) => {
             record.status = JobStatus::Infeasible;
+            record.why = d.why.clone();
             record.reason = d.reason;
             finish_as_agent(inner);
         }
@@ -810,9 +990,26 @@ async fn run_job(inner: &Arc<Inner>, offer: JobOffer) -> PhaseOneRecord {
     record
 }
 
+/// `C_job`, the agent's `C_self` and `C_req` on the job's level structure (Fig. 14).
+fn matrices(me: &RobotSpec, job: &capmesh_protocol::JobSpec) -> Matrices {
+    let agent = passive::PassiveAgent::new(me, job);
+    let c_self = crate::capability::CapabilityMatrix::from_components(
+        agent.c_job().structure(),
+        &me.model.components,
+    );
+    Matrices {
+        c_job: agent.c_job().to_wire(),
+        c_self: c_self.to_wire(),
+        c_req: agent.verification().c_req.to_wire(),
+    }
+}
+
 fn finish_as_agent(inner: &Inner) {
     let mut s = inner.state();
     s.team_of = None;
+    if let Some(m) = s.membership.take() {
+        s.last_graph = Some(m.end());
+    }
     s.mode = if s.low_battery() {
         RobotState::LowBattery
     } else {
@@ -874,6 +1071,17 @@ async fn phase_one_round(inner: &Arc<Inner>, offer: &JobOffer, hops: u8) -> Roun
     };
     inner.set_mode(RobotState::SeekingHelp);
     inner.publish_status().await;
+    inner
+        .event(
+            EventKind::FavorRequested,
+            &offer.job.id,
+            None,
+            format!(
+                "{} asks scope {} for {} ({}, request {request_id}, {hops} hop(s))",
+                me.id, inner.cfg.scopes.ask, offer.job.id, offer.method
+            ),
+        )
+        .await;
     let answers = ask_scope(
         inner,
         &routed,
@@ -906,12 +1114,19 @@ async fn phase_one_round(inner: &Arc<Inner>, offer: &JobOffer, hops: u8) -> Roun
         }
     }
     inner.set_mode(RobotState::Agent);
-    let decision = match offer.method {
-        Method::Passive => passive::PassiveAgent::new(&me, &offer.job).select(&grants),
+    let (mut decision, can_solo) = match offer.method {
+        Method::Passive => {
+            let agent = passive::PassiveAgent::new(&me, &offer.job);
+            (agent.select(&grants), agent.can_solo())
+        }
         Method::Active => {
-            active::ActiveAgent::new(&me, &offer.job).decide(&configs, &inner.cfg.options)
+            let agent = active::ActiveAgent::new(&me, &offer.job);
+            (agent.decide(&configs, &inner.cfg.options), agent.can_solo())
         }
     };
+    if let Some(mode) = offer.mode {
+        decision.restrict_to(mode, can_solo);
+    }
     Round {
         decision,
         answered,
@@ -1020,7 +1235,7 @@ fn watch_agent(inner: Arc<Inner>, agent: String) {
             match tokio::time::timeout(Duration::from_millis(500), sub.recv_async()).await {
                 Ok(Ok(sample)) if sample.kind() == zenoh::sample::SampleKind::Delete => {
                     tracing::info!(robot = inner.id(), agent = %agent, "agent vanished; free again");
-                    release_from(
+                    let _ = release_from(
                         &inner,
                         &Release {
                             request_id: 0,
@@ -1037,73 +1252,108 @@ fn watch_agent(inner: Arc<Inner>, agent: String) {
     });
 }
 
-/// The team works (a wait of `work_ms`, until the execution layer lands) while the agent
-/// watches its helpers: a helper whose liveliness token vanishes, or that leaves (low
-/// battery), is replaced by a new favor round (the remaining members answer it too), and
-/// the job goes on. Then the agent releases its helpers and reports the job done, or failed
-/// when no replacement could be found.
-fn spawn_work(inner: Arc<Inner>, offer: JobOffer, mut record: PhaseOneRecord, d: Decision) {
+/// The team works while the agent watches its helpers. With a site (a job in a world) it
+/// plans and executes ([`execute`]); without one, its "work" is a wait of `work_ms`. A
+/// helper whose liveliness token vanishes, or that leaves (low battery), is replaced by a
+/// new favor round (the remaining members answer it too) and the plan starts again for the
+/// new team from what the graph knows. Then the agent releases its helpers and reports the
+/// job done, or failed with the reason.
+fn spawn_work(
+    inner: Arc<Inner>,
+    offer: JobOffer,
+    mut record: PhaseOneRecord,
+    d: Decision,
+    answered: Answered,
+) {
     tokio::spawn(async move {
         let (tx, mut lost_rx) = tokio::sync::mpsc::unbounded_channel();
         *inner.lost.lock().unwrap_or_else(|p| p.into_inner()) = Some(tx.clone());
-        let deadline =
-            tokio::time::Instant::now() + Duration::from_millis(inner.cfg.timing.work_ms);
         let mut members = d.members.clone();
+        let mut specs = answered;
         let mut watchers = watch_helpers(&inner, &members, &tx).await;
         let mut failure = None;
+        let mut decision = d;
+        let graph = inner.team_graph().unwrap_or_default();
+        let mut work = Box::pin(do_work(
+            inner.clone(),
+            offer.clone(),
+            decision.clone(),
+            specs.clone(),
+            graph.clone(),
+        ));
         loop {
             tokio::select! {
-                _ = tokio::time::sleep_until(deadline) => break,
-                Some(lost) = lost_rx.recv() => {
-                    if !members.contains(&lost) {
-                        continue;
-                    }
-                    tracing::info!(robot = inner.id(), helper = %lost, job = %offer.job.id, "lost a helper; recruiting");
-                    for w in watchers.drain(..) {
-                        w.abort();
-                    }
-                    // The same retries as the first Phase 1: an acceptance can fail, or
-                    // neighbours can be held by other agents for a moment.
-                    let mut replaced = None;
-                    let mut last_reason = None;
-                    for attempt in 1..=inner.cfg.timing.max_rounds {
-                        let Round { decision, answered, request_id, contended } =
-                            phase_one_round(&inner, &offer, 0).await;
-                        record.rounds += 1;
-                        if decision.feasible && commit(&inner, &decision, &answered, request_id).await {
-                            replaced = Some(decision);
-                            break;
-                        }
-                        if !decision.feasible {
-                            let _ = commit(&inner, &decision, &answered, request_id).await;
-                            last_reason = decision.reason.clone();
-                            if !contended {
-                                break;
+                    result = &mut work => {
+                        match result {
+                            Ok(Some(executed)) => {
+                                record.completion_s = Some(executed.completion_s);
+                                record.actions += executed.actions;
                             }
+                            Ok(None) => {}
+                            Err(reason) => failure = Some(reason),
                         }
-                        tokio::time::sleep(backoff(inner.id(), attempt)).await;
-                    }
-                    if let Some(decision) = replaced {
-                        for old in members.iter().filter(|m| !decision.members.contains(m)) {
-                            release(&inner, old, 0).await;
-                        }
-                        members = decision.members.clone();
-                        record.mode = decision.mode;
-                        record.members = decision.members.clone();
-                        record.stack = decision.stack.clone();
-                        watchers = watch_helpers(&inner, &members, &tx).await;
-                        inner.set_mode(RobotState::Busy);
-                    } else {
-                        let decision_reason = last_reason;
-                        failure = Some(format!(
-                            "lost helper {lost} and found no replacement: {}",
-                            decision_reason.unwrap_or_else(|| "acceptances kept failing".into())
-                        ));
                         break;
                     }
+                    Some(lost) = lost_rx.recv() => {
+                        if !members.contains(&lost) {
+                            continue;
+                        }
+                        tracing::info!(robot = inner.id(), helper = %lost, job = %offer.job.id, "lost a helper; recruiting");
+                        inner.event(EventKind::HelperLost, &offer.job.id, Some(&lost), format!("lost {lost}; recruiting")).await;
+                        for w in watchers.drain(..) {
+                            w.abort();
+                        }
+                        // The same retries as the first Phase 1: an acceptance can fail, or
+                        // neighbours can be held by other agents for a moment.
+                        let mut replaced = None;
+                        let mut last_reason = None;
+                        for attempt in 1..=inner.cfg.timing.max_rounds {
+                            let Round { decision, answered, request_id, contended } =
+                                phase_one_round(&inner, &offer, 0).await;
+                            record.rounds += 1;
+                            if decision.feasible && commit(&inner, &decision, &answered, request_id).await {
+                                replaced = Some((decision, answered));
+                                break;
+                            }
+                            if !decision.feasible {
+                                let _ = commit(&inner, &decision, &answered, request_id).await;
+                                last_reason = decision.reason.clone();
+                                if !contended {
+                                    break;
+                                }
+                            }
+                            tokio::time::sleep(backoff(inner.id(), attempt)).await;
+                        }
+                        if let Some((new, answered)) = replaced {
+                            for old in members.iter().filter(|m| !new.members.contains(m)) {
+                                release(&inner, old, 0).await;
+                            }
+                            members = new.members.clone();
+                            specs.extend(answered);
+                            record.mode = new.mode;
+                            record.members = new.members.clone();
+                            record.stack = new.stack.clone();
+                            decision = new;
+                            watchers = watch_helpers(&inner, &members, &tx).await;
+                            inner.set_mode(RobotState::Busy);
+                            work = Box::pin(do_work(
+                inner.clone(),
+                offer.clone(),
+                decision.clone(),
+                specs.clone(),
+                graph.clone(),
+            ));
+                        } else {
+                            failure = Some(format!(
+                                "lost helper {lost} and found no replacement: {}",
+                                last_reason.unwrap_or_else(|| "acceptances kept failing".into())
+                            ));
+                            break;
+                        }
+                    }
                 }
-            }
         }
+        drop(work);
         for w in watchers {
             w.abort();
         }
@@ -1115,7 +1365,7 @@ fn spawn_work(inner: Arc<Inner>, offer: JobOffer, mut record: PhaseOneRecord, d:
         match failure {
             None => {
                 record.status = JobStatus::Done;
-                tracing::info!(robot = inner.id(), job = %offer.job.id, "job done");
+                tracing::info!(robot = inner.id(), job = %offer.job.id, completion_s = ?record.completion_s, "job done");
             }
             Some(reason) => {
                 record.status = JobStatus::Failed;
@@ -1126,6 +1376,27 @@ fn spawn_work(inner: Arc<Inner>, offer: JobOffer, mut record: PhaseOneRecord, d:
         publish_record(&inner, &record).await;
         inner.publish_status().await;
     });
+}
+
+/// The work of a committed team: the plan executed in the world when the offer has a site,
+/// else a wait of `work_ms`.
+async fn do_work(
+    inner: Arc<Inner>,
+    offer: JobOffer,
+    d: Decision,
+    specs: Answered,
+    graph: execute::GraphHandle,
+) -> Result<Option<execute::Executed>, String> {
+    let Some(site) = &offer.site else {
+        tokio::time::sleep(Duration::from_millis(inner.cfg.timing.work_ms)).await;
+        return Ok(None);
+    };
+    let me = inner.spec_now();
+    let team = crate::plan::Team::from_decision(&d, specs.values().chain([&me]))
+        .map_err(|e| format!("no team for {}: {e}", offer.job.id))?;
+    execute::execute(&inner, &offer, site, team, &graph)
+        .await
+        .map(Some)
 }
 
 /// One liveliness watcher per helper, reporting a vanished token on `lost`.

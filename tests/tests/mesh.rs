@@ -205,7 +205,9 @@ async fn bad_messages_are_dropped_and_counted() {
         capmesh_protocol::wire::encode(&capmesh_protocol::Message::Ack).unwrap();
     wrong_version[2] = 99;
     let oversized = vec![b'C'; capmesh_protocol::wire::MAX_MESSAGE_BYTES + 10];
-    let garbage = b"CM\x01\x00\xff\xff\xff\xff".to_vec();
+    let mut garbage = b"CM".to_vec();
+    garbage.extend_from_slice(&capmesh_protocol::wire::PROTOCOL_VERSION.to_le_bytes());
+    garbage.extend_from_slice(&[0xff; 4]);
     for bytes in [wrong_version, oversized, garbage, b"hello".to_vec()] {
         let replies = fleet
             .client()
