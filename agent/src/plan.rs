@@ -60,7 +60,7 @@
 //!
 //! Distances follow the world's rules: an object is *in reach* when the robot's centre is
 //! within its half-extent (`max(size x, z) / 2`) + [`REACH_MARGIN`] on the floor, and a
-//! `MoveTo` asks for half-extent + [`APPROACH_MARGIN`]; a robot approaching another for
+//! `MoveTo` asks for half-extent + [`REACH_MARGIN`] - [`APPROACH_SLACK`]; a robot approaching another for
 //! docking asks for [`DOCK_WITHIN`], docking needs [`DOCK_REACH`]. A lane's position is its
 //! bottom robot's (the one that drives; carried robots go where it goes).
 //!
@@ -128,8 +128,11 @@ use std::collections::{BTreeMap, BTreeSet, VecDeque};
 /// A grasp or release needs the robot's centre within the object's half-extent plus this
 /// (horizontal distance): the world's rule.
 pub const REACH_MARGIN: f64 = 1.5;
-/// A `MoveTo` an object asks to end within its half-extent plus this (safely in reach).
-pub const APPROACH_MARGIN: f64 = 1.0;
+/// How much closer than the reach a `MoveTo` toward an object asks to get: the robot stops
+/// within half-extent + [`REACH_MARGIN`] - this, so the grasp or release that follows has
+/// room to spare, yet a box at the centre of a table (radius 1, robot radius 0.4: no closer
+/// than 1.4) is still reachable (0.25 + 1.5 - 0.2 = 1.55).
+pub const APPROACH_SLACK: f64 = 0.2;
 /// Docking for `Assemble` needs the robots' centres this close.
 pub const DOCK_REACH: f64 = 1.6;
 /// A `MoveTo` toward a robot to dock asks to end this close.
@@ -1078,7 +1081,7 @@ impl Planner {
         let a = &target.attributes;
         let command = Command::MoveTo {
             goal_units: [a.location[0], a.location[2]],
-            within_units: half_extent(a) + APPROACH_MARGIN,
+            within_units: half_extent(a) + REACH_MARGIN - APPROACH_SLACK,
         };
         let robot = route.target.member.clone();
         Ok(Step {
@@ -1514,7 +1517,7 @@ pub fn observations(step: &Step, outcome: &Outcome) -> Vec<Observation> {
             }
             out.push(Observation::PutNode(Node::Object(landed)));
         }
-        Command::MoveTo { .. } | Command::Assemble { .. } | Command::Detach => {}
+        Command::MoveTo { .. } | Command::Assemble { .. } | Command::Detach | Command::Report => {}
     }
     out
 }
@@ -1891,6 +1894,7 @@ mod tests {
                     self.restack();
                     Ok(Vec::new())
                 }
+                Command::Report => Ok(Vec::new()),
             }
         }
 

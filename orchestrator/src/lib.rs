@@ -6,17 +6,22 @@
 //! - [`fleet`]: a whole fleet in one process, every robot its own zenoh session;
 //! - [`placement`]: where a simulated fleet stands, and so who hears whom;
 //! - [`report`]: decisions as a table for people and as JSON for scripts;
-//! - [`cmd`]: the mesh subcommands of `capmesh` (`sim`, `inject`, `bench`);
+//! - [`simulation`]: a fleet, the physics stub and jobs run from injection to done;
+//! - [`world`]: the physics stub robots act through, pure ([`world::World`]) and on the mesh;
+//! - [`cmd`]: the mesh subcommands of `capmesh` (`sim`, `inject`, `viz`, `experiment`,
+//!   `bench`);
 //! - [`select_neighbours`]: the neighbourhood an offline decision sees.
 //!
-//! Later layers add job injection, the physics stub and whole simulations here; the robot
-//! logic itself stays in `capmesh-agent`.
+//! The robot logic itself stays in `capmesh-agent`; this crate only injects jobs, plays the
+//! world and watches.
 
 pub mod cases;
 pub mod cmd;
 pub mod fleet;
 pub mod placement;
 pub mod report;
+pub mod simulation;
+pub mod world;
 
 use anyhow::{bail, Result};
 use capmesh_protocol::RobotSpec;

@@ -101,6 +101,9 @@ pub mod robot_to_driver {
         /// Leave the tower: back on the floor beside it (with whatever stands on this
         /// robot).
         Detach,
+        /// Report the body's state (pose, battery, tower) at once: no motion, no simulated
+        /// time. An agent asks every member's body before it plans.
+        Report,
     }
 }
 

@@ -136,7 +136,10 @@ impl JobSpec {
         }
         if let Some(task) = &self.task {
             if task.boxes == 0 {
-                return Err(SpecError::new("task.boxes", "a task moves at least one box"));
+                return Err(SpecError::new(
+                    "task.boxes",
+                    "a task moves at least one box",
+                ));
             }
             if task.boxes > MAX_TASK_BOXES {
                 return Err(SpecError::new(
@@ -147,7 +150,10 @@ impl JobSpec {
             if task.hot_boxes > task.boxes {
                 return Err(SpecError::new(
                     "task.hot_boxes",
-                    format!("more hot boxes ({}) than boxes ({})", task.hot_boxes, task.boxes),
+                    format!(
+                        "more hot boxes ({}) than boxes ({})",
+                        task.hot_boxes, task.boxes
+                    ),
                 ));
             }
             if !(task.table_height_units.is_finite() && task.table_height_units >= 0.0) {

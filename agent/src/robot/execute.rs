@@ -21,16 +21,16 @@
 //!   `issued_s`.
 
 use super::{encode, reply, Inner};
-use crate::odkg::{self, Observation, Odkg, Update};
+use crate::odkg::{self, NodeKey, Observation, Odkg, Update};
 use crate::plan::{self, LaneStep, Planner, Step, Team};
 use crate::WorkingMode;
 use capmesh_protocol::messages::driver_to_robot::{Body, Outcome};
-use capmesh_protocol::messages::robot_to_driver::Act;
+use capmesh_protocol::messages::robot_to_driver::{Act, Command};
 use capmesh_protocol::messages::robot_to_observer::EventKind;
 use capmesh_protocol::messages::team::{Perform, Performed, Shared};
 use capmesh_protocol::messages::to_robot::{JobOffer, Site};
 use capmesh_protocol::{Message, RobotSpec};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::sync::atomic::Ordering;
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
@@ -271,15 +271,27 @@ pub(crate) async fn execute(
     observations.extend(plan::initial_observations(site));
     let made = graph.lock().observe_all(&me, observations);
     share(inner, &me, &job, &made).await;
+    // Where everyone is: the planner needs every member's body before the first step.
+    let mut known = BTreeMap::new();
+    for member in &team.members {
+        let outcome = dispatch(inner, &job, &member.id, Command::Report, graph).await;
+        if let Some(e) = outcome.error {
+            return Err(format!("{} cannot report its body: {e}", member.id));
+        }
+        known.insert(member.id.clone(), outcome.body);
+    }
     let planner =
         Planner::new(&offer.job, team, site).map_err(|e| format!("no plan for {job}: {e}"))?;
     let lanes = planner.lanes();
     let planner = Arc::new(Mutex::new(planner));
-    let bodies: Arc<Mutex<BTreeMap<String, Body>>> = Arc::default();
+    let site_objects: Arc<BTreeSet<String>> =
+        Arc::new(site.objects.iter().map(|o| o.id.clone()).collect());
+    let bodies: Arc<Mutex<BTreeMap<String, Body>>> = Arc::new(Mutex::new(known));
     let done_at: Arc<Mutex<Option<f64>>> = Arc::default();
     let actions = Arc::new(std::sync::atomic::AtomicU32::new(0));
     let mut tasks = tokio::task::JoinSet::new();
     for lane in 0..lanes {
+        let site_objects = site_objects.clone();
         let (inner, planner, bodies, done_at, actions, graph, job) = (
             inner.clone(),
             planner.clone(),
@@ -304,7 +316,7 @@ pub(crate) async fn execute(
                     LaneStep::Finished => return Ok(()),
                     LaneStep::Failed(reason) => return Err(reason),
                 };
-                let outcome = run_step(&inner, &job, &step, &graph).await;
+                let outcome = run_step(&inner, &job, &step, &graph, &site_objects).await;
                 actions.fetch_add(1, Ordering::Relaxed);
                 bodies
                     .lock()
@@ -337,6 +349,33 @@ pub(crate) async fn execute(
             }
         }
     }
+    if failure.is_some() {
+        // A failed tower does not stay a tower: every member still standing on another gets
+        // off, top first, so that the robots are free for the next job.
+        let stack = planner
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .team()
+            .stack
+            .clone();
+        for id in stack.iter().rev() {
+            let carried = bodies
+                .lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .get(id)
+                .is_some_and(|b| b.carried_by.is_some());
+            if carried {
+                let outcome = dispatch(inner, &job, id, Command::Detach, graph).await;
+                if let Some(e) = &outcome.error {
+                    tracing::warn!(robot = %id, error = %e, "could not leave the failed tower");
+                }
+                bodies
+                    .lock()
+                    .unwrap_or_else(|p| p.into_inner())
+                    .insert(id.clone(), outcome.body);
+            }
+        }
+    }
     // Anti-entropy: the whole log, for members that missed a publication.
     let log = graph.lock().log.clone();
     share(inner, &me, &job, &log).await;
@@ -356,24 +395,53 @@ pub(crate) async fn execute(
 
 /// One step: on this robot's body, or handed to the member that owns the component; then
 /// what it taught the team goes into the graph and out to the members.
-async fn run_step(inner: &Arc<Inner>, job: &str, step: &Step, graph: &GraphHandle) -> Outcome {
-    let outcome = dispatch(inner, job, step, graph).await;
+async fn run_step(
+    inner: &Arc<Inner>,
+    job: &str,
+    step: &Step,
+    graph: &GraphHandle,
+    site_objects: &BTreeSet<String>,
+) -> Outcome {
+    let outcome = dispatch(inner, job, &step.robot, step.command.clone(), graph).await;
     let me = inner.id().to_string();
-    let made = graph
-        .lock()
-        .observe_all(&me, plan::observations(step, &outcome));
+    // Sensors see every object in range, other jobs' too; the job layer holds this job's.
+    let observations = plan::observations(step, &outcome)
+        .into_iter()
+        .filter(|o| concerns(o, site_objects))
+        .collect();
+    let made = graph.lock().observe_all(&me, observations);
     share(inner, &me, job, &made).await;
     outcome
 }
 
-async fn dispatch(inner: &Arc<Inner>, job: &str, step: &Step, graph: &GraphHandle) -> Outcome {
+/// True when every object `o` names is one of the site's.
+fn concerns(o: &Observation, site: &BTreeSet<String>) -> bool {
+    let object = |k: &NodeKey| match k {
+        NodeKey::Object(id) => site.contains(id),
+        _ => true,
+    };
+    match o {
+        Observation::PutNode(n) => object(&n.key()),
+        Observation::RemoveNode(k) => object(k),
+        Observation::PutEdge(e) | Observation::RemoveEdge(e) => object(&e.from) && object(&e.to),
+    }
+}
+
+/// Hands `command` to `robot`'s body: this robot's own, or a member's through a [`Perform`].
+async fn dispatch(
+    inner: &Arc<Inner>,
+    job: &str,
+    robot: &str,
+    command: Command,
+    graph: &GraphHandle,
+) -> Outcome {
     let act = Act {
-        robot: step.robot.clone(),
+        robot: robot.to_string(),
         action_id: inner.next_action.fetch_add(1, Ordering::Relaxed),
-        command: step.command.clone(),
+        command,
     };
     let me = inner.id().to_string();
-    if step.robot == me {
+    if robot == me {
         return perform_here(inner, &me, job, act).await;
     }
     let perform = Message::Perform(Perform {
@@ -381,16 +449,16 @@ async fn dispatch(inner: &Arc<Inner>, job: &str, step: &Step, graph: &GraphHandl
         job: job.into(),
         act: act.clone(),
     });
-    let key = inner.cfg.keys.rpc(&step.robot);
+    let key = inner.cfg.keys.rpc(robot);
     let timeout = Duration::from_millis(inner.cfg.timing.action_timeout_ms);
     let failed = |error: String| Outcome {
-        robot: step.robot.clone(),
+        robot: robot.to_string(),
         action_id: act.action_id,
         error: Some(error),
         sim_time_s: 0.0,
         seen: Vec::new(),
         body: Body {
-            robot: step.robot.clone(),
+            robot: robot.to_string(),
             pose: [0.0; 3],
             base_height_units: 0.0,
             height_units: 0.0,
@@ -409,7 +477,7 @@ async fn dispatch(inner: &Arc<Inner>, job: &str, step: &Step, graph: &GraphHandl
         .await
     {
         Ok(r) => r,
-        Err(e) => return failed(format!("cannot reach {}: {e}", step.robot)),
+        Err(e) => return failed(format!("cannot reach {}: {e}", robot)),
     };
     while let Ok(r) = replies.recv_async().await {
         let Ok(sample) = r.result() else { continue };
@@ -425,7 +493,7 @@ async fn dispatch(inner: &Arc<Inner>, job: &str, step: &Step, graph: &GraphHandl
     }
     failed(format!(
         "{} did not answer the step within {} ms",
-        step.robot,
+        robot,
         timeout.as_millis()
     ))
 }

@@ -2,8 +2,11 @@
 //!
 //! - `capmesh match`: one Phase 1 decision offline, by the code a robot runs on the mesh;
 //! - `capmesh cases`: every reference case of the paper, the paper's outcome beside capmesh's;
-//! - `capmesh sim`: a whole fleet on an embedded zenoh mesh, the scenario's jobs injected;
+//! - `capmesh sim`: a whole fleet on an embedded zenoh mesh and the physics stub, the
+//!   scenario's jobs run to done, recorded for rerun;
 //! - `capmesh inject`: one job into a running mesh;
+//! - `capmesh viz`: a running mesh streamed to rerun;
+//! - `capmesh experiment efficiency`: completion time per working mode (Fig. 16);
 //! - `capmesh bench phase1`: Phase 1 on the mesh against a raw zenoh round.
 //!
 //! Exit codes, each error printed to stderr as `error: ...`:
@@ -19,7 +22,7 @@
 use anyhow::{Context, Result};
 use capmesh_agent::spec::{self, Scenario};
 use capmesh_agent::{decide, passive, DecideOptions, Method};
-use capmesh_orchestrator::cmd::{bench, inject, sim};
+use capmesh_orchestrator::cmd::{bench, experiment, inject, sim, viz};
 use capmesh_orchestrator::{cases, report, select_neighbours};
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -46,6 +49,11 @@ enum Command {
     Sim(sim::Args),
     /// Send a job into a running mesh and report its outcome.
     Inject(inject::Args),
+    /// Stream a running mesh (a simulation elsewhere, or robots on Pis) to rerun.
+    Viz(viz::Args),
+    /// Experiments over many simulations.
+    #[command(subcommand)]
+    Experiment(experiment::Experiment),
     /// Benchmarks on the mesh.
     #[command(subcommand)]
     Bench(bench::Command),
@@ -235,6 +243,8 @@ fn main() -> ExitCode {
         Command::Cases(args) => run_cases(args),
         Command::Sim(args) => on_runtime(sim::run(args)),
         Command::Inject(args) => on_runtime(inject::run(args)),
+        Command::Viz(args) => on_runtime(viz::run(args)),
+        Command::Experiment(e) => on_runtime(experiment::run(e)),
         Command::Bench(command) => on_runtime(bench::run(command)),
     };
     match result {

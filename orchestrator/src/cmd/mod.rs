@@ -2,5 +2,7 @@
 //! arguments and an async `run`.
 
 pub mod bench;
+pub mod experiment;
 pub mod inject;
 pub mod sim;
+pub mod viz;

@@ -1,12 +1,16 @@
 //! `capmesh sim`: a whole fleet in one process on an embedded zenoh mesh (every robot its own
-//! session), the scenario's jobs injected one after the other, and a summary.
+//! session), the physics stub on one more session, the scenario's jobs injected one after
+//! the other and run to done (or failed), and a summary.
 
-use crate::fleet::{Fleet, FleetOptions, Mesh};
+use crate::fleet::{FleetOptions, Mesh};
 use crate::placement::{self, Layout};
+use crate::simulation::{JobRun, SimOptions, Simulation};
+use crate::world::service::Clock;
 use anyhow::{Context, Result};
 use capmesh_agent::robot::Timing;
 use capmesh_agent::spec::load_scenario;
 use capmesh_protocol::messages::robot_to_observer::{JobStatus, PhaseOneRecord};
+use capmesh_viz::{Bridge, Logger, RerunTarget};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::io::IsTerminal;
 use std::path::PathBuf;
@@ -35,9 +39,19 @@ pub struct Args {
     /// The longest an agent gathers answers in one round.
     #[arg(long, default_value_t = Timing::default().round_timeout_ms)]
     round_timeout_ms: u64,
-    /// Write one JSON record per job to this file.
+    /// Simulated seconds per wall second; 0 runs the physics as fast as it can.
+    #[arg(long, default_value_t = 0.0)]
+    time_scale: f64,
+    /// Write the job records as JSON to this file (default: `records.json` in `--out`).
     #[arg(long)]
     json: Option<PathBuf>,
+    /// Where the summary, the records and the recording go.
+    #[arg(long, default_value = "capmesh-out")]
+    out: PathBuf,
+    /// The rerun recording: `save=PATH`, `connect[=URL]` (a running viewer), `spawn` (start
+    /// one) or `off` [default: save=<--out>/sim.rrd].
+    #[arg(long)]
+    rerun: Option<RerunTarget>,
 }
 
 fn bar(len: u64, what: &str) -> ProgressBar {
@@ -57,6 +71,8 @@ fn bar(len: u64, what: &str) -> ProgressBar {
 /// Runs `capmesh sim`.
 pub async fn run(args: Args) -> Result<()> {
     let scenario = load_scenario(&args.scenario)?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("--out {}: cannot create", args.out.display()))?;
     let n = args.robots.unwrap_or(scenario.robots.len());
     if n == 0 {
         anyhow::bail!("--robots: a fleet needs at least one robot");
@@ -93,10 +109,9 @@ pub async fn run(args: Args) -> Result<()> {
         ..FleetOptions::default()
     };
     let opening = Instant::now();
+    let side = placement::floor_side_units(n, &layout);
     eprintln!(
-        "capmesh sim: {n} robot(s) on a {:.0} x {:.0} floor, comm range {} units, {}",
-        placement::floor_side_units(n, &layout),
-        placement::floor_side_units(n, &layout),
+        "capmesh sim: {n} robot(s) on a {side:.0} x {side:.0} floor, comm range {} units, {}",
         layout.comm_range_units,
         if args.peers {
             "peer mesh"
@@ -105,37 +120,117 @@ pub async fn run(args: Args) -> Result<()> {
         }
     );
     let opening_bar = bar(members.len() as u64, "sessions");
-    let fleet =
-        Fleet::start_with_progress(members, &options, |n| opening_bar.inc(n as u64)).await?;
+    let sim_opts = SimOptions {
+        fleet: options,
+        clock: Clock {
+            time_scale: args.time_scale,
+            ..Clock::default()
+        },
+        floor_side_units: side,
+        seed: args.seed,
+        ..SimOptions::default()
+    };
+    let mut sim =
+        Simulation::start_with_progress(members, sim_opts, |n| opening_bar.inc(n as u64)).await?;
     opening_bar.finish_and_clear();
     let open_s = opening.elapsed().as_secs_f64();
     eprintln!(
         "{} robot session(s) open in {open_s:.2} s",
-        fleet.robots().len()
+        sim.fleet().robots().len()
     );
+    let rerun = args
+        .rerun
+        .clone()
+        .unwrap_or_else(|| RerunTarget::Save(args.out.join("sim.rrd")));
+    let bridge = match start_bridge(&sim, &rerun).await {
+        Ok(b) => b,
+        Err(e) => {
+            sim.stop().await;
+            return Err(e);
+        }
+    };
 
     let progress = bar(scenario.injections.len() as u64, "jobs");
     let mut records = Vec::new();
+    let mut failure = None;
     for inj in &scenario.injections {
         let job = scenario
             .job(&inj.job)
             .with_context(|| format!("injection of unknown job `{}`", inj.job))?;
-        let record = fleet.offer(job, &inj.agent, inj.method).await?;
-        records.push(record);
+        progress.set_message(format!("{} to {}", inj.job, inj.agent));
+        let run = JobRun {
+            job,
+            agent: &inj.agent,
+            method: inj.method,
+            mode: inj.mode,
+        };
+        match sim.run_job(run).await {
+            Ok(record) => records.push(record),
+            Err(e) => {
+                failure = Some(e);
+                break;
+            }
+        }
         progress.inc(1);
-        // Let the releases of the last round land before the next job.
+        // Let the releases of the last job land before the next one.
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
     progress.finish_and_clear();
-    fleet.stop().await;
-
-    println!("{}", summary(&records));
-    if let Some(path) = &args.json {
-        let text = serde_json::to_string_pretty(&records)?;
-        std::fs::write(path, text).with_context(|| format!("{}: cannot write", path.display()))?;
-        eprintln!("records written to {}", path.display());
+    if let Some(bridge) = bridge {
+        // Let the last publications reach the bridge before it closes the recording.
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        let stats = bridge.stop().await;
+        match &stats.finish_error {
+            None => eprintln!(
+                "rerun: {} message(s) logged to {rerun}",
+                stats.logged_total()
+            ),
+            Some(e) => eprintln!("rerun: the recording did not finish cleanly: {e}"),
+        }
     }
+    sim.stop().await;
+    if let Some(e) = failure {
+        return Err(e);
+    }
+
+    let table = summary(&records);
+    println!("{table}");
+    let summary_path = args.out.join("summary.txt");
+    std::fs::write(&summary_path, format!("{table}\n"))
+        .with_context(|| format!("{}: cannot write", summary_path.display()))?;
+    let json_path = args
+        .json
+        .clone()
+        .unwrap_or_else(|| args.out.join("records.json"));
+    let text = serde_json::to_string_pretty(&records)?;
+    std::fs::write(&json_path, text)
+        .with_context(|| format!("{}: cannot write", json_path.display()))?;
+    eprintln!(
+        "summary in {}, records in {}",
+        summary_path.display(),
+        json_path.display()
+    );
     Ok(())
+}
+
+/// The viewer bridge on one more session of the simulation's mesh, unless `--rerun off`.
+async fn start_bridge(sim: &Simulation, rerun: &RerunTarget) -> Result<Option<Bridge>> {
+    let Some(rec) = rerun
+        .recording("capmesh")
+        .map_err(|e| anyhow::anyhow!("--rerun {rerun}: {e}"))?
+    else {
+        return Ok(None);
+    };
+    let logger = Logger::new(rec).context("rerun recording")?;
+    let session = sim
+        .fleet()
+        .open_session()
+        .await
+        .context("viewer bridge session")?;
+    let bridge = Bridge::start(session, sim.fleet().keys().clone(), logger)
+        .await
+        .context("viewer bridge")?;
+    Ok(Some(bridge))
 }
 
 /// The summary table.
@@ -144,8 +239,8 @@ pub fn summary(records: &[PhaseOneRecord]) -> String {
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "{:<7} {:<6} {:<8} {:<12} {:<18} {:>9} {:<11} reason",
-        "job", "agent", "method", "mode", "team", "phase1_ms", "status"
+        "{:<7} {:<6} {:<8} {:<12} {:<18} {:>9} {:>12} {:<11} reason",
+        "job", "agent", "method", "mode", "team", "phase1_ms", "completion_s", "status"
     );
     for r in records {
         let team = if r.stack.is_empty() {
@@ -155,7 +250,7 @@ pub fn summary(records: &[PhaseOneRecord]) -> String {
         };
         let _ = writeln!(
             out,
-            "{:<7} {:<6} {:<8} {:<12} {:<18} {:>9.2} {:<11} {}",
+            "{:<7} {:<6} {:<8} {:<12} {:<18} {:>9.2} {:>12} {:<11} {}",
             r.job,
             r.agent,
             r.method.to_string(),
@@ -166,19 +261,22 @@ pub fn summary(records: &[PhaseOneRecord]) -> String {
                 team
             },
             r.phase1_ms,
+            r.completion_s
+                .map(|c| format!("{c:.1}"))
+                .unwrap_or_else(|| "-".into()),
             format!("{:?}", r.status).to_lowercase(),
             r.reason.as_deref().unwrap_or("")
         );
     }
-    let committed = records
-        .iter()
-        .filter(|r| r.status == JobStatus::Committed)
-        .count();
+    let count = |status| records.iter().filter(|r| r.status == status).count();
     let _ = write!(
         out,
-        "{} job(s): {committed} committed, {} not",
+        "{} job(s): {} done, {} committed (no task), {} infeasible, {} failed",
         records.len(),
-        records.len() - committed
+        count(JobStatus::Done),
+        count(JobStatus::Committed),
+        count(JobStatus::Infeasible),
+        count(JobStatus::Failed)
     );
     out
 }

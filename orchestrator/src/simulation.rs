@@ -1,0 +1,228 @@
+//! A whole simulation in one process: the fleet ([`crate::fleet`]), the physics stub on its
+//! own mesh session ([`crate::world`]) with every robot's body in it, and jobs run from
+//! injection to done. `capmesh sim`, `capmesh experiment` and the end-to-end tests all run
+//! jobs through [`Simulation::run_job`].
+//!
+//! A job's site (its table and place) is drawn from the simulation's seed and the job's
+//! number, anywhere on the floor with the place at least [`MIN_TABLE_TO_PLACE_UNITS`] from
+//! the table; the agent gets it with the offer, as `G^job_initial`.
+
+use crate::fleet::{Fleet, FleetOptions, Member};
+use crate::world::physics::{World, WorldConfig};
+use crate::world::service::{Clock, WorldService};
+use anyhow::{anyhow, Context, Result};
+use capmesh_protocol::messages::robot_to_observer::{JobStatus, PhaseOneRecord};
+use capmesh_protocol::messages::to_robot::JobOffer;
+use capmesh_protocol::{JobSpec, Message, Method, WorkingMode};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use std::time::Duration;
+
+/// The nearest a job's place is to its table.
+pub const MIN_TABLE_TO_PLACE_UNITS: f64 = 6.0;
+
+/// How a simulation runs.
+#[derive(Debug, Clone)]
+pub struct SimOptions {
+    /// The fleet's settings.
+    pub fleet: FleetOptions,
+    /// The physics.
+    pub world: WorldConfig,
+    /// The simulated clock.
+    pub clock: Clock,
+    /// The side of the square floor the sites are drawn on, in units.
+    pub floor_side_units: f64,
+    /// Seed of the sites.
+    pub seed: u64,
+    /// The longest one job may take, in wall time, from offer to its final record.
+    pub job_timeout: Duration,
+    /// Leave finished jobs' sites on the floor (default: cleared once the job ends).
+    pub keep_sites: bool,
+}
+
+impl Default for SimOptions {
+    fn default() -> Self {
+        Self {
+            fleet: FleetOptions::default(),
+            world: WorldConfig::default(),
+            clock: Clock::default(),
+            floor_side_units: 20.0,
+            seed: 1,
+            job_timeout: Duration::from_secs(300),
+            keep_sites: false,
+        }
+    }
+}
+
+/// One job to run.
+#[derive(Debug, Clone)]
+pub struct JobRun<'a> {
+    /// The job (it must have a task to be executed; without one only Phase 1 runs).
+    pub job: &'a JobSpec,
+    /// The robot that receives it.
+    pub agent: &'a str,
+    /// The matching method.
+    pub method: Method,
+    /// Work only in this mode (experiments), or let Fig. 3 decide.
+    pub mode: Option<WorkingMode>,
+}
+
+/// A running simulation.
+pub struct Simulation {
+    fleet: Fleet,
+    world: WorldService,
+    opts: SimOptions,
+    jobs_run: u64,
+}
+
+impl Simulation {
+    /// Starts the fleet and the world, with every robot's body at its placement.
+    pub async fn start(members: Vec<Member>, opts: SimOptions) -> Result<Simulation> {
+        Self::start_with_progress(members, opts, |_| {}).await
+    }
+
+    /// [`Simulation::start`] with a callback per robot session opened.
+    pub async fn start_with_progress(
+        members: Vec<Member>,
+        opts: SimOptions,
+        opened: impl Fn(usize),
+    ) -> Result<Simulation> {
+        let mut world = World::new(opts.world.clone());
+        for m in &members {
+            world
+                .add_robot(&m.spec, m.pose)
+                .map_err(|e| anyhow!("physics stub: robot {}: {e}", m.spec.id))?;
+        }
+        let fleet = Fleet::start_with_progress(members, &opts.fleet, opened).await?;
+        let session = fleet.open_session().await.context("physics stub session")?;
+        let world = WorldService::start(session, fleet.keys().clone(), world, opts.clock.clone())
+            .await
+            .map_err(|e| anyhow!("physics stub: {e}"))?;
+        Ok(Simulation {
+            fleet,
+            world,
+            opts,
+            jobs_run: 0,
+        })
+    }
+
+    /// The fleet.
+    pub fn fleet(&self) -> &Fleet {
+        &self.fleet
+    }
+
+    /// The fleet, to kill robots in tests.
+    pub fn fleet_mut(&mut self) -> &mut Fleet {
+        &mut self.fleet
+    }
+
+    /// The physics stub.
+    pub fn world(&self) -> &WorldService {
+        &self.world
+    }
+
+    /// Runs one job: lays out its site (when it has a task), offers it, and waits for the
+    /// final record (done, failed or infeasible). A job without a task ends at Phase 1.
+    pub async fn run_job(&mut self, run: JobRun<'_>) -> Result<PhaseOneRecord> {
+        self.jobs_run += 1;
+        let n = self.jobs_run;
+        let site = run.job.task.as_ref().map(|task| {
+            let mut rng = StdRng::seed_from_u64(self.opts.seed ^ n.wrapping_mul(0x9e37_79b9));
+            let side = self
+                .opts
+                .floor_side_units
+                .max(MIN_TABLE_TO_PLACE_UNITS * 2.0);
+            let margin = 2.0;
+            let mut point = || {
+                [
+                    rng.random_range(margin..side - margin),
+                    rng.random_range(margin..side - margin),
+                ]
+            };
+            let table = point();
+            let mut place = point();
+            while distance(table, place) < MIN_TABLE_TO_PLACE_UNITS {
+                place = point();
+            }
+            self.world
+                .add_site(&format!("{}#{n}", run.job.id), task, table, place)
+        });
+        let prefix = format!("{}#{n}", run.job.id);
+        let keys = self.fleet.keys().clone();
+        // Subscribe before offering so the final record cannot slip by.
+        let finals = self
+            .fleet
+            .client()
+            .declare_subscriber(keys.decision(run.agent))
+            .await
+            .map_err(|e| anyhow!("decision subscriber: {e}"))?;
+        let has_site = site.is_some();
+        let first = self
+            .fleet
+            .offer_job(
+                run.agent,
+                JobOffer {
+                    offer_id: 0,
+                    job: run.job.clone(),
+                    method: run.method,
+                    mode: run.mode,
+                    site,
+                },
+            )
+            .await?;
+        if first.status != JobStatus::Committed || !has_site {
+            self.clear_site(&prefix);
+            return Ok(first);
+        }
+        let last = self.final_record(&finals, &run).await;
+        self.clear_site(&prefix);
+        last
+    }
+
+    /// A finished job's site leaves the floor (unless [`SimOptions::keep_sites`]), so that a
+    /// long run does not fill the floor with tables.
+    fn clear_site(&self, prefix: &str) {
+        if !self.opts.keep_sites {
+            self.world.with_world(|w| w.remove_site(prefix));
+        }
+    }
+
+    async fn final_record(
+        &self,
+        finals: &zenoh::pubsub::Subscriber<
+            zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>,
+        >,
+        run: &JobRun<'_>,
+    ) -> Result<PhaseOneRecord> {
+        let deadline = tokio::time::Instant::now() + self.opts.job_timeout;
+        loop {
+            let sample = tokio::time::timeout_at(deadline, finals.recv_async())
+                .await
+                .map_err(|_| {
+                    anyhow!(
+                        "{} gave no final record for {} within {:?}",
+                        run.agent,
+                        run.job.id,
+                        self.opts.job_timeout
+                    )
+                })?
+                .map_err(|e| anyhow!("decision subscriber: {e}"))?;
+            let bytes = sample.payload().to_bytes();
+            if let Ok(Message::PhaseOne(r)) = capmesh_protocol::wire::decode(&bytes) {
+                if r.job == run.job.id && r.status != JobStatus::Committed {
+                    return Ok(r);
+                }
+            }
+        }
+    }
+
+    /// Stops the world, every robot and the mesh.
+    pub async fn stop(self) {
+        self.world.stop().await;
+        self.fleet.stop().await;
+    }
+}
+
+fn distance(a: [f64; 2], b: [f64; 2]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+}

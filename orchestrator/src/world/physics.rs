@@ -1,0 +1,2080 @@
+//! The world itself: robots' bodies, job sites and the rules of their physics, pure and
+//! deterministic (no async, no zenoh, no wall clock). [`World::submit`] starts an action,
+//! [`World::step`] advances the clock by [`WorldConfig::dt_s`] and returns the actions that
+//! ended. The same seed and the same submissions at the same steps give the same results,
+//! bit for bit: robots are kept and advanced in id order, and the only randomness is one
+//! seeded [`StdRng`].
+//!
+//! # Frame
+//!
+//! The world frame has `y` up; floor points are `[x, z]`; a pose is `[x, z, heading]` with
+//! `heading = atan2(dz, dx)` of the last motion (rad). The floor is at height 0 except on
+//! [`Platform`]s (axis-aligned rectangles; where they overlap the highest counts). A robot
+//! on the floor has its base at the floor's height under its centre; a robot in a tower has
+//! its base on the top of the robot below it. A component at plane `y` of a robot reaches the
+//! absolute height `base_height_units + position[1]` (plane 1 is the bottom, so the gripper
+//! at plane 4 of a 4-unit robot on the floor reaches 4; an M (3 units) on an L (5 units)
+//! reaches 8).
+//!
+//! # Rules (the project's documented physics choices; constants are [`WorldConfig`]'s
+//! defaults)
+//!
+//! - **Preconditions** of every action are checked when it is submitted (a failure is an
+//!   immediate [`Outcome`] whose error names the robot, the component and the object) and,
+//!   for the timed actions, again when it ends (the world may have changed meanwhile: the
+//!   tower moved, another robot took the box). A robot does one action at a time; a robot
+//!   with an empty battery (0%) does nothing. A battery below 30% is only reported.
+//! - **MoveTo** (only the bottom of a tower drives; a carried robot's MoveTo fails naming its
+//!   carrier; speed is the bottom robot's `model.speed_units_per_s`, and a robot with speed 0
+//!   or no locomotion component cannot drive). The planner is force-based, after Semmani et
+//!   al., "Force-based algorithm for motion planning of large agent": a unit attraction
+//!   toward the goal plus, for every obstacle whose surface is within
+//!   `repulsion_range_units` (1.5) of the robot's, a repulsion of weight
+//!   `w = (range - d) / range` (clamped to [0, 2]) directed away from the obstacle's nearest
+//!   point, with a tangential part `w * max(0, -away . attraction)` that turns the robot
+//!   around an obstacle in its way toward the side of the goal (a robot straight ahead: keep
+//!   right, so two robots meeting head-on pass each other), plus a seeded tangential
+//!   perturbation of at most `perturbation` (0.05) to escape local minima. Obstacles: tables
+//!   (discs of radius `table_radius_units`, 1), other towers (discs of `robot_radius_units`,
+//!   0.4; robots of the driving tower are not obstacles to it) and platform edges the robot
+//!   cannot cross (a step up or down higher than `max_step_units`, 0.3). On top of the forces,
+//!   a hard constraint: a step that would bring a robot closer than `2 * radius` to another
+//!   tower or `table radius + radius` to a table, or across an edge higher than
+//!   `max_step_units`, is not taken (the robot tries to slide along x or z alone, else stays).
+//!   The step is `speed * dt_s` (never past the goal). The whole tower moves as one: robots
+//!   standing on it, and the boxes they hold, keep its x, z. It ends ok within
+//!   `within_units` of the goal and fails ("stuck") when it has not arrived after
+//!   `3 x straight-line time + 20 s`. Driving drains the bottom robot's battery by
+//!   `drain_pct_per_unit` (0.1) per unit, times the number of robots carried + 1; a battery
+//!   that reaches 0 stops the tower (the move fails).
+//! - **Detect{component}** (a perception component), `detect_s` (0.5 s): a [`Seen`] for every
+//!   object whose footprint is within `sense_range_units` (6) of the robot's centre, and for
+//!   the supports they rest on. `hot_known` only when the sensor has level >= 3 or type 3, and
+//!   then `hot` is the truth; otherwise every `hot` is reported false.
+//! - **Grasp{component, object}** (a manipulation component), `grasp_s` (1 s): the object is a
+//!   box nobody holds, its location is within `max(size x, z) / 2 + grasp_reach_units` (1.5)
+//!   of the robot's centre horizontally, the gripper's absolute height is at least the box's
+//!   height (its location `y`), and the component holds fewer than its `count` objects. The
+//!   box leaves its `On` relation and moves with the robot (located at the gripper). Heat is
+//!   not enforced: a hot box can be grasped (the job's goal says it should stay).
+//! - **Release{component, onto}**, `release_s` (1 s): the component holds a box (the first it
+//!   took is released first), `onto` is a place or a table within reach (the same rule, with
+//!   `onto`'s extent), and the gripper is at least as high as `onto`'s top. The box ends `On`
+//!   `onto`, on its top (the k-th box on a support takes the k-th slot of a 3 x 3 grid,
+//!   0.6 apart, centre first).
+//! - **Assemble{onto}**, `assemble_s` (4 s): the acting robot must stand on the floor (with
+//!   whatever stands on it; a robot without locomotion may join too, the dock lifts it), and
+//!   be within `dock_range_units` (1.6, centre to centre) of the tower of `onto`, a tower it
+//!   is not part of. Ports follow `capmesh_agent::team`: the
+//!   ground contact takes one port of the bottom member and every joint one port of each
+//!   side, so the tower's current top, which becomes a middle (or bottom) member, needs at
+//!   least 2 ports and the joining robot at least 1 (2 if something stands on it); adjacent
+//!   members must share a connector standard in either model (levels or types, as
+//!   `team::compatible`). One robot at a time joins a tower. At the end the acting robot
+//!   stands on the tower's top: its base height is the tower's top, its x, z the tower's.
+//! - **Detach**, `detach_s` (2 s): a carried robot (with whatever stands on it) leaves to the
+//!   floor `detach_offset_units` (1.2) beside its tower: the first of 8 directions (every
+//!   45 degrees, starting to the tower's right) that is free of towers and tables and no
+//!   step higher than `max_step_units` from the tower's floor.
+//! - Every timed action that runs to its end drains the acting robot's battery by
+//!   `drain_pct_per_action` (0.2).
+//!
+//! # Sites
+//!
+//! [`World::add_site`] lays out one job's objects: `<prefix>.ground` (ground),
+//! `<prefix>.table` (table, size `[2, table_height, 2]`, on the floor at `table_at`),
+//! `<prefix>.place` (place, a `[3, 0, 3]` floor marking at `place_at`) and the boxes
+//! `<prefix>.box1..N` (size `[0.5, 0.5, 0.5]`, weight 1, at the table's centre on its top; the
+//! first `hot_boxes` are hot), with `box On table`, `table On ground`, `place On ground`. The
+//! [`Site`] it returns is what the agent is told: every `hot` false.
+//!
+//! # Snapshots
+//!
+//! [`World::snapshots`] gives the bodies that changed since its last call in chunks of at
+//! most `max_bodies_per_msg` bodies and [`SNAPSHOT_BUDGET_BYTES`] encoded; every object and
+//! `On` relation comes in the first chunk (in the following ones only if they do not fit in
+//! one message). There is always at least one chunk.
+
+use capmesh_protocol::graph::{Edge, ObjectAttributes, ObjectKind, ObjectNode, Relation};
+use capmesh_protocol::messages::driver_to_robot::{Body, Outcome, Seen, Snapshot};
+use capmesh_protocol::messages::robot_to_driver::{Act, Command};
+use capmesh_protocol::messages::to_robot::Site;
+use capmesh_protocol::wire::{self, Message};
+use capmesh_protocol::{Component, Domain, Method, RobotSpec, TaskSpec};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use std::collections::{BTreeMap, BTreeSet};
+
+/// The most bytes one encoded [`Snapshot`] message is allowed by [`World::snapshots`]: well
+/// under the wire's 64 KiB limit.
+pub const SNAPSHOT_BUDGET_BYTES: usize = 48 * 1024;
+
+/// Simulated seconds without getting 0.05 nearer to the goal after which a driving robot
+/// follows the obstacle's boundary instead of the field.
+pub const STALL_S: f64 = 2.0;
+
+/// A raised (or sunken) rectangle of the floor.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Platform {
+    /// Corner with the smallest `[x, z]`.
+    pub min: [f64; 2],
+    /// Corner with the largest `[x, z]`.
+    pub max: [f64; 2],
+    /// Height of its surface above the floor's zero.
+    pub height_units: f64,
+}
+
+impl Platform {
+    fn contains(&self, p: [f64; 2]) -> bool {
+        p[0] >= self.min[0] && p[0] <= self.max[0] && p[1] >= self.min[1] && p[1] <= self.max[1]
+    }
+}
+
+/// The world's constants (see the module documentation for what each rule does).
+#[derive(Debug, Clone, PartialEq)]
+pub struct WorldConfig {
+    /// Seed of the planner's perturbation.
+    pub seed: u64,
+    /// Simulated seconds per [`World::step`].
+    pub dt_s: f64,
+    /// Every robot is a disc of this radius.
+    pub robot_radius_units: f64,
+    /// Obstacles whose surface is closer than this to the robot's repel it.
+    pub repulsion_range_units: f64,
+    /// Tables are obstacles of this radius.
+    pub table_radius_units: f64,
+    /// Largest tangential perturbation of the planner (relative to the unit attraction).
+    pub perturbation: f64,
+    /// Grasp and release reach: horizontal distance from the robot's centre to an object's
+    /// location, beyond the object's half extent `max(size x, z) / 2`.
+    pub grasp_reach_units: f64,
+    /// Largest centre-to-centre distance for [`Command::Assemble`].
+    pub dock_range_units: f64,
+    /// Where a detached robot lands, centre to centre from its tower.
+    pub detach_offset_units: f64,
+    /// How far a [`Command::Detect`] sees.
+    pub sense_range_units: f64,
+    /// Duration of a detection.
+    pub detect_s: f64,
+    /// Duration of a grasp.
+    pub grasp_s: f64,
+    /// Duration of a release.
+    pub release_s: f64,
+    /// Duration of an assembly.
+    pub assemble_s: f64,
+    /// Duration of a detachment.
+    pub detach_s: f64,
+    /// Battery used per unit driven, per robot moved (the driver and every robot it carries).
+    pub drain_pct_per_unit: f64,
+    /// Battery used by every other action.
+    pub drain_pct_per_action: f64,
+    /// The highest step up or down a robot can drive over.
+    pub max_step_units: f64,
+    /// The floor's heights (0 elsewhere).
+    pub platforms: Vec<Platform>,
+}
+
+impl Default for WorldConfig {
+    fn default() -> Self {
+        WorldConfig {
+            seed: 0,
+            dt_s: 0.05,
+            robot_radius_units: 0.4,
+            repulsion_range_units: 1.5,
+            table_radius_units: 1.0,
+            perturbation: 0.05,
+            grasp_reach_units: 1.5,
+            dock_range_units: 1.6,
+            detach_offset_units: 1.2,
+            sense_range_units: 6.0,
+            detect_s: 0.5,
+            grasp_s: 1.0,
+            release_s: 1.0,
+            assemble_s: 4.0,
+            detach_s: 2.0,
+            drain_pct_per_unit: 0.1,
+            drain_pct_per_action: 0.2,
+            max_step_units: 0.3,
+            platforms: Vec::new(),
+        }
+    }
+}
+
+/// Why a robot cannot be put into the world.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SetupError {
+    /// Robot ids are unique in a world.
+    #[error("robot `{0}` is already in the world")]
+    DuplicateRobot(String),
+    /// A pose must be finite.
+    #[error("robot `{robot}`: pose {pose:?} is not finite")]
+    BadPose {
+        /// The robot.
+        robot: String,
+        /// The pose given.
+        pose: [f64; 3],
+    },
+}
+
+/// What a timed action does when it ends.
+#[derive(Debug, Clone, PartialEq)]
+enum Effect {
+    Detect { component: u32 },
+    Grasp { component: u32, object: String },
+    Release { component: u32, onto: String },
+    Assemble { onto: String },
+    Detach,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+enum Running {
+    Move {
+        goal: [f64; 2],
+        within: f64,
+        deadline_step: u64,
+    },
+    Timed {
+        ends_at_step: u64,
+        effect: Effect,
+    },
+}
+
+#[derive(Debug, Clone, PartialEq)]
+struct RobotState {
+    spec: RobotSpec,
+    pose: [f64; 3],
+    battery_pct: f64,
+    /// The robot it stands on.
+    below: Option<String>,
+    /// The robot standing on it.
+    above: Option<String>,
+    holding: Vec<(u32, String)>,
+    action: Option<(u64, Running)>,
+    /// The whole percent last returned by [`World::take_battery_crossings`].
+    reported_pct: i64,
+}
+
+/// The world: robots, objects, the clock. See the module documentation.
+#[derive(Debug, Clone)]
+pub struct World {
+    cfg: WorldConfig,
+    step_count: u64,
+    rng: StdRng,
+    /// Per driving robot: the nearest it has been to its goal and the step it got there
+    /// (a robot that stops getting nearer follows the obstacle's boundary for a while).
+    progress: BTreeMap<String, (f64, u64)>,
+    robots: BTreeMap<String, RobotState>,
+    objects: BTreeMap<String, ObjectNode>,
+    /// Object -> what it rests on.
+    on: BTreeMap<String, String>,
+    /// Held box -> (robot, component).
+    held: BTreeMap<String, (String, u32)>,
+    /// Site prefix -> its object ids.
+    sites: BTreeMap<String, Vec<String>>,
+    /// Bodies changed since the last snapshot.
+    dirty: BTreeSet<String>,
+    objects_dirty: bool,
+}
+
+fn sub(a: [f64; 2], b: [f64; 2]) -> [f64; 2] {
+    [a[0] - b[0], a[1] - b[1]]
+}
+
+fn add(a: [f64; 2], b: [f64; 2]) -> [f64; 2] {
+    [a[0] + b[0], a[1] + b[1]]
+}
+
+fn scale(a: [f64; 2], k: f64) -> [f64; 2] {
+    [a[0] * k, a[1] * k]
+}
+
+fn dot(a: [f64; 2], b: [f64; 2]) -> f64 {
+    a[0] * b[0] + a[1] * b[1]
+}
+
+fn norm(a: [f64; 2]) -> f64 {
+    a[0].hypot(a[1])
+}
+
+fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
+    norm(sub(a, b))
+}
+
+/// `a` rotated by -90 degrees in the `[x, z]` plane: "right" of a heading, by capmesh's
+/// convention.
+fn right_of(a: [f64; 2]) -> [f64; 2] {
+    [a[1], -a[0]]
+}
+
+fn xz(location: [f64; 3]) -> [f64; 2] {
+    [location[0], location[2]]
+}
+
+fn kind_name(kind: &ObjectKind) -> String {
+    match kind {
+        ObjectKind::Box => "a box".into(),
+        ObjectKind::Table => "a table".into(),
+        ObjectKind::Place => "a place".into(),
+        ObjectKind::Ground => "the ground".into(),
+        ObjectKind::Other(name) => format!("a {name}"),
+    }
+}
+
+/// Half the larger horizontal extent of an object.
+fn half_extent(o: &ObjectNode) -> f64 {
+    o.attributes.size[0].max(o.attributes.size[2]) / 2.0
+}
+
+/// The 3 x 3 grid of places on a support, centre first.
+const SLOTS: [[f64; 2]; 9] = [
+    [0.0, 0.0],
+    [1.0, 0.0],
+    [-1.0, 0.0],
+    [0.0, 1.0],
+    [0.0, -1.0],
+    [1.0, 1.0],
+    [-1.0, -1.0],
+    [1.0, -1.0],
+    [-1.0, 1.0],
+];
+const SLOT_SPACING_UNITS: f64 = 0.6;
+
+fn snapshot_len(s: &Snapshot) -> usize {
+    wire::encode(&Message::Snapshot(s.clone()))
+        .map(|b| b.len())
+        .unwrap_or(usize::MAX / 4)
+}
+
+impl World {
+    /// An empty world at time 0.
+    pub fn new(cfg: WorldConfig) -> World {
+        let mut cfg = cfg;
+        if !(cfg.dt_s.is_finite() && cfg.dt_s > 0.0) {
+            cfg.dt_s = WorldConfig::default().dt_s;
+        }
+        World {
+            rng: StdRng::seed_from_u64(cfg.seed),
+            cfg,
+            step_count: 0,
+            progress: BTreeMap::new(),
+            robots: BTreeMap::new(),
+            objects: BTreeMap::new(),
+            on: BTreeMap::new(),
+            held: BTreeMap::new(),
+            sites: BTreeMap::new(),
+            dirty: BTreeSet::new(),
+            objects_dirty: false,
+        }
+    }
+
+    /// The constants.
+    pub fn config(&self) -> &WorldConfig {
+        &self.cfg
+    }
+
+    /// The clock, in simulated seconds.
+    pub fn now_s(&self) -> f64 {
+        self.step_count as f64 * self.cfg.dt_s
+    }
+
+    /// Steps taken so far.
+    pub fn steps(&self) -> u64 {
+        self.step_count
+    }
+
+    /// Puts a robot on the floor at `pose` (`[x, z, heading]`), with the battery its spec
+    /// says (clamped to 0..=100).
+    pub fn add_robot(&mut self, spec: &RobotSpec, pose: [f64; 3]) -> Result<(), SetupError> {
+        if self.robots.contains_key(&spec.id) {
+            return Err(SetupError::DuplicateRobot(spec.id.clone()));
+        }
+        if pose.iter().any(|v| !v.is_finite()) {
+            return Err(SetupError::BadPose {
+                robot: spec.id.clone(),
+                pose,
+            });
+        }
+        let battery = if spec.battery_pct.is_finite() {
+            spec.battery_pct.clamp(0.0, 100.0)
+        } else {
+            0.0
+        };
+        self.robots.insert(
+            spec.id.clone(),
+            RobotState {
+                spec: spec.clone(),
+                pose,
+                battery_pct: battery,
+                below: None,
+                above: None,
+                holding: Vec::new(),
+                action: None,
+                reported_pct: battery.floor() as i64,
+            },
+        );
+        self.dirty.insert(spec.id.clone());
+        Ok(())
+    }
+
+    /// The robots' ids, in order.
+    pub fn robot_ids(&self) -> Vec<String> {
+        self.robots.keys().cloned().collect()
+    }
+
+    /// Sets a robot's battery (clamped to 0..=100); false for an unknown robot.
+    pub fn set_battery(&mut self, id: &str, pct: f64) -> bool {
+        let Some(r) = self.robots.get_mut(id) else {
+            return false;
+        };
+        r.battery_pct = if pct.is_finite() {
+            pct.clamp(0.0, 100.0)
+        } else {
+            0.0
+        };
+        self.dirty.insert(id.to_string());
+        true
+    }
+
+    /// Lays out a job's site (see the module documentation) and returns it as the agent
+    /// is told (`hot` false everywhere, `issued_s` now). A prefix used before replaces that
+    /// site (boxes of it that robots hold are dropped from their grippers).
+    pub fn add_site(
+        &mut self,
+        prefix: &str,
+        task: &TaskSpec,
+        table_at: [f64; 2],
+        place_at: [f64; 2],
+    ) -> Site {
+        let _ = self.remove_site(prefix);
+        let table_h = if task.table_height_units.is_finite() {
+            task.table_height_units.max(0.0)
+        } else {
+            0.0
+        };
+        let floor_t = self.floor_at(table_at);
+        let floor_p = self.floor_at(place_at);
+        let node = |id: String, kind, size, weight, location, hot| ObjectNode {
+            id,
+            attributes: ObjectAttributes {
+                kind,
+                size,
+                weight,
+                location,
+                hot,
+            },
+        };
+        let ground = format!("{prefix}.ground");
+        let table = format!("{prefix}.table");
+        let place = format!("{prefix}.place");
+        let mut nodes = vec![
+            node(
+                ground.clone(),
+                ObjectKind::Ground,
+                [0.0; 3],
+                0.0,
+                [table_at[0], 0.0, table_at[1]],
+                false,
+            ),
+            node(
+                table.clone(),
+                ObjectKind::Table,
+                [2.0, table_h, 2.0],
+                20.0,
+                [table_at[0], floor_t, table_at[1]],
+                false,
+            ),
+            node(
+                place.clone(),
+                ObjectKind::Place,
+                [3.0, 0.0, 3.0],
+                0.0,
+                [place_at[0], floor_p, place_at[1]],
+                false,
+            ),
+        ];
+        let mut on = vec![(table.clone(), ground.clone()), (place, ground)];
+        for i in 1..=task.boxes {
+            let id = format!("{prefix}.box{i}");
+            nodes.push(node(
+                id.clone(),
+                ObjectKind::Box,
+                [0.5; 3],
+                1.0,
+                [table_at[0], floor_t + table_h, table_at[1]],
+                i <= task.hot_boxes,
+            ));
+            on.push((id, table.clone()));
+        }
+        let mut relations = Vec::with_capacity(on.len());
+        for (from, to) in on {
+            if let Ok(e) = Edge::objects(Relation::On, &from, &to) {
+                relations.push(e);
+            }
+            self.on.insert(from, to);
+        }
+        self.sites.insert(
+            prefix.to_string(),
+            nodes.iter().map(|n| n.id.clone()).collect(),
+        );
+        for n in &nodes {
+            self.objects.insert(n.id.clone(), n.clone());
+        }
+        self.objects_dirty = true;
+        for n in &mut nodes {
+            n.attributes.hot = false;
+        }
+        Site {
+            objects: nodes,
+            relations,
+            issued_s: self.now_s(),
+        }
+    }
+
+    /// Clears a job's site from the floor (its table stops being an obstacle; boxes robots
+    /// hold are dropped). True when there was one.
+    pub fn remove_site(&mut self, prefix: &str) -> bool {
+        let Some(ids) = self.sites.remove(prefix) else {
+            return false;
+        };
+        for id in ids {
+            self.objects.remove(&id);
+            self.on.remove(&id);
+            if let Some((robot, _)) = self.held.remove(&id) {
+                if let Some(r) = self.robots.get_mut(&robot) {
+                    r.holding.retain(|(_, o)| o != &id);
+                    self.dirty.insert(robot);
+                }
+            }
+        }
+        self.objects_dirty = true;
+        true
+    }
+
+    /// An object as it is now (held boxes are located at their gripper).
+    pub fn object(&self, id: &str) -> Option<&ObjectNode> {
+        self.objects.get(id)
+    }
+
+    /// What an object rests on (`None` while held, and for the ground).
+    pub fn support_of(&self, id: &str) -> Option<&str> {
+        self.on.get(id).map(String::as_str)
+    }
+
+    /// Who holds an object, with which component.
+    pub fn holder_of(&self, id: &str) -> Option<(&str, u32)> {
+        self.held.get(id).map(|(r, c)| (r.as_str(), *c))
+    }
+
+    /// The floor's height at a point.
+    pub fn floor_at(&self, p: [f64; 2]) -> f64 {
+        self.cfg
+            .platforms
+            .iter()
+            .filter(|pl| pl.contains(p))
+            .map(|pl| pl.height_units)
+            .fold(None, |m: Option<f64>, h| Some(m.map_or(h, |m| m.max(h))))
+            .unwrap_or(0.0)
+    }
+
+    /// Some robot is in the middle of an action.
+    pub fn busy(&self) -> bool {
+        self.robots.values().any(|r| r.action.is_some())
+    }
+
+    /// The robot is in the middle of an action.
+    pub fn is_acting(&self, id: &str) -> bool {
+        self.robots.get(id).is_some_and(|r| r.action.is_some())
+    }
+
+    /// A body as its robot knows it.
+    pub fn body(&self, id: &str) -> Option<Body> {
+        let r = self.robots.get(id)?;
+        Some(Body {
+            robot: id.to_string(),
+            pose: r.pose,
+            base_height_units: self.base_height(id),
+            height_units: f64::from(r.spec.model.height_units),
+            battery_pct: r.battery_pct,
+            carried_by: r.below.clone(),
+            holding: r.holding.clone(),
+        })
+    }
+
+    /// The robots of `id`'s tower, bottom to top (just `id` for a robot on its own).
+    pub fn tower_of(&self, id: &str) -> Vec<String> {
+        self.stack_from(&self.bottom_of(id))
+    }
+
+    fn bottom_of(&self, id: &str) -> String {
+        let mut cur = id.to_string();
+        let mut guard = 0;
+        while let Some(below) = self.robots.get(&cur).and_then(|r| r.below.clone()) {
+            cur = below;
+            guard += 1;
+            if guard > self.robots.len() {
+                break;
+            }
+        }
+        cur
+    }
+
+    /// `id` and every robot standing on it, bottom to top.
+    fn stack_from(&self, id: &str) -> Vec<String> {
+        let mut out = Vec::new();
+        let mut cur = Some(id.to_string());
+        while let Some(c) = cur {
+            if out.contains(&c) || !self.robots.contains_key(&c) {
+                break;
+            }
+            cur = self.robots[&c].above.clone();
+            out.push(c);
+        }
+        out
+    }
+
+    fn base_height(&self, id: &str) -> f64 {
+        let mut h = 0.0;
+        let mut cur = id.to_string();
+        let mut guard = 0;
+        loop {
+            let Some(r) = self.robots.get(&cur) else {
+                return h;
+            };
+            match &r.below {
+                Some(b) => {
+                    h += self
+                        .robots
+                        .get(b)
+                        .map_or(0.0, |rb| f64::from(rb.spec.model.height_units));
+                    cur = b.clone();
+                }
+                None => return h + self.floor_at([r.pose[0], r.pose[1]]),
+            }
+            guard += 1;
+            if guard > self.robots.len() {
+                return h;
+            }
+        }
+    }
+
+    /// The whole percents that robots' batteries crossed since the last call: the robots
+    /// whose `floor(battery)` changed.
+    pub fn take_battery_crossings(&mut self) -> Vec<String> {
+        let mut out = Vec::new();
+        for (id, r) in &mut self.robots {
+            let whole = r.battery_pct.floor() as i64;
+            if whole != r.reported_pct {
+                r.reported_pct = whole;
+                out.push(id.clone());
+            }
+        }
+        out
+    }
+
+    /// Bodies or objects changed since the last [`World::snapshots`].
+    pub fn has_changes(&self) -> bool {
+        !self.dirty.is_empty() || self.objects_dirty
+    }
+
+    fn empty_body(robot: &str) -> Body {
+        Body {
+            robot: robot.to_string(),
+            pose: [0.0; 3],
+            base_height_units: 0.0,
+            height_units: 0.0,
+            battery_pct: 0.0,
+            carried_by: None,
+            holding: Vec::new(),
+        }
+    }
+
+    fn outcome(
+        &self,
+        robot: &str,
+        action_id: u64,
+        error: Option<String>,
+        seen: Vec<Seen>,
+    ) -> Outcome {
+        Outcome {
+            robot: robot.to_string(),
+            action_id,
+            error,
+            sim_time_s: self.now_s(),
+            seen,
+            body: self.body(robot).unwrap_or_else(|| Self::empty_body(robot)),
+        }
+    }
+
+    fn steps_for(&self, seconds: f64) -> u64 {
+        let s = (seconds.max(0.0) / self.cfg.dt_s - 1e-9).ceil();
+        (s as u64).max(1)
+    }
+
+    /// Starts an action. `Err` is the outcome of an action answered at once: one that failed
+    /// at once (unknown robot, already acting, a precondition not met; the error names the
+    /// robot, the component and the object), or a `Report`, which takes no time and has no
+    /// error.
+    // The failure is the outcome the robot is answered with, as the protocol has it; it is
+    // built once per refused action, so its size does not matter.
+    #[allow(clippy::result_large_err)]
+    pub fn submit(&mut self, act: Act) -> Result<(), Outcome> {
+        let fail =
+            |w: &World, e: String| Err(w.outcome(&act.robot, act.action_id, Some(e), Vec::new()));
+        let Some(r) = self.robots.get(&act.robot) else {
+            return fail(self, format!("no robot `{}` in the world", act.robot));
+        };
+        if let Some((running, _)) = &r.action {
+            return fail(
+                self,
+                format!("robot `{}` is already acting (action {running})", act.robot),
+            );
+        }
+        if act.command == Command::Report {
+            return Err(self.outcome(&act.robot, act.action_id, None, Vec::new()));
+        }
+        if r.battery_pct <= 0.0 {
+            return fail(self, format!("robot `{}`: the battery is empty", act.robot));
+        }
+        let running = match &act.command {
+            Command::MoveTo {
+                goal_units,
+                within_units,
+            } => {
+                if let Err(e) = self.check_move(&act.robot, *goal_units, *within_units) {
+                    return fail(self, e);
+                }
+                let r = &self.robots[&act.robot];
+                let d = dist([r.pose[0], r.pose[1]], *goal_units);
+                let limit = 3.0 * d / r.spec.model.speed_units_per_s + 20.0;
+                Running::Move {
+                    goal: *goal_units,
+                    within: *within_units,
+                    deadline_step: self.step_count + self.steps_for(limit),
+                }
+            }
+            command => {
+                let (effect, seconds) = match command {
+                    Command::Detect { component } => (
+                        Effect::Detect {
+                            component: *component,
+                        },
+                        self.cfg.detect_s,
+                    ),
+                    Command::Grasp { component, object } => (
+                        Effect::Grasp {
+                            component: *component,
+                            object: object.clone(),
+                        },
+                        self.cfg.grasp_s,
+                    ),
+                    Command::Release { component, onto } => (
+                        Effect::Release {
+                            component: *component,
+                            onto: onto.clone(),
+                        },
+                        self.cfg.release_s,
+                    ),
+                    Command::Assemble { onto } => {
+                        (Effect::Assemble { onto: onto.clone() }, self.cfg.assemble_s)
+                    }
+                    Command::Detach => (Effect::Detach, self.cfg.detach_s),
+                    Command::MoveTo { .. } | Command::Report => unreachable!("handled above"),
+                };
+                if let Err(e) = self.check_effect(&act.robot, &effect, true) {
+                    return fail(self, e);
+                }
+                Running::Timed {
+                    ends_at_step: self.step_count + self.steps_for(seconds),
+                    effect,
+                }
+            }
+        };
+        if let Some(r) = self.robots.get_mut(&act.robot) {
+            r.action = Some((act.action_id, running));
+        }
+        Ok(())
+    }
+
+    fn check_move(&self, id: &str, goal: [f64; 2], within: f64) -> Result<(), String> {
+        let r = &self.robots[id];
+        if !(goal[0].is_finite() && goal[1].is_finite() && within.is_finite() && within >= 0.0) {
+            return Err(format!(
+                "robot `{id}`: MoveTo goal {goal:?} within {within} is not a finite goal and distance"
+            ));
+        }
+        if let Some(carrier) = &r.below {
+            return Err(format!(
+                "robot `{id}` is carried by `{carrier}`: only the bottom of a tower drives"
+            ));
+        }
+        let has_wheels = r
+            .spec
+            .model
+            .components
+            .iter()
+            .any(|c| c.domain == Domain::Locomotion);
+        let speed = r.spec.model.speed_units_per_s;
+        if !(has_wheels && speed.is_finite() && speed > 0.0) {
+            return Err(format!(
+                "robot `{id}` (model {}) cannot drive: {}",
+                r.spec.model.name,
+                if has_wheels {
+                    format!("its speed is {speed} units/s")
+                } else {
+                    "it has no locomotion component".to_string()
+                }
+            ));
+        }
+        Ok(())
+    }
+
+    fn component(&self, id: &str, index: u32, domain: Domain) -> Result<&Component, String> {
+        let r = &self.robots[id];
+        let comps = &r.spec.model.components;
+        let c = comps.get(index as usize).ok_or_else(|| {
+            format!(
+                "robot `{id}` has no component {index} (model {} has {} components)",
+                r.spec.model.name,
+                comps.len()
+            )
+        })?;
+        if c.domain != domain {
+            return Err(format!(
+                "robot `{id}`'s component {index} is {}, not {domain}",
+                c.domain
+            ));
+        }
+        Ok(c)
+    }
+
+    fn reach_height(&self, id: &str, c: &Component) -> f64 {
+        self.base_height(id) + f64::from(c.position[1])
+    }
+
+    fn check_reach(&self, id: &str, o: &ObjectNode) -> Result<(), String> {
+        let r = &self.robots[id];
+        let d = dist([r.pose[0], r.pose[1]], xz(o.attributes.location));
+        let reach = half_extent(o) + self.cfg.grasp_reach_units;
+        if d > reach + 1e-9 {
+            return Err(format!(
+                "`{}` is out of reach of robot `{id}`: {d:.2} units away, reach {reach:.2}",
+                o.id
+            ));
+        }
+        Ok(())
+    }
+
+    fn object_checked(&self, id: &str) -> Result<&ObjectNode, String> {
+        self.objects
+            .get(id)
+            .ok_or_else(|| format!("no object `{id}` in the world"))
+    }
+
+    /// The preconditions of a timed action (`at_start`: when submitted; else when it ends).
+    fn check_effect(&self, id: &str, effect: &Effect, at_start: bool) -> Result<(), String> {
+        match effect {
+            Effect::Detect { component } => {
+                self.component(id, *component, Domain::Perception)?;
+                Ok(())
+            }
+            Effect::Grasp { component, object } => {
+                let c = self.component(id, *component, Domain::Manipulation)?;
+                let o = self.object_checked(object)?;
+                if o.attributes.kind != ObjectKind::Box {
+                    return Err(format!(
+                        "robot `{id}` cannot grasp `{object}`: it is {}, not a box",
+                        kind_name(&o.attributes.kind)
+                    ));
+                }
+                if let Some((holder, hc)) = self.held.get(object) {
+                    return Err(format!(
+                        "robot `{id}` cannot grasp `{object}`: robot `{holder}`'s component {hc} holds it"
+                    ));
+                }
+                let r = &self.robots[id];
+                let holds = r.holding.iter().filter(|(i, _)| i == component).count() as u32;
+                if holds >= c.count.max(1) {
+                    return Err(format!(
+                        "robot `{id}`'s component {component} already holds {holds} object(s), its most"
+                    ));
+                }
+                self.check_reach(id, o)?;
+                let reach = self.reach_height(id, c);
+                let height = o.attributes.location[1];
+                if reach + 1e-9 < height {
+                    return Err(format!(
+                        "`{object}` at height {height:.2} is too high for robot `{id}`'s component {component} (it reaches {reach:.2})"
+                    ));
+                }
+                Ok(())
+            }
+            Effect::Release { component, onto } => {
+                let c = self.component(id, *component, Domain::Manipulation)?;
+                let r = &self.robots[id];
+                if !r.holding.iter().any(|(i, _)| i == component) {
+                    return Err(format!(
+                        "robot `{id}`'s component {component} holds nothing to release"
+                    ));
+                }
+                let o = self.object_checked(onto)?;
+                if !matches!(o.attributes.kind, ObjectKind::Place | ObjectKind::Table) {
+                    return Err(format!(
+                        "robot `{id}` cannot release onto `{onto}`: it is {}, not a place or a table",
+                        kind_name(&o.attributes.kind)
+                    ));
+                }
+                self.check_reach(id, o)?;
+                let reach = self.reach_height(id, c);
+                let top = o.attributes.location[1] + o.attributes.size[1];
+                if reach + 1e-9 < top {
+                    return Err(format!(
+                        "the top of `{onto}` at height {top:.2} is too high for robot `{id}`'s component {component} (it reaches {reach:.2})"
+                    ));
+                }
+                Ok(())
+            }
+            Effect::Assemble { onto } => self.check_assemble(id, onto, at_start),
+            Effect::Detach => {
+                let r = &self.robots[id];
+                if r.below.is_none() {
+                    return Err(format!(
+                        "robot `{id}` stands on the floor: there is no tower to detach from"
+                    ));
+                }
+                Ok(())
+            }
+        }
+    }
+
+    fn check_assemble(&self, id: &str, onto: &str, at_start: bool) -> Result<(), String> {
+        if id == onto {
+            return Err(format!("robot `{id}` cannot assemble onto itself"));
+        }
+        if !self.robots.contains_key(onto) {
+            return Err(format!(
+                "robot `{id}` cannot assemble onto `{onto}`: no such robot in the world"
+            ));
+        }
+        let me = &self.robots[id];
+        if let Some(carrier) = &me.below {
+            return Err(format!(
+                "robot `{id}` is carried by `{carrier}`: it must stand on the floor to join a tower"
+            ));
+        }
+        let tower = self.tower_of(onto);
+        if tower.iter().any(|t| t == id) {
+            return Err(format!("robot `{id}` is already in the tower of `{onto}`"));
+        }
+        let top_id = tower.last().cloned().unwrap_or_else(|| onto.to_string());
+        let top = &self.robots[&top_id];
+        if top.spec.model.ports < 2 {
+            return Err(format!(
+                "robot `{id}` cannot join the tower of `{onto}`: its top, `{top_id}`, has {} port(s) and a robot standing on it needs 2",
+                top.spec.model.ports
+            ));
+        }
+        let needed = if me.above.is_some() { 2 } else { 1 };
+        if me.spec.model.ports < needed {
+            return Err(format!(
+                "robot `{id}` has {} port(s): joining a tower needs {needed}",
+                me.spec.model.ports
+            ));
+        }
+        let connects = capmesh_agent::team::compatible(&me.spec, &top.spec, Method::Passive)
+            || capmesh_agent::team::compatible(&me.spec, &top.spec, Method::Active);
+        if !connects {
+            return Err(format!(
+                "robot `{id}` and `{top_id}` (the top of `{onto}`'s tower) share no connector standard"
+            ));
+        }
+        let bottom = &self.robots[&tower[0]];
+        let d = dist([me.pose[0], me.pose[1]], [bottom.pose[0], bottom.pose[1]]);
+        if d > self.cfg.dock_range_units + 1e-9 {
+            return Err(format!(
+                "robot `{id}` is {d:.2} units from the tower of `{onto}`: the dock range is {:.2}",
+                self.cfg.dock_range_units
+            ));
+        }
+        if at_start {
+            let joining = self.robots.iter().find(|(other, r)| {
+                other.as_str() != id
+                    && matches!(&r.action, Some((_, Running::Timed { effect: Effect::Assemble { onto: o }, .. }))
+                        if self.tower_of(o).first() == tower.first())
+            });
+            if let Some((other, _)) = joining {
+                return Err(format!(
+                    "robot `{id}` cannot join the tower of `{onto}`: robot `{other}` is joining it"
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Advances the clock by `dt_s` and returns the outcomes of the actions that ended, in
+    /// robot id order.
+    pub fn step(&mut self) -> Vec<Outcome> {
+        self.step_count += 1;
+        let acting: Vec<String> = self
+            .robots
+            .iter()
+            .filter(|(_, r)| r.action.is_some())
+            .map(|(id, _)| id.clone())
+            .collect();
+        let mut out = Vec::new();
+        for id in acting {
+            let Some((action_id, running)) = self.robots[&id].action.clone() else {
+                continue;
+            };
+            let ended = match running {
+                Running::Move {
+                    goal,
+                    within,
+                    deadline_step,
+                } => self.drive(&id, goal, within, deadline_step),
+                Running::Timed {
+                    ends_at_step,
+                    effect,
+                } => {
+                    if self.step_count >= ends_at_step {
+                        Some(self.finish(&id, &effect))
+                    } else {
+                        None
+                    }
+                }
+            };
+            if let Some(result) = ended {
+                if let Some(r) = self.robots.get_mut(&id) {
+                    r.action = None;
+                }
+                self.dirty.insert(id.clone());
+                let (error, seen) = match result {
+                    Ok(seen) => (None, seen),
+                    Err(e) => (Some(e), Vec::new()),
+                };
+                out.push(self.outcome(&id, action_id, error, seen));
+            }
+        }
+        out
+    }
+
+    fn drain(&mut self, id: &str, pct: f64) {
+        if let Some(r) = self.robots.get_mut(id) {
+            r.battery_pct = (r.battery_pct - pct).max(0.0);
+            self.dirty.insert(id.to_string());
+        }
+    }
+
+    /// Ends a timed action: checks its preconditions again and applies it.
+    fn finish(&mut self, id: &str, effect: &Effect) -> Result<Vec<Seen>, String> {
+        self.drain(id, self.cfg.drain_pct_per_action);
+        self.check_effect(id, effect, false)?;
+        match effect {
+            Effect::Detect { component } => Ok(self.detect(id, *component)),
+            Effect::Grasp { component, object } => {
+                self.on.remove(object);
+                self.held
+                    .insert(object.clone(), (id.to_string(), *component));
+                if let Some(r) = self.robots.get_mut(id) {
+                    r.holding.push((*component, object.clone()));
+                }
+                self.objects_dirty = true;
+                self.sync_held(id);
+                Ok(Vec::new())
+            }
+            Effect::Release { component, onto } => {
+                let r = self.robots.get_mut(id).ok_or("robot vanished")?;
+                let pos = r
+                    .holding
+                    .iter()
+                    .position(|(i, _)| i == component)
+                    .ok_or_else(|| format!("robot `{id}`'s component {component} holds nothing"))?;
+                let (_, object) = r.holding.remove(pos);
+                self.held.remove(&object);
+                let k = self.on.values().filter(|s| *s == onto).count();
+                let support = &self.objects[onto];
+                let top = support.attributes.location[1] + support.attributes.size[1];
+                let slot = scale(SLOTS[k % SLOTS.len()], SLOT_SPACING_UNITS);
+                let at = add(xz(support.attributes.location), slot);
+                if let Some(o) = self.objects.get_mut(&object) {
+                    o.attributes.location = [at[0], top, at[1]];
+                }
+                self.on.insert(object, onto.clone());
+                self.objects_dirty = true;
+                Ok(Vec::new())
+            }
+            Effect::Assemble { onto } => {
+                let tower = self.tower_of(onto);
+                let top = tower.last().cloned().unwrap_or_else(|| onto.clone());
+                let bottom_pose = self.robots[&tower[0]].pose;
+                if let Some(t) = self.robots.get_mut(&top) {
+                    t.above = Some(id.to_string());
+                }
+                if let Some(me) = self.robots.get_mut(id) {
+                    me.below = Some(top);
+                    me.pose = bottom_pose;
+                }
+                self.sync_tower(&tower[0]);
+                Ok(Vec::new())
+            }
+            Effect::Detach => {
+                let below = self.robots[id].below.clone().ok_or("not carried")?;
+                let bottom = self.bottom_of(id);
+                let spot = self.detach_spot(&bottom).ok_or_else(|| {
+                    format!("robot `{id}` cannot detach: no room beside the tower of `{bottom}`")
+                })?;
+                if let Some(b) = self.robots.get_mut(&below) {
+                    b.above = None;
+                }
+                let heading = self.robots[&bottom].pose[2];
+                if let Some(me) = self.robots.get_mut(id) {
+                    me.below = None;
+                    me.pose = [spot[0], spot[1], heading];
+                }
+                self.sync_tower(id);
+                self.sync_tower(&bottom);
+                Ok(Vec::new())
+            }
+        }
+    }
+
+    fn detach_spot(&self, bottom: &str) -> Option<[f64; 2]> {
+        let b = &self.robots[bottom];
+        let centre = [b.pose[0], b.pose[1]];
+        let floor = self.floor_at(centre);
+        (0..8).find_map(|k| {
+            let angle = b.pose[2] - std::f64::consts::FRAC_PI_2
+                + f64::from(k) * std::f64::consts::FRAC_PI_4;
+            let p = add(
+                centre,
+                [
+                    self.cfg.detach_offset_units * angle.cos(),
+                    self.cfg.detach_offset_units * angle.sin(),
+                ],
+            );
+            let level = (self.floor_at(p) - floor).abs() <= self.cfg.max_step_units + 1e-9;
+            let free_of_robots = self.robots.iter().all(|(other, r)| {
+                other == bottom
+                    || r.below.is_some()
+                    || dist([r.pose[0], r.pose[1]], p) >= 2.0 * self.cfg.robot_radius_units
+            });
+            let free_of_tables = self
+                .tables()
+                .all(|t| dist(t, p) >= self.cfg.table_radius_units + self.cfg.robot_radius_units);
+            (level && free_of_robots && free_of_tables).then_some(p)
+        })
+    }
+
+    fn detect(&self, id: &str, component: u32) -> Vec<Seen> {
+        let r = &self.robots[id];
+        let Some(c) = r.spec.model.components.get(component as usize) else {
+            return Vec::new();
+        };
+        let hot_known = c.level >= 3 || c.kind == 3;
+        let me = [r.pose[0], r.pose[1]];
+        let mut ids: BTreeSet<&str> = BTreeSet::new();
+        for (oid, o) in &self.objects {
+            if o.attributes.kind == ObjectKind::Ground {
+                continue;
+            }
+            let loc = xz(o.attributes.location);
+            let dx = ((me[0] - loc[0]).abs() - o.attributes.size[0] / 2.0).max(0.0);
+            let dz = ((me[1] - loc[1]).abs() - o.attributes.size[2] / 2.0).max(0.0);
+            if dx.hypot(dz) <= self.cfg.sense_range_units + 1e-9 {
+                ids.insert(oid);
+            }
+        }
+        let supports: Vec<&str> = ids
+            .iter()
+            .filter_map(|o| self.on.get(*o).map(String::as_str))
+            .collect();
+        ids.extend(supports);
+        ids.into_iter()
+            .filter_map(|oid| self.objects.get(oid))
+            .map(|o| {
+                let mut object = o.clone();
+                if !hot_known {
+                    object.attributes.hot = false;
+                }
+                Seen {
+                    on: self.on.get(&o.id).cloned(),
+                    object,
+                    hot_known,
+                }
+            })
+            .collect()
+    }
+
+    fn tables(&self) -> impl Iterator<Item = [f64; 2]> + '_ {
+        self.objects
+            .values()
+            .filter(|o| o.attributes.kind == ObjectKind::Table)
+            .map(|o| xz(o.attributes.location))
+    }
+
+    /// Puts every robot standing on `bottom` at its x, z and heading, and the boxes they hold
+    /// at their grippers.
+    fn sync_tower(&mut self, bottom: &str) {
+        let Some(pose) = self.robots.get(bottom).map(|r| r.pose) else {
+            return;
+        };
+        for id in self.stack_from(bottom) {
+            if let Some(r) = self.robots.get_mut(&id) {
+                r.pose = pose;
+            }
+            self.dirty.insert(id.clone());
+            self.sync_held(&id);
+        }
+    }
+
+    fn sync_held(&mut self, id: &str) {
+        let Some(r) = self.robots.get(id) else {
+            return;
+        };
+        if r.holding.is_empty() {
+            return;
+        }
+        let base = self.base_height(id);
+        let moves: Vec<(String, [f64; 3])> = r
+            .holding
+            .iter()
+            .map(|(c, o)| {
+                let y = r
+                    .spec
+                    .model
+                    .components
+                    .get(*c as usize)
+                    .map_or(0.0, |c| f64::from(c.position[1]));
+                (o.clone(), [r.pose[0], base + y, r.pose[1]])
+            })
+            .collect();
+        for (o, at) in moves {
+            if let Some(node) = self.objects.get_mut(&o) {
+                node.attributes.location = at;
+            }
+        }
+        self.objects_dirty = true;
+    }
+
+    /// Whether an edge at boundary point `q` (of a platform) is too high to cross.
+    fn wall_at(&self, q: [f64; 2], outward: [f64; 2]) -> bool {
+        let eps = 1e-6;
+        let inside = self.floor_at(sub(q, scale(outward, eps)));
+        let outside = self.floor_at(add(q, scale(outward, eps)));
+        (inside - outside).abs() > self.cfg.max_step_units + 1e-9
+    }
+
+    /// The total force on a robot at `p` heading for `goal` (unit attraction `att`). A table
+    /// whose disc holds the goal, or a robot standing on it, is where the robot is going (to
+    /// grasp from it, dock with it): it does not repel, or the robot would
+    /// settle outside reach (the goal-non-reachable-with-obstacle-nearby case of potential
+    /// fields); the hard limit of [`World::step_allowed`] still keeps the robot off it.
+    fn force(&mut self, id: &str, p: [f64; 2], att: [f64; 2], goal: [f64; 2]) -> [f64; 2] {
+        let range = self.cfg.repulsion_range_units.max(1e-6);
+        let r = self.cfg.robot_radius_units;
+        let mut f = att;
+        let repel = |f: &mut [f64; 2], q: [f64; 2], surface: f64| {
+            if surface >= range {
+                return;
+            }
+            let v = sub(p, q);
+            let n = norm(v);
+            if n < 1e-12 {
+                return;
+            }
+            let away = scale(v, 1.0 / n);
+            let w = ((range - surface) / range).clamp(0.0, 2.0);
+            let t0 = right_of(away);
+            let side = dot(t0, att);
+            let tangent = if side.abs() < 1e-3 {
+                right_of(att)
+            } else if side > 0.0 {
+                t0
+            } else {
+                scale(t0, -1.0)
+            };
+            let gate = (-dot(away, att)).max(0.0);
+            *f = add(*f, scale(add(away, scale(tangent, gate)), w));
+        };
+        for (other, o) in &self.robots {
+            if other == id || o.below.is_some() {
+                continue;
+            }
+            let q = [o.pose[0], o.pose[1]];
+            if dist(goal, q) <= r {
+                // The robot it is going to (to dock with it).
+                continue;
+            }
+            repel(&mut f, q, dist(p, q) - 2.0 * r);
+        }
+        for t in self.tables() {
+            if dist(goal, t) <= self.cfg.table_radius_units {
+                // The table it is going to (the goal, a box on it, is on its disc).
+                continue;
+            }
+            repel(&mut f, t, dist(p, t) - self.cfg.table_radius_units - r);
+        }
+        for pl in &self.cfg.platforms {
+            let outside = !pl.contains(p);
+            let q = if outside {
+                [
+                    p[0].clamp(pl.min[0], pl.max[0]),
+                    p[1].clamp(pl.min[1], pl.max[1]),
+                ]
+            } else {
+                // The nearest edge from inside.
+                let cands = [
+                    ([pl.min[0], p[1]], p[0] - pl.min[0]),
+                    ([pl.max[0], p[1]], pl.max[0] - p[0]),
+                    ([p[0], pl.min[1]], p[1] - pl.min[1]),
+                    ([p[0], pl.max[1]], pl.max[1] - p[1]),
+                ];
+                cands
+                    .iter()
+                    .min_by(|a, b| a.1.total_cmp(&b.1))
+                    .map_or(p, |c| c.0)
+            };
+            let v = sub(p, q);
+            let n = norm(v);
+            if n < 1e-9 || n - r >= range {
+                continue;
+            }
+            let outward = if outside {
+                scale(v, 1.0 / n)
+            } else {
+                scale(v, -1.0 / n)
+            };
+            if self.wall_at(q, outward) {
+                repel(&mut f, q, n - r);
+            }
+        }
+        let u: f64 = self.rng.random_range(-1.0..=1.0);
+        add(f, scale(right_of(att), self.cfg.perturbation * u))
+    }
+
+    /// A step from `from` to `to` is allowed: no closer than `2 r` to another tower or
+    /// `table radius + r` to a table (unless it moves away), no edge higher than the step.
+    fn step_allowed(&self, id: &str, from: [f64; 2], to: [f64; 2]) -> bool {
+        let r = self.cfg.robot_radius_units;
+        if (self.floor_at(to) - self.floor_at(from)).abs() > self.cfg.max_step_units + 1e-9 {
+            return false;
+        }
+        let blocked = |q: [f64; 2], min: f64| {
+            let dn = dist(to, q);
+            dn < min && dn < dist(from, q)
+        };
+        for (other, o) in &self.robots {
+            if other == id || o.below.is_some() {
+                continue;
+            }
+            if blocked([o.pose[0], o.pose[1]], 2.0 * r) {
+                return false;
+            }
+        }
+        !self
+            .tables()
+            .any(|t| blocked(t, self.cfg.table_radius_units + r))
+    }
+
+    /// One step of a MoveTo for the bottom robot `id`; `Some` when the move ended.
+    fn drive(
+        &mut self,
+        id: &str,
+        goal: [f64; 2],
+        within: f64,
+        deadline_step: u64,
+    ) -> Option<Result<Vec<Seen>, String>> {
+        let (pose, speed) = {
+            let r = &self.robots[id];
+            (r.pose, r.spec.model.speed_units_per_s)
+        };
+        let p = [pose[0], pose[1]];
+        let to_goal = sub(goal, p);
+        let d = norm(to_goal);
+        if d <= within + 1e-9 {
+            self.progress.remove(id);
+            return Some(Ok(Vec::new()));
+        }
+        if self.robots[id].battery_pct <= 0.0 {
+            return Some(Err(format!(
+                "robot `{id}`'s battery is empty: it stopped {d:.2} units from the goal"
+            )));
+        }
+        let att = scale(to_goal, 1.0 / d);
+        let mut f = self.force(id, p, att, goal);
+        // Stalled (no nearer by 0.05 for STALL_S): a local minimum of the field. Follow the
+        // obstacle's boundary, keeping it on the left, until the robot gets nearer again
+        // (the "bug" escape of force-based planners).
+        let step = self.step_count;
+        let stall_steps = self.steps_for(STALL_S);
+        let (best, at) = *self.progress.entry(id.to_string()).or_insert((d, step));
+        if d < best - 0.05 {
+            self.progress.insert(id.to_string(), (d, step));
+        } else if step.saturating_sub(at) > stall_steps {
+            f = add(scale(right_of(att), 1.0), scale(att, 0.2));
+        }
+        if norm(f) < 1e-9 {
+            f = right_of(att);
+        }
+        let dir = scale(f, 1.0 / norm(f));
+        let len = (speed * self.cfg.dt_s).min(d);
+        // The force's direction first; if a hard limit refuses it, turn it right, then left,
+        // in 30 degree steps: sliding along what blocks the way.
+        let rotate = |v: [f64; 2], a: f64| {
+            let (s, c) = a.sin_cos();
+            [v[0] * c - v[1] * s, v[0] * s + v[1] * c]
+        };
+        let turns = [
+            0.0, -30.0, 30.0, -60.0, 60.0, -90.0, 90.0, -120.0, 120.0_f64,
+        ];
+        let next = turns
+            .iter()
+            .map(|deg| add(p, scale(rotate(dir, deg.to_radians()), len)))
+            .find(|c| dist(*c, p) > 1e-12 && self.step_allowed(id, p, *c));
+        if let Some(next) = next {
+            let moved = dist(next, p);
+            let carried = self.stack_from(id).len() as f64;
+            let heading = (next[1] - p[1]).atan2(next[0] - p[0]);
+            if let Some(r) = self.robots.get_mut(id) {
+                r.pose = [next[0], next[1], heading];
+            }
+            self.drain(id, moved * self.cfg.drain_pct_per_unit * carried);
+            self.sync_tower(id);
+            if dist(next, goal) <= within + 1e-9 {
+                self.progress.remove(id);
+                return Some(Ok(Vec::new()));
+            }
+            if self.robots[id].battery_pct <= 0.0 {
+                return Some(Err(format!(
+                    "robot `{id}`'s battery is empty: it stopped {:.2} units from the goal",
+                    dist(next, goal)
+                )));
+            }
+        }
+        if self.step_count >= deadline_step {
+            self.progress.remove(id);
+            let r = &self.robots[id];
+            return Some(Err(format!(
+                "robot `{id}` is stuck at [{:.2}, {:.2}], {:.2} units from the goal [{:.2}, {:.2}]",
+                r.pose[0],
+                r.pose[1],
+                dist([r.pose[0], r.pose[1]], goal),
+                goal[0],
+                goal[1]
+            )));
+        }
+        None
+    }
+
+    /// The bodies that changed since the last call, with every object and `On` relation,
+    /// in messages that each stay under [`SNAPSHOT_BUDGET_BYTES`] and carry at most
+    /// `max_bodies_per_msg` bodies (0 counts as 1). Always at least one.
+    pub fn snapshots(&mut self, max_bodies_per_msg: usize) -> Vec<Snapshot> {
+        let max_bodies = max_bodies_per_msg.max(1);
+        let empty = Snapshot {
+            sim_time_s: self.now_s(),
+            bodies: Vec::new(),
+            objects: Vec::new(),
+            relations: Vec::new(),
+        };
+        let base = snapshot_len(&empty);
+        // Varint lengths may grow by a few bytes as a chunk fills.
+        let slack = 16;
+        let mut chunks = Vec::new();
+        let mut cur = empty.clone();
+        let mut cur_len = base;
+        let flush = |chunks: &mut Vec<Snapshot>, cur: &mut Snapshot, cur_len: &mut usize| {
+            chunks.push(std::mem::replace(cur, empty.clone()));
+            *cur_len = base;
+        };
+        let is_empty =
+            |s: &Snapshot| s.bodies.is_empty() && s.objects.is_empty() && s.relations.is_empty();
+        for o in self.objects.values() {
+            let one = Snapshot {
+                objects: vec![o.clone()],
+                ..empty.clone()
+            };
+            let len = snapshot_len(&one) - base;
+            if cur_len + len + slack > SNAPSHOT_BUDGET_BYTES && !is_empty(&cur) {
+                flush(&mut chunks, &mut cur, &mut cur_len);
+            }
+            cur.objects.push(o.clone());
+            cur_len += len;
+        }
+        for (from, to) in &self.on {
+            let Ok(e) = Edge::objects(Relation::On, from, to) else {
+                continue;
+            };
+            let one = Snapshot {
+                relations: vec![e.clone()],
+                ..empty.clone()
+            };
+            let len = snapshot_len(&one) - base;
+            if cur_len + len + slack > SNAPSHOT_BUDGET_BYTES && !is_empty(&cur) {
+                flush(&mut chunks, &mut cur, &mut cur_len);
+            }
+            cur.relations.push(e);
+            cur_len += len;
+        }
+        let dirty = std::mem::take(&mut self.dirty);
+        for id in dirty {
+            let Some(b) = self.body(&id) else { continue };
+            let one = Snapshot {
+                bodies: vec![b.clone()],
+                ..empty.clone()
+            };
+            let len = snapshot_len(&one) - base;
+            if (cur.bodies.len() >= max_bodies || cur_len + len + slack > SNAPSHOT_BUDGET_BYTES)
+                && !is_empty(&cur)
+            {
+                flush(&mut chunks, &mut cur, &mut cur_len);
+            }
+            cur.bodies.push(b);
+            cur_len += len;
+        }
+        if !is_empty(&cur) || chunks.is_empty() {
+            chunks.push(cur);
+        }
+        self.objects_dirty = false;
+        chunks
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use capmesh_agent::spec::{load_scenario, Scenario};
+    use std::sync::OnceLock;
+
+    fn paper() -> &'static Scenario {
+        static PAPER: OnceLock<Scenario> = OnceLock::new();
+        PAPER.get_or_init(|| {
+            let path =
+                std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/paper.toml");
+            load_scenario(&path).unwrap()
+        })
+    }
+
+    /// A robot of the paper's fleet (`like`), renamed `id`.
+    fn robot(id: &str, like: &str) -> RobotSpec {
+        let mut r = paper().robot(like).unwrap().clone();
+        r.id = id.to_string();
+        r.battery_pct = 100.0;
+        r
+    }
+
+    fn world_with(robots: &[(&str, &str, [f64; 2])]) -> World {
+        world_seeded(0, robots)
+    }
+
+    fn world_seeded(seed: u64, robots: &[(&str, &str, [f64; 2])]) -> World {
+        let mut w = World::new(WorldConfig {
+            seed,
+            ..WorldConfig::default()
+        });
+        for (id, like, at) in robots {
+            w.add_robot(&robot(id, like), [at[0], at[1], 0.0]).unwrap();
+        }
+        w
+    }
+
+    fn act(robot: &str, action_id: u64, command: Command) -> Act {
+        Act {
+            robot: robot.to_string(),
+            action_id,
+            command,
+        }
+    }
+
+    fn move_to(robot: &str, goal: [f64; 2], within: f64) -> Act {
+        act(
+            robot,
+            1,
+            Command::MoveTo {
+                goal_units: goal,
+                within_units: within,
+            },
+        )
+    }
+
+    fn task(boxes: u32, hot: u32, height: f64) -> TaskSpec {
+        TaskSpec {
+            boxes,
+            hot_boxes: hot,
+            table_height_units: height,
+        }
+    }
+
+    /// Steps until nothing acts; every step calls `each`. Returns the outcomes by robot.
+    fn run_with(w: &mut World, mut each: impl FnMut(&World)) -> BTreeMap<String, Outcome> {
+        let mut out = BTreeMap::new();
+        for _ in 0..100_000 {
+            if !w.busy() {
+                return out;
+            }
+            for o in w.step() {
+                out.insert(o.robot.clone(), o);
+            }
+            each(w);
+        }
+        panic!("the world never went idle");
+    }
+
+    fn run(w: &mut World) -> BTreeMap<String, Outcome> {
+        run_with(w, |_| {})
+    }
+
+    /// Submits and runs one action to its end; `Err` for an immediate failure.
+    fn one(w: &mut World, a: Act) -> Result<Outcome, String> {
+        let robot = a.robot.clone();
+        w.submit(a).map_err(|o| o.error.unwrap())?;
+        Ok(run(w).remove(&robot).unwrap())
+    }
+
+    fn xz_of(w: &World, id: &str) -> [f64; 2] {
+        let b = w.body(id).unwrap();
+        [b.pose[0], b.pose[1]]
+    }
+
+    #[test]
+    fn a_robot_drives_to_its_goal() {
+        let mut w = world_with(&[("M1", "M1", [0.0, 0.0])]);
+        let o = one(&mut w, move_to("M1", [5.0, 3.0], 0.2)).unwrap();
+        assert_eq!(o.error, None);
+        assert!(dist(xz_of(&w, "M1"), [5.0, 3.0]) <= 0.2 + 1e-9);
+        // Speed 1: about the straight-line time.
+        let straight = 34f64.sqrt() - 0.2;
+        assert!(
+            o.sim_time_s >= straight - 0.06 && o.sim_time_s < straight + 1.0,
+            "{o:?}"
+        );
+        assert_eq!(o.body.base_height_units, 0.0);
+    }
+
+    #[test]
+    fn a_robot_goes_around_a_table_in_its_way() {
+        let mut w = world_with(&[("M1", "M1", [-5.0, 0.0])]);
+        w.add_site("s", &task(1, 0, 4.0), [0.0, 0.0], [0.0, 20.0]);
+        w.submit(move_to("M1", [5.0, 0.0], 0.3)).unwrap();
+        let (mut closest, mut aside) = (f64::MAX, 0.0f64);
+        let out = run_with(&mut w, |w| {
+            let p = xz_of(w, "M1");
+            closest = closest.min(norm(p));
+            aside = aside.max(p[1].abs());
+        });
+        assert_eq!(out["M1"].error, None, "{:?}", out["M1"]);
+        assert!(closest >= 1.4 - 1e-9, "touched the table: {closest}");
+        assert!(aside > 1.0, "never went around: {aside}");
+    }
+
+    #[test]
+    fn robots_crossing_paths_do_not_overlap() {
+        let mut w = world_with(&[
+            ("A", "M1", [-5.0, 0.0]),
+            ("B", "M1", [5.0, 0.0]),
+            ("C", "S1", [20.0, -5.0]),
+            ("D", "M1", [15.0, 0.0]),
+        ]);
+        w.submit(move_to("A", [5.0, 0.0], 0.3)).unwrap();
+        w.submit(move_to("B", [-5.0, 0.0], 0.3)).unwrap();
+        w.submit(move_to("C", [20.0, 5.0], 0.3)).unwrap();
+        w.submit(move_to("D", [25.0, 0.0], 0.3)).unwrap();
+        let mut closest = f64::MAX;
+        let out = run_with(&mut w, |w| {
+            closest = closest
+                .min(dist(xz_of(w, "A"), xz_of(w, "B")))
+                .min(dist(xz_of(w, "C"), xz_of(w, "D")));
+        });
+        for id in ["A", "B", "C", "D"] {
+            assert_eq!(out[id].error, None, "{:?}", out[id]);
+        }
+        assert!(closest >= 0.8 - 1e-9, "robots overlapped: {closest}");
+    }
+
+    fn scripted(seed: u64) -> Vec<Body> {
+        let mut w = world_seeded(
+            seed,
+            &[
+                ("A", "M1", [-5.0, 0.0]),
+                ("B", "M1", [5.0, 0.1]),
+                ("C", "L1", [0.0, -4.0]),
+            ],
+        );
+        w.add_site("s", &task(2, 1, 4.0), [0.0, 0.0], [0.0, 8.0]);
+        w.submit(move_to("A", [5.0, 0.0], 0.2)).unwrap();
+        w.submit(move_to("B", [-5.0, 0.0], 0.2)).unwrap();
+        for _ in 0..40 {
+            w.step();
+        }
+        w.submit(move_to("C", [0.0, 4.0], 0.2)).unwrap();
+        run(&mut w);
+        ["A", "B", "C"]
+            .iter()
+            .map(|id| w.body(id).unwrap())
+            .collect()
+    }
+
+    #[test]
+    fn the_same_seed_gives_the_same_bodies() {
+        assert_eq!(scripted(7), scripted(7));
+        // Another seed is another perturbation; it must still arrive.
+        for b in scripted(8) {
+            assert!(b.battery_pct < 100.0);
+        }
+    }
+
+    #[test]
+    fn heat_is_seen_only_with_a_heat_sensor() {
+        let mut w = world_with(&[("O1", "O1", [2.0, 0.0]), ("M1", "M1", [0.0, 3.0])]);
+        let site = w.add_site("s", &task(2, 1, 2.0), [0.0, 0.0], [0.0, 30.0]);
+        assert!(site.objects.iter().all(|o| !o.attributes.hot));
+        assert_eq!(site.objects.len(), 5);
+        let o = one(&mut w, act("O1", 2, Command::Detect { component: 0 })).unwrap();
+        assert_eq!(o.error, None);
+        let seen = |o: &Outcome, id: &str| o.seen.iter().find(|s| s.object.id == id).cloned();
+        let b1 = seen(&o, "s.box1").unwrap();
+        let b2 = seen(&o, "s.box2").unwrap();
+        assert!(b1.hot_known && b1.object.attributes.hot);
+        assert!(b2.hot_known && !b2.object.attributes.hot);
+        assert_eq!(b1.on.as_deref(), Some("s.table"));
+        assert!(seen(&o, "s.table").is_some() && seen(&o, "s.ground").is_some());
+        // The place is 30 units away: out of range.
+        assert!(seen(&o, "s.place").is_none());
+        let o = one(&mut w, act("M1", 3, Command::Detect { component: 0 })).unwrap();
+        let b1 = seen(&o, "s.box1").unwrap();
+        assert!(!b1.hot_known && !b1.object.attributes.hot);
+        // A gripper is no sensor.
+        let e = one(&mut w, act("M1", 4, Command::Detect { component: 1 })).unwrap_err();
+        assert!(
+            e.contains("M1") && e.contains("component 1 is manipulation"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn grasp_needs_reach_and_height_and_a_tower_adds_height() {
+        let mut w = world_with(&[
+            ("M1", "M1", [1.5, 0.0]),
+            ("M2", "M1", [5.0, 0.0]),
+            ("L1", "L1", [-1.5, 0.0]),
+            ("M3", "M1", [-1.5, 1.2]),
+        ]);
+        w.add_site("s", &task(1, 0, 8.0), [0.0, 0.0], [0.0, 10.0]);
+        let grasp = |robot: &str| {
+            act(
+                robot,
+                5,
+                Command::Grasp {
+                    component: 1,
+                    object: "s.box1".into(),
+                },
+            )
+        };
+        let e = one(&mut w, grasp("M1")).unwrap_err();
+        assert!(
+            e.contains("too high") && e.contains("M1") && e.contains("s.box1"),
+            "{e}"
+        );
+        let e = one(&mut w, grasp("M2")).unwrap_err();
+        assert!(e.contains("out of reach") && e.contains("M2"), "{e}");
+        let e = one(
+            &mut w,
+            act(
+                "M1",
+                6,
+                Command::Grasp {
+                    component: 7,
+                    object: "s.box1".into(),
+                },
+            ),
+        )
+        .unwrap_err();
+        assert!(e.contains("no component 7"), "{e}");
+        let e = one(
+            &mut w,
+            act(
+                "M1",
+                6,
+                Command::Grasp {
+                    component: 1,
+                    object: "s.table".into(),
+                },
+            ),
+        )
+        .unwrap_err();
+        assert!(e.contains("a table, not a box"), "{e}");
+
+        // M3 on L1: its gripper reaches 5 + 3 = 8.
+        let o = one(
+            &mut w,
+            act("M3", 7, Command::Assemble { onto: "L1".into() }),
+        )
+        .unwrap();
+        assert_eq!(o.error, None, "{o:?}");
+        assert_eq!(o.sim_time_s, 4.0);
+        assert_eq!(o.body.base_height_units, 5.0);
+        assert_eq!(o.body.carried_by.as_deref(), Some("L1"));
+        assert_eq!(xz_of(&w, "M3"), xz_of(&w, "L1"));
+        let o = one(&mut w, grasp("M3")).unwrap();
+        assert_eq!(o.error, None, "{o:?}");
+        assert_eq!(o.body.holding, vec![(1, "s.box1".to_string())]);
+        assert_eq!(w.holder_of("s.box1"), Some(("M3", 1)));
+        assert_eq!(w.support_of("s.box1"), None);
+        // Nobody else can take it.
+        let e = w.submit(grasp("M1")).unwrap_err().error.unwrap();
+        assert!(e.contains("holds it"), "{e}");
+    }
+
+    #[test]
+    fn a_tower_moves_as_one_and_delivers() {
+        let mut w = world_with(&[("L1", "L1", [-1.5, 0.0]), ("M1", "M1", [-1.5, 1.2])]);
+        w.add_site("s", &task(1, 0, 8.0), [0.0, 0.0], [8.0, 0.0]);
+        one(
+            &mut w,
+            act("M1", 1, Command::Assemble { onto: "L1".into() }),
+        )
+        .unwrap();
+        one(
+            &mut w,
+            act(
+                "M1",
+                2,
+                Command::Grasp {
+                    component: 1,
+                    object: "s.box1".into(),
+                },
+            ),
+        )
+        .unwrap();
+        let e = w
+            .submit(move_to("M1", [3.0, 3.0], 0.2))
+            .unwrap_err()
+            .error
+            .unwrap();
+        assert!(e.contains("carried by `L1`"), "{e}");
+        let start = xz_of(&w, "L1");
+        w.submit(move_to("L1", [8.0, 1.5], 0.3)).unwrap();
+        let mut together = true;
+        let mut box_follows = true;
+        let out = run_with(&mut w, |w| {
+            together &= xz_of(w, "M1") == xz_of(w, "L1");
+            let b = w.object("s.box1").unwrap().attributes.location;
+            box_follows &= [b[0], b[2]] == xz_of(w, "M1") && b[1] == 8.0;
+        });
+        assert_eq!(out["L1"].error, None, "{:?}", out["L1"]);
+        assert!(together && box_follows);
+        // L1 carried M1: twice the drain per unit.
+        let driven = dist(start, xz_of(&w, "L1"));
+        let used = 100.0 - w.body("L1").unwrap().battery_pct;
+        assert!(
+            used >= 2.0 * 0.1 * driven - 1e-9 && used < 2.0 * 0.1 * driven * 1.5,
+            "{used}"
+        );
+        let o = one(
+            &mut w,
+            act(
+                "M1",
+                3,
+                Command::Release {
+                    component: 1,
+                    onto: "s.place".into(),
+                },
+            ),
+        )
+        .unwrap();
+        assert_eq!(o.error, None, "{o:?}");
+        assert_eq!(w.support_of("s.box1"), Some("s.place"));
+        assert_eq!(w.object("s.box1").unwrap().attributes.location[1], 0.0);
+        // Off the tower: beside it, on the floor.
+        let o = one(&mut w, act("M1", 4, Command::Detach)).unwrap();
+        assert_eq!(o.error, None, "{o:?}");
+        assert_eq!(o.body.carried_by, None);
+        assert_eq!(o.body.base_height_units, 0.0);
+        assert!((dist(xz_of(&w, "M1"), xz_of(&w, "L1")) - 1.2).abs() < 1e-9);
+        assert_eq!(w.tower_of("L1"), vec!["L1".to_string()]);
+    }
+
+    #[test]
+    fn ports_decide_who_stands_on_whom() {
+        let mut w = world_with(&[
+            ("S1", "S1", [0.0, 0.0]),
+            ("M1", "M1", [1.2, 0.0]),
+            ("O1", "O1", [1.2, 1.2]),
+            ("M2", "M1", [10.0, 0.0]),
+        ]);
+        let e = one(
+            &mut w,
+            act("M1", 1, Command::Assemble { onto: "S1".into() }),
+        )
+        .unwrap_err();
+        assert!(e.contains("`S1`, has 1 port"), "{e}");
+        let e = one(
+            &mut w,
+            act("M2", 1, Command::Assemble { onto: "M1".into() }),
+        )
+        .unwrap_err();
+        assert!(e.contains("dock range"), "{e}");
+        let o = one(
+            &mut w,
+            act("O1", 2, Command::Assemble { onto: "M1".into() }),
+        )
+        .unwrap();
+        assert_eq!(o.error, None, "{o:?}");
+        assert_eq!(o.body.base_height_units, 3.0);
+        assert_eq!(w.tower_of("O1"), vec!["M1".to_string(), "O1".to_string()]);
+        let e = one(&mut w, act("S1", 3, Command::Detach)).unwrap_err();
+        assert!(e.contains("stands on the floor"), "{e}");
+    }
+
+    #[test]
+    fn a_robot_without_locomotion_cannot_drive() {
+        let mut w = world_with(&[("O1", "O1", [0.0, 0.0])]);
+        let e = one(&mut w, move_to("O1", [3.0, 0.0], 0.1)).unwrap_err();
+        assert!(e.contains("O1") && e.contains("cannot drive"), "{e}");
+        let e = one(&mut w, move_to("X9", [3.0, 0.0], 0.1)).unwrap_err();
+        assert!(e.contains("no robot `X9`"), "{e}");
+    }
+
+    #[test]
+    fn platform_edges_stop_robots_and_lift_them() {
+        let wall = |h: f64| Platform {
+            min: [-1.0, -100.0],
+            max: [1.0, 100.0],
+            height_units: h,
+        };
+        let mut w = World::new(WorldConfig {
+            platforms: vec![wall(1.0)],
+            ..WorldConfig::default()
+        });
+        w.add_robot(&robot("M1", "M1"), [-5.0, 0.0, 0.0]).unwrap();
+        w.submit(move_to("M1", [5.0, 0.0], 0.3)).unwrap();
+        let mut highest = 0.0f64;
+        let out = run_with(&mut w, |w| {
+            highest = highest.max(w.body("M1").unwrap().base_height_units)
+        });
+        let e = out["M1"].error.clone().unwrap();
+        assert!(e.contains("stuck"), "{e}");
+        assert_eq!(highest, 0.0);
+        assert!(xz_of(&w, "M1")[0] < -1.0);
+
+        // A low step is no obstacle.
+        let mut w = World::new(WorldConfig {
+            platforms: vec![wall(0.2)],
+            ..WorldConfig::default()
+        });
+        w.add_robot(&robot("M1", "M1"), [-5.0, 0.0, 0.0]).unwrap();
+        w.submit(move_to("M1", [5.0, 0.0], 0.3)).unwrap();
+        let mut highest = 0.0f64;
+        let out = run_with(&mut w, |w| {
+            highest = highest.max(w.body("M1").unwrap().base_height_units)
+        });
+        assert_eq!(out["M1"].error, None, "{:?}", out["M1"]);
+        assert_eq!(highest, 0.2);
+
+        // On a platform of height 1, M reaches 1 + 3 = 4.
+        let mut w = World::new(WorldConfig {
+            platforms: vec![Platform {
+                min: [-10.0, -10.0],
+                max: [-1.0, 10.0],
+                height_units: 1.0,
+            }],
+            ..WorldConfig::default()
+        });
+        w.add_robot(&robot("M1", "M1"), [-1.5, 0.0, 0.0]).unwrap();
+        w.add_robot(&robot("M2", "M1"), [1.5, 0.0, 0.0]).unwrap();
+        w.add_site("s", &task(2, 0, 4.0), [0.0, 0.0], [0.0, 10.0]);
+        assert_eq!(w.body("M1").unwrap().base_height_units, 1.0);
+        let grasp = |r: &str, b: &str| {
+            act(
+                r,
+                1,
+                Command::Grasp {
+                    component: 1,
+                    object: b.into(),
+                },
+            )
+        };
+        let e = one(&mut w, grasp("M2", "s.box2")).unwrap_err();
+        assert!(e.contains("too high"), "{e}");
+        assert_eq!(one(&mut w, grasp("M1", "s.box1")).unwrap().error, None);
+    }
+
+    #[test]
+    fn batteries_drain_with_driving_and_acting() {
+        let mut w = world_with(&[("M1", "M1", [0.0, 0.0])]);
+        one(&mut w, move_to("M1", [10.0, 0.0], 0.0)).unwrap();
+        let used = 100.0 - w.body("M1").unwrap().battery_pct;
+        assert!((1.0 - 1e-9..1.05).contains(&used), "{used}");
+        assert_eq!(w.take_battery_crossings(), vec!["M1".to_string()]);
+        assert!(w.take_battery_crossings().is_empty());
+        one(&mut w, act("M1", 2, Command::Detect { component: 0 })).unwrap();
+        let after = w.body("M1").unwrap().battery_pct;
+        assert!((100.0 - used - 0.2 - after).abs() < 1e-9);
+        assert!(w.set_battery("M1", 0.0));
+        let e = one(&mut w, move_to("M1", [0.0, 0.0], 0.1)).unwrap_err();
+        assert!(e.contains("battery is empty"), "{e}");
+        // A battery that runs out stops the robot.
+        w.set_battery("M1", 0.05);
+        let o = one(&mut w, move_to("M1", [0.0, 0.0], 0.1)).unwrap();
+        assert!(o.error.unwrap().contains("battery is empty"));
+        assert_eq!(o.body.battery_pct, 0.0);
+    }
+
+    #[test]
+    fn one_action_at_a_time() {
+        let mut w = world_with(&[("M1", "M1", [0.0, 0.0])]);
+        w.submit(move_to("M1", [10.0, 0.0], 0.1)).unwrap();
+        let e = w
+            .submit(act("M1", 9, Command::Detect { component: 0 }))
+            .unwrap_err();
+        assert_eq!(e.action_id, 9);
+        assert!(e.error.unwrap().contains("already acting (action 1)"));
+        assert!(w.busy());
+    }
+
+    #[test]
+    fn snapshots_are_chunked_and_carry_changes_only() {
+        let mut w = World::new(WorldConfig::default());
+        for i in 0..25 {
+            w.add_robot(
+                &robot(&format!("R{i:02}"), "M1"),
+                [2.0 * f64::from(i), 5.0, 0.0],
+            )
+            .unwrap();
+        }
+        w.add_site("s", &task(3, 1, 4.0), [0.0, 0.0], [5.0, 0.0]);
+        let chunks = w.snapshots(10);
+        assert_eq!(chunks.len(), 3);
+        assert_eq!(chunks.iter().map(|c| c.bodies.len()).sum::<usize>(), 25);
+        assert_eq!(chunks[0].objects.len(), 6);
+        assert_eq!(chunks[0].relations.len(), 5);
+        assert!(chunks[1..].iter().all(|c| c.objects.is_empty()));
+        for c in &chunks {
+            let bytes = wire::encode(&Message::Snapshot(c.clone())).unwrap();
+            assert!(bytes.len() <= SNAPSHOT_BUDGET_BYTES);
+        }
+        assert!(!w.has_changes());
+        let again = w.snapshots(10);
+        assert_eq!(again.len(), 1);
+        assert!(again[0].bodies.is_empty() && again[0].objects.len() == 6);
+        w.submit(move_to("R03", [6.0, 9.0], 0.1)).unwrap();
+        w.step();
+        let moved = w.snapshots(10);
+        let ids: Vec<&str> = moved[0].bodies.iter().map(|b| b.robot.as_str()).collect();
+        assert_eq!(ids, vec!["R03"]);
+        // Many bodies stay under the byte budget whatever the count per message.
+        for i in 0..1500 {
+            w.add_robot(
+                &robot(&format!("Q{i:04}"), "M1"),
+                [f64::from(i), -50.0, 0.0],
+            )
+            .unwrap();
+        }
+        let chunks = w.snapshots(10_000);
+        assert!(chunks.len() > 1);
+        for c in &chunks {
+            assert!(
+                wire::encode(&Message::Snapshot(c.clone())).unwrap().len() <= SNAPSHOT_BUDGET_BYTES
+            );
+        }
+    }
+}
