@@ -289,13 +289,15 @@ fn unknown_ids_and_unreadable_files() {
 }
 
 #[test]
-fn sim_runs_the_paper_scenario_and_writes_records() {
+fn sim_runs_the_paper_scenario_to_done_and_writes_records_and_a_recording() {
     let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("records.json");
-    let out = capmesh(&["sim", "--json", path.to_str().unwrap()]);
+    let out = capmesh(&["sim", "--out", dir.path().to_str().unwrap()]);
     assert!(out.status.success(), "{}", stderr(&out));
     let text = stdout(&out);
-    assert!(text.contains("9 job(s):"), "{text}");
+    assert!(text.contains("9 job(s): 8 done"), "{text}\n{}", stderr(&out));
+    let summary = std::fs::read_to_string(dir.path().join("summary.txt")).unwrap();
+    assert_eq!(summary.trim(), text.trim());
+    let path = dir.path().join("records.json");
     let records: Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
     let records = records.as_array().unwrap();
     assert_eq!(records.len(), 9);
@@ -306,20 +308,29 @@ fn sim_runs_the_paper_scenario_and_writes_records() {
             "mode",
             "members",
             "phase1_ms",
+            "completion_s",
             "status",
             "reason",
         ] {
             assert!(r.get(field).is_some(), "{field} missing in {r}");
         }
+        if r["status"] == "done" {
+            assert!(r["completion_s"].as_f64().unwrap() > 0.0, "{r}");
+            assert!(r["mode"].is_string(), "{r}");
+        }
     }
     // Job 1 to M1 assembles with O1 (the only heat sensor is in range on this floor); Job 1
     // to B1 cannot be done.
     assert_eq!(records[0]["stack"], serde_json::json!(["M1", "O1"]));
+    assert_eq!(records[0]["status"], "done");
     assert_eq!(records[1]["status"], "infeasible");
     assert!(records[1]["reason"]
         .as_str()
         .unwrap()
         .contains("non-assemblable"));
+    // The recording is saved next to the summary by default.
+    let rrd = std::fs::metadata(dir.path().join("sim.rrd")).unwrap();
+    assert!(rrd.len() > 1000, "{} bytes", rrd.len());
 }
 
 #[test]
