@@ -4,8 +4,10 @@
 //! jobs through [`Simulation::run_job`].
 //!
 //! A job's site (its table and place) is drawn from the simulation's seed and the job's
-//! number, anywhere on the floor with the place at least [`MIN_TABLE_TO_PLACE_UNITS`] from
-//! the table; the agent gets it with the offer, as `G^job_initial`.
+//! number: the table near the agent the job is given to (a job arrives at the robot where
+//! the work is, so helpers come to it), the place at least [`MIN_TABLE_TO_PLACE_UNITS`]
+//! from the table; the agent gets it with the offer, as `G^job_initial`. A finished job's
+//! site is cleared from the floor.
 
 use crate::fleet::{Fleet, FleetOptions, Member};
 use crate::world::physics::{World, WorldConfig};
@@ -38,6 +40,9 @@ pub struct SimOptions {
     pub job_timeout: Duration,
     /// Leave finished jobs' sites on the floor (default: cleared once the job ends).
     pub keep_sites: bool,
+    /// A job's table stands this near the agent it is given to (`None`: anywhere on the
+    /// floor).
+    pub site_from_agent_units: Option<f64>,
 }
 
 impl Default for SimOptions {
@@ -50,6 +55,7 @@ impl Default for SimOptions {
             seed: 1,
             job_timeout: Duration::from_secs(300),
             keep_sites: false,
+            site_from_agent_units: Some(4.0),
         }
     }
 }
@@ -126,24 +132,12 @@ impl Simulation {
     pub async fn run_job(&mut self, run: JobRun<'_>) -> Result<PhaseOneRecord> {
         self.jobs_run += 1;
         let n = self.jobs_run;
+        let agent_at = self
+            .world
+            .with_world(|w| w.body(run.agent))
+            .map(|b| [b.pose[0], b.pose[1]]);
         let site = run.job.task.as_ref().map(|task| {
-            let mut rng = StdRng::seed_from_u64(self.opts.seed ^ n.wrapping_mul(0x9e37_79b9));
-            let side = self
-                .opts
-                .floor_side_units
-                .max(MIN_TABLE_TO_PLACE_UNITS * 2.0);
-            let margin = 2.0;
-            let mut point = || {
-                [
-                    rng.random_range(margin..side - margin),
-                    rng.random_range(margin..side - margin),
-                ]
-            };
-            let table = point();
-            let mut place = point();
-            while distance(table, place) < MIN_TABLE_TO_PLACE_UNITS {
-                place = point();
-            }
+            let (table, place) = self.site_for(n, agent_at);
             self.world
                 .add_site(&format!("{}#{n}", run.job.id), task, table, place)
         });
@@ -177,6 +171,50 @@ impl Simulation {
         let last = self.final_record(&finals, &run).await;
         self.clear_site(&prefix);
         last
+    }
+
+    /// Where job `n`'s table and place stand: the table within
+    /// [`SimOptions::site_from_agent_units`] of the agent (a job arrives at the robot where
+    /// the work is), the place at least [`MIN_TABLE_TO_PLACE_UNITS`] from the table, both on
+    /// the floor; drawn from the simulation's seed and `n`.
+    fn site_for(&self, n: u64, agent_at: Option<[f64; 2]>) -> ([f64; 2], [f64; 2]) {
+        let mut rng = StdRng::seed_from_u64(self.opts.seed ^ n.wrapping_mul(0x9e37_79b9));
+        let side = self
+            .opts
+            .floor_side_units
+            .max(MIN_TABLE_TO_PLACE_UNITS * 2.0);
+        let margin = 2.0;
+        let clamp = |v: f64| v.clamp(margin, side - margin);
+        let mut point = || {
+            [
+                rng.random_range(margin..side - margin),
+                rng.random_range(margin..side - margin),
+            ]
+        };
+        let table = match (agent_at, self.opts.site_from_agent_units) {
+            (Some(at), Some(r)) => {
+                let mut t = point();
+                for _ in 0..64 {
+                    let c = point();
+                    let d = distance(c, at);
+                    // At least 2 units off, so the table does not stand on the agent.
+                    if (2.0..=r.max(2.0)).contains(&d) {
+                        t = c;
+                        break;
+                    }
+                }
+                [clamp(t[0]), clamp(t[1])]
+            }
+            _ => point(),
+        };
+        let mut place = point();
+        for _ in 0..256 {
+            if distance(table, place) >= MIN_TABLE_TO_PLACE_UNITS {
+                break;
+            }
+            place = point();
+        }
+        (table, place)
     }
 
     /// A finished job's site leaves the floor (unless [`SimOptions::keep_sites`]), so that a

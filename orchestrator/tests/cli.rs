@@ -294,7 +294,11 @@ fn sim_runs_the_paper_scenario_to_done_and_writes_records_and_a_recording() {
     let out = capmesh(&["sim", "--out", dir.path().to_str().unwrap()]);
     assert!(out.status.success(), "{}", stderr(&out));
     let text = stdout(&out);
-    assert!(text.contains("9 job(s): 8 done"), "{text}\n{}", stderr(&out));
+    assert!(
+        text.contains("9 job(s): 8 done"),
+        "{text}\n{}",
+        stderr(&out)
+    );
     let summary = std::fs::read_to_string(dir.path().join("summary.txt")).unwrap();
     assert_eq!(summary.trim(), text.trim());
     let path = dir.path().join("records.json");

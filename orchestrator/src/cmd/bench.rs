@@ -85,6 +85,15 @@ pub struct Phase1Args {
     /// status puts then have somewhere to go).
     #[arg(long)]
     pub watch_status: bool,
+    /// Then attach the rerun bridge (one more session listening to every status,
+    /// decision, event and team graph, saving to `--bridge-rrd`) and take the same samples
+    /// again: Phase 1 with and without the bridge, in one run.
+    #[arg(long)]
+    pub bridge: bool,
+    /// Where the bridge's recording goes [default: a file in the system's temp directory,
+    /// removed at the end].
+    #[arg(long, value_name = "PATH")]
+    pub bridge_rrd: Option<PathBuf>,
     /// Print one JSON object instead of a table (and no progress bar).
     #[arg(long)]
     pub json: bool,
@@ -333,6 +342,164 @@ async fn settle(fleet: &Fleet, gap: Duration) -> bool {
     settled
 }
 
+/// What every sample of a run shares.
+struct RoundPlan<'a> {
+    agents: &'a [String],
+    neighbours: &'a BTreeMap<String, usize>,
+    job: &'a JobSpec,
+    args: &'a Phase1Args,
+}
+
+/// `args.warmup` untimed samples (then `warmed()`), then `args.rounds` timed ones: each a
+/// Phase 1 and a raw round from the same agent.
+async fn rounds(
+    fleet: &Fleet,
+    plan: &RoundPlan<'_>,
+    bar: &ProgressBar,
+    mut warmed: impl FnMut(),
+) -> Result<Samples> {
+    let RoundPlan {
+        agents,
+        neighbours,
+        job,
+        args,
+    } = *plan;
+    let gap = Duration::from_millis(args.gap_ms);
+    let mut s = Samples::default();
+    for i in 0..args.warmup + args.rounds {
+        let timed = i >= args.warmup;
+        if i == args.warmup {
+            warmed();
+            bar.set_message("");
+        }
+        let agent = &agents[i % agents.len()];
+        let expected = neighbours[agent];
+
+        s.unsettled += usize::from(!settle(fleet, gap).await);
+        let sent = Instant::now();
+        let outcome = fleet.offer(job, agent, args.method).await;
+        let offer_ms = sent.elapsed().as_secs_f64() * 1e3;
+
+        s.unsettled += usize::from(!settle(fleet, gap).await);
+        let robot = fleet
+            .robot(agent)
+            .with_context(|| format!("robot {agent} is not running"))?;
+        let key = fleet.keys().raw(&robot.scopes().ask);
+        let raw = raw_round(robot.session(), &key, agent).await;
+
+        if !timed {
+            bar.inc(1);
+            continue;
+        }
+        match outcome {
+            Ok(PhaseOneRecord {
+                status: JobStatus::Committed,
+                phase1_ms,
+                mode,
+                responsive,
+                rounds,
+                ..
+            }) => {
+                s.phase1.push(phase1_ms);
+                s.offer.push(offer_ms);
+                s.responsive.push(responsive);
+                s.retried += usize::from(rounds > 1);
+                let mode = mode.map_or_else(|| "none".to_string(), |m| m.to_string());
+                *s.modes.entry(mode).or_default() += 1;
+            }
+            Ok(record) => s.failures.push(format!(
+                "{agent}: {:?} after {:.1} ms: {}",
+                record.status,
+                record.phase1_ms,
+                record.reason.unwrap_or_default()
+            )),
+            Err(e) => s.failures.push(format!("{agent}: {e:#}")),
+        }
+        match raw {
+            Ok((ms, answered)) => {
+                s.raw.push(ms);
+                s.raw_answered.push(answered);
+                s.raw_short += usize::from(answered < expected);
+            }
+            Err(e) => s.failures.push(format!("{agent} raw: {e:#}")),
+        }
+        s.neighbours.push(expected);
+        if s.phase1.len() % 10 == 1 {
+            let p = summarize(&s.phase1);
+            let r = summarize(&s.raw);
+            bar.set_message(format!(
+                "phase1 p50 {:.2} ms, raw p50 {:.2} ms",
+                p.p50, r.p50
+            ));
+        }
+        bar.inc(1);
+    }
+    Ok(s)
+}
+
+/// The samples taken with the rerun bridge attached.
+struct Bridged {
+    samples: Samples,
+    logged: u64,
+    rrd_bytes: Option<u64>,
+}
+
+impl Bridged {
+    fn json(&self) -> serde_json::Value {
+        json!({
+            "phase1": summarize(&self.samples.phase1).json(),
+            "raw": summarize(&self.samples.raw).json(),
+            "samples": self.samples.phase1.len(),
+            "failures": self.samples.failures.len(),
+            "logged": self.logged,
+            "rrd_bytes": self.rrd_bytes,
+        })
+    }
+}
+
+/// Attaches the rerun bridge to the fleet and takes the samples again.
+async fn with_bridge(
+    fleet: &Fleet,
+    agents: &[String],
+    neighbours: &BTreeMap<String, usize>,
+    job: &JobSpec,
+    args: &Phase1Args,
+    bar: &ProgressBar,
+) -> Result<Bridged> {
+    let temporary = args.bridge_rrd.is_none();
+    let path = args.bridge_rrd.clone().unwrap_or_else(|| {
+        std::env::temp_dir().join(format!("capmesh-bench-bridge-{}.rrd", std::process::id()))
+    });
+    let rec = capmesh_viz::RerunTarget::Save(path.clone())
+        .recording("capmesh_bench")
+        .map_err(|e| anyhow!("bridge recording {}: {e}", path.display()))?
+        .context("a save target opens a recording")?;
+    let logger = capmesh_viz::Logger::new(rec).context("bridge recording")?;
+    let session = fleet.open_session().await.context("bridge session")?;
+    let bridge = capmesh_viz::Bridge::start(session, fleet.keys().clone(), logger)
+        .await
+        .context("viewer bridge")?;
+    // Let the bridge's subscriptions reach the router before the first sample.
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let plan = RoundPlan {
+        agents,
+        neighbours,
+        job,
+        args,
+    };
+    let samples = rounds(fleet, &plan, bar, || {}).await;
+    let stats = bridge.stop().await;
+    let rrd_bytes = std::fs::metadata(&path).ok().map(|m| m.len());
+    if temporary {
+        let _ = std::fs::remove_file(&path);
+    }
+    Ok(Bridged {
+        samples: samples?,
+        logged: stats.logged_total(),
+        rrd_bytes,
+    })
+}
+
 /// Counters summed over the fleet.
 fn fleet_counters(fleet: &Fleet) -> (u64, u64, u64, u64) {
     fleet.robots().values().fold((0, 0, 0, 0), |acc, r| {
@@ -473,81 +640,32 @@ async fn phase1(args: Phase1Args) -> Result<()> {
             .map_err(|e| anyhow!("cannot watch the decisions: {e}"))?
     };
 
-    let gap = Duration::from_millis(args.gap_ms);
-    let mut s = Samples::default();
     let mut counters_start = fleet_counters(&fleet);
     let bench_started = Instant::now();
-    for i in 0..args.warmup + args.rounds {
-        let timed = i >= args.warmup;
-        if i == args.warmup {
+    let s = rounds(
+        &fleet,
+        &RoundPlan {
+            agents: &agents,
+            neighbours: &neighbours,
+            job: &job,
+            args: &args,
+        },
+        &bar,
+        || {
             counters_start = fleet_counters(&fleet);
             replaced.store(0, Ordering::Relaxed);
             statuses.store(0, Ordering::Relaxed);
-            bar.set_message("");
-        }
-        let agent = &agents[i % agents.len()];
-        let expected = neighbours[agent];
-
-        s.unsettled += usize::from(!settle(&fleet, gap).await);
-        let sent = Instant::now();
-        let outcome = fleet.offer(&job, agent, args.method).await;
-        let offer_ms = sent.elapsed().as_secs_f64() * 1e3;
-
-        s.unsettled += usize::from(!settle(&fleet, gap).await);
-        let robot = fleet
-            .robot(agent)
-            .with_context(|| format!("robot {agent} is not running"))?;
-        let key = fleet.keys().raw(&robot.scopes().ask);
-        let raw = raw_round(robot.session(), &key, agent).await;
-
-        if !timed {
-            bar.inc(1);
-            continue;
-        }
-        match outcome {
-            Ok(PhaseOneRecord {
-                status: JobStatus::Committed,
-                phase1_ms,
-                mode,
-                responsive,
-                rounds,
-                ..
-            }) => {
-                s.phase1.push(phase1_ms);
-                s.offer.push(offer_ms);
-                s.responsive.push(responsive);
-                s.retried += usize::from(rounds > 1);
-                let mode = mode.map_or_else(|| "none".to_string(), |m| m.to_string());
-                *s.modes.entry(mode).or_default() += 1;
-            }
-            Ok(record) => s.failures.push(format!(
-                "{agent}: {:?} after {:.1} ms: {}",
-                record.status,
-                record.phase1_ms,
-                record.reason.unwrap_or_default()
-            )),
-            Err(e) => s.failures.push(format!("{agent}: {e:#}")),
-        }
-        match raw {
-            Ok((ms, answered)) => {
-                s.raw.push(ms);
-                s.raw_answered.push(answered);
-                s.raw_short += usize::from(answered < expected);
-            }
-            Err(e) => s.failures.push(format!("{agent} raw: {e:#}")),
-        }
-        s.neighbours.push(expected);
-        if s.phase1.len() % 10 == 1 {
-            let p = summarize(&s.phase1);
-            let r = summarize(&s.raw);
-            bar.set_message(format!(
-                "phase1 p50 {:.2} ms, raw p50 {:.2} ms",
-                p.p50, r.p50
-            ));
-        }
-        bar.inc(1);
-    }
+        },
+    )
+    .await?;
     let bench_s = bench_started.elapsed().as_secs_f64();
+    let bridged = if args.bridge {
+        bar.set_position(0);
+        bar.set_prefix(format!("phase1 {} robots, with the bridge", args.robots));
+        Some(with_bridge(&fleet, &agents, &neighbours, &job, &args, &bar).await?)
+    } else {
+        None
+    };
     let replaced = replaced.load(Ordering::Relaxed);
     let statuses = statuses.load(Ordering::Relaxed) as f64 / args.rounds as f64;
     bar.finish_and_clear();
@@ -619,6 +737,7 @@ async fn phase1(args: Phase1Args) -> Result<()> {
             "rss_open_mb": rss_open.map(round3),
             "rss_end_mb": rss_end.map(round3),
             "peak_rss_mb": peak_rss.map(round3),
+            "bridge": bridged.as_ref().map(Bridged::json),
         });
         println!("{out}");
         return Ok(());
@@ -673,6 +792,36 @@ async fn phase1(args: Phase1Args) -> Result<()> {
     }
     println!();
     println!("phase1 / raw at p50: {ratio:.2}x");
+    if let Some(b) = &bridged {
+        let p = summarize(&b.samples.phase1);
+        let r = summarize(&b.samples.raw);
+        println!();
+        println!(
+            "with the rerun bridge attached ({} samples, {} message(s) logged, {} of recording):",
+            b.samples.phase1.len(),
+            b.logged,
+            b.rrd_bytes.map_or_else(
+                || "n/a".to_string(),
+                |n| format!("{:.1} kB", n as f64 / 1e3)
+            )
+        );
+        println!(
+            "{:<8} {:>9} {:>9} {:>9} {:>9} {:>9}",
+            "ms", "p50", "p99", "mean", "min", "max"
+        );
+        for (name, sm) in [("phase1", p), ("raw", r)] {
+            println!(
+                "{name:<8} {:>9.2} {:>9.2} {:>9.2} {:>9.2} {:>9.2}",
+                sm.p50, sm.p99, sm.mean, sm.min, sm.max
+            );
+        }
+        println!(
+            "phase1 p50 with / without the bridge: {:.2}x; p99: {:.2}x; failures {}",
+            p.p50 / phase1.p50,
+            p.p99 / phase1.p99,
+            b.samples.failures.len()
+        );
+    }
     let modes: Vec<String> = s.modes.iter().map(|(m, n)| format!("{m} {n}")).collect();
     println!(
         "committed: {} ({}); failures {}; more than one round {}; replacement rounds after \

@@ -199,6 +199,24 @@ pub fn orderings(cells: &[(String, BTreeMap<String, Cell>)]) -> Vec<(String, boo
             ));
         }
     }
+    let job4: Vec<(String, f64)> = ["solo", "assembly", "subcontract"]
+        .iter()
+        .filter_map(|m| mean("job4", m).map(|v| (m.to_string(), v)))
+        .collect();
+    if job4.len() > 1 {
+        let lo = job4.iter().map(|(_, v)| *v).fold(f64::INFINITY, f64::min);
+        let hi = job4.iter().map(|(_, v)| *v).fold(0.0, f64::max);
+        out.push((
+            format!(
+                "job4: solo, assembly and subcontract are similar, within 25% ({})",
+                job4.iter()
+                    .map(|(m, v)| format!("{m} {v:.1} s"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+            hi <= lo * 1.25,
+        ));
+    }
     if let Some(a) = mean("job3a", "assembly") {
         let others: Vec<(String, f64)> = ["solo", "partnership", "subcontract"]
             .iter()
@@ -383,6 +401,22 @@ pub fn report(
             if *holds { "holds:" } else { "does not hold:" }
         );
     }
+    let _ = writeln!(out, "\n## Why the modes differ\n");
+    let _ = writeln!(
+        out,
+        "A job's table stands near the robot the job is given to, so each mode's cost is what \
+         it adds to the same boxes: a partnership splits them between two robots working at \
+         once; a subcontractor first drives from wherever it is to the site; an assembly first \
+         builds its tower (the mobile member drives to the other, 4 s to assemble per joint) \
+         and then carries at the speed of its bottom robot. The spread within a row comes from \
+         the placement (how far the place is, who stands in the way). In Job 4 the assembly \
+         (M2 carrying O2's level-2 gripper, O2 cannot move) pays for the gathering and the \
+         assembly, which the paper's simulation seems to count as small: there the three \
+         modes are similar, here the assembly is slower. Runs that did not end done are \
+         listed with their first reason; a robot that cannot reach its goal with the \
+         force-based planner within three times the straight-line time is stuck, and the \
+         job fails."
+    );
     out
 }
 
@@ -409,6 +443,8 @@ pub fn chart(path: &Path, cells: &[(String, BTreeMap<String, Cell>)]) -> Result<
             chart
                 .configure_mesh()
                 .disable_x_mesh()
+                .light_line_style(WHITE)
+                .y_labels(8)
                 .x_labels(4)
                 .x_label_formatter(&|x| {
                     let i = x.round() as i64;

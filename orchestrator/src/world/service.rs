@@ -337,10 +337,16 @@ impl WorldService {
 
     /// Stops serving: actions in progress are answered with an error, the declarations go
     /// and the session is closed.
-    pub async fn stop(self) {
+    pub async fn stop(mut self) {
         self.inner.stopped.store(true, Ordering::SeqCst);
-        for t in &self.tasks {
+        let tasks = std::mem::take(&mut self.tasks);
+        for t in &tasks {
             t.abort();
+        }
+        // Wait until they are gone: a task mid-publication on another worker thread would
+        // otherwise publish on the closed session.
+        for t in tasks {
+            let _ = tokio::time::timeout(NET_TIMEOUT, t).await;
         }
         let pending = std::mem::take(&mut self.inner.state().pending);
         for (robot, (action_id, query)) in pending {
