@@ -518,6 +518,11 @@ impl Robot {
         self.inner.set_battery(pct).await;
     }
 
+    /// Publishes its status again (for an observer that joined late).
+    pub async fn announce(&self) {
+        self.inner.publish_status().await;
+    }
+
     /// The graph of the team this robot is in, or of the last team it was in.
     pub fn team_graph(&self) -> Option<crate::odkg::Canonical> {
         self.inner.team_graph().map(|g| g.lock().odkg.canonical())
@@ -943,7 +948,7 @@ async fn run_job(inner: &Arc<Inner>, offer: JobOffer) -> PhaseOneRecord {
             outcome = Some((decision, round.answered));
             if round.contended {
                 // Helpers held by other agents: they may be free in a moment.
-                tracing::info!(robot = inner.id(), job = %offer.job.id, "neighbours held by others; asking again");
+                tracing::info!(robot = inner.id(), job = %offer.job.id, "neighbours held by others, or not all answered in time; asking again");
                 tokio::time::sleep(backoff(inner.id(), record.rounds)).await;
                 continue;
             }
@@ -1044,8 +1049,9 @@ struct Round {
     decision: Decision,
     answered: Answered,
     request_id: u64,
-    /// Some robot declined because another agent holds it or it is busy: the round may
-    /// succeed when tried again a moment later.
+    /// Some robot declined because another agent holds it or it is busy, or the round ran
+    /// out of time before every neighbour answered (a loaded machine, a lossy link): the
+    /// round may succeed when tried again a moment later.
     contended: bool,
 }
 
@@ -1082,16 +1088,20 @@ async fn phase_one_round(inner: &Arc<Inner>, offer: &JobOffer, hops: u8) -> Roun
             ),
         )
         .await;
+    let asked_at = Instant::now();
     let answers = ask_scope(
         inner,
         &routed,
         Duration::from_millis(timing.round_timeout_ms),
     )
     .await;
+    // The get ends early when every queryable has answered; one that lasted the whole
+    // budget missed somebody.
+    let timed_out = asked_at.elapsed() >= Duration::from_millis(timing.round_timeout_ms);
     let mut grants: Vec<FavorGrant> = Vec::new();
     let mut configs: Vec<ConfigurationReply> = Vec::new();
     let mut answered = Answered::new();
-    let mut contended = false;
+    let mut contended = timed_out;
     for answer in answers {
         match answer {
             Answer::Grant(g)

@@ -13,9 +13,11 @@ use crate::fleet::{Fleet, FleetOptions, Member};
 use crate::world::physics::{World, WorldConfig};
 use crate::world::service::{Clock, WorldService};
 use anyhow::{anyhow, Context, Result};
+use capmesh_protocol::messages::robot_to_driver::{Act, Command};
 use capmesh_protocol::messages::robot_to_observer::{JobStatus, PhaseOneRecord};
 use capmesh_protocol::messages::to_robot::JobOffer;
 use capmesh_protocol::{JobSpec, Message, Method, WorkingMode};
+use capmesh_viz::{Bridge, Logger, RerunTarget};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use std::time::Duration;
@@ -104,12 +106,49 @@ impl Simulation {
         let world = WorldService::start(session, fleet.keys().clone(), world, opts.clock.clone())
             .await
             .map_err(|e| anyhow!("physics stub: {e}"))?;
+        if let Some(id) = fleet.robots().keys().next() {
+            wait_for_bodies(&fleet, id).await?;
+        }
         Ok(Simulation {
             fleet,
             world,
             opts,
             jobs_run: 0,
         })
+    }
+
+    /// Has the world publish every body and object again and every robot its status, for an
+    /// observer (the viewer bridge) that subscribed after they were first published.
+    pub async fn announce(&self) {
+        self.world.with_world(|w| w.touch_all());
+        for robot in self.fleet.robots().values() {
+            robot.announce().await;
+        }
+    }
+
+    /// Starts the viewer bridge on one more session of this mesh, recording to `target`
+    /// (`None` for `off`), and has everyone announce themselves to it.
+    pub async fn attach_bridge(&self, target: &RerunTarget) -> Result<Option<Bridge>> {
+        let Some(rec) = target
+            .recording("capmesh")
+            .map_err(|e| anyhow!("--rerun {target}: {e}"))?
+        else {
+            return Ok(None);
+        };
+        let logger = Logger::new(rec).context("rerun recording")?;
+        let session = self
+            .fleet
+            .open_session()
+            .await
+            .context("viewer bridge session")?;
+        let bridge = Bridge::start(session, self.fleet.keys().clone(), logger)
+            .await
+            .context("viewer bridge")?;
+        // The fleet and the world announced themselves before the bridge listened; let its
+        // subscriptions reach the router, then have them announce again.
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        self.announce().await;
+        Ok(Some(bridge))
     }
 
     /// The fleet.
@@ -259,6 +298,36 @@ impl Simulation {
         self.world.stop().await;
         self.fleet.stop().await;
     }
+}
+
+/// Waits until the physics stub's `act` queryable answers (its declaration reaches the
+/// router asynchronously; an action asked before that finds nobody serving it).
+async fn wait_for_bodies(fleet: &Fleet, robot: &str) -> Result<()> {
+    let key = fleet.keys().act(robot);
+    let probe = Message::Act(Act {
+        robot: robot.to_string(),
+        action_id: 0,
+        command: Command::Report,
+    });
+    let bytes = capmesh_protocol::wire::encode(&probe)?;
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
+    while tokio::time::Instant::now() < deadline {
+        if let Ok(replies) = fleet
+            .client()
+            .get(&key)
+            .payload(bytes.clone())
+            .timeout(Duration::from_secs(1))
+            .await
+        {
+            while let Ok(reply) = replies.recv_async().await {
+                if reply.result().is_ok() {
+                    return Ok(());
+                }
+            }
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    Err(anyhow!("the physics stub does not answer on {key}"))
 }
 
 fn distance(a: [f64; 2], b: [f64; 2]) -> f64 {

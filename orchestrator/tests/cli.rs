@@ -344,6 +344,22 @@ fn sim_rejects_bad_input() {
         "missing.toml: cannot read",
     );
     fails_with(&["sim", "--robots", "0"], "--robots");
+    fails_with(&["sim", "--rerun", "bogus"], "--rerun");
+    fails_with(&["sim", "--rerun", "save="], "needs a file path");
+}
+
+#[test]
+fn viz_and_experiment_reject_bad_input() {
+    fails_with(&["viz"], "nothing to attach to");
+    fails_with(
+        &["viz", "--connect", "tcp/127.0.0.1:1", "--rerun", "off"],
+        "--rerun off",
+    );
+    fails_with(&["experiment", "efficiency", "--runs", "0"], "--runs");
+    fails_with(
+        &["experiment", "efficiency", "--scenario", "no/such.toml"],
+        "no/such.toml: cannot read",
+    );
 }
 
 #[test]

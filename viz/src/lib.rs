@@ -15,6 +15,9 @@
 //!     own, counting what does not decode;
 //!   - [`target`]: [`RerunTarget`], where the recording goes (`save=PATH`, `connect`,
 //!     `connect=URL`, `spawn`, `off`).
+//! - [`rrd`]: reading a saved `.rrd` back ([`rrd::read`] into an [`rrd::Recording`]:
+//!   entity paths, rows and latest batches by component, each robot's pose updates, a
+//!   team's graph counts, text lines), for tests and tools that check a run without a viewer.
 //!
 //! Rerun is built without default features (`sdk` only): no analytics, no server, no
 //! importers. A saved `.rrd` opens in the viewer of the same version
@@ -23,6 +26,7 @@
 pub mod bridge;
 mod error;
 pub mod logger;
+pub mod rrd;
 pub mod target;
 
 pub use bridge::{Bridge, BridgeStats};

@@ -455,7 +455,7 @@ impl Logger {
         if let Some(reason) = &r.reason {
             line.push_str(&format!(" — {reason}"));
         }
-        if !r.why.is_empty() {
+        if !r.why.is_empty() && r.reason.as_deref() != Some(r.why.as_str()) {
             line.push_str(&format!(" — {}", r.why));
         }
         let level = match r.status {

@@ -1,6 +1,6 @@
 //! The rerun bridge end to end without a viewer: synthetic capmesh messages go into a
-//! `Logger` saving to a temporary `.rrd`, and the file is read back with rerun's own
-//! decoder (`re_log_encoding`, re-exported by `rerun`) to check what a viewer would see.
+//! `Logger` saving to a temporary `.rrd`, and the file is read back with
+//! [`capmesh_viz::rrd`] (rerun's own decoder) to check what a viewer would see.
 //! Also: the `--rerun` target parser, and the zenoh subscribers on one loopback session.
 
 use capmesh_agent::odkg::{
@@ -17,14 +17,11 @@ use capmesh_protocol::{
     CapabilityRow, CapabilityRows, Component, Domain, Message, Method, RobotModel, RobotSpec,
     WorkingMode,
 };
-use capmesh_viz::logger::paths;
+use capmesh_viz::logger::{paths, SIM_TIME};
+use capmesh_viz::rrd::{self, component};
 use capmesh_viz::{Bridge, Logger, RerunTarget, VizError};
-use rerun::external::arrow::array::Array as _;
-use rerun::external::re_log_encoding::rrd::DecoderApp;
-use rerun::log::{Chunk, LogMsg};
-use rerun::ComponentIdentifier;
-use std::collections::{BTreeMap, BTreeSet};
-use std::path::{Path, PathBuf};
+use std::collections::BTreeMap;
+use std::path::PathBuf;
 use std::time::Duration;
 
 // ---- synthetic messages ----
@@ -255,72 +252,6 @@ fn run() -> Vec<Message> {
     ]
 }
 
-// ---- reading an .rrd back ----
-
-/// Every chunk of the recording (blueprints and store infos left out).
-fn read_rrd(path: &Path) -> Vec<Chunk> {
-    let file = std::io::BufReader::new(std::fs::File::open(path).unwrap());
-    DecoderApp::decode_lazy(file)
-        .map(|msg| msg.expect("the .rrd decodes"))
-        .filter_map(|msg| match msg {
-            LogMsg::ArrowMsg(store, arrow) if store.is_recording() => {
-                Some(Chunk::from_arrow_msg(&arrow).expect("a valid chunk"))
-            }
-            _ => None,
-        })
-        .collect()
-}
-
-fn of<'a>(chunks: &'a [Chunk], entity: &str) -> impl Iterator<Item = &'a Chunk> + 'a {
-    let entity = entity.to_string();
-    chunks
-        .iter()
-        .filter(move |c| c.entity_path().to_string() == entity)
-}
-
-/// Rows of `entity` that carry `component`.
-fn rows_with(chunks: &[Chunk], entity: &str, component: ComponentIdentifier) -> usize {
-    of(chunks, entity)
-        .filter_map(|c| c.components().get_array(component))
-        .map(|a| (0..a.len()).filter(|&i| a.is_valid(i)).count())
-        .sum()
-}
-
-/// How many instances the latest row (by row id) of `entity` has of `component`.
-fn latest_len(chunks: &[Chunk], entity: &str, component: ComponentIdentifier) -> usize {
-    of(chunks, entity)
-        .filter_map(|c| {
-            let a = c.components().get_array(component)?;
-            c.row_ids()
-                .enumerate()
-                .filter(|&(i, _)| a.is_valid(i))
-                .map(|(i, row)| (row, a.value_length(i) as usize))
-                .max()
-        })
-        .max()
-        .map(|(_, len)| len)
-        .unwrap_or_else(|| panic!("{entity} has no {component}"))
-}
-
-/// The centres of the latest `world/robots` row.
-fn latest_centres(chunks: &[Chunk]) -> Vec<[f32; 3]> {
-    let id = rerun::Boxes3D::descriptor_centers().component;
-    of(chunks, "/world/robots")
-        .flat_map(|c| {
-            let rows: Vec<_> = c
-                .iter_component_indices("sim_time".into(), id)
-                .map(|(_, row)| row)
-                .collect();
-            rows.into_iter()
-                .zip(c.iter_component::<rerun::components::Translation3D>(id))
-                .map(|(row, centres)| (row, centres.iter().map(|t| t.0.into()).collect()))
-                .collect::<Vec<(rerun::log::RowId, Vec<[f32; 3]>)>>()
-        })
-        .max_by_key(|(row, _)| *row)
-        .map(|(_, c)| c)
-        .expect("world/robots has centres")
-}
-
 fn temp_rrd(dir: &tempfile::TempDir, name: &str) -> PathBuf {
     dir.path().join(name)
 }
@@ -356,8 +287,8 @@ fn a_run_reads_back_from_the_rrd() {
     assert_eq!(stats.logged["phase_one"], 2);
     assert_eq!(stats.logged["shared"], 2);
 
-    let chunks = read_rrd(&path);
-    let entities: BTreeSet<String> = chunks.iter().map(|c| c.entity_path().to_string()).collect();
+    let rec = rrd::read(&path).expect("the .rrd reads back");
+    let entities = rec.entity_paths();
     for e in [
         "/",
         "/world/robots",
@@ -384,61 +315,74 @@ fn a_run_reads_back_from_the_rrd() {
     );
 
     // Pose updates of the fleet: one row per batch, each with every robot.
-    let centers = rerun::Boxes3D::descriptor_centers().component;
-    assert_eq!(rows_with(&chunks, "/world/robots", centers), 4);
-    assert_eq!(latest_len(&chunks, "/world/robots", centers), 3);
+    let centers = component::box_centers();
+    assert_eq!(rec.rows_with(paths::ROBOTS, centers), 4);
+    assert_eq!(rec.latest_len(paths::ROBOTS, centers), Some(3));
+    // L1 and M1 are in every batch; O4 first shows with the statuses of t = 0 too.
+    assert_eq!(rec.robot_rows("L1"), 4);
+    assert_eq!(rec.robot_rows("M1"), 4);
+    assert_eq!(rec.robot_rows("O4"), 4);
     // Each batch on the clock of the changes it shows (time set and logged together).
-    let mut times: Vec<i64> = of(&chunks, "/world/robots")
-        .flat_map(|c| {
-            c.iter_component_indices("sim_time".into(), centers)
-                .map(|(t, _)| t.as_i64())
-                .collect::<Vec<_>>()
-        })
-        .collect();
+    let mut times = rec.times(paths::ROBOTS, centers, SIM_TIME);
     times.sort();
     assert_eq!(times, [0, 500_000_000, 1_000_000_000, 2_000_000_000]);
     // The tower is one stack: M1 above L1 at L1's floor point (L1 4 high, M1 2 high).
-    let c = latest_centres(&chunks);
+    let c = rec
+        .latest_centres(paths::ROBOTS)
+        .expect("world/robots has centres");
     let (l1, m1) = (c[0], c[1]);
     assert_eq!([l1[0], l1[2]], [m1[0], m1[2]]);
     assert_eq!((l1[1], m1[1]), (2.0, 5.0));
+    // M1's track: the status pose, two bodies, then on top of L1.
+    assert_eq!(
+        rec.robot_track("M1"),
+        vec![
+            [3.0, 0.5, 0.0],
+            [3.0, 1.0, 0.0],
+            [2.0, 1.0, 0.0],
+            [1.0, 5.0, 0.0]
+        ]
+    );
 
     // The team's graph as the last Shared left it.
-    let nodes = rerun::GraphNodes::descriptor_node_ids().component;
-    let edges = rerun::GraphEdges::descriptor_edges().component;
+    let nodes = component::graph_nodes();
     // Robot layer: 2 robots + 4 components; 4 control edges + 1 collaboration.
-    assert_eq!(latest_len(&chunks, "/teams/L1/robot_layer", nodes), 6);
-    assert_eq!(latest_len(&chunks, "/teams/L1/robot_layer", edges), 5);
+    assert_eq!(rec.graph_counts(paths::robot_layer("L1")), Some((6, 5)));
+    assert_eq!(
+        rec.graph_nodes(paths::robot_layer("L1")).unwrap(),
+        ["L1", "L1#0", "L1#1", "M1", "M1#0", "M1#1"]
+    );
     // Job layer: ground, table, place, two boxes; the safe box is off the table.
-    assert_eq!(latest_len(&chunks, "/teams/L1/job_layer", nodes), 5);
-    assert_eq!(latest_len(&chunks, "/teams/L1/job_layer", edges), 3);
-    assert_eq!(rows_with(&chunks, "/teams/L1/job_layer", nodes), 2);
+    assert_eq!(rec.graph_counts(paths::job_layer("L1")), Some((5, 3)));
+    assert_eq!(rec.rows_with(paths::job_layer("L1"), nodes), 2);
     // Cross layer: M1's gripper holds the safe box.
-    assert_eq!(latest_len(&chunks, "/teams/L1/cross_layer", nodes), 2);
-    assert_eq!(latest_len(&chunks, "/teams/L1/cross_layer", edges), 1);
+    assert_eq!(rec.graph_counts(paths::cross_layer("L1")), Some((2, 1)));
+    assert_eq!(rec.graph_counts(paths::robot_layer("M1")), None);
 
     // Decisions and events: one line each; objects without the ground.
-    let text = rerun::TextLog::descriptor_text().component;
-    assert_eq!(rows_with(&chunks, "/decisions", text), 2);
-    assert_eq!(rows_with(&chunks, "/events", text), 7);
-    let scalars = rerun::Scalars::descriptor_scalars().component;
+    let text = component::text();
+    assert_eq!(rec.rows_with(paths::DECISIONS, text), 2);
+    assert_eq!(rec.rows_with(paths::EVENTS, text), 7);
+    let lines = rec.text_lines(paths::DECISIONS);
+    assert!(lines[0].starts_with("job3b @ L1: committed"), "{lines:?}");
+    assert!(lines[1].contains("done in 42.0 s"), "{lines:?}");
+    let scalars = component::scalars();
     assert_eq!(
-        rows_with(&chunks, "/metrics/phase1_ms", scalars),
+        rec.rows_with(paths::PHASE1_MS, scalars),
         1,
         "one point per job"
     );
-    assert_eq!(rows_with(&chunks, "/metrics/favor_events", scalars), 5);
-    assert_eq!(rows_with(&chunks, "/metrics/jobs_done", scalars), 1);
-    let obj_centers = rerun::Boxes3D::descriptor_centers().component;
-    assert_eq!(latest_len(&chunks, "/world/objects", obj_centers), 4);
-    let buffer = rerun::Image::descriptor_buffer().component;
-    assert_eq!(rows_with(&chunks, "/decisions/L1/c_job", buffer), 2);
+    assert_eq!(rec.rows_with(paths::FAVOR_EVENTS, scalars), 5);
+    assert_eq!(rec.rows_with(paths::JOBS_DONE, scalars), 1);
+    assert_eq!(rec.latest_len(paths::OBJECTS, centers), Some(4));
+    let buffer = component::image_buffer();
+    assert_eq!(rec.rows_with(paths::matrix("L1", "c_job"), buffer), 2);
 
     // Every logged row is on the simulated clock.
-    for c in &chunks {
+    for c in rec.chunks() {
         if !c.is_static() {
             assert!(
-                c.timelines().keys().any(|t| t.as_str() == "sim_time"),
+                c.timelines().keys().any(|t| t.as_str() == SIM_TIME),
                 "{} is not on sim_time",
                 c.entity_path()
             );
@@ -595,15 +539,16 @@ async fn the_bridge_logs_what_the_mesh_publishes_and_counts_bad_bytes() {
         .unwrap();
 
     // The file is complete when stop returns: bad bytes noted once per key.
-    let chunks = read_rrd(&path);
-    let text = rerun::TextLog::descriptor_text().component;
-    assert_eq!(rows_with(&chunks, "/bridge", text), 2);
-    let nodes = rerun::GraphNodes::descriptor_node_ids().component;
-    assert_eq!(latest_len(&chunks, "/teams/L1/robot_layer", nodes), 6);
+    let rec = rrd::read(&path).expect("the .rrd reads back");
+    assert_eq!(rec.rows_with(paths::BRIDGE, component::text()), 2);
+    assert_eq!(
+        rec.latest_len(paths::robot_layer("L1"), component::graph_nodes()),
+        Some(6)
+    );
     // Status and snapshot come through different subscribers, in either order: one batch
     // or two.
-    let centers = rerun::Boxes3D::descriptor_centers().component;
-    let batches = rows_with(&chunks, "/world/robots", centers);
+    let batches = rec.rows_with(paths::ROBOTS, component::box_centers());
     assert!((1..=2).contains(&batches), "{batches}");
+    assert_eq!(rec.robot_rows("L1"), batches);
     assert_eq!(batches as u64, stats.logger.robot_batches);
 }

@@ -96,10 +96,19 @@ pub(crate) struct Membership {
 impl Membership {
     /// Stops listening; the graph stays as it was.
     pub(crate) fn end(self) -> GraphHandle {
-        self.task.abort();
+        // Updates the agent published just before releasing this member may still be queued
+        // in the subscriber (the release travels another way): let it drain for a moment.
+        let task = self.task;
+        tokio::spawn(async move {
+            tokio::time::sleep(DRAIN_AFTER_RELEASE).await;
+            task.abort();
+        });
         self.graph
     }
 }
+
+/// How long a member keeps applying its last team's updates after it left the team.
+const DRAIN_AFTER_RELEASE: Duration = Duration::from_secs(2);
 
 /// Subscribes to `agent`'s team graph (the agent itself too) and returns the membership.
 pub(crate) async fn join_graph(inner: &Arc<Inner>, agent: &str) -> Membership {
@@ -161,6 +170,7 @@ pub(crate) async fn drive(inner: &Inner, act: Act) -> Outcome {
     };
     let key = inner.cfg.keys.act(inner.id());
     let timeout = Duration::from_millis(inner.cfg.timing.action_timeout_ms);
+    let asked = std::time::Instant::now();
     let replies = match inner
         .session
         .get(&key)
@@ -185,11 +195,16 @@ pub(crate) async fn drive(inner: &Inner, act: Act) -> Outcome {
             None => {}
         }
     }
-    failed(
+    let why = if asked.elapsed() < timeout {
+        format!("nothing serves {key}")
+    } else {
         format!(
-            "no body answered on {key} within {} ms (is the physics stub or the robot's driver running?)",
+            "no body answered on {key} within {} ms",
             timeout.as_millis()
-        ),
+        )
+    };
+    failed(
+        format!("{why} (is the physics stub or the robot's driver running?)"),
         inner,
     )
 }

@@ -10,7 +10,7 @@ use anyhow::{Context, Result};
 use capmesh_agent::robot::Timing;
 use capmesh_agent::spec::load_scenario;
 use capmesh_protocol::messages::robot_to_observer::{JobStatus, PhaseOneRecord};
-use capmesh_viz::{Bridge, Logger, RerunTarget};
+use capmesh_viz::RerunTarget;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::io::IsTerminal;
 use std::path::PathBuf;
@@ -142,7 +142,7 @@ pub async fn run(args: Args) -> Result<()> {
         .rerun
         .clone()
         .unwrap_or_else(|| RerunTarget::Save(args.out.join("sim.rrd")));
-    let bridge = match start_bridge(&sim, &rerun).await {
+    let bridge = match sim.attach_bridge(&rerun).await {
         Ok(b) => b,
         Err(e) => {
             sim.stop().await;
@@ -211,26 +211,6 @@ pub async fn run(args: Args) -> Result<()> {
         json_path.display()
     );
     Ok(())
-}
-
-/// The viewer bridge on one more session of the simulation's mesh, unless `--rerun off`.
-async fn start_bridge(sim: &Simulation, rerun: &RerunTarget) -> Result<Option<Bridge>> {
-    let Some(rec) = rerun
-        .recording("capmesh")
-        .map_err(|e| anyhow::anyhow!("--rerun {rerun}: {e}"))?
-    else {
-        return Ok(None);
-    };
-    let logger = Logger::new(rec).context("rerun recording")?;
-    let session = sim
-        .fleet()
-        .open_session()
-        .await
-        .context("viewer bridge session")?;
-    let bridge = Bridge::start(session, sim.fleet().keys().clone(), logger)
-        .await
-        .context("viewer bridge")?;
-    Ok(Some(bridge))
 }
 
 /// The summary table.

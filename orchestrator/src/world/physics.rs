@@ -676,6 +676,13 @@ impl World {
         !self.dirty.is_empty() || self.objects_dirty
     }
 
+    /// Marks every body and the objects as changed, so that the next snapshot carries the
+    /// whole world (for an observer that joined late).
+    pub fn touch_all(&mut self) {
+        self.dirty.extend(self.robots.keys().cloned());
+        self.objects_dirty = true;
+    }
+
     fn empty_body(robot: &str) -> Body {
         Body {
             robot: robot.to_string(),

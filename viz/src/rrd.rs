@@ -1,0 +1,432 @@
+//! Reading a saved recording back: what a viewer of an `.rrd` file (from
+//! [`crate::RerunTarget::Save`]) would see, for tests and tools that check a run without a
+//! viewer.
+//!
+//! [`read`] decodes the file with rerun's own decoder (`re_log_encoding`, the same version
+//! as the SDK that wrote it) into a [`Recording`]: every data chunk of every recording in
+//! the file (blueprints and store infos left out). Its methods answer questions by entity
+//! path (the paths of [`crate::logger::paths`], with or without the leading `/`) and
+//! component ([`component`] names the ones the [`crate::Logger`] writes):
+//!
+//! - [`Recording::entity_paths`]: every entity with data;
+//! - [`Recording::rows_with`], [`Recording::latest_len`], [`Recording::times`]: rows of an
+//!   entity that carry a component, how many instances the latest such row has, and on
+//!   which times of a timeline;
+//! - the fleet (`world/robots`, one `Boxes3D` batch per pose update, labelled by robot id):
+//!   [`Recording::robot_rows`], [`Recording::robot_track`], [`Recording::latest_centres`];
+//! - a team's graph layers (`teams/<agent>/robot_layer`, ...): [`Recording::graph_counts`],
+//!   [`Recording::graph_nodes`];
+//! - text logs (`decisions`, `events`, `bridge`): [`Recording::text_lines`].
+//!
+//! "Latest" is by row id (rerun's time-ordered ids of logged rows, so the last one logged).
+//! Nothing here panics on a bad file: a file that cannot be opened, is not an `.rrd`, is
+//! cut short or holds a chunk that does not decode is an [`RrdError`] naming the file, and
+//! data of an unexpected type reads as absent.
+
+use rerun::external::arrow::array::{
+    Array, ArrayRef, FixedSizeListArray, Float32Array, LargeStringArray, ListArray, StringArray,
+};
+use rerun::external::re_log_encoding::rrd::DecoderApp;
+use rerun::log::{Chunk, LogMsg, RowId};
+use rerun::EntityPath;
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+
+pub use rerun::ComponentIdentifier;
+
+/// The components the [`crate::Logger`] writes, by what they are.
+pub mod component {
+    use super::ComponentIdentifier;
+
+    /// The centres of a `Boxes3D` batch (`world/robots`, `world/objects`).
+    pub fn box_centers() -> ComponentIdentifier {
+        rerun::Boxes3D::descriptor_centers().component
+    }
+
+    /// The labels of a `Boxes3D` batch (robot ids on `world/robots`).
+    pub fn box_labels() -> ComponentIdentifier {
+        rerun::Boxes3D::descriptor_labels().component
+    }
+
+    /// The node ids of a graph layer.
+    pub fn graph_nodes() -> ComponentIdentifier {
+        rerun::GraphNodes::descriptor_node_ids().component
+    }
+
+    /// The edges of a graph layer.
+    pub fn graph_edges() -> ComponentIdentifier {
+        rerun::GraphEdges::descriptor_edges().component
+    }
+
+    /// The text of a `TextLog` line.
+    pub fn text() -> ComponentIdentifier {
+        rerun::TextLog::descriptor_text().component
+    }
+
+    /// The values of a `Scalars` point (`metrics/...`).
+    pub fn scalars() -> ComponentIdentifier {
+        rerun::Scalars::descriptor_scalars().component
+    }
+
+    /// The pixels of an `Image` (the `decisions/<agent>/<matrix>` matrices).
+    pub fn image_buffer() -> ComponentIdentifier {
+        rerun::Image::descriptor_buffer().component
+    }
+}
+
+/// Why a recording could not be read.
+#[derive(Debug, thiserror::Error)]
+#[error("{}: {reason}", path.display())]
+pub struct RrdError {
+    /// The file.
+    pub path: PathBuf,
+    /// What is wrong with it (cannot open, not an `.rrd`, cut short, a bad chunk).
+    pub reason: String,
+}
+
+/// A saved recording, decoded: its data chunks.
+#[derive(Debug, Clone)]
+pub struct Recording {
+    path: PathBuf,
+    chunks: Vec<Chunk>,
+}
+
+/// Reads the `.rrd` file at `path`. Fails, naming the file, when it cannot be opened, holds
+/// no rerun stream at all (an empty file, another format), ends in the middle of a message
+/// (a recording that was not finished: see [`crate::Logger::finish`]) or holds a chunk that
+/// does not decode.
+pub fn read(path: &Path) -> Result<Recording, RrdError> {
+    let fail = |reason: String| RrdError {
+        path: path.to_path_buf(),
+        reason,
+    };
+    let file = std::fs::File::open(path).map_err(|e| fail(format!("cannot open: {e}")))?;
+    let len = file
+        .metadata()
+        .map_err(|e| fail(format!("cannot read its size: {e}")))?
+        .len();
+    let mut messages = DecoderApp::decode_lazy(std::io::BufReader::new(file));
+    let mut chunks = Vec::new();
+    let mut decoded = 0usize;
+    for msg in messages.by_ref() {
+        let msg = msg.map_err(|e| fail(format!("not a rerun recording, or damaged: {e}")))?;
+        decoded += 1;
+        if let LogMsg::ArrowMsg(store, arrow) = msg {
+            if store.is_recording() {
+                let chunk = Chunk::from_arrow_msg(&arrow)
+                    .map_err(|e| fail(format!("a chunk does not decode: {e}")))?;
+                chunks.push(chunk);
+            }
+        }
+    }
+    if decoded == 0 {
+        return Err(fail(format!(
+            "no rerun messages in {len} byte(s): not an .rrd recording"
+        )));
+    }
+    let used = messages.num_bytes_processed();
+    if used < len {
+        return Err(fail(format!(
+            "cut short: {} byte(s) after the last complete message (of {len}); was the \
+             recording finished?",
+            len - used
+        )));
+    }
+    Ok(Recording {
+        path: path.to_path_buf(),
+        chunks,
+    })
+}
+
+impl Recording {
+    /// The file it was read from.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Every data chunk, in the order of the file.
+    pub fn chunks(&self) -> &[Chunk] {
+        &self.chunks
+    }
+
+    /// The chunks of one entity (`"world/robots"` and `"/world/robots"` are the same).
+    pub fn chunks_of(&self, entity: impl Into<EntityPath>) -> impl Iterator<Item = &Chunk> + '_ {
+        let entity = entity.into();
+        self.chunks
+            .iter()
+            .filter(move |c| *c.entity_path() == entity)
+    }
+
+    /// Every entity path with data, as rerun writes them (`/world/robots`, `/teams/L1/job_layer`,
+    /// the root `/`).
+    pub fn entity_paths(&self) -> BTreeSet<String> {
+        self.chunks
+            .iter()
+            .map(|c| c.entity_path().to_string())
+            .collect()
+    }
+
+    /// Every row of `entity` that carries `component`: its row id and the component's
+    /// instances in it, in row order (oldest first).
+    fn rows(
+        &self,
+        entity: impl Into<EntityPath>,
+        component: ComponentIdentifier,
+    ) -> Vec<(RowId, ArrayRef)> {
+        let mut out: Vec<(RowId, ArrayRef)> = self
+            .chunks_of(entity)
+            .filter_map(|c| Some((c, c.components().get_array(component)?)))
+            .flat_map(|(c, list)| valid_rows(c, list))
+            .collect();
+        out.sort_by_key(|(row, _)| *row);
+        out
+    }
+
+    /// How many rows of `entity` carry `component` (how many times it was logged there).
+    pub fn rows_with(
+        &self,
+        entity: impl Into<EntityPath>,
+        component: ComponentIdentifier,
+    ) -> usize {
+        self.rows(entity, component).len()
+    }
+
+    /// How many instances of `component` the latest row of `entity` that carries it has
+    /// (boxes in the latest batch, nodes in the latest graph); `None` if no row does.
+    pub fn latest_len(
+        &self,
+        entity: impl Into<EntityPath>,
+        component: ComponentIdentifier,
+    ) -> Option<usize> {
+        self.rows(entity, component).last().map(|(_, a)| a.len())
+    }
+
+    /// The times on `timeline` (as rerun stores them: nanoseconds for a duration timeline
+    /// such as [`crate::logger::SIM_TIME`]) of the rows of `entity` that carry `component`,
+    /// in row order. Static rows and rows not on the timeline (or a timeline name rerun does
+    /// not take, an empty one) are left out.
+    pub fn times(
+        &self,
+        entity: impl Into<EntityPath>,
+        component: ComponentIdentifier,
+        timeline: &str,
+    ) -> Vec<i64> {
+        let Ok(timeline) = rerun::TimelineName::try_new(timeline) else {
+            return Vec::new();
+        };
+        let mut out: Vec<(RowId, i64)> = self
+            .chunks_of(entity)
+            .filter(|c| !c.is_static())
+            .flat_map(|c| {
+                c.iter_component_indices(timeline, component)
+                    .map(|(t, row)| (row, t.as_i64()))
+                    .collect::<Vec<_>>()
+            })
+            .collect();
+        out.sort_by_key(|(row, _)| *row);
+        out.into_iter().map(|(_, t)| t).collect()
+    }
+
+    /// The box centres (`[x, y, z]`, y up) of the latest batch of a `Boxes3D` entity
+    /// (`world/robots`: one per robot, in the order of its labels, the robots' ids).
+    pub fn latest_centres(&self, entity: impl Into<EntityPath>) -> Option<Vec<[f32; 3]>> {
+        let (_, centres) = self.rows(entity, component::box_centers()).pop()?;
+        Some(
+            (0..centres.len())
+                .filter_map(|i| vec3(&centres, i))
+                .collect(),
+        )
+    }
+
+    /// How many rows of `world/robots` (pose updates of the fleet's batch) contain the robot
+    /// `robot_id`, by the batch's labels (the robots' ids).
+    pub fn robot_rows(&self, robot_id: &str) -> usize {
+        self.rows(crate::logger::paths::ROBOTS, component::box_labels())
+            .iter()
+            .filter(|(_, labels)| strings(labels).iter().any(|l| l == robot_id))
+            .count()
+    }
+
+    /// Where the robot `robot_id` was drawn in each `world/robots` row that contains it, in
+    /// row order: the centre of its box (`[x, y, z]`, y up; a robot in a tower is drawn at
+    /// its tower's floor point, lifted by the robots below it).
+    pub fn robot_track(&self, robot_id: &str) -> Vec<[f32; 3]> {
+        let entity = EntityPath::from(crate::logger::paths::ROBOTS);
+        let (labels, centres) = (component::box_labels(), component::box_centers());
+        let mut out: Vec<(RowId, [f32; 3])> = Vec::new();
+        for c in self.chunks_of(entity) {
+            let (Some(l), Some(p)) = (
+                c.components().get_array(labels),
+                c.components().get_array(centres),
+            ) else {
+                continue;
+            };
+            for (i, row) in c.row_ids().enumerate() {
+                if i >= l.len() || i >= p.len() || !l.is_valid(i) || !p.is_valid(i) {
+                    continue;
+                }
+                let at = strings(&l.value(i)).iter().position(|s| s == robot_id);
+                if let Some(centre) = at.and_then(|j| vec3(&p.value(i), j)) {
+                    out.push((row, centre));
+                }
+            }
+        }
+        out.sort_by_key(|(row, _)| *row);
+        out.into_iter().map(|(_, c)| c).collect()
+    }
+
+    /// Nodes and edges of the latest graph logged on `entity` (a team's layer:
+    /// `teams/<agent>/robot_layer`, `job_layer`, `cross_layer`); `None` if none was.
+    pub fn graph_counts(&self, entity: impl Into<EntityPath>) -> Option<(usize, usize)> {
+        let entity = entity.into();
+        let nodes = self.latest_len(entity.clone(), component::graph_nodes())?;
+        let edges = self
+            .latest_len(entity, component::graph_edges())
+            .unwrap_or(0);
+        Some((nodes, edges))
+    }
+
+    /// The node ids of the latest graph logged on `entity`, sorted (robots by id, components
+    /// as `<robot>#<index>`, objects by id); `None` if none was.
+    pub fn graph_nodes(&self, entity: impl Into<EntityPath>) -> Option<Vec<String>> {
+        let (_, ids) = self.rows(entity, component::graph_nodes()).pop()?;
+        let mut ids = strings(&ids);
+        ids.sort();
+        Some(ids)
+    }
+
+    /// Every line of a `TextLog` entity (`decisions`, `events`, `bridge`), in row order.
+    pub fn text_lines(&self, entity: impl Into<EntityPath>) -> Vec<String> {
+        self.rows(entity, component::text())
+            .iter()
+            .flat_map(|(_, a)| strings(a))
+            .collect()
+    }
+}
+
+/// The valid rows of one component column of a chunk: row id and that row's instances.
+fn valid_rows(chunk: &Chunk, list: &ListArray) -> Vec<(RowId, ArrayRef)> {
+    chunk
+        .row_ids()
+        .enumerate()
+        .filter(|&(i, _)| i < list.len() && list.is_valid(i))
+        .map(|(i, row)| (row, list.value(i)))
+        .collect()
+}
+
+/// The strings of one row's instances (labels, node ids, text); none if they are not text.
+fn strings(a: &ArrayRef) -> Vec<String> {
+    if let Some(s) = a.as_any().downcast_ref::<StringArray>() {
+        (0..s.len())
+            .filter(|&i| s.is_valid(i))
+            .map(|i| s.value(i).to_string())
+            .collect()
+    } else if let Some(s) = a.as_any().downcast_ref::<LargeStringArray>() {
+        (0..s.len())
+            .filter(|&i| s.is_valid(i))
+            .map(|i| s.value(i).to_string())
+            .collect()
+    } else {
+        Vec::new()
+    }
+}
+
+/// The `i`-th instance of one row of 3-vectors (box centres), if it is one.
+fn vec3(a: &ArrayRef, i: usize) -> Option<[f32; 3]> {
+    let list = a.as_any().downcast_ref::<FixedSizeListArray>()?;
+    if i >= list.len() || !list.is_valid(i) {
+        return None;
+    }
+    let v = list.value(i);
+    let v = v.as_any().downcast_ref::<Float32Array>()?;
+    (v.len() == 3).then(|| [v.value(0), v.value(1), v.value(2)])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{Logger, RerunTarget};
+    use capmesh_protocol::messages::robot_to_observer::{RobotState, Status};
+    use capmesh_protocol::Message;
+
+    fn status(id: &str, pose: [f64; 3]) -> Message {
+        Message::Status(Status {
+            robot: id.into(),
+            state: RobotState::Idle,
+            led: RobotState::Idle.led(),
+            pose,
+            battery_pct: 80.0,
+            team_of: None,
+        })
+    }
+
+    fn saved(dir: &Path) -> PathBuf {
+        let path = dir.join("two.rrd");
+        let rec = RerunTarget::Save(path.clone())
+            .recording("capmesh_viz_rrd_test")
+            .unwrap()
+            .unwrap();
+        let mut logger = Logger::new(rec).unwrap();
+        logger.log(&status("A1", [0.0, 0.0, 0.0])).unwrap();
+        logger.log(&status("B1", [4.0, 2.0, 0.0])).unwrap();
+        logger.flush_pending().unwrap();
+        // A1 moves (its status pose is what is drawn until a body reports).
+        logger.log(&status("A1", [1.0, 0.0, 0.0])).unwrap();
+        logger.flush_pending().unwrap();
+        logger.finish().unwrap();
+        path
+    }
+
+    #[test]
+    fn the_fleet_reads_back_per_robot() {
+        let dir = tempfile::tempdir().unwrap();
+        let rec = read(&saved(dir.path())).unwrap();
+        assert!(rec.entity_paths().contains("/world/robots"));
+        // Both spellings of a path are the same entity. Two batches: A1's second status
+        // moved it (no body has reported, so the status pose is drawn).
+        assert_eq!(rec.rows_with("world/robots", component::box_centers()), 2);
+        assert_eq!(rec.rows_with("/world/robots", component::box_centers()), 2);
+        assert_eq!(
+            rec.latest_len("world/robots", component::box_centers()),
+            Some(2)
+        );
+        // Every batch has every robot: B1 is in both, though it did not move.
+        assert_eq!(rec.robot_rows("A1"), 2);
+        assert_eq!(rec.robot_rows("B1"), 2);
+        assert_eq!(rec.robot_rows("Z9"), 0);
+        assert_eq!(
+            rec.robot_track("A1"),
+            vec![[0.0, 0.5, 0.0], [1.0, 0.5, 0.0]]
+        );
+        assert_eq!(rec.robot_track("B1"), vec![[4.0, 0.5, 2.0]; 2]);
+        assert_eq!(rec.latest_centres("world/robots").unwrap().len(), 2);
+        assert_eq!(rec.graph_counts("teams/A1/robot_layer"), None);
+        assert!(rec.text_lines("events").is_empty());
+    }
+
+    #[test]
+    fn bad_files_are_errors_that_name_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let missing = dir.path().join("missing.rrd");
+        let empty = dir.path().join("empty.rrd");
+        std::fs::write(&empty, b"").unwrap();
+        let text = dir.path().join("text.rrd");
+        std::fs::write(&text, b"hello, this is not a recording at all").unwrap();
+        let good = saved(dir.path());
+        let bytes = std::fs::read(&good).unwrap();
+        let cut = dir.path().join("cut.rrd");
+        std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).unwrap();
+        for (path, says) in [
+            (&missing, "cannot open"),
+            (&empty, "not an .rrd"),
+            (&text, "not a rerun recording"),
+            (&cut, "cut short"),
+        ] {
+            let err = read(path).expect_err(&path.display().to_string());
+            assert_eq!(&err.path, path);
+            let msg = err.to_string();
+            assert!(msg.contains(&path.display().to_string()), "{msg}");
+            assert!(msg.contains(says), "{msg}");
+        }
+    }
+}
