@@ -131,6 +131,22 @@ pub mod driver_to_robot {
         pub holding: Vec<(u32, String)>,
     }
 
+    impl Body {
+        /// The body of a robot nobody knows anything about (a failed action's outcome when
+        /// there is no report of it): at the origin, no height, empty battery.
+        pub fn unknown(robot: &str) -> Body {
+            Body {
+                robot: robot.to_string(),
+                pose: [0.0; 3],
+                base_height_units: 0.0,
+                height_units: 0.0,
+                battery_pct: 0.0,
+                carried_by: None,
+                holding: Vec::new(),
+            }
+        }
+    }
+
     /// An object as a sensor reports it.
     #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
     pub struct Seen {

@@ -8,14 +8,14 @@
 use capmesh_agent::odkg::{Canonical, Layer, Node, Observation, Odkg};
 use capmesh_agent::plan;
 use capmesh_agent::robot::Timing;
-use capmesh_agent::spec::{load_scenario, Scenario};
+use capmesh_agent::spec::Scenario;
 use capmesh_orchestrator::fleet::FleetOptions;
 use capmesh_orchestrator::placement::{fill, floor_side_units, place, Layout};
 use capmesh_orchestrator::simulation::{JobRun, SimOptions, Simulation};
 use capmesh_protocol::messages::robot_to_observer::{JobStatus, PhaseOneRecord, RobotState};
 use capmesh_protocol::model::IDLE_BATTERY_PCT;
 use capmesh_protocol::{Method, WorkingMode};
-use capmesh_tests::workspace_file;
+use capmesh_tests::paper;
 use capmesh_viz::logger::paths;
 use capmesh_viz::{rrd, Bridge, RerunTarget};
 use std::collections::{BTreeMap, BTreeSet};
@@ -27,14 +27,7 @@ use std::time::Duration;
 const DEADLINE: Duration = Duration::from_secs(180);
 
 async fn within<T>(what: &str, f: impl Future<Output = T>) -> T {
-    match tokio::time::timeout(DEADLINE, f).await {
-        Ok(v) => v,
-        Err(_) => panic!("{what}: no answer within {DEADLINE:?}"),
-    }
-}
-
-fn paper() -> Scenario {
-    load_scenario(&workspace_file("orchestrator/scenarios/paper.toml")).unwrap()
+    capmesh_tests::within(DEADLINE, what, f).await
 }
 
 /// The paper's fleet placed from seed 1 on the floor `capmesh sim` uses, on a fleet named

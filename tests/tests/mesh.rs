@@ -4,12 +4,12 @@
 //! could hang is under a timeout.
 
 use capmesh_agent::robot::{Scopes, Timing};
-use capmesh_agent::spec::{load_scenario, Scenario};
+
 use capmesh_orchestrator::cases;
 use capmesh_orchestrator::fleet::{Fleet, FleetOptions, Member};
 use capmesh_protocol::messages::robot_to_observer::JobStatus;
 use capmesh_protocol::{Method, RobotSpec};
-use capmesh_tests::workspace_file;
+use capmesh_tests::{paper, workspace_file};
 use std::collections::BTreeMap;
 use std::future::Future;
 use std::sync::Arc;
@@ -18,14 +18,7 @@ use std::time::Duration;
 const DEADLINE: Duration = Duration::from_secs(60);
 
 async fn within<T>(what: &str, f: impl Future<Output = T>) -> T {
-    match tokio::time::timeout(DEADLINE, f).await {
-        Ok(v) => v,
-        Err(_) => panic!("{what}: no answer within {DEADLINE:?}"),
-    }
-}
-
-fn paper() -> Scenario {
-    load_scenario(&workspace_file("orchestrator/scenarios/paper.toml")).unwrap()
+    capmesh_tests::within(DEADLINE, what, f).await
 }
 
 fn member(spec: &RobotSpec, ask: &str, listen: &[&str]) -> Member {

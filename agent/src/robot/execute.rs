@@ -472,15 +472,7 @@ async fn dispatch(
         error: Some(error),
         sim_time_s: 0.0,
         seen: Vec::new(),
-        body: Body {
-            robot: robot.to_string(),
-            pose: [0.0; 3],
-            base_height_units: 0.0,
-            height_units: 0.0,
-            battery_pct: 0.0,
-            carried_by: None,
-            holding: Vec::new(),
-        },
+        body: Body::unknown(robot),
     };
     let replies = match inner
         .session

@@ -683,18 +683,6 @@ impl World {
         self.objects_dirty = true;
     }
 
-    fn empty_body(robot: &str) -> Body {
-        Body {
-            robot: robot.to_string(),
-            pose: [0.0; 3],
-            base_height_units: 0.0,
-            height_units: 0.0,
-            battery_pct: 0.0,
-            carried_by: None,
-            holding: Vec::new(),
-        }
-    }
-
     fn outcome(
         &self,
         robot: &str,
@@ -708,7 +696,7 @@ impl World {
             error,
             sim_time_s: self.now_s(),
             seen,
-            body: self.body(robot).unwrap_or_else(|| Self::empty_body(robot)),
+            body: self.body(robot).unwrap_or_else(|| Body::unknown(robot)),
         }
     }
 

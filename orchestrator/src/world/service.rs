@@ -357,7 +357,10 @@ impl WorldService {
                     error: Some(format!("the world stopped before `{robot}`'s action ended")),
                     sim_time_s: st.world.now_s(),
                     seen: Vec::new(),
-                    body: st.world.body(&robot).unwrap_or_else(|| empty_body(&robot)),
+                    body: st
+                        .world
+                        .body(&robot)
+                        .unwrap_or_else(|| Body::unknown(&robot)),
                     robot,
                 })
             };
@@ -395,18 +398,6 @@ pub async fn run(
     Ok(stats)
 }
 
-fn empty_body(robot: &str) -> Body {
-    Body {
-        robot: robot.to_string(),
-        pose: [0.0; 3],
-        base_height_units: 0.0,
-        height_units: 0.0,
-        battery_pct: 0.0,
-        carried_by: None,
-        holding: Vec::new(),
-    }
-}
-
 async fn handle_query(inner: &Inner, query: Query) {
     let key = query.key_expr().as_str().to_string();
     let bytes = query
@@ -438,7 +429,7 @@ async fn handle_query(inner: &Inner, query: Query) {
                 )),
                 sim_time_s: st.world.now_s(),
                 seen: Vec::new(),
-                body: st.world.body(&robot).unwrap_or_else(|| empty_body(&robot)),
+                body: st.world.body(&robot).unwrap_or_else(|| Body::unknown(&robot)),
                 action_id: act.action_id,
                 robot,
             })
