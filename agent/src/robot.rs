@@ -665,6 +665,7 @@ async fn handle_ask(inner: Arc<Inner>, query: Query) {
             inner
                 .event(EventKind::FavorGranted, "", Some(&agent), detail)
                 .await;
+            expire_hold_later(inner.clone(), agent, request_id);
         }
         Verdict::Decline(reason) => {
             inner.state().stats.declined += 1;
@@ -687,6 +688,36 @@ async fn handle_ask(inner: Arc<Inner>, query: Query) {
                 .await;
         }
     }
+}
+
+/// A hold that is still there when its time is up ends ("a timeout approach is used to
+/// indicate favor rejection"): the robot is free again, says so, and logs the timeout.
+fn expire_hold_later(inner: Arc<Inner>, agent: String, request_id: u64) {
+    tokio::spawn(async move {
+        let hold = Duration::from_millis(inner.cfg.timing.hold_ms + 1);
+        tokio::time::sleep(hold).await;
+        let expired = {
+            let mut s = inner.state();
+            let still = s
+                .hold
+                .as_ref()
+                .is_some_and(|h| h.agent == agent && h.request_id == request_id);
+            if still {
+                s.expire(Instant::now());
+            }
+            still && s.hold.is_none()
+        };
+        if expired {
+            inner.publish_status().await;
+            let detail = format!(
+                "{}'s hold for {agent} (request {request_id}) ran out: no acceptance",
+                inner.id()
+            );
+            inner
+                .event(EventKind::HoldExpired, "", Some(&agent), detail)
+                .await;
+        }
+    });
 }
 
 /// What this robot offers for a request, if anything (the same checks as offline).

@@ -342,3 +342,76 @@ async fn a_peer_mesh_decides_too() {
     assert_eq!(record.responsive, 2);
     within("stop", fleet.stop()).await;
 }
+
+/// A favor granted and never accepted times out: the helper is free again after its hold
+/// and publishes a `hold_expired` event (timeout means rejection, Sec. IV-D).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_unanswered_grant_times_out_and_the_helper_is_free() {
+    use capmesh_protocol::messages::agent_to_neighbour::{Ask, Routed};
+    use capmesh_protocol::messages::robot_to_observer::{EventKind, RobotState};
+    use capmesh_protocol::{wire, Message};
+    let s = paper();
+    let mut opts = options("holds");
+    opts.timing.hold_ms = 300;
+    let fleet = within(
+        "start",
+        Fleet::start(vec![member(s.robot("M1").unwrap(), "all", &["all"])], &opts),
+    )
+    .await
+    .unwrap();
+    let keys = fleet.keys().clone();
+    let events = within("events", async {
+        fleet.client().declare_subscriber(keys.event("M1")).await
+    })
+    .await
+    .unwrap();
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    // A would-be agent that asks and then never accepts nor releases.
+    let m2 = s.robot("M2").unwrap();
+    let job = s.job("job2").unwrap();
+    let request = capmesh_agent::passive::PassiveAgent::new(m2, job).favor_request(7);
+    let ask = Message::Ask(Routed {
+        ask: Ask::Favor(request),
+        hops_left: 0,
+        budget_ms: 1_000,
+        path: vec!["M2".into()],
+        asked: vec!["all".into()],
+    });
+    let replies = within("ask", async {
+        fleet
+            .client()
+            .get(keys.favor("all"))
+            .payload(wire::encode(&ask).unwrap())
+            .timeout(Duration::from_secs(2))
+            .await
+    })
+    .await
+    .unwrap();
+    let mut granted = false;
+    while let Ok(r) = within("answer", replies.recv_async()).await {
+        if let Ok(sample) = r.result() {
+            granted |= matches!(
+                wire::decode(&sample.payload().to_bytes()),
+                Ok(Message::Answer(
+                    capmesh_protocol::messages::neighbour_to_agent::Answer::Grant(_)
+                ))
+            );
+        }
+    }
+    assert!(granted, "M1 can do job2 and grants the favor");
+    assert_eq!(fleet.robot("M1").unwrap().state(), RobotState::Helper);
+    let expired = within("hold expired", async {
+        loop {
+            let sample = events.recv_async().await.unwrap();
+            if let Ok(Message::Event(e)) = wire::decode(&sample.payload().to_bytes()) {
+                if e.kind == EventKind::HoldExpired {
+                    return e;
+                }
+            }
+        }
+    })
+    .await;
+    assert_eq!(expired.peer.as_deref(), Some("M2"), "{expired:?}");
+    assert_eq!(fleet.robot("M1").unwrap().state(), RobotState::Idle);
+    within("stop", fleet.stop()).await;
+}
