@@ -227,6 +227,9 @@ struct Inner {
     status_pub: zenoh::pubsub::Publisher<'static>,
     decision_pub: zenoh::pubsub::Publisher<'static>,
     event_pub: zenoh::pubsub::Publisher<'static>,
+    /// Somebody subscribes to this robot's events (zenoh's matching status): events are
+    /// only encoded and sent when someone watches, so they cost Phase 1 nothing otherwise.
+    events_watched: Arc<std::sync::atomic::AtomicBool>,
     /// Ids of the actions this robot (as an agent) hands out.
     next_action: AtomicU64,
     /// While this robot's team works: where lost helpers are reported.
@@ -273,6 +276,9 @@ impl Inner {
 
     /// Publishes an event for the viewer, off the caller's critical path.
     async fn event(&self, kind: EventKind, job: &str, peer: Option<&str>, detail: String) {
+        if !self.events_watched.load(Ordering::Relaxed) {
+            return;
+        }
         let event = Event {
             robot: self.id().to_string(),
             job: job.to_string(),
@@ -399,11 +405,20 @@ impl Robot {
         let event_pub = session
             .declare_publisher(event_key.clone())
             .await
-            .map_err(declare(event_key))?;
+            .map_err(declare(event_key.clone()))?;
+        let events_watched = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let watched = events_watched.clone();
+        event_pub
+            .matching_listener()
+            .callback(move |status| watched.store(status.matching(), Ordering::Relaxed))
+            .background()
+            .await
+            .map_err(declare(format!("matching listener of {event_key}")))?;
         let inner = Arc::new(Inner {
             status_pub,
             decision_pub,
             event_pub,
+            events_watched,
             next_action: AtomicU64::new(1),
             state: Mutex::new(State {
                 mode: if cfg.spec.has_idle_battery() {

@@ -5,8 +5,8 @@
 //!
 //! A job's site (its table and place) is drawn from the simulation's seed and the job's
 //! number: the table near the agent the job is given to (a job arrives at the robot where
-//! the work is, so helpers come to it), the place at least [`MIN_TABLE_TO_PLACE_UNITS`]
-//! from the table; the agent gets it with the offer, as `G^job_initial`. A finished job's
+//! the work is, so helpers come to it), the place [`MIN_TABLE_TO_PLACE_UNITS`] to twice
+//! that from the table; the agent gets it with the offer, as `G^job_initial`. A finished job's
 //! site is cleared from the floor.
 
 use crate::fleet::{Fleet, FleetOptions, Member};
@@ -214,8 +214,8 @@ impl Simulation {
 
     /// Where job `n`'s table and place stand: the table within
     /// [`SimOptions::site_from_agent_units`] of the agent (a job arrives at the robot where
-    /// the work is), the place at least [`MIN_TABLE_TO_PLACE_UNITS`] from the table, both on
-    /// the floor; drawn from the simulation's seed and `n`.
+    /// the work is), the place [`MIN_TABLE_TO_PLACE_UNITS`] to twice that from the table,
+    /// both on the floor; drawn from the simulation's seed and `n`.
     fn site_for(&self, n: u64, agent_at: Option<[f64; 2]>) -> ([f64; 2], [f64; 2]) {
         let mut rng = StdRng::seed_from_u64(self.opts.seed ^ n.wrapping_mul(0x9e37_79b9));
         let side = self
@@ -224,34 +224,39 @@ impl Simulation {
             .max(MIN_TABLE_TO_PLACE_UNITS * 2.0);
         let margin = 2.0;
         let clamp = |v: f64| v.clamp(margin, side - margin);
-        let mut point = || {
-            [
-                rng.random_range(margin..side - margin),
-                rng.random_range(margin..side - margin),
-            ]
+        let mut around = |at: [f64; 2], near: f64, far: f64| {
+            let angle = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
+            let d = rng.random_range(near..far);
+            [at[0] + d * angle.cos(), at[1] + d * angle.sin()]
         };
-        let table = match (agent_at, self.opts.site_from_agent_units) {
-            (Some(at), Some(r)) => {
-                let mut t = point();
-                for _ in 0..64 {
-                    let c = point();
-                    let d = distance(c, at);
-                    // At least 2 units off, so the table does not stand on the agent.
-                    if (2.0..=r.max(2.0)).contains(&d) {
-                        t = c;
-                        break;
-                    }
-                }
-                [clamp(t[0]), clamp(t[1])]
-            }
-            _ => point(),
+        let on_floor = |c: [f64; 2]| c == [clamp(c[0]), clamp(c[1])];
+        let centre = [side / 2.0, side / 2.0];
+        // The table: 2 units (so it does not stand on the agent) to `site_from_agent_units`
+        // from the agent; anywhere when there is no agent to be near.
+        let (at, near, far) = match (agent_at, self.opts.site_from_agent_units) {
+            (Some(at), Some(r)) => (at, 2.0, r.max(2.5)),
+            _ => (centre, 0.0, side / 2.0 - margin),
         };
-        let mut place = point();
+        let mut table = [clamp(at[0]), clamp(at[1])];
         for _ in 0..256 {
-            if distance(table, place) >= MIN_TABLE_TO_PLACE_UNITS {
+            let c = around(at, near, far);
+            if on_floor(c) {
+                table = c;
                 break;
             }
-            place = point();
+        }
+        // The place: 6 to 12 units from the table, on the floor.
+        let mut place = [clamp(table[0] + MIN_TABLE_TO_PLACE_UNITS), clamp(table[1])];
+        for _ in 0..256 {
+            let c = around(
+                table,
+                MIN_TABLE_TO_PLACE_UNITS,
+                2.0 * MIN_TABLE_TO_PLACE_UNITS,
+            );
+            if on_floor(c) {
+                place = c;
+                break;
+            }
         }
         (table, place)
     }
@@ -328,8 +333,4 @@ async fn wait_for_bodies(fleet: &Fleet, robot: &str) -> Result<()> {
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
     Err(anyhow!("the physics stub does not answer on {key}"))
-}
-
-fn distance(a: [f64; 2], b: [f64; 2]) -> f64 {
-    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
 }
