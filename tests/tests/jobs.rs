@@ -388,6 +388,7 @@ async fn jobs_1_to_5_run_to_done_over_the_mesh() {
         want.push(paths::robot_layer(agent).to_string());
         want.push(paths::job_layer(agent).to_string());
         want.push(paths::cross_layer(agent).to_string());
+        want.push(paths::boxes_placed(agent).to_string());
     }
     for r in &records {
         for m in ["c_job", "c_self", "c_req"] {

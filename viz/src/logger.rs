@@ -16,6 +16,7 @@
 //! | `decisions` | `TextLog`, one line per Phase 1 record | `PhaseOneRecord` |
 //! | `events` | `TextLog`, one line per event, level by kind | `Event` |
 //! | `metrics/phase1_ms`, `metrics/jobs_done`, `metrics/favor_events`, `metrics/completion_s` | `Scalars` | records, events |
+//! | `metrics/boxes_placed/<agent>` | `Scalars`: job progress | team graphs |
 //! | `bridge` | `TextLog` of the bridge's own trouble (bad bytes, once per key) | the bridge |
 //!
 //! Time: every row is on the automatic wall-clock `log_time` timeline and on [`SIM_TIME`]
@@ -86,6 +87,12 @@ pub mod paths {
         rerun::entity_path!("teams", agent, "cross_layer")
     }
 
+    /// `metrics/boxes_placed/<agent>`: job progress, the boxes the team's graph has on a
+    /// place.
+    pub fn boxes_placed(agent: &str) -> EntityPath {
+        rerun::entity_path!("metrics", "boxes_placed", agent)
+    }
+
     /// `decisions/<agent>/<matrix>` for `matrix` in `c_job`, `c_self`, `c_req`.
     pub fn matrix(agent: &str, matrix: &str) -> EntityPath {
         rerun::entity_path!("decisions", agent, matrix)
@@ -132,6 +139,8 @@ struct Team {
     job: String,
     odkg: Odkg,
     had_cross_layer: bool,
+    /// Boxes on a place, as last logged.
+    placed: usize,
 }
 
 /// Turns capmesh messages into a rerun recording; see the module doc for what goes where.
@@ -529,11 +538,20 @@ impl Logger {
             // A new job of this agent: a new team, a new graph.
             team.job = s.job.clone();
             team.odkg = Odkg::new();
+            team.placed = 0;
         }
         for u in &s.updates {
             if team.odkg.apply(u).is_err() {
                 self.stats.bad_updates += 1;
             }
+        }
+        let placed = boxes_placed(&team.odkg);
+        if placed != team.placed {
+            team.placed = placed;
+            self.log_at(
+                paths::boxes_placed(&s.agent),
+                &Scalars::single(placed as f64),
+            )?;
         }
         self.log_team(&s.agent)
     }
@@ -743,4 +761,19 @@ fn is_favor_event(k: EventKind) -> bool {
         k,
         EventKind::ActionStarted | EventKind::ActionDone | EventKind::ActionFailed
     )
+}
+/// Job progress in a team's graph: boxes resting on a place.
+fn boxes_placed(odkg: &Odkg) -> usize {
+    use capmesh_agent::odkg::{Node, NodeKey, ObjectKind, Relation};
+    let kind = |key: &NodeKey| match odkg.node(key) {
+        Some(Node::Object(o)) => Some(o.attributes.kind.clone()),
+        _ => None,
+    };
+    odkg.edges()
+        .iter()
+        .filter(|e| e.relation == Relation::On)
+        .filter(|e| {
+            kind(&e.from) == Some(ObjectKind::Box) && kind(&e.to) == Some(ObjectKind::Place)
+        })
+        .count()
 }
