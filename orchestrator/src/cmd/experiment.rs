@@ -425,7 +425,7 @@ pub fn report(
 pub fn chart(path: &Path, cells: &[(String, BTreeMap<String, Cell>)]) -> Result<()> {
     const MODES: [&str; 4] = ["solo", "partnership", "assembly", "subcontract"];
     let panels = cells.len().max(1);
-    let root = SVGBackend::new(path, (260 * panels as u32, 360)).into_drawing_area();
+    let root = SVGBackend::new(path, (320 * panels as u32, 380)).into_drawing_area();
     let draw = || -> Result<(), Box<dyn std::error::Error>> {
         root.fill(&WHITE)?;
         let top = cells
@@ -446,10 +446,11 @@ pub fn chart(path: &Path, cells: &[(String, BTreeMap<String, Cell>)]) -> Result<
                 .light_line_style(WHITE)
                 .y_labels(8)
                 .x_labels(4)
+                .x_label_style(("sans-serif", 10))
                 .x_label_formatter(&|x| {
                     let i = x.round() as i64;
                     if (0..4).contains(&i) && (x - i as f64).abs() < 0.01 {
-                        MODES[i as usize][..4].to_string()
+                        MODES[i as usize].to_string()
                     } else {
                         String::new()
                     }
