@@ -253,18 +253,20 @@ impl Inner {
         spec
     }
 
+    fn status(&self) -> Status {
+        let s = self.state();
+        Status {
+            robot: self.id().to_string(),
+            state: s.mode,
+            led: s.mode.led(),
+            pose: s.pose,
+            battery_pct: s.battery_pct,
+            team_of: s.team_of.clone(),
+        }
+    }
+
     async fn publish_status(&self) {
-        let status = {
-            let s = self.state();
-            Status {
-                robot: self.id().to_string(),
-                state: s.mode,
-                led: s.mode.led(),
-                pose: s.pose,
-                battery_pct: s.battery_pct,
-                team_of: s.team_of.clone(),
-            }
-        };
+        let status = self.status();
         if let Err(e) = self.status_pub.put(encode(&Message::Status(status))).await {
             tracing::debug!(robot = self.id(), error = %e, "status not published");
         }
@@ -531,11 +533,6 @@ impl Robot {
     /// agent.
     pub async fn set_battery(&self, pct: f64) {
         self.inner.set_battery(pct).await;
-    }
-
-    /// Publishes its status again (for an observer that joined late).
-    pub async fn announce(&self) {
-        self.inner.publish_status().await;
     }
 
     /// The graph of the team this robot is in, or of the last team it was in.
@@ -870,6 +867,8 @@ async fn handle_rpc(inner: Arc<Inner>, query: Query) {
             }
         }
         Message::Perform(perform) => execute::handle_perform(inner, query, perform).await,
+        // An observer that joined late (the viewer bridge): the current state.
+        Message::Hello => reply(&query, &Message::Status(inner.status())).await,
         other => inner.drops.unexpected(&key, &other),
     }
 }

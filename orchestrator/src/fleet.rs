@@ -236,6 +236,14 @@ impl Fleet {
         .await
     }
 
+    /// Where another process connects to reach this mesh (`capmesh viz --connect ...`).
+    pub fn endpoints(&self) -> Vec<String> {
+        match &self.observer {
+            Topology::Client { connect } | Topology::Peer { connect, .. } => connect.clone(),
+            _ => Vec::new(),
+        }
+    }
+
     /// Opens one more session on this fleet's mesh (not a robot): for the physics stub or
     /// the viewer bridge.
     pub async fn open_session(&self) -> Result<Session> {

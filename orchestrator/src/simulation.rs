@@ -117,15 +117,6 @@ impl Simulation {
         })
     }
 
-    /// Has the world publish every body and object again and every robot its status, for an
-    /// observer (the viewer bridge) that subscribed after they were first published.
-    pub async fn announce(&self) {
-        self.world.with_world(|w| w.touch_all());
-        for robot in self.fleet.robots().values() {
-            robot.announce().await;
-        }
-    }
-
     /// Starts the viewer bridge on one more session of this mesh, recording to `target`
     /// (`None` for `off`), and has everyone announce themselves to it.
     pub async fn attach_bridge(&self, target: &RerunTarget) -> Result<Option<Bridge>> {
@@ -144,10 +135,10 @@ impl Simulation {
         let bridge = Bridge::start(session, self.fleet.keys().clone(), logger)
             .await
             .context("viewer bridge")?;
-        // The fleet and the world announced themselves before the bridge listened; let its
-        // subscriptions reach the router, then have them announce again.
+        // The fleet and the world announced themselves before the bridge listened: the
+        // bridge's hello gets their state (robots' status, the whole world); let its
+        // subscriptions reach the router before the first job.
         tokio::time::sleep(Duration::from_millis(100)).await;
-        self.announce().await;
         Ok(Some(bridge))
     }
 

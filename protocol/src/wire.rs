@@ -60,6 +60,10 @@ pub enum Message {
     Shared(team::Shared),
     /// Something that happened on a robot.
     Event(robot_to_observer::Event),
+    /// An observer that just joined asks for the current state (a `get` on every robot's
+    /// `rpc` key and on the world's `snapshot` key): a robot answers with its
+    /// [`Message::Status`], the physics stub with [`Message::Snapshot`]s of the whole world.
+    Hello,
 }
 
 impl Message {
@@ -84,6 +88,7 @@ impl Message {
             Message::Performed(_) => "performed",
             Message::Shared(_) => "shared",
             Message::Event(_) => "event",
+            Message::Hello => "hello",
         }
     }
 }

@@ -135,6 +135,14 @@ impl Bridge {
                 })
             })
             .collect();
+        // Whoever was there before the bridge: ask every robot and the world for the
+        // current state (what they publish from now on the subscribers receive).
+        let mut forwarders: Vec<tokio::task::JoinHandle<()>> = forwarders;
+        forwarders.push(tokio::spawn(greet(
+            session.clone(),
+            vec![keys.rpc("*"), keys.world_snapshot()],
+            tx.clone(),
+        )));
         Ok(Bridge {
             _session: session,
             subscribed,
@@ -170,6 +178,39 @@ impl Bridge {
 }
 
 /// Decodes a sample for the logger.
+/// How long the bridge waits for the answers to its hello.
+const HELLO_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(2);
+
+/// Sends a [`Message::Hello`] to every queryable on `keys` and forwards the answers.
+async fn greet(session: zenoh::Session, keys: Vec<String>, tx: mpsc::Sender<Incoming>) {
+    let Ok(hello) = wire::encode(&Message::Hello) else {
+        return;
+    };
+    for key in keys {
+        let replies = match session
+            .get(&key)
+            .payload(hello.clone())
+            .target(zenoh::query::QueryTarget::All)
+            .consolidation(zenoh::query::ConsolidationMode::None)
+            .timeout(HELLO_TIMEOUT)
+            .await
+        {
+            Ok(r) => r,
+            Err(e) => {
+                tracing::debug!(%key, reason = %e, "viz: hello not sent");
+                continue;
+            }
+        };
+        while let Ok(reply) = replies.recv_async().await {
+            if let Ok(sample) = reply.result() {
+                if tx.send(incoming(sample)).await.is_err() {
+                    return;
+                }
+            }
+        }
+    }
+}
+
 fn incoming(sample: &zenoh::sample::Sample) -> Incoming {
     match wire::decode(&sample.payload().to_bytes()) {
         Ok(m) => Incoming::Message(Box::new(m)),

@@ -135,8 +135,15 @@ pub async fn run(args: Args) -> Result<()> {
     opening_bar.finish_and_clear();
     let open_s = opening.elapsed().as_secs_f64();
     eprintln!(
-        "{} robot session(s) open in {open_s:.2} s",
-        sim.fleet().robots().len()
+        "{} robot session(s) open in {open_s:.2} s; another process attaches with \
+         `capmesh viz --fleet {} --mode client{}`",
+        sim.fleet().robots().len(),
+        sim.fleet().keys().fleet(),
+        sim.fleet()
+            .endpoints()
+            .iter()
+            .map(|e| format!(" --connect {e}"))
+            .collect::<String>()
     );
     let rerun = args
         .rerun

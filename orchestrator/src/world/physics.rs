@@ -683,6 +683,16 @@ impl World {
         self.objects_dirty = true;
     }
 
+    /// The whole world as snapshots (every body, every object), for one observer; what has
+    /// changed since the last [`World::snapshots`] stays to be published.
+    pub fn full_snapshots(&mut self, max_bodies_per_msg: usize) -> Vec<Snapshot> {
+        let saved = (self.dirty.clone(), self.objects_dirty);
+        self.touch_all();
+        let out = self.snapshots(max_bodies_per_msg);
+        (self.dirty, self.objects_dirty) = saved;
+        out
+    }
+
     fn outcome(
         &self,
         robot: &str,

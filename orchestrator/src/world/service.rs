@@ -234,6 +234,11 @@ impl WorldService {
             .await?;
             bodies.insert(id, p);
         }
+        let hello = within(
+            format!("queryable {snapshot_key}"),
+            session.declare_queryable(snapshot_key.clone()),
+        )
+        .await?;
         let act_key = keys.all_act();
         let queryable = within(
             format!("queryable {act_key}"),
@@ -289,10 +294,28 @@ impl WorldService {
                 }
             })
         };
+        // An observer that joined late asks on the snapshot key: the whole world.
+        let greet = {
+            let inner = inner.clone();
+            tokio::spawn(async move {
+                while let Ok(query) = hello.recv_async().await {
+                    let snaps = inner.state().world.full_snapshots(BODIES_PER_SNAPSHOT);
+                    for s in snaps {
+                        let key = query.key_expr().clone();
+                        let Some(bytes) = encode(&Message::Snapshot(s)) else {
+                            continue;
+                        };
+                        if let Err(e) = query.reply(key, bytes).await {
+                            tracing::debug!(error = %e, "world: snapshot reply not sent");
+                        }
+                    }
+                }
+            })
+        };
         let clock = tokio::spawn(run_clock(inner.clone(), bodies));
         Ok(WorldService {
             inner,
-            tasks: vec![serve, clock],
+            tasks: vec![serve, greet, clock],
         })
     }
 
