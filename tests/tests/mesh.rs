@@ -415,3 +415,42 @@ async fn an_unanswered_grant_times_out_and_the_helper_is_free() {
     assert_eq!(fleet.robot("M1").unwrap().state(), RobotState::Idle);
     within("stop", fleet.stop()).await;
 }
+
+/// An observer that joins late says hello on every robot's `rpc` key and gets each robot's
+/// current status.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_robot_answers_a_late_observer_with_its_status() {
+    use capmesh_protocol::{wire, Message};
+    let s = paper();
+    let members = ["M1", "M2", "S1"]
+        .iter()
+        .map(|id| member(s.robot(id).unwrap(), "all", &["all"]))
+        .collect();
+    let fleet = within("start", Fleet::start(members, &options("hello")))
+        .await
+        .unwrap();
+    let keys = fleet.keys().clone();
+    let replies = within("hello", async {
+        fleet
+            .client()
+            .get(keys.rpc("*"))
+            .payload(wire::encode(&Message::Hello).unwrap())
+            .target(zenoh::query::QueryTarget::All)
+            .consolidation(zenoh::query::ConsolidationMode::None)
+            .timeout(Duration::from_secs(5))
+            .await
+    })
+    .await
+    .unwrap();
+    let mut robots = Vec::new();
+    while let Ok(r) = within("answers", replies.recv_async()).await {
+        if let Ok(sample) = r.result() {
+            if let Ok(Message::Status(st)) = wire::decode(&sample.payload().to_bytes()) {
+                robots.push(st.robot);
+            }
+        }
+    }
+    robots.sort();
+    assert_eq!(robots, ["M1", "M2", "S1"]);
+    within("stop", fleet.stop()).await;
+}
