@@ -1337,76 +1337,102 @@ fn spawn_work(
             graph.clone(),
         ));
         loop {
-            tokio::select! {
+            let lost = tokio::select! {
                     result = &mut work => {
                         match result {
                             Ok(Some(executed)) => {
                                 record.completion_s = Some(executed.completion_s);
                                 record.actions += executed.actions;
+                                break;
                             }
-                            Ok(None) => {}
-                            Err(reason) => failure = Some(reason),
+                            Ok(None) => break,
+                            Err(reason) => {
+                                // A helper that vanished makes its steps fail before its
+                                // liveliness token's deletion arrives: wait a moment for
+                                // it, and replace the helper rather than fail the job.
+                                match tokio::time::timeout(LOST_GRACE, lost_rx.recv()).await {
+                                    Ok(Some(lost)) if members.contains(&lost) => {
+                                        tracing::info!(robot = inner.id(), helper = %lost, %reason, "a step failed with its helper gone");
+                                        lost
+                                    }
+                                    _ => {
+                                        failure = Some(reason);
+                                        break;
+                                    }
+                                }
+                            }
                         }
-                        break;
                     }
                     Some(lost) = lost_rx.recv() => {
                         if !members.contains(&lost) {
                             continue;
                         }
-                        tracing::info!(robot = inner.id(), helper = %lost, job = %offer.job.id, "lost a helper; recruiting");
-                        inner.event(EventKind::HelperLost, &offer.job.id, Some(&lost), format!("lost {lost}; recruiting")).await;
-                        for w in watchers.drain(..) {
-                            w.abort();
-                        }
-                        // The same retries as the first Phase 1: an acceptance can fail, or
-                        // neighbours can be held by other agents for a moment.
-                        let mut replaced = None;
-                        let mut last_reason = None;
-                        for attempt in 1..=inner.cfg.timing.max_rounds {
-                            let Round { decision, answered, request_id, contended } =
-                                phase_one_round(&inner, &offer, 0).await;
-                            record.rounds += 1;
-                            if decision.feasible && commit(&inner, &decision, &answered, request_id).await {
-                                replaced = Some((decision, answered));
-                                break;
-                            }
-                            if !decision.feasible {
-                                let _ = commit(&inner, &decision, &answered, request_id).await;
-                                last_reason = decision.reason.clone();
-                                if !contended {
-                                    break;
-                                }
-                            }
-                            tokio::time::sleep(backoff(inner.id(), attempt)).await;
-                        }
-                        if let Some((new, answered)) = replaced {
-                            for old in members.iter().filter(|m| !new.members.contains(m)) {
-                                release(&inner, old, 0).await;
-                            }
-                            members = new.members.clone();
-                            specs.extend(answered);
-                            record.mode = new.mode;
-                            record.members = new.members.clone();
-                            record.stack = new.stack.clone();
-                            decision = new;
-                            watchers = watch_helpers(&inner, &members, &tx).await;
-                            inner.set_mode(RobotState::Busy);
-                            work = Box::pin(do_work(
-                inner.clone(),
-                offer.clone(),
-                decision.clone(),
-                specs.clone(),
-                graph.clone(),
-            ));
-                        } else {
-                            failure = Some(format!(
-                                "lost helper {lost} and found no replacement: {}",
-                                last_reason.unwrap_or_else(|| "acceptances kept failing".into())
-                            ));
-                            break;
-                        }
+                        lost
+                    }
+            };
+            tracing::info!(robot = inner.id(), helper = %lost, job = %offer.job.id, "lost a helper; recruiting");
+            inner
+                .event(
+                    EventKind::HelperLost,
+                    &offer.job.id,
+                    Some(&lost),
+                    format!("lost {lost}; recruiting"),
+                )
+                .await;
+            for w in watchers.drain(..) {
+                w.abort();
+            }
+            // The same retries as the first Phase 1: an acceptance can fail, or
+            // neighbours can be held by other agents for a moment.
+            let mut replaced = None;
+            let mut last_reason = None;
+            for attempt in 1..=inner.cfg.timing.max_rounds {
+                let Round {
+                    decision,
+                    answered,
+                    request_id,
+                    contended,
+                } = phase_one_round(&inner, &offer, 0).await;
+                record.rounds += 1;
+                if decision.feasible && commit(&inner, &decision, &answered, request_id).await {
+                    replaced = Some((decision, answered));
+                    break;
+                }
+                if !decision.feasible {
+                    let _ = commit(&inner, &decision, &answered, request_id).await;
+                    last_reason = decision.reason.clone();
+                    if !contended {
+                        break;
                     }
                 }
+                tokio::time::sleep(backoff(inner.id(), attempt)).await;
+            }
+            if let Some((new, answered)) = replaced {
+                for old in members.iter().filter(|m| !new.members.contains(m)) {
+                    release(&inner, old, 0).await;
+                }
+                members = new.members.clone();
+                specs.extend(answered);
+                record.mode = new.mode;
+                record.members = new.members.clone();
+                record.stack = new.stack.clone();
+                decision = new;
+                watchers = watch_helpers(&inner, &members, &tx).await;
+                inner.set_mode(RobotState::Busy);
+                work = Box::pin(do_work(
+                    inner.clone(),
+                    offer.clone(),
+                    decision.clone(),
+                    specs.clone(),
+                    graph.clone(),
+                ));
+            } else {
+                failure = Some(format!(
+                    "lost helper {lost} and found no replacement: {}",
+                    last_reason.unwrap_or_else(|| "acceptances kept failing".into())
+                ));
+                break;
+            }
         }
         drop(work);
         for w in watchers {
@@ -1453,6 +1479,10 @@ async fn do_work(
         .await
         .map(Some)
 }
+
+/// How long an agent whose step failed waits to hear that the helper is gone (its
+/// liveliness token's deletion travels behind the failed step).
+const LOST_GRACE: Duration = Duration::from_millis(500);
 
 /// One liveliness watcher per helper, reporting a vanished token on `lost`.
 async fn watch_helpers(

@@ -80,7 +80,7 @@ pub struct Simulation {
     fleet: Fleet,
     world: WorldService,
     opts: SimOptions,
-    jobs_run: u64,
+    jobs_run: std::sync::atomic::AtomicU64,
 }
 
 impl Simulation {
@@ -113,7 +113,7 @@ impl Simulation {
             fleet,
             world,
             opts,
-            jobs_run: 0,
+            jobs_run: std::sync::atomic::AtomicU64::new(0),
         })
     }
 
@@ -159,9 +159,11 @@ impl Simulation {
 
     /// Runs one job: lays out its site (when it has a task), offers it, and waits for the
     /// final record (done, failed or infeasible). A job without a task ends at Phase 1.
-    pub async fn run_job(&mut self, run: JobRun<'_>) -> Result<PhaseOneRecord> {
-        self.jobs_run += 1;
-        let n = self.jobs_run;
+    pub async fn run_job(&self, run: JobRun<'_>) -> Result<PhaseOneRecord> {
+        let n = self
+            .jobs_run
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+            + 1;
         let agent_at = self
             .world
             .with_world(|w| w.body(run.agent))

@@ -12,6 +12,7 @@ use capmesh_agent::spec::Scenario;
 use capmesh_orchestrator::fleet::FleetOptions;
 use capmesh_orchestrator::placement::{fill, floor_side_units, place, Layout};
 use capmesh_orchestrator::simulation::{JobRun, SimOptions, Simulation};
+use capmesh_orchestrator::world::service::Clock;
 use capmesh_protocol::messages::robot_to_observer::{JobStatus, PhaseOneRecord, RobotState};
 use capmesh_protocol::model::IDLE_BATTERY_PCT;
 use capmesh_protocol::{Method, WorkingMode};
@@ -34,6 +35,11 @@ async fn within<T>(what: &str, f: impl Future<Output = T>) -> T {
 /// `name`. Timing is generous (tests run side by side on few cores), which changes no
 /// decision: a round ends when every neighbour has answered.
 async fn paper_sim(name: &str) -> (Scenario, Simulation) {
+    paper_sim_at(name, Clock::default()).await
+}
+
+/// [`paper_sim`] on the simulated clock `clock`.
+async fn paper_sim_at(name: &str, clock: Clock) -> (Scenario, Simulation) {
     let scenario = paper();
     let n = scenario.robots.len();
     let layout = Layout {
@@ -55,6 +61,7 @@ async fn paper_sim(name: &str) -> (Scenario, Simulation) {
         floor_side_units: floor_side_units(n, &layout),
         seed: 1,
         job_timeout: Duration::from_secs(150),
+        clock,
         ..SimOptions::default()
     };
     let sim = within("start", Simulation::start(members, opts))
@@ -625,4 +632,70 @@ async fn the_recording_draws_every_robot_at_its_height() {
         "the recording misdraws the fleet:\n{}",
         wrong.join("\n")
     );
+}
+
+/// A helper that vanishes in the middle of the job (its session closes: its liveliness
+/// token goes, its steps fail) is replaced by a new favor round, the team plans again from
+/// what its graph knows, and the job still ends done, with the new helper.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_helper_lost_mid_job_is_replaced_and_the_job_ends_done() {
+    use capmesh_protocol::{wire, Message};
+    // Slow enough (5 simulated seconds per wall second) that the job is still running when
+    // the helper goes.
+    let clock = Clock {
+        time_scale: 5.0,
+        ..Clock::default()
+    };
+    let (s, sim) = paper_sim_at("jobslost", clock).await;
+    let keys = sim.fleet().keys().clone();
+    let decisions = within("decisions", async {
+        sim.fleet()
+            .client()
+            .declare_subscriber(keys.decision("S2"))
+            .await
+    })
+    .await
+    .unwrap();
+    let lose_the_helper = async {
+        loop {
+            let sample = decisions.recv_async().await.unwrap();
+            if let Ok(Message::PhaseOne(r)) = wire::decode(&sample.payload().to_bytes()) {
+                if r.status == JobStatus::Committed {
+                    assert_eq!(r.members, strings(&["S1"]), "{r:?}");
+                    // Let S1 get going, then take it off the mesh.
+                    tokio::time::sleep(Duration::from_millis(500)).await;
+                    sim.fleet()
+                        .robot("S1")
+                        .unwrap()
+                        .session()
+                        .close()
+                        .await
+                        .unwrap();
+                    return;
+                }
+            }
+        }
+    };
+    let job = s.job("job2").unwrap();
+    let (record, ()) = within("job2 with a lost helper", async {
+        tokio::join!(
+            sim.run_job(JobRun {
+                job,
+                agent: "S2",
+                method: Method::Passive,
+                mode: None,
+            }),
+            lose_the_helper
+        )
+    })
+    .await;
+    let record = record.unwrap();
+    assert_eq!(record.status, JobStatus::Done, "{record:?}");
+    assert!(record.rounds > 1, "a replacement round ran: {record:?}");
+    assert_eq!(record.mode, Some(WorkingMode::Partnership), "{record:?}");
+    assert_eq!(record.members.len(), 1, "{record:?}");
+    assert_ne!(record.members, strings(&["S1"]), "{record:?}");
+    let g = sim.fleet().robot("S2").unwrap().team_graph().unwrap();
+    assert!(job_layer_done(&g), "the graph says the job is done");
+    assert!(!robots_in(&g).contains("S1"), "S1 left the robot layer");
 }

@@ -276,14 +276,24 @@ pub(crate) async fn execute(
 ) -> Result<Executed, String> {
     let job = offer.job.id.clone();
     let me = inner.id().to_string();
-    // Phase 2: the team's robot layer and G_initial.
+    // Phase 2: the team's robot layer and G_initial. After a lost helper was replaced the
+    // graph already knows the job: the robot layer changes (the lost member's nodes go),
+    // the job layer stays what the team observed.
     let members: Vec<&RobotSpec> = team.members.iter().collect();
-    let mut observations = if team.mode == WorkingMode::Assembly {
+    let mut observations = gone_members(&graph.lock().odkg, &team);
+    observations.extend(if team.mode == WorkingMode::Assembly {
         odkg::tower_observations(&members)
     } else {
         odkg::side_by_side_observations(&members)
-    };
-    observations.extend(plan::initial_observations(site));
+    });
+    let knows_the_job = graph
+        .lock()
+        .odkg
+        .nodes()
+        .any(|n| matches!(n, odkg::Node::Object(_)));
+    if !knows_the_job {
+        observations.extend(plan::initial_observations(site));
+    }
     let made = graph.lock().observe_all(&me, observations);
     share(inner, &me, &job, &made).await;
     // Where everyone is: the planner needs every member's body before the first step.
@@ -427,6 +437,25 @@ async fn run_step(
     let made = graph.lock().observe_all(&me, observations);
     share(inner, &me, job, &made).await;
     outcome
+}
+
+/// Removals of the robots (and their components) the graph has that are not in `team`.
+fn gone_members(odkg: &Odkg, team: &Team) -> Vec<Observation> {
+    let stays = |id: &str| team.members.iter().any(|m| m.id == id);
+    let mut out = Vec::new();
+    for c in odkg.components() {
+        if !stays(&c.robot) {
+            out.push(Observation::RemoveNode(NodeKey::component(
+                &c.robot, c.index,
+            )));
+        }
+    }
+    for r in odkg.robots() {
+        if !stays(&r.id) {
+            out.push(Observation::RemoveNode(NodeKey::Robot(r.id.clone())));
+        }
+    }
+    out
 }
 
 /// True when every object `o` names is one of the site's.

@@ -325,7 +325,7 @@ pub async fn run_once(scenario: &Scenario, entry: &Injection, seed: u64) -> Resu
         seed,
         ..SimOptions::default()
     };
-    let mut sim = Simulation::start(members, opts).await?;
+    let sim = Simulation::start(members, opts).await?;
     let job = scenario
         .job(&entry.job)
         .with_context(|| format!("unknown job `{}`", entry.job))?;

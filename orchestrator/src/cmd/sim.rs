@@ -130,7 +130,7 @@ pub async fn run(args: Args) -> Result<()> {
         seed: args.seed,
         ..SimOptions::default()
     };
-    let mut sim =
+    let sim =
         Simulation::start_with_progress(members, sim_opts, |n| opening_bar.inc(n as u64)).await?;
     opening_bar.finish_and_clear();
     let open_s = opening.elapsed().as_secs_f64();

@@ -586,6 +586,23 @@ impl World {
         self.robots.get(id).is_some_and(|r| r.action.is_some())
     }
 
+    /// Stops what robot `id` is doing (a drive stops where it is; a timed action ends
+    /// without its effect) and returns the stopped action's failed outcome: a new command
+    /// supersedes the one in progress, as on a real robot.
+    pub fn preempt(&mut self, id: &str, by: u64) -> Option<Outcome> {
+        let (running, _) = self.robots.get_mut(id)?.action.take()?;
+        self.progress.remove(id);
+        self.dirty.insert(id.to_string());
+        Some(self.outcome(
+            id,
+            running,
+            Some(format!(
+                "robot `{id}`: action {running} was superseded by action {by}"
+            )),
+            Vec::new(),
+        ))
+    }
+
     /// A body as its robot knows it.
     pub fn body(&self, id: &str) -> Option<Body> {
         let r = self.robots.get(id)?;
@@ -728,14 +745,14 @@ impl World {
         let Some(r) = self.robots.get(&act.robot) else {
             return fail(self, format!("no robot `{}` in the world", act.robot));
         };
+        if act.command == Command::Report {
+            return Err(self.outcome(&act.robot, act.action_id, None, Vec::new()));
+        }
         if let Some((running, _)) = &r.action {
             return fail(
                 self,
                 format!("robot `{}` is already acting (action {running})", act.robot),
             );
-        }
-        if act.command == Command::Report {
-            return Err(self.outcome(&act.robot, act.action_id, None, Vec::new()));
         }
         if r.battery_pct <= 0.0 {
             return fail(self, format!("robot `{}`: the battery is empty", act.robot));

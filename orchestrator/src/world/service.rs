@@ -27,7 +27,7 @@
 use super::physics::World;
 use capmesh_protocol::keys::Keys;
 use capmesh_protocol::messages::driver_to_robot::{Body, Outcome};
-use capmesh_protocol::messages::robot_to_driver::Act;
+use capmesh_protocol::messages::robot_to_driver::{Act, Command};
 use capmesh_protocol::messages::to_robot::Site;
 use capmesh_protocol::wire::{self, Message};
 use capmesh_protocol::TaskSpec;
@@ -441,6 +441,7 @@ async fn handle_query(inner: &Inner, query: Query) {
         }
     };
     let key_robot = inner.keys.robot_of(&key).unwrap_or_default().to_string();
+    let mut superseded = None;
     let immediate = {
         let mut st = inner.state();
         st.stats.received += 1;
@@ -457,6 +458,15 @@ async fn handle_query(inner: &Inner, query: Query) {
                 robot,
             })
         } else {
+            // A new command supersedes the one in progress (the agent re-planned, e.g. after
+            // losing a helper): the old query is answered with its failure.
+            if act.command != Command::Report && st.world.is_acting(&act.robot) {
+                if let Some(old) = st.world.preempt(&act.robot, act.action_id) {
+                    if let Some((_, query)) = st.pending.remove(&act.robot) {
+                        superseded = Some((query, old));
+                    }
+                }
+            }
             let started = (act.robot.clone(), act.action_id);
             st.world.submit(act).map(|()| started)
         };
@@ -474,6 +484,9 @@ async fn handle_query(inner: &Inner, query: Query) {
         }
     };
     inner.wake.notify_one();
+    if let Some((query, outcome)) = superseded {
+        reply(query, &Message::Outcome(outcome)).await;
+    }
     if let Some((query, outcome)) = immediate {
         reply(query, &Message::Outcome(outcome)).await;
     }
