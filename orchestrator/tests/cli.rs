@@ -402,3 +402,43 @@ fn inject_exit_codes() {
         assert!(!err.contains("panicked"), "{err}");
     }
 }
+
+#[test]
+fn experiment_efficiency_writes_the_table_the_report_and_the_chart() {
+    // The paper's scenario with two of its efficiency entries: one job, two modes.
+    let paper = std::fs::read_to_string(root().join("orchestrator/scenarios/paper.toml")).unwrap();
+    let fleet_and_jobs = &paper[..paper.find("[[efficiency]]").unwrap()];
+    let scenario = format!(
+        "{fleet_and_jobs}\
+         [[efficiency]]\njob = \"job2\"\nagent = \"S2\"\nmethod = \"passive\"\nmode = \"solo\"\n\
+         [[efficiency]]\njob = \"job2\"\nagent = \"S2\"\nmethod = \"passive\"\nmode = \"partnership\"\n"
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("two.toml");
+    std::fs::write(&file, scenario).unwrap();
+    let out_dir = dir.path().join("out");
+    let out = capmesh(&[
+        "experiment",
+        "efficiency",
+        "--scenario",
+        file.to_str().unwrap(),
+        "--runs",
+        "2",
+        "--out",
+        out_dir.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let csv = std::fs::read_to_string(out_dir.join("efficiency.csv")).unwrap();
+    let rows: Vec<&str> = csv.lines().collect();
+    assert_eq!(rows.len(), 1 + 2 * 2, "{csv}");
+    assert!(
+        rows[0].starts_with("job,mode,agent,method,seed,status"),
+        "{csv}"
+    );
+    assert!(rows[1..].iter().all(|r| r.contains(",done,")), "{csv}");
+    let md = std::fs::read_to_string(out_dir.join("efficiency.md")).unwrap();
+    assert!(md.contains("| job2 | partnership | 2/2 |"), "{md}");
+    assert!(md.contains("job2: partnership"), "{md}");
+    let svg = std::fs::read_to_string(out_dir.join("efficiency.svg")).unwrap();
+    assert!(svg.starts_with("<svg") && svg.contains("partnership"));
+}
