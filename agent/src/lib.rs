@@ -19,7 +19,9 @@
 //! - [`decision`]: working modes, the decision record, and the offline Phase 1 runner;
 //! - [`spec`]: robots, fleets and jobs from TOML;
 //! - [`mesh`]: zenoh configurations per topology, decoding with drop counters;
-//! - [`robot`]: one robot on the mesh: state machine, favor rounds, acceptances, timeouts.
+//! - [`robot`]: one robot on the mesh: state machine, favor rounds, acceptances, timeouts,
+//!   and (`robot::execute`) Phases 2 and 3: the team's shared ODKG and the execution of the
+//!   plan through the members' bodies.
 
 pub mod active;
 pub mod capability;

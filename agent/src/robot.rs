@@ -25,7 +25,9 @@
 //!    its hold time is free again (timeout means rejection). A held or busy robot declines
 //!    every other agent, so no robot is ever committed to two teams.
 //! 5. The agent reports a [`PhaseOneRecord`] (reply to the offer, and on `decision(id)`), then
-//!    the team works; until the execution layer lands, work is a wait of `work_ms`.
+//!    the team works: with a site, it plans and executes through its members' bodies
+//!    (the private `robot::execute`); without one (Phase 1 studies), work is a wait of
+//!    `work_ms`.
 
 use crate::decision::{DecideOptions, Decision};
 use crate::mesh::{encode, DropCounter};

@@ -17,7 +17,7 @@ pub enum NodeKey {
         /// Index into the robot's component list (one node per entry; `count` is data).
         index: u32,
     },
-    /// A job object, by id (`"box1"`, [`TABLE`], [`PLACE`], [`GROUND`], ...).
+    /// A job object, by id (`"box1"`, `"table"`, `"job2#3.place"`, ...).
     Object(String),
 }
 
