@@ -816,7 +816,7 @@ async fn handle_rpc(inner: Arc<Inner>, query: Query) {
         Message::Accept(accept) => {
             let ack = take_acceptance(&inner, &accept);
             let joined = ack.accepted;
-            if joined {
+            if joined && accept.executes {
                 // Follow the team's graph before acknowledging, so the agent's first
                 // updates find the subscriber declared.
                 let membership = execute::join_graph(&inner, &accept.agent).await;
@@ -985,8 +985,15 @@ async fn run_job(inner: &Arc<Inner>, offer: JobOffer) -> PhaseOneRecord {
         record.responsive = round.answered.len() as u32;
         let decision = round.decision;
         // Not feasible: `commit` only releases everyone who answered.
-        let committed =
-            commit(inner, &decision, &round.answered, round.request_id).await && decision.feasible;
+        let committed = commit(
+            inner,
+            &decision,
+            &round.answered,
+            round.request_id,
+            offer.site.is_some(),
+        )
+        .await
+            && decision.feasible;
         if committed {
             outcome = Some((decision, round.answered));
             break;
@@ -1017,9 +1024,11 @@ async fn run_job(inner: &Arc<Inner>, offer: JobOffer) -> PhaseOneRecord {
             record.stack = d.stack.clone();
             record.why = d.why.clone();
             inner.set_mode(RobotState::Busy);
-            let membership = execute::join_graph(inner, inner.id()).await;
-            if let Some(old) = inner.state().membership.replace(membership) {
-                old.end();
+            if offer.site.is_some() {
+                let membership = execute::join_graph(inner, inner.id()).await;
+                if let Some(old) = inner.state().membership.replace(membership) {
+                    old.end();
+                }
             }
             spawn_work(inner.clone(), offer.clone(), record.clone(), d, answered);
         }
@@ -1122,6 +1131,7 @@ async fn phase_one_round(inner: &Arc<Inner>, offer: &JobOffer, hops: u8) -> Roun
         path: vec![me.id.clone()],
         asked: vec![inner.cfg.scopes.ask.clone()],
     };
+    tracing::debug!(robot = %me.id, job = %offer.job.id, request_id, hops, "favor round");
     inner.set_mode(RobotState::SeekingHelp);
     inner.publish_status().await;
     inner
@@ -1194,7 +1204,13 @@ async fn phase_one_round(inner: &Arc<Inner>, offer: &JobOffer, hops: u8) -> Roun
 
 /// Accepts the chosen helpers and releases everyone else who answered. True when every
 /// chosen helper acknowledged (or none was needed).
-async fn commit(inner: &Arc<Inner>, d: &Decision, answered: &Answered, request_id: u64) -> bool {
+async fn commit(
+    inner: &Arc<Inner>,
+    d: &Decision,
+    answered: &Answered,
+    request_id: u64,
+    executes: bool,
+) -> bool {
     let chosen: Vec<String> = if d.feasible {
         d.members.clone()
     } else {
@@ -1208,6 +1224,7 @@ async fn commit(inner: &Arc<Inner>, d: &Decision, answered: &Answered, request_i
             job: d.job.clone(),
             mode: d.mode.unwrap_or(WorkingMode::Solo),
             stack: d.stack.clone(),
+            executes,
         };
         let inner = inner.clone();
         let helper = helper.clone();
@@ -1396,12 +1413,28 @@ fn spawn_work(
                     contended,
                 } = phase_one_round(&inner, &offer, 0).await;
                 record.rounds += 1;
-                if decision.feasible && commit(&inner, &decision, &answered, request_id).await {
+                if decision.feasible
+                    && commit(
+                        &inner,
+                        &decision,
+                        &answered,
+                        request_id,
+                        offer.site.is_some(),
+                    )
+                    .await
+                {
                     replaced = Some((decision, answered));
                     break;
                 }
                 if !decision.feasible {
-                    let _ = commit(&inner, &decision, &answered, request_id).await;
+                    let _ = commit(
+                        &inner,
+                        &decision,
+                        &answered,
+                        request_id,
+                        offer.site.is_some(),
+                    )
+                    .await;
                     last_reason = decision.reason.clone();
                     if !contended {
                         break;

@@ -294,6 +294,10 @@ pub mod agent_to_neighbour {
         pub mode: WorkingMode,
         /// For an assembly, the tower bottom to top.
         pub stack: Vec<String>,
+        /// The team will execute the job in a world and share its knowledge graph: the
+        /// helper follows the team's `odkg` key (a team that only commits, as in Phase 1
+        /// studies, skips that declaration).
+        pub executes: bool,
     }
 
     /// The helper is free again: not chosen, or the job is over.

@@ -659,6 +659,9 @@ async fn phase1(args: Phase1Args) -> Result<()> {
     )
     .await?;
     let bench_s = bench_started.elapsed().as_secs_f64();
+    // The counters and the replacement rounds are those of the samples without the bridge.
+    let counters_end = fleet_counters(&fleet);
+    let replaced = replaced.load(Ordering::Relaxed);
     let bridged = if args.bridge {
         bar.set_position(0);
         bar.set_prefix(format!("phase1 {} robots, with the bridge", args.robots));
@@ -666,10 +669,8 @@ async fn phase1(args: Phase1Args) -> Result<()> {
     } else {
         None
     };
-    let replaced = replaced.load(Ordering::Relaxed);
     let statuses = statuses.load(Ordering::Relaxed) as f64 / args.rounds as f64;
     bar.finish_and_clear();
-    let counters_end = fleet_counters(&fleet);
     let (peak_rss, rss_end) = memory_mb();
     drop(echoes);
     let stopping = Instant::now();
