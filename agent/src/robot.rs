@@ -654,10 +654,12 @@ async fn handle_ask(inner: Arc<Inner>, query: Query) {
         } else if s.mode != RobotState::Idle && s.hold.is_none() {
             Verdict::Decline(DeclineReason::Busy)
         } else if let Some(answer) = help(&me, &routed) {
+            // The agent decides only once its round closes, up to `budget_ms` from now: the
+            // hold covers that, then `hold_ms` for the acceptance to arrive.
             s.hold = Some(Hold {
                 agent: agent.clone(),
                 request_id,
-                until: Instant::now() + Duration::from_millis(inner.cfg.timing.hold_ms),
+                until: Instant::now() + hold_for(&inner.cfg.timing, &routed),
             });
             s.mode = RobotState::Helper;
             Verdict::Help(answer)
@@ -679,7 +681,8 @@ async fn handle_ask(inner: Arc<Inner>, query: Query) {
             inner
                 .event(EventKind::FavorGranted, "", Some(&agent), detail)
                 .await;
-            expire_hold_later(inner.clone(), agent, request_id);
+            let hold = hold_for(&inner.cfg.timing, &routed);
+            expire_hold_later(inner.clone(), agent, request_id, hold);
         }
         Verdict::Decline(reason) => {
             inner.state().stats.declined += 1;
@@ -704,12 +707,19 @@ async fn handle_ask(inner: Arc<Inner>, query: Query) {
     }
 }
 
+/// How long a robot that answered `routed` with help stays held: what is left of the
+/// agent's round (it cannot accept before the round closes) plus `hold_ms`. A hold shorter
+/// than the round made acceptances fail whenever a round ran its whole budget (a silent
+/// neighbour, e.g. one that had just died).
+fn hold_for(timing: &Timing, routed: &Routed) -> Duration {
+    Duration::from_millis(u64::from(routed.budget_ms) + timing.hold_ms)
+}
+
 /// A hold that is still there when its time is up ends ("a timeout approach is used to
 /// indicate favor rejection"): the robot is free again, says so, and logs the timeout.
-fn expire_hold_later(inner: Arc<Inner>, agent: String, request_id: u64) {
+fn expire_hold_later(inner: Arc<Inner>, agent: String, request_id: u64, hold: Duration) {
     tokio::spawn(async move {
-        let hold = Duration::from_millis(inner.cfg.timing.hold_ms + 1);
-        tokio::time::sleep(hold).await;
+        tokio::time::sleep(hold + Duration::from_millis(1)).await;
         let expired = {
             let mut s = inner.state();
             let still = s
@@ -884,6 +894,17 @@ fn take_acceptance(inner: &Inner, accept: &Accept) -> AcceptAck {
         .is_some_and(|h| h.agent == accept.agent && h.request_id == accept.request_id);
     let already_in = s.team_of.as_deref() == Some(accept.agent.as_str());
     let accepted = held_for_it || already_in;
+    if !accepted {
+        tracing::debug!(
+            robot = inner.id(),
+            agent = %accept.agent,
+            request_id = accept.request_id,
+            hold = ?s.hold.as_ref().map(|h| (&h.agent, h.request_id)),
+            team_of = ?s.team_of,
+            mode = ?s.mode,
+            "acceptance refused"
+        );
+    }
 
     if accepted {
         s.hold = None;
@@ -959,6 +980,14 @@ async fn run_job(inner: &Arc<Inner>, offer: JobOffer) -> PhaseOneRecord {
             Some(format!("job {}: {e}", offer.job.id))
         } else if s.low_battery() {
             Some(format!("{} is low on battery", inner.id()))
+        } else if offer.handed_over_by.is_some() && s.team_of == offer.handed_over_by {
+            // A subcontract: the agent whose team this robot is in hands it the job.
+            s.mode = RobotState::Agent;
+            s.team_of = Some(inner.id().to_string());
+            if let Some(m) = s.membership.take() {
+                s.last_graph = Some(m.end());
+            }
+            None
         } else if s.mode != RobotState::Idle || s.hold.is_some() {
             Some(format!("{} is not idle ({:?})", inner.id(), s.mode))
         } else {
@@ -979,7 +1008,19 @@ async fn run_job(inner: &Arc<Inner>, offer: JobOffer) -> PhaseOneRecord {
     record.matrices = Some(matrices(&inner.spec_now(), &offer.job));
     let mut outcome = None;
     let mut hops = 0;
-    while record.rounds < inner.cfg.timing.max_rounds {
+    let told_solo = offer.mode == Some(WorkingMode::Solo);
+    if told_solo {
+        // Told to work alone (a job handed over, an experiment): no favor to ask for.
+        let me = inner.spec_now();
+        let mut d = Decision::new(offer.method, &offer.job, &me);
+        let can_solo = match offer.method {
+            Method::Passive => passive::PassiveAgent::new(&me, &offer.job).can_solo(),
+            Method::Active => active::ActiveAgent::new(&me, &offer.job).can_solo(),
+        };
+        d.restrict_to(WorkingMode::Solo, can_solo);
+        outcome = Some((d, Answered::new()));
+    }
+    while !told_solo && record.rounds < inner.cfg.timing.max_rounds {
         record.rounds += 1;
         let round = phase_one_round(inner, &offer, hops).await;
         record.responsive = round.answered.len() as u32;
@@ -1340,6 +1381,9 @@ fn spawn_work(
     answered: Answered,
 ) {
     tokio::spawn(async move {
+        if d.mode == Some(WorkingMode::Subcontract) && offer.site.is_some() {
+            return hand_over(inner, offer, record, d).await;
+        }
         let (tx, mut lost_rx) = tokio::sync::mpsc::unbounded_channel();
         *inner.lost.lock().unwrap_or_else(|p| p.into_inner()) = Some(tx.clone());
         let mut members = d.members.clone();
@@ -1492,6 +1536,78 @@ fn spawn_work(
         publish_record(&inner, &record).await;
         inner.publish_status().await;
     });
+}
+
+/// A subcontract hands the job over (Sec. II-B: "the job is transferred"): the helper gets
+/// it as its own agent, told to work solo, and this robot is free at once. It reports the
+/// job's end when the helper reports it (or fails it if the helper vanishes first).
+async fn hand_over(inner: Arc<Inner>, offer: JobOffer, mut record: PhaseOneRecord, d: Decision) {
+    let Some(helper) = d.members.first().cloned() else {
+        return;
+    };
+    let key = inner.cfg.keys.decision(&helper);
+    let finals = inner.session.declare_subscriber(&key).await;
+    let (tx, mut lost_rx) = tokio::sync::mpsc::unbounded_channel();
+    let watchers = watch_helpers(&inner, std::slice::from_ref(&helper), &tx).await;
+    let handover = JobOffer {
+        offer_id: inner.next_request.fetch_add(1, Ordering::Relaxed),
+        job: offer.job.clone(),
+        method: offer.method,
+        mode: Some(WorkingMode::Solo),
+        site: offer.site.clone(),
+        handed_over_by: Some(inner.id().to_string()),
+    };
+    let answer = rpc(&inner, &helper, &Message::JobOffer(handover)).await;
+    finish_as_agent(&inner);
+    inner.publish_status().await;
+    let outcome = match (answer, finals) {
+        (Some(Message::PhaseOne(r)), Ok(finals)) if r.status == JobStatus::Committed => {
+            inner
+                .event(
+                    EventKind::Released,
+                    &offer.job.id,
+                    Some(&helper),
+                    format!("{} hands {} over to {helper}", inner.id(), offer.job.id),
+                )
+                .await;
+            loop {
+                tokio::select! {
+                    sample = finals.recv_async() => {
+                        let Ok(sample) = sample else { break Err("the helper's records stopped".to_string()) };
+                        let key = sample.key_expr().as_str().to_string();
+                        match inner.drops.decode(&key, &sample.payload().to_bytes()) {
+                            Some(Message::PhaseOne(r)) if r.job == offer.job.id && r.status != JobStatus::Committed => break Ok(r),
+                            _ => {}
+                        }
+                    }
+                    Some(lost) = lost_rx.recv() => {
+                        break Err(format!("{lost} vanished after the job was handed over"));
+                    }
+                }
+            }
+        }
+        (Some(Message::PhaseOne(r)), _) => Err(format!(
+            "{helper} did not take the job over: {}",
+            r.reason.unwrap_or_else(|| format!("{:?}", r.status))
+        )),
+        _ => Err(format!("{helper} did not answer the handover")),
+    };
+    for w in watchers {
+        w.abort();
+    }
+    match outcome {
+        Ok(r) => {
+            record.status = r.status;
+            record.completion_s = r.completion_s;
+            record.actions = r.actions;
+            record.reason = r.reason;
+        }
+        Err(reason) => {
+            record.status = JobStatus::Failed;
+            record.reason = Some(reason);
+        }
+    }
+    publish_record(&inner, &record).await;
 }
 
 /// The work of a committed team: the plan executed in the world when the offer has a site,

@@ -237,6 +237,7 @@ async fn two_robot_processes_form_the_job2_partnership() {
         method: Method::Passive,
         mode: None,
         site: None,
+        handed_over_by: None,
     };
     let record = tokio::time::timeout(DEADLINE, offer(&session, &keys, "M2", job_offer))
         .await

@@ -217,6 +217,7 @@ impl Fleet {
                 method,
                 mode: None,
                 site: None,
+                handed_over_by: None,
             },
         )
         .await

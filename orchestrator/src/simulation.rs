@@ -193,6 +193,7 @@ impl Simulation {
                     method: run.method,
                     mode: run.mode,
                     site,
+                    handed_over_by: None,
                 },
             )
             .await?;

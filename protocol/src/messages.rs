@@ -28,6 +28,9 @@ pub mod to_robot {
         /// Where the job is, `G^job_initial` (Fig. 5: "kinematic graphs ... are sent to
         /// the agent when assigning a job"). `None` for a job without a task.
         pub site: Option<Site>,
+        /// The agent that hands this job over (subcontract): the receiver, a helper in that
+        /// agent's team, takes the job as its own agent and leaves the team.
+        pub handed_over_by: Option<String>,
     }
 
     /// `G^job_initial` of a job as the world holds it: the objects (every box's `hot` is

@@ -405,10 +405,27 @@ async fn jobs_1_to_5_run_to_done_over_the_mesh() {
     for e in &want {
         assert!(entities.contains(e), "{e} missing from {entities:?}");
     }
-    // Only agents that led a team have a team graph (helpers publish on their agent's key).
+    // Only robots that led a team have a team graph (helpers publish on their agent's key):
+    // the agents, and the helpers a subcontract was handed over to (they do the job as its
+    // agent).
+    let subcontractors: BTreeSet<&str> = records
+        .iter()
+        .filter(|r| r.mode == Some(WorkingMode::Subcontract))
+        .flat_map(|r| r.members.iter().map(String::as_str))
+        .collect();
+    assert!(!subcontractors.is_empty(), "seed 1 has a subcontract");
     for e in entities.iter().filter(|e| e.starts_with("/teams/")) {
         let agent = e.split('/').nth(2).unwrap();
-        assert!(last_led.contains_key(agent), "{e}");
+        assert!(
+            last_led.contains_key(agent) || subcontractors.contains(agent),
+            "{e}"
+        );
+    }
+    for helper in &subcontractors {
+        assert!(
+            entities.contains(&paths::job_layer(helper).to_string()),
+            "{helper} did a handed-over job: its own team graph"
+        );
     }
     // One decision line per record: committed then done, or infeasible.
     let lines = rec.text_lines(paths::DECISIONS);
@@ -420,7 +437,12 @@ async fn jobs_1_to_5_run_to_done_over_the_mesh() {
             "{head} not in {lines:#?}"
         );
     }
-    assert_eq!(lines.len(), 8 * 2 + 1, "{lines:#?}");
+    // ... and a subcontractor's own two (it does the handed-over job as its agent).
+    assert_eq!(
+        lines.len(),
+        8 * 2 + 1 + 2 * subcontractors.len(),
+        "{lines:#?}"
+    );
     assert!(!rec.text_lines(paths::EVENTS).is_empty());
 
     // Every robot is drawn, in pose updates of the fleet's batch; the robots that worked
@@ -698,4 +720,76 @@ async fn a_helper_lost_mid_job_is_replaced_and_the_job_ends_done() {
     let g = sim.fleet().robot("S2").unwrap().team_graph().unwrap();
     assert!(job_layer_done(&g), "the graph says the job is done");
     assert!(!robots_in(&g).contains("S1"), "S1 left the robot layer");
+}
+
+/// A subcontract hands the job over: the helper does it as its own agent, and the robot
+/// that received it is free (idle) while the helper works; it reports the job done when
+/// the helper does.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_subcontract_hands_the_job_over_and_frees_the_agent() {
+    use capmesh_protocol::{wire, Message};
+    let clock = Clock {
+        time_scale: 5.0,
+        ..Clock::default()
+    };
+    let (s, sim) = paper_sim_at("jobsover", clock).await;
+    let keys = sim.fleet().keys().clone();
+    let decisions = within("decisions", async {
+        sim.fleet()
+            .client()
+            .declare_subscriber(keys.decision("S2"))
+            .await
+    })
+    .await
+    .unwrap();
+    let watch = async {
+        loop {
+            let sample = decisions.recv_async().await.unwrap();
+            if let Ok(Message::PhaseOne(r)) = wire::decode(&sample.payload().to_bytes()) {
+                if r.status == JobStatus::Committed {
+                    assert_eq!(r.mode, Some(WorkingMode::Subcontract), "{r:?}");
+                    break;
+                }
+            }
+        }
+        // While S1 works, S2 is free.
+        loop {
+            let (s2, s1) = (
+                sim.fleet().robot("S2").unwrap().state(),
+                sim.fleet().robot("S1").unwrap().state(),
+            );
+            if s2 == RobotState::Idle {
+                assert!(
+                    matches!(s1, RobotState::Agent | RobotState::Busy),
+                    "S1 works the job: {s1:?}"
+                );
+                return;
+            }
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+    };
+    let job = s.job("job2").unwrap();
+    let (record, ()) = within("job2 subcontracted", async {
+        tokio::join!(
+            sim.run_job(JobRun {
+                job,
+                agent: "S2",
+                method: Method::Active,
+                mode: None,
+            }),
+            watch
+        )
+    })
+    .await;
+    let record = record.unwrap();
+    assert_eq!(record.status, JobStatus::Done, "{record:?}");
+    assert_eq!(record.members, strings(&["S1"]), "{record:?}");
+    assert!(
+        record.completion_s.unwrap() > 0.0 && record.actions > 0,
+        "{record:?}"
+    );
+    // The job's graph is S1's: it led the job.
+    let g = sim.fleet().robot("S1").unwrap().team_graph().unwrap();
+    assert!(job_layer_done(&g));
+    assert_eq!(robots_in(&g), BTreeSet::from(["S1".to_string()]));
 }

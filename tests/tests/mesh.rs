@@ -18,6 +18,11 @@ use std::time::Duration;
 const DEADLINE: Duration = Duration::from_secs(60);
 
 async fn within<T>(what: &str, f: impl Future<Output = T>) -> T {
+    // `RUST_LOG=capmesh_agent=debug cargo test ...` shows the robots' logs.
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_test_writer()
+        .try_init();
     capmesh_tests::within(DEADLINE, what, f).await
 }
 

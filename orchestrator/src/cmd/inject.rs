@@ -200,6 +200,7 @@ async fn offer(
                 method: args.method,
                 mode: None,
                 site: None,
+                handed_over_by: None,
             },
             left,
         ),
