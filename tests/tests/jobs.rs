@@ -656,47 +656,57 @@ async fn the_recording_draws_every_robot_at_its_height() {
     );
 }
 
+/// The paper's fleet on a clock slow enough (5 simulated seconds per wall second) that a
+/// job is still running while a test acts on it, and a subscription to `agent`'s records.
+async fn slow_sim_watching(name: &str, agent: &str) -> (Scenario, Simulation, Decisions) {
+    let clock = Clock {
+        time_scale: 5.0,
+        ..Clock::default()
+    };
+    let (s, sim) = paper_sim_at(name, clock).await;
+    let key = sim.fleet().keys().decision(agent);
+    let decisions = within("decisions", async {
+        sim.fleet().client().declare_subscriber(key).await
+    })
+    .await
+    .unwrap();
+    (s, sim, decisions)
+}
+
+type Decisions =
+    zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+
+/// The next `committed` record on `decisions`.
+async fn committed(decisions: &Decisions) -> PhaseOneRecord {
+    use capmesh_protocol::{wire, Message};
+    loop {
+        let sample = decisions.recv_async().await.unwrap();
+        if let Ok(Message::PhaseOne(r)) = wire::decode(&sample.payload().to_bytes()) {
+            if r.status == JobStatus::Committed {
+                return r;
+            }
+        }
+    }
+}
+
 /// A helper that vanishes in the middle of the job (its session closes: its liveliness
 /// token goes, its steps fail) is replaced by a new favor round, the team plans again from
 /// what its graph knows, and the job still ends done, with the new helper.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_helper_lost_mid_job_is_replaced_and_the_job_ends_done() {
-    use capmesh_protocol::{wire, Message};
-    // Slow enough (5 simulated seconds per wall second) that the job is still running when
-    // the helper goes.
-    let clock = Clock {
-        time_scale: 5.0,
-        ..Clock::default()
-    };
-    let (s, sim) = paper_sim_at("jobslost", clock).await;
-    let keys = sim.fleet().keys().clone();
-    let decisions = within("decisions", async {
-        sim.fleet()
-            .client()
-            .declare_subscriber(keys.decision("S2"))
-            .await
-    })
-    .await
-    .unwrap();
+    let (s, sim, decisions) = slow_sim_watching("jobslost", "S2").await;
     let lose_the_helper = async {
-        loop {
-            let sample = decisions.recv_async().await.unwrap();
-            if let Ok(Message::PhaseOne(r)) = wire::decode(&sample.payload().to_bytes()) {
-                if r.status == JobStatus::Committed {
-                    assert_eq!(r.members, strings(&["S1"]), "{r:?}");
-                    // Let S1 get going, then take it off the mesh.
-                    tokio::time::sleep(Duration::from_millis(500)).await;
-                    sim.fleet()
-                        .robot("S1")
-                        .unwrap()
-                        .session()
-                        .close()
-                        .await
-                        .unwrap();
-                    return;
-                }
-            }
-        }
+        let r = committed(&decisions).await;
+        assert_eq!(r.members, strings(&["S1"]), "{r:?}");
+        // Let S1 get going, then take it off the mesh.
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        sim.fleet()
+            .robot("S1")
+            .unwrap()
+            .session()
+            .close()
+            .await
+            .unwrap();
     };
     let job = s.job("job2").unwrap();
     let (record, ()) = within("job2 with a lost helper", async {
@@ -727,31 +737,10 @@ async fn a_helper_lost_mid_job_is_replaced_and_the_job_ends_done() {
 /// the helper does.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_subcontract_hands_the_job_over_and_frees_the_agent() {
-    use capmesh_protocol::{wire, Message};
-    let clock = Clock {
-        time_scale: 5.0,
-        ..Clock::default()
-    };
-    let (s, sim) = paper_sim_at("jobsover", clock).await;
-    let keys = sim.fleet().keys().clone();
-    let decisions = within("decisions", async {
-        sim.fleet()
-            .client()
-            .declare_subscriber(keys.decision("S2"))
-            .await
-    })
-    .await
-    .unwrap();
+    let (s, sim, decisions) = slow_sim_watching("jobsover", "S2").await;
     let watch = async {
-        loop {
-            let sample = decisions.recv_async().await.unwrap();
-            if let Ok(Message::PhaseOne(r)) = wire::decode(&sample.payload().to_bytes()) {
-                if r.status == JobStatus::Committed {
-                    assert_eq!(r.mode, Some(WorkingMode::Subcontract), "{r:?}");
-                    break;
-                }
-            }
-        }
+        let r = committed(&decisions).await;
+        assert_eq!(r.mode, Some(WorkingMode::Subcontract), "{r:?}");
         // While S1 works, S2 is free.
         loop {
             let (s2, s1) = (
