@@ -1,6 +1,6 @@
 //! One robot on the mesh: its own zenoh session, a state machine (idle, agent, seeking help,
 //! helper, busy, low battery) and the handlers of Phase 1. The decisions are the ones of
-//! [`crate::passive`] and [`crate::active`]; this module only moves their messages.
+//! [`capmesh_core::exchange`]; this module only moves their messages.
 //!
 //! What a robot declares (key expressions from [`capmesh_protocol::keys`]):
 //! - a queryable on `favor(scope)` for every scope it listens to: Phase 1 requests;
@@ -24,23 +24,24 @@
 //!    releases every other robot that answered with help. A helper that hears nothing within
 //!    its hold time is free again (timeout means rejection). A held or busy robot declines
 //!    every other agent, so no robot is ever committed to two teams.
-//! 5. The agent reports a [`PhaseOneRecord`] (reply to the offer, and on `decision(id)`), then
+//! 5. The agent reports a [`JobRecord`] (reply to the offer, and on `decision(id)`), then
 //!    the team works: with a site, it plans and executes through its members' bodies
 //!    (the private `robot::execute`); without one (Phase 1 studies), work is a wait of
 //!    `work_ms`.
 
-use crate::decision::{DecideOptions, Decision};
-use crate::mesh::{encode, DropCounter};
-use crate::{active, passive, Method, WorkingMode};
+use capmesh_core::decision::{DecideOptions, Decision};
+use capmesh_core::exchange::{self, Exchange};
+use capmesh_core::{passive, Method, WorkingMode};
+use capmesh_mesh::{encode, DropCounter};
 use capmesh_protocol::keys::Keys;
 use capmesh_protocol::messages::agent_to_neighbour::{Accept, Ask, Release, Routed};
 use capmesh_protocol::messages::driver_to_robot::Body;
 use capmesh_protocol::messages::neighbour_to_agent::{AcceptAck, Answer, DeclineReason, Leave};
 use capmesh_protocol::messages::robot_to_observer::{
-    Event, EventKind, JobStatus, Matrices, PhaseOneRecord, RobotState, Status,
+    Event, EventKind, JobRecord, JobStatus, Matrices, RobotState, Status,
 };
 use capmesh_protocol::messages::to_robot::JobOffer;
-use capmesh_protocol::{ConfigurationReply, FavorGrant, Message, RobotSpec};
+use capmesh_protocol::{Message, RobotSpec};
 use std::collections::{BTreeMap, HashSet, VecDeque};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -538,7 +539,7 @@ impl Robot {
     }
 
     /// The graph of the team this robot is in, or of the last team it was in.
-    pub fn team_graph(&self) -> Option<crate::odkg::Canonical> {
+    pub fn team_graph(&self) -> Option<capmesh_core::odkg::Canonical> {
         self.inner.team_graph().map(|g| g.lock().odkg.canonical())
     }
 
@@ -746,12 +747,7 @@ fn expire_hold_later(inner: Arc<Inner>, agent: String, request_id: u64, hold: Du
 
 /// What this robot offers for a request, if anything (the same checks as offline).
 fn help(me: &RobotSpec, routed: &Routed) -> Option<Answer> {
-    match &routed.ask {
-        Ask::Favor(request) => passive::favor_check(request, me).map(Answer::Grant),
-        Ask::Capability(request) => {
-            active::configuration_reply(request, me).map(Answer::Configuration)
-        }
-    }
+    exchange::answer(&routed.ask, me)
 }
 
 /// Passes a request on to this robot's own scope and relays every grant it gathers, then
@@ -821,7 +817,7 @@ async fn handle_rpc(inner: Arc<Inner>, query: Query) {
     match message {
         Message::JobOffer(offer) => {
             let record = run_job(&inner, offer).await;
-            reply(&query, &Message::PhaseOne(record)).await;
+            reply(&query, &Message::JobRecord(record)).await;
         }
         Message::Accept(accept) => {
             let ack = take_acceptance(&inner, &accept);
@@ -954,14 +950,14 @@ fn release_from(inner: &Inner, release: &Release) -> bool {
 
 // ---------------------------------------------------------------- agent side
 
-async fn run_job(inner: &Arc<Inner>, offer: JobOffer) -> PhaseOneRecord {
+async fn run_job(inner: &Arc<Inner>, offer: JobOffer) -> JobRecord {
     let started = Instant::now();
-    let mut record = PhaseOneRecord {
+    let mut record = JobRecord {
         job: offer.job.id.clone(),
         agent: inner.id().to_string(),
         method: offer.method,
         mode: None,
-        members: Vec::new(),
+        helpers: Vec::new(),
         stack: Vec::new(),
         phase1_ms: 0.0,
         status: JobStatus::Failed,
@@ -1012,12 +1008,7 @@ async fn run_job(inner: &Arc<Inner>, offer: JobOffer) -> PhaseOneRecord {
     if told_solo {
         // Told to work alone (a job handed over, an experiment): no favor to ask for.
         let me = inner.spec_now();
-        let mut d = Decision::new(offer.method, &offer.job, &me);
-        let can_solo = match offer.method {
-            Method::Passive => passive::PassiveAgent::new(&me, &offer.job).can_solo(),
-            Method::Active => active::ActiveAgent::new(&me, &offer.job).can_solo(),
-        };
-        d.restrict_to(WorkingMode::Solo, can_solo);
+        let d = Exchange::new(offer.method, &me, &offer.job).solo(&me, &offer.job);
         outcome = Some((d, Answered::new()));
     }
     while !told_solo && record.rounds < inner.cfg.timing.max_rounds {
@@ -1061,7 +1052,7 @@ async fn run_job(inner: &Arc<Inner>, offer: JobOffer) -> PhaseOneRecord {
         Some((d, answered)) if d.feasible => {
             record.status = JobStatus::Committed;
             record.mode = d.mode;
-            record.members = d.members.clone();
+            record.helpers = d.helpers.clone();
             record.stack = d.stack.clone();
             record.why = d.why.clone();
             inner.set_mode(RobotState::Busy);
@@ -1095,7 +1086,7 @@ async fn run_job(inner: &Arc<Inner>, offer: JobOffer) -> PhaseOneRecord {
 /// `C_job`, the agent's `C_self` and `C_req` on the job's level structure (Fig. 14).
 fn matrices(me: &RobotSpec, job: &capmesh_protocol::JobSpec) -> Matrices {
     let agent = passive::PassiveAgent::new(me, job);
-    let c_self = crate::capability::CapabilityMatrix::from_components(
+    let c_self = capmesh_core::capability::CapabilityMatrix::from_components(
         agent.c_job().structure(),
         &me.model.components,
     );
@@ -1119,10 +1110,10 @@ fn finish_as_agent(inner: &Inner) {
     };
 }
 
-async fn publish_record(inner: &Inner, record: &PhaseOneRecord) {
+async fn publish_record(inner: &Inner, record: &JobRecord) {
     if let Err(e) = inner
         .decision_pub
-        .put(encode(&Message::PhaseOne(record.clone())))
+        .put(encode(&Message::JobRecord(record.clone())))
         .await
     {
         tracing::debug!(robot = inner.id(), error = %e, "decision not published");
@@ -1157,14 +1148,8 @@ async fn phase_one_round(inner: &Arc<Inner>, offer: &JobOffer, hops: u8) -> Roun
     let me = inner.spec_now();
     let request_id = inner.next_request.fetch_add(1, Ordering::Relaxed);
     let timing = &inner.cfg.timing;
-    let ask = match offer.method {
-        Method::Passive => {
-            Ask::Favor(passive::PassiveAgent::new(&me, &offer.job).favor_request(request_id))
-        }
-        Method::Active => Ask::Capability(
-            active::ActiveAgent::new(&me, &offer.job).capability_request(request_id),
-        ),
-    };
+    let exchange = Exchange::new(offer.method, &me, &offer.job);
+    let ask = exchange.request(request_id);
     let routed = Routed {
         ask,
         hops_left: hops,
@@ -1196,44 +1181,31 @@ async fn phase_one_round(inner: &Arc<Inner>, offer: &JobOffer, hops: u8) -> Roun
     // The get ends early when every queryable has answered; one that lasted the whole
     // budget missed somebody.
     let timed_out = asked_at.elapsed() >= Duration::from_millis(timing.round_timeout_ms);
-    let mut grants: Vec<FavorGrant> = Vec::new();
-    let mut configs: Vec<ConfigurationReply> = Vec::new();
+    let mut helpful: Vec<Answer> = Vec::new();
     let mut answered = Answered::new();
     let mut contended = timed_out;
     for answer in answers {
-        match answer {
-            Answer::Grant(g)
-                if g.request_id == request_id && !answered.contains_key(&g.helper.id) =>
-            {
-                answered.insert(g.helper.id.clone(), g.helper.clone());
-                grants.push(g);
-            }
-            Answer::Configuration(c)
-                if c.request_id == request_id && !answered.contains_key(&c.robot.id) =>
-            {
-                answered.insert(c.robot.id.clone(), c.robot.clone());
-                configs.push(c);
-            }
+        let helper = match &answer {
+            Answer::Grant(g) if g.request_id == request_id => &g.helper,
+            Answer::Configuration(c) if c.request_id == request_id => &c.robot,
             Answer::Decline {
                 reason: DeclineReason::Held { .. } | DeclineReason::Busy,
                 ..
-            } => contended = true,
-            _ => {}
+            } => {
+                contended = true;
+                continue;
+            }
+            _ => continue,
+        };
+        if !answered.contains_key(&helper.id) {
+            answered.insert(helper.id.clone(), helper.clone());
+            helpful.push(answer);
         }
     }
     inner.set_mode(RobotState::Agent);
-    let (mut decision, can_solo) = match offer.method {
-        Method::Passive => {
-            let agent = passive::PassiveAgent::new(&me, &offer.job);
-            (agent.select(&grants), agent.can_solo())
-        }
-        Method::Active => {
-            let agent = active::ActiveAgent::new(&me, &offer.job);
-            (agent.decide(&configs, &inner.cfg.options), agent.can_solo())
-        }
-    };
+    let mut decision = exchange.decide(&helpful, &inner.cfg.options);
     if let Some(mode) = offer.mode {
-        decision.restrict_to(mode, can_solo);
+        exchange.restrict(&mut decision, mode);
     }
     Round {
         decision,
@@ -1253,7 +1225,7 @@ async fn commit(
     executes: bool,
 ) -> bool {
     let chosen: Vec<String> = if d.feasible {
-        d.members.clone()
+        d.helpers.clone()
     } else {
         Vec::new()
     };
@@ -1376,7 +1348,7 @@ fn watch_agent(inner: Arc<Inner>, agent: String) {
 fn spawn_work(
     inner: Arc<Inner>,
     offer: JobOffer,
-    mut record: PhaseOneRecord,
+    mut record: JobRecord,
     d: Decision,
     answered: Answered,
 ) {
@@ -1386,7 +1358,7 @@ fn spawn_work(
         }
         let (tx, mut lost_rx) = tokio::sync::mpsc::unbounded_channel();
         *inner.lost.lock().unwrap_or_else(|p| p.into_inner()) = Some(tx.clone());
-        let mut members = d.members.clone();
+        let mut members = d.helpers.clone();
         let mut specs = answered;
         let mut watchers = watch_helpers(&inner, &members, &tx).await;
         let mut failure = None;
@@ -1487,13 +1459,13 @@ fn spawn_work(
                 tokio::time::sleep(backoff(inner.id(), attempt)).await;
             }
             if let Some((new, answered)) = replaced {
-                for old in members.iter().filter(|m| !new.members.contains(m)) {
+                for old in members.iter().filter(|m| !new.helpers.contains(m)) {
                     release(&inner, old, 0).await;
                 }
-                members = new.members.clone();
+                members = new.helpers.clone();
                 specs.extend(answered);
                 record.mode = new.mode;
-                record.members = new.members.clone();
+                record.helpers = new.helpers.clone();
                 record.stack = new.stack.clone();
                 decision = new;
                 watchers = watch_helpers(&inner, &members, &tx).await;
@@ -1541,8 +1513,8 @@ fn spawn_work(
 /// A subcontract hands the job over (Sec. II-B: "the job is transferred"): the helper gets
 /// it as its own agent, told to work solo, and this robot is free at once. It reports the
 /// job's end when the helper reports it (or fails it if the helper vanishes first).
-async fn hand_over(inner: Arc<Inner>, offer: JobOffer, mut record: PhaseOneRecord, d: Decision) {
-    let Some(helper) = d.members.first().cloned() else {
+async fn hand_over(inner: Arc<Inner>, offer: JobOffer, mut record: JobRecord, d: Decision) {
+    let Some(helper) = d.helpers.first().cloned() else {
         return;
     };
     let key = inner.cfg.keys.decision(&helper);
@@ -1561,7 +1533,7 @@ async fn hand_over(inner: Arc<Inner>, offer: JobOffer, mut record: PhaseOneRecor
     finish_as_agent(&inner);
     inner.publish_status().await;
     let outcome = match (answer, finals) {
-        (Some(Message::PhaseOne(r)), Ok(finals)) if r.status == JobStatus::Committed => {
+        (Some(Message::JobRecord(r)), Ok(finals)) if r.status == JobStatus::Committed => {
             inner
                 .event(
                     EventKind::Released,
@@ -1576,7 +1548,7 @@ async fn hand_over(inner: Arc<Inner>, offer: JobOffer, mut record: PhaseOneRecor
                         let Ok(sample) = sample else { break Err("the helper's records stopped".to_string()) };
                         let key = sample.key_expr().as_str().to_string();
                         match inner.drops.decode(&key, &sample.payload().to_bytes()) {
-                            Some(Message::PhaseOne(r)) if r.job == offer.job.id && r.status != JobStatus::Committed => break Ok(r),
+                            Some(Message::JobRecord(r)) if r.job == offer.job.id && r.status != JobStatus::Committed => break Ok(r),
                             _ => {}
                         }
                     }
@@ -1586,7 +1558,7 @@ async fn hand_over(inner: Arc<Inner>, offer: JobOffer, mut record: PhaseOneRecor
                 }
             }
         }
-        (Some(Message::PhaseOne(r)), _) => Err(format!(
+        (Some(Message::JobRecord(r)), _) => Err(format!(
             "{helper} did not take the job over: {}",
             r.reason.unwrap_or_else(|| format!("{:?}", r.status))
         )),
@@ -1624,7 +1596,7 @@ async fn do_work(
         return Ok(None);
     };
     let me = inner.spec_now();
-    let team = crate::plan::Team::from_decision(&d, specs.values().chain([&me]))
+    let team = capmesh_core::plan::Team::from_decision(&d, specs.values().chain([&me]))
         .map_err(|e| format!("no team for {}: {e}", offer.job.id))?;
     execute::execute(&inner, &offer, site, team, &graph)
         .await

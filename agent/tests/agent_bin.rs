@@ -4,10 +4,10 @@
 //! 2 and an error that names the file and the field. Every wait has a deadline; the robot
 //! processes are killed when the test ends, pass or fail.
 
-use capmesh_agent::mesh::{free_local_port, Topology};
 use capmesh_agent::spec::load_scenario;
+use capmesh_mesh::{free_local_port, Topology};
 use capmesh_protocol::keys::Keys;
-use capmesh_protocol::messages::robot_to_observer::{JobStatus, PhaseOneRecord};
+use capmesh_protocol::messages::robot_to_observer::{JobRecord, JobStatus};
 use capmesh_protocol::messages::to_robot::JobOffer;
 use capmesh_protocol::wire::{self, Message};
 use capmesh_protocol::{Method, WorkingMode};
@@ -159,7 +159,7 @@ async fn offer(
     keys: &Keys,
     robot: &str,
     offer: JobOffer,
-) -> Result<PhaseOneRecord, String> {
+) -> Result<JobRecord, String> {
     let bytes = wire::encode(&Message::JobOffer(offer)).map_err(|e| e.to_string())?;
     let replies = session
         .get(keys.rpc(robot))
@@ -177,7 +177,7 @@ async fn offer(
         .result()
         .map_err(|e| format!("error reply: {:?}", e.payload().to_bytes()))?;
     match wire::decode(&sample.payload().to_bytes()) {
-        Ok(Message::PhaseOne(record)) => Ok(record),
+        Ok(Message::JobRecord(record)) => Ok(record),
         Ok(other) => Err(format!("unexpected reply {}", other.kind())),
         Err(e) => Err(format!("reply does not decode: {e}")),
     }
@@ -249,7 +249,7 @@ async fn two_robot_processes_form_the_job2_partnership() {
     assert!(
         record.status == JobStatus::Committed
             && record.mode == Some(WorkingMode::Partnership)
-            && record.members == ["M1"]
+            && record.helpers == ["M1"]
             && record.agent == "M2",
         "job2 -> M2 (passive) with M1 near should be a partnership with M1: {record:?}\n{}",
         agents.logs()

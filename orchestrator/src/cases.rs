@@ -5,7 +5,7 @@
 
 use anyhow::{bail, Context, Result};
 use capmesh_agent::spec::Scenario;
-use capmesh_agent::{decide, DecideOptions, Decision, Method, WorkingMode};
+use capmesh_core::{decide, DecideOptions, Decision, Method, WorkingMode};
 use capmesh_protocol::RobotSpec;
 use serde::Deserialize;
 use std::collections::BTreeMap;
@@ -59,7 +59,7 @@ pub struct Expect {
     pub mode: Option<WorkingMode>,
     /// The helpers, in the order they join.
     #[serde(default)]
-    pub members: Vec<String>,
+    pub helpers: Vec<String>,
     /// For an assembly, the tower bottom to top.
     #[serde(default)]
     pub stack: Vec<String>,
@@ -77,7 +77,7 @@ impl Expect {
         let got = outcome(d);
         let same = got.feasible == self.feasible
             && got.mode == self.mode
-            && got.members == self.members
+            && got.helpers == self.helpers
             && got.stack == self.stack
             && self.responsive.is_none_or(|n| n == d.responsive)
             && self.candidates.is_none_or(|n| n == d.candidates.len());
@@ -143,7 +143,7 @@ pub fn outcome(d: &Decision) -> Expect {
     Expect {
         feasible: d.feasible,
         mode: d.mode,
-        members: d.members.clone(),
+        helpers: d.helpers.clone(),
         stack: d.stack.clone(),
         responsive: None,
         candidates: None,
@@ -156,7 +156,7 @@ pub fn summary(d: &Decision) -> String {
         None => "infeasible".into(),
         Some(WorkingMode::Solo) => "solo".into(),
         Some(WorkingMode::Assembly) => format!("assembly, tower {}", d.stack.join(" / ")),
-        Some(m) => format!("{m} with {}", d.members.join(", ")),
+        Some(m) => format!("{m} with {}", d.helpers.join(", ")),
     }
 }
 

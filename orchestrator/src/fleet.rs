@@ -3,11 +3,11 @@
 //! `capmesh bench` and by the end-to-end tests, so all three run the same mesh.
 
 use anyhow::{anyhow, Context, Result};
-use capmesh_agent::mesh::{self, Topology};
 use capmesh_agent::robot::{Robot, RobotConfig, Scopes, Timing};
 use capmesh_agent::DecideOptions;
+use capmesh_mesh::{self as mesh, Topology};
 use capmesh_protocol::keys::Keys;
-use capmesh_protocol::messages::robot_to_observer::PhaseOneRecord;
+use capmesh_protocol::messages::robot_to_observer::JobRecord;
 use capmesh_protocol::messages::to_robot::JobOffer;
 use capmesh_protocol::{JobSpec, Message, Method, RobotSpec};
 use std::collections::BTreeMap;
@@ -203,12 +203,7 @@ impl Fleet {
     }
 
     /// Offers a job to `agent` and waits for its Phase 1 outcome.
-    pub async fn offer(
-        &self,
-        job: &JobSpec,
-        agent: &str,
-        method: Method,
-    ) -> Result<PhaseOneRecord> {
+    pub async fn offer(&self, job: &JobSpec, agent: &str, method: Method) -> Result<JobRecord> {
         self.offer_job(
             agent,
             JobOffer {
@@ -225,7 +220,7 @@ impl Fleet {
 
     /// Offers `job_offer` (its id replaced by the fleet's next) to `agent` and waits for its
     /// Phase 1 outcome.
-    pub async fn offer_job(&self, agent: &str, mut job_offer: JobOffer) -> Result<PhaseOneRecord> {
+    pub async fn offer_job(&self, agent: &str, mut job_offer: JobOffer) -> Result<JobRecord> {
         job_offer.offer_id = self.next_offer.fetch_add(1, Ordering::Relaxed);
         offer(
             &self.client,
@@ -281,7 +276,7 @@ pub async fn offer(
     agent: &str,
     job_offer: &JobOffer,
     timeout: Duration,
-) -> Result<PhaseOneRecord> {
+) -> Result<JobRecord> {
     let message = Message::JobOffer(job_offer.clone());
     let bytes = capmesh_protocol::wire::encode(&message)?;
     let replies = session
@@ -295,7 +290,7 @@ pub async fn offer(
     while let Ok(reply) = replies.recv_async().await {
         let Ok(sample) = reply.result() else { continue };
         match capmesh_protocol::wire::decode(&sample.payload().to_bytes()) {
-            Ok(Message::PhaseOne(record)) => return Ok(record),
+            Ok(Message::JobRecord(record)) => return Ok(record),
             Ok(other) => return Err(anyhow!("{agent} answered the offer with {}", other.kind())),
             Err(e) => {
                 return Err(anyhow!(

@@ -7,13 +7,12 @@
 //! - [`placement`]: where a simulated fleet stands, and so who hears whom;
 //! - [`report`]: decisions as a table for people and as JSON for scripts;
 //! - [`simulation`]: a fleet, the physics stub and jobs run from injection to done;
-//! - [`world`]: the physics stub robots act through, pure ([`world::World`]) and on the mesh;
 //! - [`cmd`]: the mesh subcommands of `capmesh` (`sim`, `inject`, `viz`, `experiment`,
 //!   `bench`);
 //! - [`select_neighbours`]: the neighbourhood an offline decision sees.
 //!
-//! The robot logic itself stays in `capmesh-agent`; this crate only injects jobs, plays the
-//! world and watches.
+//! The robot logic itself stays in `capmesh-agent` and the physics stub in `capmesh-world`;
+//! this crate only injects jobs, runs the world beside a fleet, and watches.
 
 pub mod cases;
 pub mod cmd;
@@ -21,7 +20,6 @@ pub mod fleet;
 pub mod placement;
 pub mod report;
 pub mod simulation;
-pub mod world;
 
 use anyhow::{bail, Result};
 use capmesh_protocol::RobotSpec;

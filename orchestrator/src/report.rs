@@ -1,6 +1,6 @@
 //! Decisions for people (a table) and for scripts (one JSON object).
 
-use capmesh_agent::Decision;
+use capmesh_core::Decision;
 use capmesh_protocol::Domain;
 use std::fmt::Write as _;
 
@@ -12,10 +12,7 @@ pub fn json(d: &Decision) -> String {
 /// The decision as a readable table. `rows` labels `C_req`'s rows with their domains.
 pub fn table(d: &Decision, c_req_domains: &[Domain]) -> String {
     let mut out = String::new();
-    let method = match d.method {
-        capmesh_agent::Method::Passive => "Method 1, passive",
-        capmesh_agent::Method::Active => "Method 2, active",
-    };
+    let method = d.method.title();
     let _ = writeln!(
         out,
         "{} -> {} ({method}): {} idle neighbour(s) answered",
@@ -23,12 +20,12 @@ pub fn table(d: &Decision, c_req_domains: &[Domain]) -> String {
     );
     let verdict = match d.mode {
         None => "infeasible".to_string(),
-        Some(m) if d.stack.is_empty() && d.members.is_empty() => m.to_string(),
-        Some(m) if d.stack.is_empty() => format!("{m} with {}", d.members.join(", ")),
+        Some(m) if d.stack.is_empty() && d.helpers.is_empty() => m.to_string(),
+        Some(m) if d.stack.is_empty() => format!("{m} with {}", d.helpers.join(", ")),
         Some(m) => format!(
             "{m}, tower {} (bottom to top; helpers {})",
             d.stack.join(" / "),
-            d.members.join(", ")
+            d.helpers.join(", ")
         ),
     };
     let _ = writeln!(out, "decision: {verdict}");

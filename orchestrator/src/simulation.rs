@@ -1,5 +1,5 @@
 //! A whole simulation in one process: the fleet ([`crate::fleet`]), the physics stub on its
-//! own mesh session ([`crate::world`]) with every robot's body in it, and jobs run from
+//! own mesh session ([`capmesh_world`]) with every robot's body in it, and jobs run from
 //! injection to done. `capmesh sim`, `capmesh experiment` and the end-to-end tests all run
 //! jobs through [`Simulation::run_job`].
 //!
@@ -10,14 +10,14 @@
 //! site is cleared from the floor.
 
 use crate::fleet::{Fleet, FleetOptions, Member};
-use crate::world::physics::{World, WorldConfig};
-use crate::world::service::{Clock, WorldService};
 use anyhow::{anyhow, Context, Result};
 use capmesh_protocol::messages::robot_to_driver::{Act, Command};
-use capmesh_protocol::messages::robot_to_observer::{JobStatus, PhaseOneRecord};
+use capmesh_protocol::messages::robot_to_observer::{JobRecord, JobStatus};
 use capmesh_protocol::messages::to_robot::JobOffer;
 use capmesh_protocol::{JobSpec, Message, Method, WorkingMode};
 use capmesh_viz::{Bridge, Logger, RerunTarget};
+use capmesh_world::physics::{World, WorldConfig};
+use capmesh_world::service::{Clock, WorldService};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use std::time::Duration;
@@ -159,7 +159,7 @@ impl Simulation {
 
     /// Runs one job: lays out its site (when it has a task), offers it, and waits for the
     /// final record (done, failed or infeasible). A job without a task ends at Phase 1.
-    pub async fn run_job(&self, run: JobRun<'_>) -> Result<PhaseOneRecord> {
+    pub async fn run_job(&self, run: JobRun<'_>) -> Result<JobRecord> {
         let n = self
             .jobs_run
             .fetch_add(1, std::sync::atomic::Ordering::Relaxed)
@@ -269,7 +269,7 @@ impl Simulation {
             zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>,
         >,
         run: &JobRun<'_>,
-    ) -> Result<PhaseOneRecord> {
+    ) -> Result<JobRecord> {
         let deadline = tokio::time::Instant::now() + self.opts.job_timeout;
         loop {
             let sample = tokio::time::timeout_at(deadline, finals.recv_async())
@@ -284,7 +284,7 @@ impl Simulation {
                 })?
                 .map_err(|e| anyhow!("decision subscriber: {e}"))?;
             let bytes = sample.payload().to_bytes();
-            if let Ok(Message::PhaseOne(r)) = capmesh_protocol::wire::decode(&bytes) {
+            if let Ok(Message::JobRecord(r)) = capmesh_protocol::wire::decode(&bytes) {
                 if r.job == run.job.id && r.status != JobStatus::Committed {
                     return Ok(r);
                 }

@@ -69,7 +69,7 @@ fn every_paper_case_through_capmesh_match() {
             .map(|m| Value::String(m.to_string()))
             .unwrap_or(Value::Null);
         assert_eq!(v["mode"], mode, "{}", case.id);
-        assert_eq!(strings(&v["members"]), e.members, "{}", case.id);
+        assert_eq!(strings(&v["helpers"]), e.helpers, "{}", case.id);
         assert_eq!(strings(&v["stack"]), e.stack, "{}", case.id);
         assert_eq!(v["agent"], Value::String(case.agent.clone()), "{}", case.id);
         assert!(v["scores"].is_object(), "{}", case.id);
@@ -310,7 +310,7 @@ fn sim_runs_the_paper_scenario_to_done_and_writes_records_and_a_recording() {
             "job",
             "agent",
             "mode",
-            "members",
+            "helpers",
             "phase1_ms",
             "completion_s",
             "status",
@@ -371,7 +371,7 @@ fn inject_exit_codes() {
     );
     // Nothing listens on the port: the client session cannot open, which is the mesh not
     // delivering (1), not bad input. A peer session opens, but sees no robot.
-    let port = capmesh_agent::mesh::free_local_port().unwrap();
+    let port = capmesh_mesh::free_local_port().unwrap();
     let endpoint = format!("tcp/127.0.0.1:{port}");
     for (mode, needle) in [
         ("client", "cannot open the zenoh session"),

@@ -13,7 +13,7 @@ pub mod to_robot {
     use super::*;
 
     /// A job for the receiving robot, which becomes its agent. Asked on the robot's `rpc`
-    /// key; the reply is a [`super::robot_to_observer::PhaseOneRecord`].
+    /// key; the reply is a [`super::robot_to_observer::JobRecord`].
     #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
     pub struct JobOffer {
         /// Unique per offer.
@@ -429,6 +429,19 @@ pub mod robot_to_observer {
         }
     }
 
+    impl std::fmt::Display for RobotState {
+        fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            f.write_str(match self {
+                RobotState::Idle => "idle",
+                RobotState::Agent => "agent",
+                RobotState::SeekingHelp => "seeking help",
+                RobotState::Helper => "helper",
+                RobotState::Busy => "busy",
+                RobotState::LowBattery => "low battery",
+            })
+        }
+    }
+
     /// A robot's state, as it publishes it.
     #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
     pub struct Status {
@@ -460,9 +473,22 @@ pub mod robot_to_observer {
         Done,
     }
 
-    /// One Phase 1 outcome, as the agent reports it.
+    impl std::fmt::Display for JobStatus {
+        fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            f.write_str(match self {
+                JobStatus::Committed => "committed",
+                JobStatus::Infeasible => "infeasible",
+                JobStatus::Failed => "failed",
+                JobStatus::Done => "done",
+            })
+        }
+    }
+
+    /// A job as its agent reports it: the Phase 1 outcome (the reply to the offer, status
+    /// `committed`, `infeasible` or `failed`), then once more when the job ends (`done` or
+    /// `failed`, with `completion_s` and `actions`).
     #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-    pub struct PhaseOneRecord {
+    pub struct JobRecord {
         /// The job.
         pub job: String,
         /// The agent.
@@ -472,7 +498,7 @@ pub mod robot_to_observer {
         /// The working mode, when a team was committed.
         pub mode: Option<WorkingMode>,
         /// The helpers, in the order they joined.
-        pub members: Vec<String>,
+        pub helpers: Vec<String>,
         /// For an assembly, the tower bottom to top.
         pub stack: Vec<String>,
         /// Job received to team committed, acceptances included, in ms.

@@ -236,6 +236,16 @@ impl std::str::FromStr for Method {
     }
 }
 
+impl Method {
+    /// The method as the paper names it: `Method 1, passive` or `Method 2, active`.
+    pub fn title(self) -> &'static str {
+        match self {
+            Method::Passive => "Method 1, passive",
+            Method::Active => "Method 2, active",
+        }
+    }
+}
+
 impl fmt::Display for Method {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(match self {

@@ -41,7 +41,7 @@ pub enum Message {
     /// A robot's state.
     Status(robot_to_observer::Status),
     /// A Phase 1 outcome (also the reply to a job offer).
-    PhaseOne(robot_to_observer::PhaseOneRecord),
+    JobRecord(robot_to_observer::JobRecord),
     /// A plain acknowledgement.
     Ack,
     /// An action for a robot's body.
@@ -78,7 +78,7 @@ impl Message {
             Message::Release(_) => "release",
             Message::Leave(_) => "leave",
             Message::Status(_) => "status",
-            Message::PhaseOne(_) => "phase_one",
+            Message::JobRecord(_) => "job_record",
             Message::Ack => "ack",
             Message::Act(_) => "act",
             Message::Outcome(_) => "outcome",

@@ -5,20 +5,20 @@
 //! drains its battery below the idle threshold not becoming idle; the recording drawing
 //! every robot of the fleet. Every await that could hang is under a timeout.
 
-use capmesh_agent::odkg::{Canonical, Layer, Node, Observation, Odkg};
-use capmesh_agent::plan;
 use capmesh_agent::robot::Timing;
 use capmesh_agent::spec::Scenario;
+use capmesh_core::odkg::{Canonical, Layer, Node, Observation, Odkg};
+use capmesh_core::plan;
 use capmesh_orchestrator::fleet::FleetOptions;
 use capmesh_orchestrator::placement::{fill, floor_side_units, place, Layout};
 use capmesh_orchestrator::simulation::{JobRun, SimOptions, Simulation};
-use capmesh_orchestrator::world::service::Clock;
-use capmesh_protocol::messages::robot_to_observer::{JobStatus, PhaseOneRecord, RobotState};
+use capmesh_protocol::messages::robot_to_observer::{JobRecord, JobStatus, RobotState};
 use capmesh_protocol::model::IDLE_BATTERY_PCT;
 use capmesh_protocol::{Method, WorkingMode};
 use capmesh_tests::paper;
 use capmesh_viz::logger::paths;
 use capmesh_viz::{rrd, Bridge, RerunTarget};
+use capmesh_world::service::Clock;
 use std::collections::{BTreeMap, BTreeSet};
 use std::future::Future;
 use std::path::Path;
@@ -77,7 +77,7 @@ async fn run(
     job: &str,
     agent: &str,
     method: Method,
-) -> PhaseOneRecord {
+) -> JobRecord {
     let spec = s.job(job).unwrap();
     let what = format!("{job} to {agent}");
     let record = within(
@@ -172,7 +172,7 @@ fn rebuild(g: &Canonical) -> Odkg {
 fn job_layer_done(g: &Canonical) -> bool {
     let odkg = rebuild(g);
     let goal = plan::goal(&odkg.job_layer(), &plan::hot_boxes(&odkg));
-    odkg.job_status(&goal).done()
+    odkg.completion(&goal).done()
 }
 
 /// What the robot layer of a team with these members must hold: every member, every
@@ -241,7 +241,7 @@ async fn jobs_1_to_5_run_to_done_over_the_mesh() {
                 r.method,
                 r.status,
                 r.mode,
-                r.members,
+                r.helpers,
                 r.stack,
                 r.completion_s,
                 r.actions,
@@ -256,7 +256,7 @@ async fn jobs_1_to_5_run_to_done_over_the_mesh() {
             assert_eq!(r.status, JobStatus::Infeasible, "{summary}");
             let reason = r.reason.as_deref().unwrap_or_default();
             assert!(reason.contains("non-assemblable"), "{reason}");
-            assert!(r.members.is_empty() && r.completion_s.is_none(), "{r:?}");
+            assert!(r.helpers.is_empty() && r.completion_s.is_none(), "{r:?}");
         } else {
             assert_eq!(r.status, JobStatus::Done, "{summary}");
             assert!(r.completion_s.is_some_and(|c| c > 0.0), "{summary}");
@@ -270,7 +270,7 @@ async fn jobs_1_to_5_run_to_done_over_the_mesh() {
             .find(|r| r.job == job && r.agent == agent && r.method == method)
             .unwrap_or_else(|| panic!("no record of {job} to {agent}"))
     };
-    let team = |r: &PhaseOneRecord| (r.mode, r.members.clone(), r.stack.clone());
+    let team = |r: &JobRecord| (r.mode, r.helpers.clone(), r.stack.clone());
     use WorkingMode::*;
     // Job 1: M1 carries O1's heat sensor (the only one).
     assert_eq!(
@@ -339,7 +339,7 @@ async fn jobs_1_to_5_run_to_done_over_the_mesh() {
     // one they led hold it as they finished it: the robots that acted on that job, the
     // job's objects where the goal wants them. (Whether the helpers hold the same graph is
     // `members_agree_on_the_team_graph_after_a_job`.)
-    let done: Vec<&PhaseOneRecord> = records
+    let done: Vec<&JobRecord> = records
         .iter()
         .filter(|r| r.status == JobStatus::Done)
         .collect();
@@ -349,7 +349,7 @@ async fn jobs_1_to_5_run_to_done_over_the_mesh() {
         let last = done
             .iter()
             .rev()
-            .find(|r| &r.agent == id || r.members.contains(id));
+            .find(|r| &r.agent == id || r.helpers.contains(id));
         let Some(r) = last else {
             assert_eq!(robot.team_graph(), None, "{id} was in no team");
             continue;
@@ -389,7 +389,7 @@ async fn jobs_1_to_5_run_to_done_over_the_mesh() {
         .map(String::from)
         .to_vec();
     // The last job each agent led (the graph the viewer shows on its key).
-    let last_led: BTreeMap<&str, &PhaseOneRecord> =
+    let last_led: BTreeMap<&str, &JobRecord> =
         done.iter().map(|r| (r.agent.as_str(), *r)).collect();
     for agent in last_led.keys() {
         want.push(paths::robot_layer(agent).to_string());
@@ -411,7 +411,7 @@ async fn jobs_1_to_5_run_to_done_over_the_mesh() {
     let subcontractors: BTreeSet<&str> = records
         .iter()
         .filter(|r| r.mode == Some(WorkingMode::Subcontract))
-        .flat_map(|r| r.members.iter().map(String::as_str))
+        .flat_map(|r| r.helpers.iter().map(String::as_str))
         .collect();
     assert!(!subcontractors.is_empty(), "seed 1 has a subcontract");
     for e in entities.iter().filter(|e| e.starts_with("/teams/")) {
@@ -450,7 +450,7 @@ async fn jobs_1_to_5_run_to_done_over_the_mesh() {
     let worked: BTreeSet<String> = records
         .iter()
         .filter(|r| r.status == JobStatus::Done)
-        .flat_map(|r| r.members.iter().chain([&r.agent]).cloned())
+        .flat_map(|r| r.helpers.iter().chain([&r.agent]).cloned())
         .collect();
     for id in sim_ids(&s) {
         let rows = rec.robot_rows(&id);
@@ -519,12 +519,12 @@ fn drawn_wrong(rec: &rrd::Recording, s: &Scenario) -> Vec<String> {
 
 /// The robots that act on a job (and are in its graph): a subcontracting agent only
 /// coordinates.
-fn acting(r: &PhaseOneRecord) -> Vec<String> {
+fn acting(r: &JobRecord) -> Vec<String> {
     if r.mode == Some(WorkingMode::Subcontract) {
-        r.members.clone()
+        r.helpers.clone()
     } else {
         std::iter::once(r.agent.clone())
-            .chain(r.members.iter().cloned())
+            .chain(r.helpers.iter().cloned())
             .collect()
     }
 }
@@ -677,11 +677,11 @@ type Decisions =
     zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
 
 /// The next `committed` record on `decisions`.
-async fn committed(decisions: &Decisions) -> PhaseOneRecord {
+async fn committed(decisions: &Decisions) -> JobRecord {
     use capmesh_protocol::{wire, Message};
     loop {
         let sample = decisions.recv_async().await.unwrap();
-        if let Ok(Message::PhaseOne(r)) = wire::decode(&sample.payload().to_bytes()) {
+        if let Ok(Message::JobRecord(r)) = wire::decode(&sample.payload().to_bytes()) {
             if r.status == JobStatus::Committed {
                 return r;
             }
@@ -697,7 +697,7 @@ async fn a_helper_lost_mid_job_is_replaced_and_the_job_ends_done() {
     let (s, sim, decisions) = slow_sim_watching("jobslost", "S2").await;
     let lose_the_helper = async {
         let r = committed(&decisions).await;
-        assert_eq!(r.members, strings(&["S1"]), "{r:?}");
+        assert_eq!(r.helpers, strings(&["S1"]), "{r:?}");
         // Let S1 get going, then take it off the mesh.
         tokio::time::sleep(Duration::from_millis(500)).await;
         sim.fleet()
@@ -725,8 +725,8 @@ async fn a_helper_lost_mid_job_is_replaced_and_the_job_ends_done() {
     assert_eq!(record.status, JobStatus::Done, "{record:?}");
     assert!(record.rounds > 1, "a replacement round ran: {record:?}");
     assert_eq!(record.mode, Some(WorkingMode::Partnership), "{record:?}");
-    assert_eq!(record.members.len(), 1, "{record:?}");
-    assert_ne!(record.members, strings(&["S1"]), "{record:?}");
+    assert_eq!(record.helpers.len(), 1, "{record:?}");
+    assert_ne!(record.helpers, strings(&["S1"]), "{record:?}");
     let g = sim.fleet().robot("S2").unwrap().team_graph().unwrap();
     assert!(job_layer_done(&g), "the graph says the job is done");
     assert!(!robots_in(&g).contains("S1"), "S1 left the robot layer");
@@ -772,7 +772,7 @@ async fn a_subcontract_hands_the_job_over_and_frees_the_agent() {
     .await;
     let record = record.unwrap();
     assert_eq!(record.status, JobStatus::Done, "{record:?}");
-    assert_eq!(record.members, strings(&["S1"]), "{record:?}");
+    assert_eq!(record.helpers, strings(&["S1"]), "{record:?}");
     assert!(
         record.completion_s.unwrap() > 0.0 && record.actions > 0,
         "{record:?}"

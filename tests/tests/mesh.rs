@@ -85,13 +85,13 @@ async fn paper_cases_decide_the_same_on_the_mesh() {
             .unwrap();
         let offline = cases::run(&scenario, case).unwrap();
         let same = record.mode == offline.mode
-            && record.members == offline.members
+            && record.helpers == offline.helpers
             && record.stack == offline.stack
             && (record.status == JobStatus::Infeasible) != offline.feasible;
         if !same {
             failures.push(format!(
                 "{}: mesh {record:?}\n  offline {:?} {:?}",
-                case.id, offline.mode, offline.members
+                case.id, offline.mode, offline.helpers
             ));
         }
         within("stop", fleet.stop()).await;
@@ -120,7 +120,7 @@ async fn a_helper_two_hops_away_is_found() {
         .await
         .unwrap();
     assert_eq!(record.status, JobStatus::Committed, "{record:?}");
-    assert_eq!(record.members, vec!["O1".to_string()]);
+    assert_eq!(record.helpers, vec!["O1".to_string()]);
     assert_eq!(record.stack, vec!["M1".to_string(), "O1".to_string()]);
     assert_eq!(fleet.robot("S1").unwrap().stats().forwarded, 1);
     assert_eq!(fleet.robot("O1").unwrap().team_of().as_deref(), Some("M1"));
@@ -167,12 +167,12 @@ async fn no_robot_joins_two_teams() {
             continue;
         }
         committed += 1;
-        for m in record.members.iter().chain(std::iter::once(&record.agent)) {
+        for m in record.helpers.iter().chain(std::iter::once(&record.agent)) {
             if let Some(other) = member_of.insert(m.clone(), record.agent.clone()) {
                 panic!("{m} is in the teams of {other} and {}", record.agent);
             }
         }
-        for m in &record.members {
+        for m in &record.helpers {
             assert_eq!(
                 fleet.robot(m).unwrap().team_of().as_deref(),
                 Some(record.agent.as_str())
@@ -226,7 +226,7 @@ async fn bad_messages_are_dropped_and_counted() {
     let record = within("job2", fleet.offer(job, "M2", Method::Passive))
         .await
         .unwrap();
-    assert_eq!(record.members, vec!["M1".to_string()], "{record:?}");
+    assert_eq!(record.helpers, vec!["M1".to_string()], "{record:?}");
     within("stop", fleet.stop()).await;
 }
 
@@ -235,10 +235,10 @@ async fn record_with(
     sub: &Decisions,
     agent: &str,
     status: JobStatus,
-) -> capmesh_protocol::messages::robot_to_observer::PhaseOneRecord {
+) -> capmesh_protocol::messages::robot_to_observer::JobRecord {
     loop {
         let sample = within("decision record", sub.recv_async()).await.unwrap();
-        if let Ok(capmesh_protocol::Message::PhaseOne(r)) =
+        if let Ok(capmesh_protocol::Message::JobRecord(r)) =
             capmesh_protocol::wire::decode(&sample.payload().to_bytes())
         {
             if r.agent == agent && matches!(r.status, JobStatus::Done | JobStatus::Failed) {
@@ -278,7 +278,7 @@ async fn m2_partners_with_m1(work_ms: u64, name: &str) -> (Fleet, Decisions) {
     let record = within("job2", fleet.offer(&job, "M2", Method::Passive))
         .await
         .unwrap();
-    assert_eq!(record.members, vec!["M1".to_string()], "{record:?}");
+    assert_eq!(record.helpers, vec!["M1".to_string()], "{record:?}");
     (fleet, sub)
 }
 
@@ -289,7 +289,7 @@ async fn a_killed_helper_is_replaced_and_the_job_ends() {
     let (mut fleet, sub) = m2_partners_with_m1(3_000, "kill").await;
     assert!(within("kill", fleet.kill("M1")).await);
     let done = record_with(&sub, "M2", JobStatus::Done).await;
-    assert_eq!(done.members, vec!["M3".to_string()], "{done:?}");
+    assert_eq!(done.helpers, vec!["M3".to_string()], "{done:?}");
     assert!(done.rounds >= 2, "{done:?}");
     assert_eq!(
         fleet.robot("M3").unwrap().team_of(),
@@ -305,7 +305,7 @@ async fn a_helper_low_on_battery_is_replaced() {
     let (fleet, sub) = m2_partners_with_m1(3_000, "battery").await;
     within("battery", fleet.robot("M1").unwrap().set_battery(25.0)).await;
     let done = record_with(&sub, "M2", JobStatus::Done).await;
-    assert_eq!(done.members, vec!["M3".to_string()], "{done:?}");
+    assert_eq!(done.helpers, vec!["M3".to_string()], "{done:?}");
     within("stop", fleet.stop()).await;
 }
 
@@ -343,7 +343,7 @@ async fn a_peer_mesh_decides_too() {
         Some(capmesh_protocol::WorkingMode::Partnership),
         "{record:?}"
     );
-    assert_eq!(record.members, vec!["M1".to_string()]);
+    assert_eq!(record.helpers, vec!["M1".to_string()]);
     assert_eq!(record.responsive, 2);
     within("stop", fleet.stop()).await;
 }
@@ -374,7 +374,7 @@ async fn an_unanswered_grant_times_out_and_the_helper_is_free() {
     // A would-be agent that asks and then never accepts nor releases.
     let m2 = s.robot("M2").unwrap();
     let job = s.job("job2").unwrap();
-    let request = capmesh_agent::passive::PassiveAgent::new(m2, job).favor_request(7);
+    let request = capmesh_core::passive::PassiveAgent::new(m2, job).favor_request(7);
     let ask = Message::Ask(Routed {
         ask: Ask::Favor(request),
         hops_left: 0,

@@ -12,8 +12,8 @@
 //! | `teams/<agent>/robot_layer` | `GraphNodes` + directed `GraphEdges`: robots and components, collaboration and control | `Shared` |
 //! | `teams/<agent>/job_layer` | `GraphNodes` + directed `GraphEdges`: objects, `on`/`in`/`in-contact` | `Shared` |
 //! | `teams/<agent>/cross_layer` | `GraphNodes` + directed `GraphEdges`: component -> object `observe`/`in-contact` | `Shared` |
-//! | `decisions/<agent>/c_job`, `c_self`, `c_req` | `Image` (L8, one pixel per entry, Fig. 14, one scale per decision) | `PhaseOneRecord` |
-//! | `decisions` | `TextLog`, one line per Phase 1 record | `PhaseOneRecord` |
+//! | `decisions/<agent>/c_job`, `c_self`, `c_req` | `Image` (L8, one pixel per entry, Fig. 14, one scale per decision) | `JobRecord` |
+//! | `decisions` | `TextLog`, one line per Phase 1 record | `JobRecord` |
 //! | `events` | `TextLog`, one line per event, level by kind | `Event` |
 //! | `metrics/phase1_ms`, `metrics/jobs_done`, `metrics/favor_events`, `metrics/completion_s` | `Scalars` | records, events |
 //! | `metrics/boxes_placed/<agent>` | `Scalars`: job progress | team graphs |
@@ -32,10 +32,10 @@
 //! [`Logger::finish`].
 
 use crate::{capability_image, shared_scale, VizError};
-use capmesh_agent::odkg::{Layer, Node, NodeKey, ObjectKind, ObjectNode, Odkg};
+use capmesh_core::odkg::{Layer, Node, NodeKey, ObjectKind, ObjectNode, Odkg};
 use capmesh_protocol::messages::driver_to_robot::{Body, Snapshot};
 use capmesh_protocol::messages::robot_to_observer::{
-    Event, EventKind, JobStatus, Led, PhaseOneRecord, Status,
+    Event, EventKind, JobRecord, JobStatus, Led, Status,
 };
 use capmesh_protocol::messages::team::Shared;
 use capmesh_protocol::{CapabilityRows, Domain, Message};
@@ -114,7 +114,7 @@ const MAX_NOTED_KEYS: usize = 4096;
 /// What the logger did, by kind.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct LoggerStats {
-    /// Messages logged, by [`Message::kind`] (`status`, `snapshot`, `phase_one`, ...).
+    /// Messages logged, by [`Message::kind`] (`status`, `snapshot`, `job_record`, ...).
     pub logged: BTreeMap<String, u64>,
     /// Messages of kinds the viewer does not show (job offers, asks, ...).
     pub ignored: u64,
@@ -220,7 +220,7 @@ impl Logger {
                 self.on_body(&o.body);
                 true
             }
-            Message::PhaseOne(r) => {
+            Message::JobRecord(r) => {
                 self.on_record(r)?;
                 true
             }
@@ -446,13 +446,13 @@ impl Logger {
 
     // ---- decisions, events, metrics ----
 
-    fn on_record(&mut self, r: &PhaseOneRecord) -> Result<(), VizError> {
-        let mut line = format!("{} @ {}: {}", r.job, r.agent, job_status_name(r.status));
+    fn on_record(&mut self, r: &JobRecord) -> Result<(), VizError> {
+        let mut line = format!("{} @ {}: {}", r.job, r.agent, r.status);
         if let Some(mode) = r.mode {
             line.push_str(&format!(", {mode:?}"));
         }
-        if !r.members.is_empty() {
-            line.push_str(&format!(", members [{}]", r.members.join(", ")));
+        if !r.helpers.is_empty() {
+            line.push_str(&format!(", helpers [{}]", r.helpers.join(", ")));
         }
         if !r.stack.is_empty() {
             line.push_str(&format!(", stack [{}]", r.stack.join(" < ")));
@@ -730,15 +730,6 @@ fn domain_color(d: Domain) -> [u8; 4] {
     }
 }
 
-fn job_status_name(s: JobStatus) -> &'static str {
-    match s {
-        JobStatus::Committed => "committed",
-        JobStatus::Infeasible => "infeasible",
-        JobStatus::Failed => "failed",
-        JobStatus::Done => "done",
-    }
-}
-
 fn event_name(k: EventKind) -> &'static str {
     match k {
         EventKind::FavorRequested => "favor requested",
@@ -764,7 +755,7 @@ fn is_favor_event(k: EventKind) -> bool {
 }
 /// Job progress in a team's graph: boxes resting on a place.
 fn boxes_placed(odkg: &Odkg) -> usize {
-    use capmesh_agent::odkg::{Node, NodeKey, ObjectKind, Relation};
+    use capmesh_core::odkg::{Node, NodeKey, ObjectKind, Relation};
     let kind = |key: &NodeKey| match odkg.node(key) {
         Some(Node::Object(o)) => Some(o.attributes.kind.clone()),
         _ => None,

@@ -3,14 +3,14 @@
 //! [`capmesh_viz::rrd`] (rerun's own decoder) to check what a viewer would see.
 //! Also: the `--rerun` target parser, and the zenoh subscribers on one loopback session.
 
-use capmesh_agent::odkg::{
+use capmesh_core::odkg::{
     tower_observations, Edge, JobGraph, NodeKey, Observation, Odkg, PickAndPlace, PickBox,
     Relation, Update,
 };
 use capmesh_protocol::keys::Keys;
 use capmesh_protocol::messages::driver_to_robot::{Body, Snapshot};
 use capmesh_protocol::messages::robot_to_observer::{
-    Event, EventKind, JobStatus, Matrices, PhaseOneRecord, RobotState, Status,
+    Event, EventKind, JobRecord, JobStatus, Matrices, RobotState, Status,
 };
 use capmesh_protocol::messages::team::Shared;
 use capmesh_protocol::{
@@ -82,7 +82,7 @@ fn snapshot(t: f64, bodies: Vec<Body>, job: &JobGraph) -> Message {
         objects: job
             .objects
             .iter()
-            .map(|(id, a)| capmesh_agent::odkg::ObjectNode {
+            .map(|(id, a)| capmesh_core::odkg::ObjectNode {
                 id: id.clone(),
                 attributes: a.clone(),
             })
@@ -106,12 +106,12 @@ fn rows(rows: &[(Domain, u32, u32, [u32; 3])]) -> CapabilityRows {
 }
 
 fn record(status: JobStatus) -> Message {
-    Message::PhaseOne(PhaseOneRecord {
+    Message::JobRecord(JobRecord {
         job: "job3b".into(),
         agent: "L1".into(),
         method: Method::Passive,
         mode: Some(WorkingMode::Assembly),
-        members: vec!["M1".into()],
+        helpers: vec!["M1".into()],
         stack: vec!["L1".into(), "M1".into()],
         phase1_ms: 12.5,
         status,
@@ -284,7 +284,7 @@ fn a_run_reads_back_from_the_rrd() {
     assert_eq!(stats.logged["snapshot"], 5);
     assert_eq!(stats.logged["status"], 5);
     assert_eq!(stats.logged["event"], 7);
-    assert_eq!(stats.logged["phase_one"], 2);
+    assert_eq!(stats.logged["job_record"], 2);
     assert_eq!(stats.logged["shared"], 2);
 
     let rec = rrd::read(&path).expect("the .rrd reads back");
@@ -526,7 +526,7 @@ async fn the_bridge_logs_what_the_mesh_publishes_and_counts_bad_bytes() {
         logged,
         BTreeMap::from([
             ("event", 1),
-            ("phase_one", 1),
+            ("job_record", 1),
             ("shared", 1),
             ("snapshot", 1),
             ("status", 1)

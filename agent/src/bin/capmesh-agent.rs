@@ -10,7 +10,7 @@
 //! session (its liveliness token vanishes with it). It links no rerun and no orchestrator.
 //!
 //! The zenoh configuration, as in zenoh's own examples (the flags are
-//! [`capmesh_agent::mesh::MeshArgs`], shared with `capmesh inject`):
+//! [`capmesh_mesh::MeshArgs`], shared with `capmesh inject`):
 //! - without `--zenoh-config`, it is built from the flags: `--mode` (default `peer`),
 //!   `--listen`, `--connect`, and multicast scouting **off** unless `--multicast`;
 //! - with `--zenoh-config FILE`, the file is loaded as it is, and each flag that is given
@@ -28,9 +28,9 @@
 //! cannot open, e.g. a listen port in use; a declaration fails; the session does not close).
 
 use anyhow::anyhow;
-use capmesh_agent::mesh::{tidy, MeshArgs, Mode};
 use capmesh_agent::robot::{self, RobotConfig, Scopes, Timing};
 use capmesh_agent::{spec, DecideOptions};
+use capmesh_mesh::{tidy, MeshArgs, Mode};
 use capmesh_protocol::keys::{check_chunk, Keys};
 use clap::Parser;
 use std::path::PathBuf;

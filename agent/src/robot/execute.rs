@@ -1,4 +1,4 @@
-//! Phases 2 and 3 on the mesh (Fig. 2): the committed team plans ([`crate::plan`]) and
+//! Phases 2 and 3 on the mesh (Fig. 2): the committed team plans ([`capmesh_core::plan`]) and
 //! executes through its members' bodies while every member keeps the team's ODKG.
 //!
 //! - **The team's graph.** Every member (agent included) keeps one [`Odkg`] per team it is
@@ -6,7 +6,7 @@
 //!   [`Shared`] batch of [`Update`]s that arrives there. The agent, which planned each step,
 //!   turns the step's outcome (what the member's body did and saw) into observations
 //!   ([`plan::observations`]: it knows which box the step was for), stamps them with its
-//!   Lamport clock and publishes them. The merge is order-free ([`crate::odkg`]), so members
+//!   Lamport clock and publishes them. The merge is order-free ([`capmesh_core::odkg`]), so members
 //!   converge. A subscriber that was not declared yet misses a publication, so the agent
 //!   also publishes its whole log once the job is over (anti-entropy): after that, every
 //!   member that is still on the mesh holds the same graph. Anyone may publish on the key
@@ -17,13 +17,13 @@
 //!   helper's as a [`Perform`] on its `rpc` key, which the helper executes with its own
 //!   body and answers with a [`Performed`] (the outcome). The job
 //!   is done when the job layer is connected and its kinematic relations are the goal's
-//!   (`job_status`); `completion_s` is the world's clock then, minus the offer's
+//!   (`Odkg::completion`); `completion_s` is the world's clock then, minus the offer's
 //!   `issued_s`.
 
 use super::{encode, reply, Inner};
-use crate::odkg::{self, NodeKey, Observation, Odkg, Update};
-use crate::plan::{self, LaneStep, Planner, Step, Team};
-use crate::WorkingMode;
+use capmesh_core::odkg::{self, NodeKey, Observation, Odkg, Update};
+use capmesh_core::plan::{self, LaneStep, Planner, Step, Team};
+use capmesh_core::WorkingMode;
 use capmesh_protocol::messages::driver_to_robot::{Body, Outcome};
 use capmesh_protocol::messages::robot_to_driver::{Act, Command};
 use capmesh_protocol::messages::robot_to_observer::EventKind;

@@ -21,7 +21,7 @@
 
 use anyhow::{Context, Result};
 use capmesh_agent::spec::{self, Scenario};
-use capmesh_agent::{decide, passive, DecideOptions, Method};
+use capmesh_core::{decide, passive, DecideOptions, Method};
 use capmesh_orchestrator::cmd::{bench, experiment, inject, sim, viz};
 use capmesh_orchestrator::{cases, report, select_neighbours};
 use clap::{Parser, Subcommand};

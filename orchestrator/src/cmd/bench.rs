@@ -25,8 +25,8 @@ use crate::fleet::{Fleet, FleetOptions, Member};
 use crate::placement::{self, Layout};
 use anyhow::{anyhow, bail, Context, Result};
 use capmesh_agent::spec;
-use capmesh_agent::{decide, DecideOptions};
-use capmesh_protocol::messages::robot_to_observer::{JobStatus, PhaseOneRecord, RobotState};
+use capmesh_core::{decide, DecideOptions};
+use capmesh_protocol::messages::robot_to_observer::{JobRecord, JobStatus, RobotState};
 use capmesh_protocol::{wire, JobSpec, Message, Method, RobotSpec};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use rand::rngs::StdRng;
@@ -392,7 +392,7 @@ async fn rounds(
             continue;
         }
         match outcome {
-            Ok(PhaseOneRecord {
+            Ok(JobRecord {
                 status: JobStatus::Committed,
                 phase1_ms,
                 mode,
@@ -630,7 +630,7 @@ async fn phase1(args: Phase1Args) -> Result<()> {
             .client()
             .declare_subscriber(fleet.keys().all_decisions())
             .callback(move |sample| {
-                if let Ok(Message::PhaseOne(r)) = wire::decode(&sample.payload().to_bytes()) {
+                if let Ok(Message::JobRecord(r)) = wire::decode(&sample.payload().to_bytes()) {
                     if r.status != JobStatus::Committed && r.rounds > 1 {
                         replaced.fetch_add(1, Ordering::Relaxed);
                     }

@@ -10,7 +10,7 @@ use crate::placement::{self, Layout};
 use crate::simulation::{JobRun, SimOptions, Simulation};
 use anyhow::{Context, Result};
 use capmesh_agent::spec::{load_scenario, Injection, Scenario};
-use capmesh_protocol::messages::robot_to_observer::PhaseOneRecord;
+use capmesh_protocol::messages::robot_to_observer::JobRecord;
 use capmesh_protocol::WorkingMode;
 use indicatif::{ProgressBar, ProgressStyle};
 use plotters::prelude::*;
@@ -70,16 +70,16 @@ pub struct Row {
 }
 
 impl Row {
-    fn new(entry: &Injection, seed: u64, r: &PhaseOneRecord) -> Row {
+    fn new(entry: &Injection, seed: u64, r: &JobRecord) -> Row {
         Row {
             job: entry.job.clone(),
             mode: mode_name(entry.mode),
             agent: entry.agent.clone(),
             method: entry.method.to_string(),
             seed,
-            status: format!("{:?}", r.status).to_lowercase(),
+            status: r.status.to_string(),
             team: if r.stack.is_empty() {
-                r.members.join("+")
+                r.helpers.join("+")
             } else {
                 r.stack.join("/")
             },
@@ -310,7 +310,7 @@ async fn efficiency(args: EfficiencyArgs) -> Result<()> {
 }
 
 /// One run of one entry on a fresh fleet placed from `seed`.
-pub async fn run_once(scenario: &Scenario, entry: &Injection, seed: u64) -> Result<PhaseOneRecord> {
+pub async fn run_once(scenario: &Scenario, entry: &Injection, seed: u64) -> Result<JobRecord> {
     let layout = Layout {
         seed,
         ..Layout::default()

@@ -9,7 +9,7 @@
 //!
 //! The job's definition comes from the scenario file (default
 //! `orchestrator/scenarios/paper.toml`). The session is built by the same flags as
-//! `capmesh-agent`'s ([`capmesh_agent::mesh::MeshArgs`]): without `--zenoh-config`, from the
+//! `capmesh-agent`'s ([`capmesh_mesh::MeshArgs`]): without `--zenoh-config`, from the
 //! flags (mode `peer` by default, no listening unless `--listen`, multicast scouting off
 //! unless `--multicast`); with it, the file is used as it is and each flag given overrides
 //! that one setting. It only needs a link to the robot it offers to (or to a router): the
@@ -18,7 +18,7 @@
 //! It waits (within `--timeout-ms`) until the robot's liveliness token is visible, offers the
 //! job on the robot's `rpc` key ([`crate::fleet::offer`]) with the time that is left, and
 //! prints the outcome: `mode`, `members`, `stack`, `phase1_ms`, `status` and `reason`, or with
-//! `--json` the whole `PhaseOneRecord` as one JSON object.
+//! `--json` the whole `JobRecord` as one JSON object.
 //!
 //! Exit codes: **0** when the robot answered with an outcome, whatever its `status`
 //! (`committed`, `infeasible`, or `failed` when it refused the job, e.g. not idle); **2** on
@@ -30,10 +30,10 @@
 
 use crate::fleet;
 use anyhow::{anyhow, Result};
-use capmesh_agent::mesh::{tidy, MeshArgs, Mode};
 use capmesh_agent::spec;
+use capmesh_mesh::{tidy, MeshArgs, Mode};
 use capmesh_protocol::keys::{check_chunk, Keys};
-use capmesh_protocol::messages::robot_to_observer::{JobStatus, PhaseOneRecord};
+use capmesh_protocol::messages::robot_to_observer::JobRecord;
 use capmesh_protocol::messages::to_robot::JobOffer;
 use capmesh_protocol::{JobSpec, Method};
 use std::path::PathBuf;
@@ -74,7 +74,7 @@ pub struct Args {
     /// How long to wait for the robot to appear and then for its Phase 1 outcome, in all.
     #[arg(long, value_name = "MS", default_value_t = 10_000)]
     pub timeout_ms: u64,
-    /// Print the PhaseOneRecord as one JSON object.
+    /// Print the JobRecord as one JSON object.
     #[arg(long)]
     pub json: bool,
 }
@@ -130,7 +130,7 @@ pub async fn run(args: Args) -> Result<()> {
 
 /// Sends the job and returns the robot's Phase 1 outcome (for callers that handle the
 /// errors themselves).
-pub async fn inject(args: &Args) -> Result<PhaseOneRecord, InjectError> {
+pub async fn inject(args: &Args) -> Result<JobRecord, InjectError> {
     let scenario = spec::load_scenario(&args.scenario).map_err(input)?;
     let job = scenario
         .require_job(&args.job, &args.scenario)
@@ -170,7 +170,7 @@ async fn offer(
     args: &Args,
     job: &JobSpec,
     deadline: Instant,
-) -> Result<PhaseOneRecord, InjectError> {
+) -> Result<JobRecord, InjectError> {
     let alive = keys.alive(&args.to);
     if !wait_alive(session, &alive, deadline).await {
         return Err(mesh(anyhow!(
@@ -247,15 +247,6 @@ async fn wait_alive(session: &Session, key: &str, deadline: Instant) -> bool {
     }
 }
 
-fn status_name(status: JobStatus) -> &'static str {
-    match status {
-        JobStatus::Committed => "committed",
-        JobStatus::Infeasible => "infeasible",
-        JobStatus::Failed => "failed",
-        JobStatus::Done => "done",
-    }
-}
-
 fn list(ids: &[String]) -> String {
     if ids.is_empty() {
         "-".to_string()
@@ -265,20 +256,17 @@ fn list(ids: &[String]) -> String {
 }
 
 /// The outcome for people, one field a line.
-pub fn outcome(r: &PhaseOneRecord) -> String {
-    let method = match r.method {
-        Method::Passive => "Method 1, passive",
-        Method::Active => "Method 2, active",
-    };
+pub fn outcome(r: &JobRecord) -> String {
+    let method = r.method.title();
     let mode = r.mode.map_or("-".to_string(), |m| m.to_string());
     let reason = r.reason.as_deref().unwrap_or("-");
-    let status = status_name(r.status);
+    let status = r.status;
     let mut out = format!(
         "{} -> {} ({method}): {status}, {} round(s), {} idle neighbour(s) answered with help\n",
         r.job, r.agent, r.rounds, r.responsive
     );
     out.push_str(&format!("mode:      {mode}\n"));
-    out.push_str(&format!("members:   {}\n", list(&r.members)));
+    out.push_str(&format!("helpers:   {}\n", list(&r.helpers)));
     out.push_str(&format!("stack:     {}\n", list(&r.stack)));
     out.push_str(&format!("phase1_ms: {:.1}\n", r.phase1_ms));
     out.push_str(&format!("status:    {status}\n"));

@@ -5,12 +5,12 @@
 use crate::fleet::{FleetOptions, Mesh};
 use crate::placement::{self, Layout};
 use crate::simulation::{JobRun, SimOptions, Simulation};
-use crate::world::service::Clock;
 use anyhow::{Context, Result};
 use capmesh_agent::robot::Timing;
 use capmesh_agent::spec::load_scenario;
-use capmesh_protocol::messages::robot_to_observer::{JobStatus, PhaseOneRecord};
+use capmesh_protocol::messages::robot_to_observer::{JobRecord, JobStatus};
 use capmesh_viz::RerunTarget;
+use capmesh_world::service::Clock;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::io::IsTerminal;
 use std::path::PathBuf;
@@ -221,7 +221,7 @@ pub async fn run(args: Args) -> Result<()> {
 }
 
 /// The summary table.
-pub fn summary(records: &[PhaseOneRecord]) -> String {
+pub fn summary(records: &[JobRecord]) -> String {
     use std::fmt::Write as _;
     let mut out = String::new();
     let _ = writeln!(
@@ -231,7 +231,7 @@ pub fn summary(records: &[PhaseOneRecord]) -> String {
     );
     for r in records {
         let team = if r.stack.is_empty() {
-            r.members.join("+")
+            r.helpers.join("+")
         } else {
             r.stack.join("/")
         };
@@ -251,7 +251,7 @@ pub fn summary(records: &[PhaseOneRecord]) -> String {
             r.completion_s
                 .map(|c| format!("{c:.1}"))
                 .unwrap_or_else(|| "-".into()),
-            format!("{:?}", r.status).to_lowercase(),
+            r.status.to_string(),
             r.reason.as_deref().unwrap_or("")
         );
     }

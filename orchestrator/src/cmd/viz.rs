@@ -8,10 +8,10 @@
 //! ```
 //!
 //! The session is built by the same flags as `capmesh-agent`'s
-//! ([`capmesh_agent::mesh::MeshArgs`]); the bridge is one more session that only listens.
+//! ([`capmesh_mesh::MeshArgs`]); the bridge is one more session that only listens.
 
 use anyhow::{anyhow, bail, Context, Result};
-use capmesh_agent::mesh::{tidy, MeshArgs, Mode};
+use capmesh_mesh::{tidy, MeshArgs, Mode};
 use capmesh_protocol::keys::Keys;
 use capmesh_viz::{Bridge, Logger, RerunTarget};
 

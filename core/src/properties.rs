@@ -14,8 +14,8 @@
 //! worth keeping becomes a plain test here, like [`collapsing_keeps_the_best_tower`].
 
 use crate::capability::{self, CapabilityMatrix, LevelStructure};
-use crate::decision::{decide, DecideOptions, Decision};
 use crate::WorkingMode;
+use crate::{decide, DecideOptions, Decision};
 use crate::{team, types, Method};
 use capmesh_protocol::model::IDLE_BATTERY_PCT;
 use capmesh_protocol::{Component, Domain, JobSpec, RobotModel, RobotSpec};
@@ -447,7 +447,7 @@ fn check_decision(
 
     // Members: idle neighbours, never the agent, never twice.
     let mut seen = BTreeSet::new();
-    for id in &d.members {
+    for id in &d.helpers {
         prop_assert!(id != &agent.id, "the agent is listed as a member");
         prop_assert!(seen.insert(id.clone()), "member {} twice", id);
         prop_assert!(
@@ -459,16 +459,16 @@ fn check_decision(
 
     match d.mode {
         None => {
-            prop_assert!(d.members.is_empty() && d.stack.is_empty());
+            prop_assert!(d.helpers.is_empty() && d.stack.is_empty());
         }
         Some(WorkingMode::Solo) => {
-            prop_assert!(d.members.is_empty() && d.stack.is_empty());
+            prop_assert!(d.helpers.is_empty() && d.stack.is_empty());
             prop_assert!(agent_meets, "solo, but the agent cannot do the job");
         }
         Some(mode @ (WorkingMode::Partnership | WorkingMode::Subcontract)) => {
-            prop_assert_eq!(d.members.len(), 1);
+            prop_assert_eq!(d.helpers.len(), 1);
             prop_assert!(d.stack.is_empty());
-            let helper = fleet.idle_neighbour(&d.members[0]).unwrap();
+            let helper = fleet.idle_neighbour(&d.helpers[0]).unwrap();
             prop_assert!(
                 meets(method, job, &helper.model.components),
                 "{:?} with {}, which cannot do the job alone",
@@ -492,7 +492,7 @@ fn check_decision(
             );
             let without_agent: Vec<&String> =
                 d.stack.iter().filter(|id| **id != agent.id).collect();
-            prop_assert_eq!(without_agent, d.members.iter().collect::<Vec<_>>());
+            prop_assert_eq!(without_agent, d.helpers.iter().collect::<Vec<_>>());
             let tower: Vec<&RobotSpec> = d
                 .stack
                 .iter()
@@ -621,13 +621,13 @@ proptest! {
         let min = exhaustive_min_helpers(&fleet, &job, options.max_team_size);
         prop_assert_eq!(d.feasible, min.is_some(), "exhaustive minimum {:?}; {}", min, d.why);
         if let Some(min) = min {
-            prop_assert_eq!(d.members.len(), min, "{:?} {:?}; {}", d.mode, d.members, d.why);
+            prop_assert_eq!(d.helpers.len(), min, "{:?} {:?}; {}", d.mode, d.helpers, d.why);
         }
 
         let unpruned = DecideOptions { collapse_equivalent: false, ..Default::default() };
         let full = decide(Method::Active, &fleet.agent, &neighbours, &job, &unpruned);
         prop_assert_eq!(full.mode, d.mode);
-        prop_assert_eq!(&full.members, &d.members);
+        prop_assert_eq!(&full.helpers, &d.helpers);
         prop_assert_eq!(
             full.candidates.first().map(|c| c.score),
             d.candidates.first().map(|c| c.score)
@@ -693,7 +693,7 @@ fn collapsing_keeps_the_best_tower() {
         };
         let d = decide(Method::Active, &agent, &[&low, &high], &job, &options);
         assert_eq!(d.mode, Some(WorkingMode::Assembly), "{}", d.why);
-        outcomes.push((d.members, d.stack, d.candidates[0].score));
+        outcomes.push((d.helpers, d.stack, d.candidates[0].score));
     }
     assert_eq!(outcomes[0], outcomes[1], "collapsed vs unpruned search");
     // Both put the agent at the bottom (its hardware sorts first), either twin on top.

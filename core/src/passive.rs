@@ -102,7 +102,7 @@ impl<'a> PassiveAgent<'a> {
             {
                 candidates.push(Candidate {
                     mode: single_mode,
-                    members: vec![helper.id.clone()],
+                    helpers: vec![helper.id.clone()],
                     stack: Vec::new(),
                     score: capability::score(&c_fav, &self.c_job),
                 });
@@ -115,7 +115,7 @@ impl<'a> PassiveAgent<'a> {
                 if let Some(order) = order {
                     candidates.push(Candidate {
                         mode: WorkingMode::Assembly,
-                        members: vec![helper.id.clone()],
+                        helpers: vec![helper.id.clone()],
                         stack: order.iter().map(|&i| members[i].id.clone()).collect(),
                         score: capability::score(&c_fav, &self.own.c_req),
                     });

@@ -80,7 +80,7 @@
 //! and `Detach` change nothing in the job layer, and the robot layer is not changed either:
 //! the team's robot layer is put in once for the finished tower
 //! ([`crate::odkg::tower_observations`]), which is what hardware control needs. [`goal`]
-//! builds `G^job_goal` from object kinds, so [`Odkg::job_status`] says when the job is done.
+//! builds `G^job_goal` from object kinds, so [`Odkg::completion`] says when the job is done.
 //!
 //! # What it can and cannot plan
 //!
@@ -179,9 +179,9 @@ impl Team {
         let ids: Vec<String> = match mode {
             WorkingMode::Solo => vec![decision.agent.clone()],
             WorkingMode::Partnership => std::iter::once(decision.agent.clone())
-                .chain(decision.members.iter().cloned())
+                .chain(decision.helpers.iter().cloned())
                 .collect(),
-            WorkingMode::Subcontract => decision.members.clone(),
+            WorkingMode::Subcontract => decision.helpers.clone(),
             WorkingMode::Assembly => decision.stack.clone(),
         };
         let members = ids
@@ -691,7 +691,7 @@ impl Planner {
 
     /// The job is complete by the ODKG (Sec. III-B).
     pub fn done(&self, knowledge: &Odkg) -> bool {
-        knowledge.job_status(&self.goal(knowledge)).done()
+        knowledge.completion(&self.goal(knowledge)).done()
     }
 
     /// The next action of `lane`, from what the team knows and where the bodies are
@@ -1626,9 +1626,9 @@ pub fn goal(job: &JobGraph, hot: &BTreeSet<String>) -> JobGraph {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::decision::{decide, DecideOptions};
     use crate::odkg::{side_by_side_observations, tower_observations};
     use crate::spec::tests::paper_scenario;
+    use crate::{decide, DecideOptions};
     use capmesh_protocol::messages::driver_to_robot::Seen;
 
     fn on(a: &str, b: &str) -> Edge {
@@ -2075,7 +2075,7 @@ mod tests {
         // The ODKG says the job is done, with the last release.
         assert_eq!(run.done_at, Some(run.steps.len() - 1));
         let goal = planner.goal(&run.knowledge);
-        assert!(run.knowledge.job_status(&goal).done());
+        assert!(run.knowledge.completion(&goal).done());
         for b in planner.boxes() {
             assert!(run.knowledge.contains_edge(&on(b, "job2#1.place")));
         }

@@ -155,7 +155,7 @@ async fn within<T, E: std::fmt::Display>(
         Ok(Ok(v)) => Ok(v),
         Ok(Err(e)) => Err(WorldError::Declare {
             what,
-            message: capmesh_agent::mesh::tidy(&e.to_string()),
+            message: capmesh_mesh::tidy(&e.to_string()),
         }),
         Err(_) => Err(WorldError::Timeout {
             what,
@@ -667,8 +667,8 @@ async fn publish(inner: &Inner, bodies: &mut BTreeMap<String, Publisher<'static>
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::world::physics::WorldConfig;
-    use capmesh_agent::mesh::{free_local_port, Topology};
+    use crate::physics::WorldConfig;
+    use capmesh_mesh::{free_local_port, Topology};
     use capmesh_protocol::messages::robot_to_driver::Command;
     use capmesh_protocol::RobotSpec;
 
@@ -679,8 +679,10 @@ mod tests {
     }
 
     fn spec(id: &str) -> RobotSpec {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/paper.toml");
-        let scenario = capmesh_agent::spec::load_scenario(&path).unwrap();
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../orchestrator/scenarios/paper.toml");
+        let text = std::fs::read_to_string(&path).unwrap();
+        let scenario = capmesh_core::spec::parse_scenario(&path, &text).unwrap();
         let mut r = scenario.robot("M1").unwrap().clone();
         r.id = id.to_string();
         r.battery_pct = 100.0;

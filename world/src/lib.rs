@@ -1,3 +1,5 @@
+//! # capmesh-world
+//!
 //! The physics stub: the "world" that simulated robots act through, as the bodies a real
 //! robot's drivers would be.
 //!

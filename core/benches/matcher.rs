@@ -20,8 +20,8 @@
 //! `z`, and `θ-hat` does not see positions), so no two neighbours are alike and class
 //! collapsing has nothing to merge; `ports+1` gives every assemblable robot one more port.
 
-use capmesh_agent::spec::load_scenario;
-use capmesh_agent::{decide, DecideOptions, Decision, Method};
+use capmesh_core::spec::parse_scenario;
+use capmesh_core::{decide, DecideOptions, Decision, Method};
 use capmesh_protocol::{Domain, JobSpec, RobotModel, RobotSpec};
 use criterion::{BenchmarkId, Criterion};
 use std::hint::black_box;
@@ -52,7 +52,8 @@ struct Paper {
 
 impl Paper {
     fn load() -> Self {
-        let scenario = load_scenario(Path::new(SCENARIO)).expect("paper scenario");
+        let text = std::fs::read_to_string(SCENARIO).expect("paper scenario");
+        let scenario = parse_scenario(Path::new(SCENARIO), &text).expect("paper scenario");
         let mut models: Vec<RobotModel> = Vec::new();
         for r in &scenario.robots {
             if !models.iter().any(|m| m.name == r.model.name) {
@@ -353,7 +354,7 @@ fn time_one(mut run: impl FnMut() -> Decision) -> (Duration, Decision) {
 fn outcome(d: &Decision) -> String {
     match d.mode {
         None => "infeasible".into(),
-        Some(mode) if d.stack.is_empty() => format!("{mode} {}", d.members.join("+")),
+        Some(mode) if d.stack.is_empty() => format!("{mode} {}", d.helpers.join("+")),
         Some(mode) => format!("{mode} {}", d.stack.join("+")),
     }
 }

@@ -65,7 +65,7 @@
 //! - **Assemble{onto}**, `assemble_s` (4 s): the acting robot must stand on the floor (with
 //!   whatever stands on it; a robot without locomotion may join too, the dock lifts it), and
 //!   be within `dock_range_units` (1.6, centre to centre) of the tower of `onto`, a tower it
-//!   is not part of. Ports follow `capmesh_agent::team`: the
+//!   is not part of. Ports follow `capmesh_core::team`: the
 //!   ground contact takes one port of the bottom member and every joint one port of each
 //!   side, so the tower's current top, which becomes a middle (or bottom) member, needs at
 //!   least 2 ports and the joining robot at least 1 (2 if something stands on it); adjacent
@@ -1002,8 +1002,8 @@ impl World {
                 me.spec.model.ports
             ));
         }
-        let connects = capmesh_agent::team::compatible(&me.spec, &top.spec, Method::Passive)
-            || capmesh_agent::team::compatible(&me.spec, &top.spec, Method::Active);
+        let connects = capmesh_core::team::compatible(&me.spec, &top.spec, Method::Passive)
+            || capmesh_core::team::compatible(&me.spec, &top.spec, Method::Active);
         if !connects {
             return Err(format!(
                 "robot `{id}` and `{top_id}` (the top of `{onto}`'s tower) share no connector standard"
@@ -1564,15 +1564,15 @@ impl World {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use capmesh_agent::spec::{load_scenario, Scenario};
+    use capmesh_core::spec::{parse_scenario, Scenario};
     use std::sync::OnceLock;
 
     fn paper() -> &'static Scenario {
         static PAPER: OnceLock<Scenario> = OnceLock::new();
         PAPER.get_or_init(|| {
-            let path =
-                std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/paper.toml");
-            load_scenario(&path).unwrap()
+            let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../orchestrator/scenarios/paper.toml");
+            parse_scenario(&path, &std::fs::read_to_string(&path).unwrap()).unwrap()
         })
     }
 

@@ -147,7 +147,7 @@ impl<'a> ActiveAgent<'a> {
             .filter(|n| self.needs.met_by(&n.model.components))
             .map(|n| Candidate {
                 mode: single_mode,
-                members: vec![n.id.clone()],
+                helpers: vec![n.id.clone()],
                 stack: Vec::new(),
                 score: types::score_hat(&types::type_counts(&n.model.components), &self.job_counts),
             })
@@ -532,7 +532,7 @@ impl Search<'_, '_> {
         let counts = types::type_counts(&team::usable_components(&tower));
         self.solutions.push(Candidate {
             mode: WorkingMode::Assembly,
-            members: tower
+            helpers: tower
                 .iter()
                 .filter(|r| r.id != self.agent.id)
                 .map(|r| r.id.clone())
@@ -621,7 +621,7 @@ mod tests {
                     (
                         a.feasible,
                         a.mode,
-                        &a.members,
+                        &a.helpers,
                         &a.stack,
                         best(&a),
                         &a.reason
@@ -629,7 +629,7 @@ mod tests {
                     (
                         b.feasible,
                         b.mode,
-                        &b.members,
+                        &b.helpers,
                         &b.stack,
                         best(&b),
                         &b.reason

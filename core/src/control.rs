@@ -447,9 +447,9 @@ impl ControlGraph {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::decision::{decide, DecideOptions};
     use crate::spec::tests::paper_scenario;
     use crate::WorkingMode;
+    use crate::{decide, DecideOptions};
     use capmesh_protocol::RobotModel;
 
     fn component(domain: Domain, level: u32, y: u32) -> Component {
@@ -554,7 +554,7 @@ mod tests {
         let job = s.job("job2").unwrap();
         let d = decide(Method::Passive, m2, &[m1], job, &DecideOptions::default());
         assert_eq!(d.mode, Some(WorkingMode::Partnership));
-        assert_eq!(d.members, ["M1"]);
+        assert_eq!(d.helpers, ["M1"]);
 
         let w = ControlGraph::side_by_side(&[m2, m1], job, Method::Passive);
         assert_eq!(w.members(), 2);

@@ -1,10 +1,8 @@
-//! The working-mode decision (Fig. 3) and its outcome, shared by both methods.
-//!
-//! [`decide`] runs one whole Phase 1 exchange offline: the agent's request, each idle
-//! neighbour's answer and the agent's choice, by calling the same functions a robot calls
-//! when the messages travel over the mesh ([`crate::passive`], [`crate::active`]).
+//! The working-mode decision (Fig. 3) and its outcome, shared by both methods: the
+//! candidates a method scored and the one it chose. The methods fill it in
+//! ([`crate::passive`], [`crate::active`]); [`crate::exchange`] runs them.
 
-use crate::{active, passive, Method, WorkingMode};
+use crate::{Method, WorkingMode};
 use capmesh_protocol::{JobSpec, RobotSpec};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -15,7 +13,7 @@ pub struct Candidate {
     /// The mode this team would work in.
     pub mode: WorkingMode,
     /// The helpers, in the order they join (for an assembly: bottom to top).
-    pub members: Vec<String>,
+    pub helpers: Vec<String>,
     /// For an assembly, the whole tower bottom to top, agent included; else empty.
     pub stack: Vec<String>,
     /// `θ` (eq. 17) or `θ-hat` (eq. 20).
@@ -26,7 +24,7 @@ impl Candidate {
     /// The key in [`Decision::scores`]: the helper's id, or the tower joined by `+`.
     pub fn label(&self) -> String {
         if self.stack.is_empty() {
-            self.members.join("+")
+            self.helpers.join("+")
         } else {
             self.stack.join("+")
         }
@@ -36,7 +34,7 @@ impl Candidate {
     pub(crate) fn rank(a: &Candidate, b: &Candidate) -> std::cmp::Ordering {
         b.score
             .total_cmp(&a.score)
-            .then(a.members.len().cmp(&b.members.len()))
+            .then(a.helpers.len().cmp(&b.helpers.len()))
             .then_with(|| a.label().cmp(&b.label()))
     }
 }
@@ -55,7 +53,7 @@ pub struct Decision {
     /// The chosen working mode, if feasible.
     pub mode: Option<WorkingMode>,
     /// The chosen helpers, in the order they join.
-    pub members: Vec<String>,
+    pub helpers: Vec<String>,
     /// For an assembly, the tower bottom to top, agent included.
     pub stack: Vec<String>,
     /// Every scored candidate's score, by [`Candidate::label`].
@@ -75,14 +73,15 @@ pub struct Decision {
 }
 
 impl Decision {
-    pub(crate) fn new(method: Method, job: &JobSpec, agent: &RobotSpec) -> Self {
+    /// A decision not taken yet: infeasible, no helpers.
+    pub fn new(method: Method, job: &JobSpec, agent: &RobotSpec) -> Self {
         Self {
             method,
             job: job.id.clone(),
             agent: agent.id.clone(),
             feasible: false,
             mode: None,
-            members: Vec::new(),
+            helpers: Vec::new(),
             stack: Vec::new(),
             scores: BTreeMap::new(),
             candidates: Vec::new(),
@@ -101,7 +100,7 @@ impl Decision {
         if let Some(best) = candidates.first() {
             self.feasible = true;
             self.mode = Some(best.mode);
-            self.members = best.members.clone();
+            self.helpers = best.helpers.clone();
             self.stack = best.stack.clone();
         }
         self.candidates = candidates;
@@ -120,7 +119,7 @@ impl Decision {
             .collect();
         self.feasible = false;
         self.mode = None;
-        self.members.clear();
+        self.helpers.clear();
         self.stack.clear();
         self.reason = None;
         if mode == WorkingMode::Solo {
@@ -184,36 +183,6 @@ impl Default for DecideOptions {
         Self {
             max_team_size: 6,
             collapse_equivalent: true,
-        }
-    }
-}
-
-/// Runs one Phase 1 offline: `neighbours` are the robots in the agent's neighbourhood (those
-/// that are not idle decline, as they would on the mesh).
-pub fn decide(
-    method: Method,
-    agent: &RobotSpec,
-    neighbours: &[&RobotSpec],
-    job: &JobSpec,
-    options: &DecideOptions,
-) -> Decision {
-    let others = neighbours.iter().copied().filter(|n| n.id != agent.id);
-    match method {
-        Method::Passive => {
-            let plan = passive::PassiveAgent::new(agent, job);
-            let request = plan.favor_request(1);
-            let grants: Vec<_> = others
-                .filter_map(|n| passive::favor_check(&request, n))
-                .collect();
-            plan.select(&grants)
-        }
-        Method::Active => {
-            let plan = active::ActiveAgent::new(agent, job);
-            let request = plan.capability_request(1);
-            let replies: Vec<_> = others
-                .filter_map(|n| active::configuration_reply(&request, n))
-                .collect();
-            plan.decide(&replies, options)
         }
     }
 }

@@ -345,7 +345,7 @@ impl Odkg {
     }
 
     /// Job completion against `G^job_goal` (Sec. III-B).
-    pub fn job_status(&self, goal: &JobGraph) -> JobStatus {
+    pub fn completion(&self, goal: &JobGraph) -> Completion {
         self.job_layer().status(goal)
     }
 }
@@ -442,9 +442,9 @@ pub struct JobGraph {
     pub relations: BTreeSet<Edge>,
 }
 
-/// How far a job is (Sec. III-B).
+/// How far a job is (Sec. III-B): the Laplacian test of the job layer against the goal.
 #[derive(Debug, Clone, PartialEq)]
-pub struct JobStatus {
+pub struct Completion {
     /// The second smallest eigenvalue of `L(G^job)` (`None` with fewer than two objects).
     pub algebraic_connectivity: Option<f64>,
     /// The job layer is connected.
@@ -455,7 +455,7 @@ pub struct JobStatus {
     pub extra: Vec<Edge>,
 }
 
-impl JobStatus {
+impl Completion {
     /// Connected, and the kinematic relations are the goal's.
     pub fn done(&self) -> bool {
         self.connected && self.missing.is_empty() && self.extra.is_empty()
@@ -535,10 +535,10 @@ impl JobGraph {
     }
 
     /// This job layer against the goal's.
-    pub fn status(&self, goal: &JobGraph) -> JobStatus {
+    pub fn status(&self, goal: &JobGraph) -> Completion {
         let (now, want) = (self.kinematic_relations(), goal.kinematic_relations());
         let algebraic_connectivity = self.algebraic_connectivity();
-        JobStatus {
+        Completion {
             connected: self.is_connected(),
             algebraic_connectivity,
             missing: want.difference(&now).map(|e| (*e).clone()).collect(),
@@ -904,7 +904,7 @@ mod tests {
         assert!(!m1_wheels.usable);
         assert_eq!(m1_wheels.component.position, [1, 6, 1]);
         assert!(g.contains_edge(&Edge::collaboration("M1", "L1").unwrap()));
-        let status = g.job_status(&goal);
+        let status = g.completion(&goal);
         assert!(status.connected && !status.done());
 
         // M1's camera sees the box, its gripper takes it off the table.
@@ -919,7 +919,7 @@ mod tests {
             .unwrap();
         g.observe("M1", Observation::RemoveEdge(on("box1", TABLE)))
             .unwrap();
-        let status = g.job_status(&goal);
+        let status = g.completion(&goal);
         assert!(!status.connected, "carried: {status:?}");
         assert!(!status.done());
 
@@ -931,7 +931,7 @@ mod tests {
             Observation::RemoveEdge(gripper_holds("M1", 1, "box1")),
         )
         .unwrap();
-        assert!(g.job_status(&goal).done());
+        assert!(g.completion(&goal).done());
         // The cross-layer edges are not part of the job layer.
         assert!(g
             .job_layer()
@@ -1114,7 +1114,7 @@ mod tests {
             8.0,
             vec![PickBox::new("safe", false), PickBox::new("hot", true)],
         );
-        assert!(forward.job_status(&JobGraph::goal(&job)).done());
+        assert!(forward.completion(&JobGraph::goal(&job)).done());
     }
 
     /// [`shared_updates`] and the graph they make in file order, built once.

@@ -1,0 +1,129 @@
+//! The exchange of a method: one Phase 1 conversation between an agent and its
+//! neighbours, whichever method it runs. [`Exchange`] is the agent's side (the request it
+//! spreads, the decision it takes from the answers); [`answer`] is a neighbour's side.
+//!
+//! The robot on the mesh and the offline [`decide`] call exactly these, so "the same code
+//! offline and on the mesh" holds by construction, and the method is matched here once:
+//! nothing above this module asks which method a job runs.
+
+use crate::active::{self, ActiveAgent};
+use crate::decision::{DecideOptions, Decision};
+use crate::passive::{self, PassiveAgent};
+use crate::{Method, WorkingMode};
+use capmesh_protocol::messages::agent_to_neighbour::Ask;
+use capmesh_protocol::messages::neighbour_to_agent::Answer;
+use capmesh_protocol::{ConfigurationReply, FavorGrant, JobSpec, RobotSpec};
+
+/// The agent's side of one job's Phase 1, for its method.
+#[derive(Debug, Clone)]
+pub enum Exchange<'a> {
+    /// Method 1: `C_job` (+ `C_req`) out, favor grants back, `θ` picks.
+    Passive(Box<PassiveAgent<'a>>),
+    /// Method 2: a capability request out, configurations back, the assembly search tree
+    /// picks.
+    Active(ActiveAgent<'a>),
+}
+
+impl<'a> Exchange<'a> {
+    /// Verifies `agent` against `job` with `method` (eq. 6-12, or Sec. V-B).
+    pub fn new(method: Method, agent: &'a RobotSpec, job: &'a JobSpec) -> Self {
+        match method {
+            Method::Passive => Exchange::Passive(Box::new(PassiveAgent::new(agent, job))),
+            Method::Active => Exchange::Active(ActiveAgent::new(agent, job)),
+        }
+    }
+
+    /// The method.
+    pub fn method(&self) -> Method {
+        match self {
+            Exchange::Passive(_) => Method::Passive,
+            Exchange::Active(_) => Method::Active,
+        }
+    }
+
+    /// The agent can do the job alone.
+    pub fn can_solo(&self) -> bool {
+        match self {
+            Exchange::Passive(p) => p.can_solo(),
+            Exchange::Active(a) => a.can_solo(),
+        }
+    }
+
+    /// The request to spread to the neighbourhood.
+    pub fn request(&self, request_id: u64) -> Ask {
+        match self {
+            Exchange::Passive(p) => Ask::Favor(p.favor_request(request_id)),
+            Exchange::Active(a) => Ask::Capability(a.capability_request(request_id)),
+        }
+    }
+
+    /// Decides from the answers of one round (Fig. 3). Answers of the other method, and
+    /// declines, carry nothing to decide on and are passed over.
+    pub fn decide(&self, answers: &[Answer], options: &DecideOptions) -> Decision {
+        match self {
+            Exchange::Passive(p) => {
+                let grants: Vec<FavorGrant> = answers
+                    .iter()
+                    .filter_map(|a| match a {
+                        Answer::Grant(g) => Some(g.clone()),
+                        _ => None,
+                    })
+                    .collect();
+                p.select(&grants)
+            }
+            Exchange::Active(a) => {
+                let replies: Vec<ConfigurationReply> = answers
+                    .iter()
+                    .filter_map(|a| match a {
+                        Answer::Configuration(c) => Some(c.clone()),
+                        _ => None,
+                    })
+                    .collect();
+                a.decide(&replies, options)
+            }
+        }
+    }
+
+    /// The decision when the offer says how to work: `Solo` without asking anyone (a job
+    /// handed over, an experiment), or the round's decision narrowed to `mode`.
+    pub fn restrict(&self, decision: &mut Decision, mode: WorkingMode) {
+        decision.restrict_to(mode, self.can_solo());
+    }
+
+    /// The decision of an agent told to work alone: no request is spread.
+    pub fn solo(&self, agent: &RobotSpec, job: &JobSpec) -> Decision {
+        let mut d = Decision::new(self.method(), job, agent);
+        d.restrict_to(WorkingMode::Solo, self.can_solo());
+        d
+    }
+}
+
+/// A neighbour's side: what `me` offers for `ask`, if anything (a grant after its own
+/// favor check, or its configuration). `None` means it cannot help.
+pub fn answer(ask: &Ask, me: &RobotSpec) -> Option<Answer> {
+    match ask {
+        Ask::Favor(request) => passive::favor_check(request, me).map(Answer::Grant),
+        Ask::Capability(request) => {
+            active::configuration_reply(request, me).map(Answer::Configuration)
+        }
+    }
+}
+
+/// Runs one Phase 1 offline: `neighbours` are the robots in the agent's neighbourhood (those
+/// that are not idle decline, as they would on the mesh).
+pub fn decide(
+    method: Method,
+    agent: &RobotSpec,
+    neighbours: &[&RobotSpec],
+    job: &JobSpec,
+    options: &DecideOptions,
+) -> Decision {
+    let exchange = Exchange::new(method, agent, job);
+    let ask = exchange.request(1);
+    let answers: Vec<Answer> = neighbours
+        .iter()
+        .filter(|n| n.id != agent.id)
+        .filter_map(|n| answer(&ask, n))
+        .collect();
+    exchange.decide(&answers, options)
+}
