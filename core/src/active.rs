@@ -214,7 +214,8 @@ impl<'a> ActiveAgent<'a> {
         // Whole-neighbourhood check: types and counts, positions aside.
         let mut pooled = types::type_counts(&self.agent.model.components);
         for c in helpers.iter().flat_map(|h| &h.model.components) {
-            *pooled.entry((c.domain, c.kind)).or_default() += c.count;
+            let n = pooled.entry((c.domain, c.kind)).or_default();
+            *n = n.saturating_add(c.count);
         }
         let mut never = Vec::new();
         for (&(domain, kind), &need) in &self.job_counts {
@@ -357,7 +358,7 @@ impl Profile {
                     .iter()
                     .filter(move |c| c.domain == domain && c.kind == kind && c.count > 0)
             };
-            counts.push(of_type().map(|c| c.count).sum());
+            counts.push(of_type().fold(0u32, |n, c| n.saturating_add(c.count)));
             for p in need {
                 let mut fit = of_type().filter(|c| c.position[0] >= p[0] && c.position[2] >= p[2]);
                 lift.push(if domain == Domain::Locomotion {

@@ -58,14 +58,16 @@ impl<'a> Exchange<'a> {
     }
 
     /// Decides from the answers of one round (Fig. 3). Answers of the other method, and
-    /// declines, carry nothing to decide on and are passed over.
+    /// declines, carry nothing to decide on and are passed over; so is an answer whose
+    /// robot is out of the bounds a robot file must keep (`RobotSpec::validate`): a peer's
+    /// description is believed only as far as a file of it would be.
     pub fn decide(&self, answers: &[Answer], options: &DecideOptions) -> Decision {
         match self {
             Exchange::Passive(p) => {
                 let grants: Vec<FavorGrant> = answers
                     .iter()
                     .filter_map(|a| match a {
-                        Answer::Grant(g) => Some(g.clone()),
+                        Answer::Grant(g) if g.helper.validate().is_ok() => Some(g.clone()),
                         _ => None,
                     })
                     .collect();
@@ -75,7 +77,7 @@ impl<'a> Exchange<'a> {
                 let replies: Vec<ConfigurationReply> = answers
                     .iter()
                     .filter_map(|a| match a {
-                        Answer::Configuration(c) => Some(c.clone()),
+                        Answer::Configuration(c) if c.robot.validate().is_ok() => Some(c.clone()),
                         _ => None,
                     })
                     .collect();
@@ -126,4 +128,33 @@ pub fn decide(
         .filter_map(|n| answer(&ask, n))
         .collect();
     exchange.decide(&answers, options)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::spec::tests::paper_scenario;
+
+    /// A description no file could hold (a gripper count of 2^31) is not decided on, so it
+    /// cannot make the agent expand billions of entries nor wrap a pooled count.
+    #[test]
+    fn answers_out_of_bounds_are_passed_over() {
+        let s = paper_scenario();
+        let job = s.job("job3c").unwrap();
+        let agent = s.robot("M3").unwrap();
+        let exchange = Exchange::new(Method::Active, agent, job);
+        let ask = exchange.request(7);
+        let honest: Vec<Answer> = ["L1", "S1"]
+            .iter()
+            .filter_map(|id| answer(&ask, s.robot(id).unwrap()))
+            .collect();
+        let mut forged = s.robot("O1").unwrap().clone();
+        forged.model.components[0].count = 1 << 31;
+        let mut with_forged = honest.clone();
+        with_forged.extend(answer(&ask, &forged));
+        let options = DecideOptions::default();
+        let d = exchange.decide(&with_forged, &options);
+        assert_eq!(d, exchange.decide(&honest, &options));
+        assert!(!d.helpers.contains(&forged.id), "{d:?}");
+    }
 }

@@ -660,7 +660,7 @@ fn collapsing_keeps_the_best_tower() {
         id: id.into(),
         battery_pct: 100.0,
         model: RobotModel {
-            name: String::new(),
+            name: "N".into(),
             height_units: 3,
             ports: 2,
             collaborability_level: 1,

@@ -100,12 +100,48 @@ fn full_battery() -> f64 {
     100.0
 }
 
+/// The most characters of one line of a parse error: the parser quotes the offending line,
+/// which in a hostile file can be megabytes long.
+pub const EXCERPT_CHARS: usize = 120;
+
+/// The parser's message with every line cut to [`EXCERPT_CHARS`]: a quoted source line is
+/// cut around the parser's caret (`^`), so the excerpt still shows what is wrong there.
+fn excerpt(message: &str) -> String {
+    let caret = message
+        .lines()
+        .filter(|l| l.trim_start().starts_with('|'))
+        .find_map(|l| l.find('^'));
+    message
+        .lines()
+        .map(|line| shorten(line, caret))
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+fn shorten(line: &str, caret: Option<usize>) -> String {
+    if line.chars().count() <= EXCERPT_CHARS {
+        return line.to_string();
+    }
+    // Keep the gutter (`12 | `), then a window of the rest around the caret's column.
+    let gutter = line.find("| ").map_or(0, |i| i + 2).min(EXCERPT_CHARS / 4);
+    let half = (EXCERPT_CHARS - gutter) / 2;
+    let from = caret.map_or(gutter, |c| c.saturating_sub(half).max(gutter));
+    let head: String = line.chars().take(gutter).collect();
+    let window: String = line
+        .chars()
+        .skip(from)
+        .take(EXCERPT_CHARS - gutter)
+        .collect();
+    let before = if from > gutter { "…" } else { "" };
+    format!("{head}{before}{window}…")
+}
+
 /// Deserializes TOML, naming the field an error is about (`models[0].components[2].level`)
-/// before the parser's own message, which points at the line.
+/// before the parser's own message, which points at the line (cut to an excerpt).
 fn parse<T: serde::de::DeserializeOwned>(path: &Path, text: &str) -> Result<T, LoadError> {
     serde_path_to_error::deserialize(toml::Deserializer::new(text)).map_err(|e| {
-        let field = e.path().to_string();
-        let message = e.into_inner().to_string().trim_end().to_string();
+        let field = shorten(&e.path().to_string(), None);
+        let message = excerpt(e.into_inner().to_string().trim_end());
         LoadError::Parse {
             path: path.to_path_buf(),
             message: if field.is_empty() || field == "." {
@@ -293,6 +329,54 @@ pub(crate) mod tests {
             "position = [1, 0, 1] },\n  { domain = \"manipulation\"",
         ));
         assert!(e.contains("components[0].position"), "{e}");
+    }
+
+    /// Absurd numbers that TOML accepts are refused, naming the field (each once tried:
+    /// a requirement count of 2^32 - 1 made Method 2 allocate 51 GB; a robot of that height
+    /// lifted its partner's gripper to y = 2).
+    #[test]
+    fn numbers_out_of_bounds_are_refused_naming_the_field() {
+        let text = std::fs::read_to_string(workspace("orchestrator/scenarios/paper.toml")).unwrap();
+        let err = |from: &str, to: &str| {
+            assert!(text.contains(from), "{from}");
+            parse_scenario(Path::new("p.toml"), &text.replacen(from, to, 1))
+                .unwrap_err()
+                .to_string()
+        };
+        let e = err("height_units = 5", "height_units = 4294967295");
+        assert!(e.contains(".height_units: must be at most 1024"), "{e}");
+        let e = err("count = 2", "count = 4294967295");
+        assert!(e.contains(".count: must be at most 64"), "{e}");
+        let e = err("ports = 3", "ports = 4000000000");
+        assert!(e.contains(".ports: must be at most 16"), "{e}");
+        let job = r#"
+            name = "t"
+            models = []
+            robots = []
+            [[jobs]]
+            id = "j"
+            requirements = [{ domain = "manipulation", level = 1, type = 1, count = 4294967295, position = [1, 1, 1] }]
+        "#;
+        let e = parse_scenario(Path::new("t.toml"), job)
+            .unwrap_err()
+            .to_string();
+        assert_eq!(
+            e,
+            "t.toml: jobs[0].requirements[0].count: must be at most 64 (is 4294967295)"
+        );
+    }
+
+    /// A 10 MB line quoted by the parser becomes an excerpt: the error stays short and still
+    /// shows the line, the column and what is wrong there.
+    #[test]
+    fn parse_errors_quote_a_short_excerpt() {
+        let long = format!("name = \"{}\" oops", "x".repeat(10_000_000));
+        let e = parse_scenario(Path::new("t.toml"), &long)
+            .unwrap_err()
+            .to_string();
+        assert!(e.len() < 1_000, "{} bytes: {}", e.len(), &e[..200]);
+        assert!(e.contains("line 1"), "{e}");
+        assert!(e.contains("oops"), "{e}");
     }
 
     #[test]

@@ -72,14 +72,14 @@ pub fn tower_components(tower: &[&RobotSpec]) -> Vec<TeamComponent> {
     for (i, robot) in tower.iter().enumerate() {
         for c in &robot.model.components {
             let mut shifted = c.clone();
-            shifted.position[1] += below_units;
+            shifted.position[1] = shifted.position[1].saturating_add(below_units);
             out.push(TeamComponent {
                 level_in_tower: i,
                 usable: i == 0 || c.domain != Domain::Locomotion,
                 component: shifted,
             });
         }
-        below_units += robot.model.height_units;
+        below_units = below_units.saturating_add(robot.model.height_units);
     }
     out
 }
@@ -100,11 +100,11 @@ fn usable_components_into(tower: &[&RobotSpec], out: &mut Vec<Component>) {
         for c in &robot.model.components {
             if i == 0 || c.domain != Domain::Locomotion {
                 let mut shifted = c.clone();
-                shifted.position[1] += below_units;
+                shifted.position[1] = shifted.position[1].saturating_add(below_units);
                 out.push(shifted);
             }
         }
-        below_units += robot.model.height_units;
+        below_units = below_units.saturating_add(robot.model.height_units);
     }
 }
 
@@ -285,6 +285,24 @@ mod tests {
                 ],
             },
         }
+    }
+
+    /// Heights add up without wrapping: a gripper on top of a robot as tall as `u32` allows
+    /// is as high as `u32` allows, not at y = 2 (files cannot hold such a robot; a sum in
+    /// code must not wrap all the same).
+    #[test]
+    fn tower_heights_saturate_instead_of_wrapping() {
+        let (tall, top) = (robot("T", u32::MAX, 2, &[1]), robot("M", 3, 2, &[1]));
+        let lifted = usable_components(&[&tall, &top]);
+        let gripper = lifted
+            .iter()
+            .filter(|c| c.domain == Domain::Manipulation)
+            .map(|c| c.position[1])
+            .max();
+        assert_eq!(gripper, Some(u32::MAX));
+        assert!(tower_components(&[&tall, &top])
+            .iter()
+            .all(|c| c.component.position[1] >= 1));
     }
 
     #[test]

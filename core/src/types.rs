@@ -23,7 +23,8 @@ pub type TypeCounts = BTreeMap<(Domain, u32), u32>;
 pub fn type_counts<'a>(components: impl IntoIterator<Item = &'a Component>) -> TypeCounts {
     let mut counts = TypeCounts::new();
     for c in components {
-        *counts.entry((c.domain, c.kind)).or_default() += c.count;
+        let n = counts.entry((c.domain, c.kind)).or_default();
+        *n = n.saturating_add(c.count);
     }
     counts
 }
@@ -280,6 +281,18 @@ mod tests {
             count,
             position: [1, y, 1],
         }
+    }
+
+    /// Pooled counts saturate: two helpers with 2^31 grippers each still cover a job that
+    /// needs one (a wrapping sum made it 0, and a feasible job infeasible).
+    #[test]
+    fn pooled_counts_saturate_instead_of_wrapping() {
+        let half = 1u32 << 31;
+        let pooled = type_counts(&[
+            comp(Domain::Manipulation, 1, half, 1),
+            comp(Domain::Manipulation, 1, half, 1),
+        ]);
+        assert_eq!(pooled[&(Domain::Manipulation, 1)], u32::MAX);
     }
 
     #[test]

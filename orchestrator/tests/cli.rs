@@ -220,6 +220,26 @@ fn unknown_model_is_named() {
     );
 }
 
+/// Numbers TOML accepts but no robot or job can be are refused before any decision code runs
+/// (a requirement count of 2^32 - 1 once made `match --method active` allocate 51 GB), and
+/// a huge line is quoted as a short excerpt.
+#[test]
+fn absurd_numbers_are_named_and_long_lines_excerpted() {
+    let err = bad_scenario(|t| t.replacen("height_units = 5", "height_units = 4294967295", 1));
+    assert!(err.contains(".height_units: must be at most 1024"), "{err}");
+    let err = bad_scenario(|t| {
+        let job1 = t.find("id = \"job1\"").unwrap();
+        let count = job1 + t[job1..].find("type = 1,").unwrap() + "type = 1,".len();
+        format!("{} count = 4294967295,{}", &t[..count], &t[count..])
+    });
+    assert!(
+        err.contains("jobs[0].requirements[1].count: must be at most 64"),
+        "{err}"
+    );
+    let err = bad_scenario(|t| format!("{t}\nbad = \"{}\" x\n", "y".repeat(10_000_000)));
+    assert!(err.len() < 2_000, "{} bytes", err.len());
+}
+
 #[test]
 fn not_toml_is_an_error() {
     let err = bad_scenario(|t| format!("{t}\n[[robots]\n"));

@@ -1,10 +1,65 @@
 //! Checks on values that serde accepts but capmesh cannot use (a level of 0, a count of 0, a
-//! battery of 140%, a job level missing from its level structure). Every error names the
-//! field it is about, as a path like `components[1].level`, which loaders prefix with where
-//! the value sits (`robots[3].`) and the file name.
+//! battery of 140%, a job level missing from its level structure, a robot four billion units
+//! tall). Every error names the field it is about, as a path like `components[1].level`,
+//! which loaders prefix with where the value sits (`robots[3].`) and the file name.
+//!
+//! # Bounds
+//! Every number is bounded to what a robot or a job can physically be (the `MAX_*` constants
+//! below), far beyond the paper's fleet (levels and types 1-3, counts 1-2, heights 1-9) yet
+//! small enough that no sum the decision code forms (counts pooled over a neighbourhood,
+//! heights stacked in a tower, a component's height in a tower) comes near `u32::MAX`, and
+//! that expanding counts into one entry per physical component stays small. The same checks
+//! run on files at load and on robots and jobs that arrive in messages, so a forged message
+//! is refused like a bad file.
 
 use crate::model::{Component, Domain, JobSpec, RobotModel, RobotSpec};
 use std::collections::BTreeSet;
+
+/// The highest strength level (Method 1) and connector level a component or robot may have.
+pub const MAX_LEVEL: u32 = 16;
+/// The highest type id (Method 2) of a component or connector.
+pub const MAX_TYPE: u32 = 1024;
+/// The most identical components one entry may stand for (`count`).
+pub const MAX_COUNT: u32 = 64;
+/// The most component entries of one robot, and requirements of one job.
+pub const MAX_COMPONENTS: usize = 64;
+/// The highest plane of a position on any axis, in units.
+pub const MAX_PLANE_UNITS: u32 = 1024;
+/// The tallest robot, in units.
+pub const MAX_HEIGHT_UNITS: u32 = 1024;
+/// The most assembly ports of a robot.
+pub const MAX_PORTS: u32 = 16;
+/// The most connector types of a robot.
+pub const MAX_CONNECTOR_TYPES: usize = 16;
+/// The most levels of one domain in a job's level structure.
+pub const MAX_LEVELS_PER_DOMAIN: usize = MAX_LEVEL as usize;
+/// The fastest robot on flat floor, in units per second.
+pub const MAX_SPEED_UNITS_PER_S: f64 = 100.0;
+/// The longest id or name, in bytes.
+pub const MAX_ID_BYTES: usize = 64;
+
+fn at_most(field: impl Into<String>, value: u64, max: u64) -> Result<(), SpecError> {
+    if value > max {
+        return Err(SpecError::new(
+            field,
+            format!("must be at most {max} (is {value})"),
+        ));
+    }
+    Ok(())
+}
+
+fn check_id(field: &str, id: &str) -> Result<(), SpecError> {
+    if id.trim().is_empty() {
+        return Err(SpecError::new(field, "must not be empty"));
+    }
+    if id.len() > MAX_ID_BYTES {
+        return Err(SpecError::new(
+            field,
+            format!("must be at most {MAX_ID_BYTES} bytes (is {})", id.len()),
+        ));
+    }
+    Ok(())
+}
 
 /// A value that is out of range or inconsistent, with the path of the field.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -46,6 +101,12 @@ fn check_component(c: &Component, path: &str, is_job: bool) -> Result<(), SpecEr
     if c.count == 0 {
         return Err(SpecError::new(format!("{path}.count"), "must be >= 1"));
     }
+    at_most(format!("{path}.level"), c.level.into(), MAX_LEVEL.into())?;
+    at_most(format!("{path}.type"), c.kind.into(), MAX_TYPE.into())?;
+    at_most(format!("{path}.count"), c.count.into(), MAX_COUNT.into())?;
+    for p in c.position {
+        at_most(format!("{path}.position"), p.into(), MAX_PLANE_UNITS.into())?;
+    }
     if c.position.contains(&0) {
         let what = if is_job {
             "planes start at 1 (use 1 for \"no constraint\")"
@@ -61,16 +122,40 @@ impl RobotModel {
     /// Checks ranges: height >= 1, levels/types >= 1, positions >= 1, collaborability given
     /// for an assemblable model.
     pub fn validate(&self) -> Result<(), SpecError> {
-        if self.name.trim().is_empty() {
-            return Err(SpecError::new("name", "must not be empty"));
-        }
+        check_id("name", &self.name)?;
         if self.height_units == 0 {
             return Err(SpecError::new("height_units", "must be >= 1"));
         }
-        if !(self.speed_units_per_s.is_finite() && self.speed_units_per_s >= 0.0) {
+        at_most(
+            "height_units",
+            self.height_units.into(),
+            MAX_HEIGHT_UNITS.into(),
+        )?;
+        at_most("ports", self.ports.into(), MAX_PORTS.into())?;
+        at_most(
+            "collaborability_level",
+            self.collaborability_level.into(),
+            MAX_LEVEL.into(),
+        )?;
+        at_most(
+            "collaborability_types",
+            self.collaborability_types.len() as u64,
+            MAX_CONNECTOR_TYPES as u64,
+        )?;
+        if let Some(&t) = self.collaborability_types.iter().find(|&&t| t > MAX_TYPE) {
+            at_most("collaborability_types", t.into(), MAX_TYPE.into())?;
+        }
+        at_most(
+            "components",
+            self.components.len() as u64,
+            MAX_COMPONENTS as u64,
+        )?;
+        if !(self.speed_units_per_s.is_finite()
+            && (0.0..=MAX_SPEED_UNITS_PER_S).contains(&self.speed_units_per_s))
+        {
             return Err(SpecError::new(
                 "speed_units_per_s",
-                "must be a finite number >= 0",
+                format!("must be a finite number within 0..={MAX_SPEED_UNITS_PER_S}"),
             ));
         }
         if self.ports > 0 && self.collaborability_level == 0 {
@@ -92,9 +177,7 @@ impl RobotModel {
 impl RobotSpec {
     /// Checks the id, the battery range and the model.
     pub fn validate(&self) -> Result<(), SpecError> {
-        if self.id.trim().is_empty() {
-            return Err(SpecError::new("id", "must not be empty"));
-        }
+        check_id("id", &self.id)?;
         if !(0.0..=100.0).contains(&self.battery_pct) {
             return Err(SpecError::new("battery_pct", "must be within 0..=100"));
         }
@@ -106,14 +189,25 @@ impl JobSpec {
     /// Checks the id, the requirements, and that the level structure is ascending and holds
     /// every level a requirement names (otherwise that requirement would vanish from `C_job`).
     pub fn validate(&self) -> Result<(), SpecError> {
-        if self.id.trim().is_empty() {
-            return Err(SpecError::new("id", "must not be empty"));
-        }
+        check_id("id", &self.id)?;
         if self.requirements.is_empty() {
             return Err(SpecError::new("requirements", "a job requires something"));
         }
+        at_most(
+            "requirements",
+            self.requirements.len() as u64,
+            MAX_COMPONENTS as u64,
+        )?;
         for d in Domain::ALL {
             let levels = self.levels.levels(d);
+            at_most(
+                format!("levels.{d}"),
+                levels.len() as u64,
+                MAX_LEVELS_PER_DOMAIN as u64,
+            )?;
+            if let Some(&l) = levels.iter().find(|&&l| l > MAX_LEVEL) {
+                at_most(format!("levels.{d}"), l.into(), MAX_LEVEL.into())?;
+            }
             if levels.contains(&0) {
                 return Err(SpecError::new(format!("levels.{d}"), "levels start at 1"));
             }
@@ -156,10 +250,12 @@ impl JobSpec {
                     ),
                 ));
             }
-            if !(task.table_height_units.is_finite() && task.table_height_units >= 0.0) {
+            if !(task.table_height_units.is_finite()
+                && (0.0..=f64::from(MAX_HEIGHT_UNITS)).contains(&task.table_height_units))
+            {
                 return Err(SpecError::new(
                     "task.table_height_units",
-                    "must be a finite height, 0 or more",
+                    format!("must be a finite height within 0..={MAX_HEIGHT_UNITS}"),
                 ));
             }
         }
