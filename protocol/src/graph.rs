@@ -1,6 +1,6 @@
 //! The knowledge graph's data as it travels between team members (Sec. III): node keys,
 //! nodes, relations, edges and stamped updates. The graph itself, its merge rules and the
-//! job-completion test live in the agent (`capmesh_agent::odkg`); members share
+//! job-completion test live in the agent (`capmesh_core::odkg`); members share
 //! [`Update`]s inside [`crate::Message::Shared`].
 
 use crate::model::Component;
