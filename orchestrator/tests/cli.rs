@@ -462,3 +462,25 @@ fn experiment_efficiency_writes_the_table_the_report_and_the_chart() {
     let svg = std::fs::read_to_string(out_dir.join("efficiency.svg")).unwrap();
     assert!(svg.starts_with("<svg") && svg.contains("partnership"));
 }
+
+/// Phase 1 on the mesh for an assembly job (issue 14): the agents are those whose
+/// neighbourhood can make a tower, and every sample commits an assembly whose helpers all
+/// accepted.
+#[test]
+fn bench_phase1_runs_an_assembly_job() {
+    let out = capmesh(&[
+        "bench", "phase1", "--method", "active", "--job", "job3c", "--robots", "24", "--rounds",
+        "4", "--warmup", "1", "--json",
+    ]);
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(0), "{err}");
+    let text = stdout(&out);
+    let v: Value = serde_json::from_str(text.lines().last().unwrap_or_default()).unwrap();
+    assert_eq!(v["failures"], 0, "{v}");
+    assert_eq!(v["modes"]["assembly"], 4, "{v}");
+    let sizes = v["team_sizes"].as_object().unwrap();
+    assert!(
+        sizes.keys().all(|k| k.parse::<usize>().unwrap() >= 2),
+        "{v}"
+    );
+}

@@ -190,18 +190,40 @@ fn listeners(members: &[Member], scope: &str, asking: &str) -> usize {
         .count()
 }
 
-/// The agents, in the order they are offered the job: every robot idle enough to take a job
-/// that could also do it alone, so every sample ends in a committed team (solo at worst)
-/// unless the messaging fails. Shuffled by the seed.
+/// The agents, in the order they are offered the job, shuffled by the seed. When some idle
+/// robots could do the job alone, those (so every sample ends in a committed team, solo at
+/// worst, unless the messaging fails: the figures of job2 and the like measure the same
+/// thing as ever). When none could (assembly and subcontract jobs: job1, job3c, job5), every
+/// idle robot whose neighbourhood (the robots listening on its scope) makes the job
+/// feasible offline, so Phase 1 includes recruiting and accepting every helper of the team.
 fn agents(members: &[Member], job: &JobSpec, method: Method, seed: u64) -> Vec<String> {
     let options = DecideOptions::default();
-    let none: [&RobotSpec; 0] = [];
-    let mut ids: Vec<String> = members
+    let idle: Vec<&Member> = members
         .iter()
         .filter(|m| m.spec.has_idle_battery())
-        .filter(|m| decide(method, &m.spec, &none, job, &options).feasible)
+        .collect();
+    let feasible = |m: &Member, neighbours: &[&RobotSpec]| {
+        decide(method, &m.spec, neighbours, job, &options).feasible
+    };
+    let mut ids: Vec<String> = idle
+        .iter()
+        .filter(|m| feasible(m, &[]))
         .map(|m| m.spec.id.clone())
         .collect();
+    if ids.is_empty() {
+        ids = idle
+            .iter()
+            .filter(|m| {
+                let hood: Vec<&RobotSpec> = members
+                    .iter()
+                    .filter(|n| n.spec.id != m.spec.id && n.scopes.listen.contains(&m.scopes.ask))
+                    .map(|n| &n.spec)
+                    .collect();
+                feasible(m, &hood)
+            })
+            .map(|m| m.spec.id.clone())
+            .collect();
+    }
     ids.shuffle(&mut StdRng::seed_from_u64(seed ^ 0x5eed_a6e7));
     ids
 }
@@ -398,6 +420,7 @@ async fn rounds(
                 mode,
                 responsive,
                 rounds,
+                helpers,
                 ..
             }) => {
                 s.phase1.push(phase1_ms);
@@ -406,6 +429,7 @@ async fn rounds(
                 s.retried += usize::from(rounds > 1);
                 let mode = mode.map_or_else(|| "none".to_string(), |m| m.to_string());
                 *s.modes.entry(mode).or_default() += 1;
+                *s.team_sizes.entry(helpers.len() + 1).or_default() += 1;
             }
             Ok(record) => s.failures.push(format!(
                 "{agent}: {:?} after {:.1} ms: {}",
@@ -523,6 +547,8 @@ struct Samples {
     neighbours: Vec<usize>,
     responsive: Vec<u32>,
     modes: BTreeMap<String, usize>,
+    /// Committed teams by size (the agent and its helpers, every one accepted).
+    team_sizes: BTreeMap<usize, usize>,
     failures: Vec<String>,
     retried: usize,
     raw_short: usize,
@@ -582,7 +608,8 @@ async fn phase1(args: Phase1Args) -> Result<()> {
     let agents = agents(&members, &job, args.method, args.seed);
     if agents.is_empty() {
         bail!(
-            "no robot of the fleet can take {} and do it alone; pick another --job",
+            "no robot of the fleet can take {}, alone or with its neighbourhood; pick another \
+             --job or --method",
             job.id
         );
     }
@@ -726,6 +753,7 @@ async fn phase1(args: Phase1Args) -> Result<()> {
                 "forwarded": round3(forwarded),
             },
             "modes": s.modes,
+            "team_sizes": s.team_sizes.iter().map(|(k, v)| (k.to_string(), *v)).collect::<BTreeMap<_, _>>(),
             "failures": s.failures.len(),
             "failure_examples": s.failures.iter().take(5).collect::<Vec<_>>(),
             "retried": s.retried,
@@ -823,7 +851,16 @@ async fn phase1(args: Phase1Args) -> Result<()> {
             b.samples.failures.len()
         );
     }
-    let modes: Vec<String> = s.modes.iter().map(|(m, n)| format!("{m} {n}")).collect();
+    let modes: Vec<String> = s
+        .modes
+        .iter()
+        .map(|(m, n)| format!("{m} {n}"))
+        .chain(
+            s.team_sizes
+                .iter()
+                .map(|(k, n)| format!("teams of {k}: {n}")),
+        )
+        .collect();
     println!(
         "committed: {} ({}); failures {}; more than one round {}; replacement rounds after \
          the commit {replaced}; raw rounds short of a neighbour {}; fleet not idle in time {}",
