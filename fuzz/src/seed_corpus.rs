@@ -1,0 +1,146 @@
+//! Writes the seed corpus of `wire_decode`: one well-formed encoding of the messages a robot
+//! receives most (job offers, Phase 1 requests and answers, acceptances, releases, statuses),
+//! so the fuzzer starts from real structure. Run from `fuzz/`:
+//! `cargo +nightly run --bin seed_corpus -- corpus/wire_decode`.
+
+use capmesh_protocol::messages::agent_to_neighbour::{Accept, Ask, Release, Routed};
+use capmesh_protocol::messages::neighbour_to_agent::{AcceptAck, Answer, DeclineReason, Leave};
+use capmesh_protocol::messages::robot_to_observer::{Led, RobotState, Status};
+use capmesh_protocol::messages::to_robot::JobOffer;
+use capmesh_protocol::wire::{encode, Message};
+use capmesh_protocol::{
+    AssemblyOffer, CapabilityRequest, CapabilityRow, CapabilityRows, Component, ConfigurationReply,
+    Domain, FavorGrant, FavorRequest, JobSpec, Method, RobotModel, RobotSpec, WorkingMode,
+};
+
+fn robot() -> RobotSpec {
+    RobotSpec {
+        id: "M1".into(),
+        battery_pct: 90.0,
+        model: RobotModel {
+            name: "M".into(),
+            height_units: 3,
+            ports: 2,
+            collaborability_level: 1,
+            collaborability_types: vec![1],
+            speed_units_per_s: 1.0,
+            components: vec![Component {
+                domain: Domain::Manipulation,
+                level: 1,
+                kind: 1,
+                count: 2,
+                position: [1, 3, 1],
+            }],
+        },
+    }
+}
+
+fn rows() -> CapabilityRows {
+    CapabilityRows {
+        rows: vec![CapabilityRow {
+            domain: Domain::Perception,
+            level: 3,
+            quantity: 1,
+            position: [1, 1, 1],
+        }],
+    }
+}
+
+fn main() -> std::io::Result<()> {
+    let dir = std::env::args()
+        .nth(1)
+        .unwrap_or_else(|| "corpus/wire_decode".into());
+    std::fs::create_dir_all(&dir)?;
+    let job = JobSpec {
+        id: "job1".into(),
+        description: String::new(),
+        levels: Default::default(),
+        requirements: robot().model.components,
+        task: None,
+    };
+    let routed = |ask| Routed {
+        ask,
+        hops_left: 1,
+        budget_ms: 500,
+        path: vec!["M1".into()],
+        asked: vec!["lab".into()],
+    };
+    let messages = [
+        Message::JobOffer(JobOffer {
+            offer_id: 1,
+            job,
+            method: Method::Passive,
+            mode: Some(WorkingMode::Solo),
+            site: None,
+            handed_over_by: None,
+        }),
+        Message::Ask(routed(Ask::Favor(FavorRequest {
+            request_id: 7,
+            agent: "M1".into(),
+            job: "job1".into(),
+            c_job: rows(),
+            c_req: Some(rows()),
+            assembly: Some(AssemblyOffer {
+                collaborability_level: 1,
+                collaborability_types: vec![1],
+            }),
+        }))),
+        Message::Ask(routed(Ask::Capability(CapabilityRequest {
+            request_id: 8,
+            agent: "M1".into(),
+        }))),
+        Message::Answer(Answer::Grant(FavorGrant {
+            request_id: 7,
+            c_fav: rows(),
+            covers_job: false,
+            covers_req: true,
+            helper: robot(),
+        })),
+        Message::Answer(Answer::Configuration(ConfigurationReply {
+            request_id: 8,
+            robot: robot(),
+        })),
+        Message::Answer(Answer::Decline {
+            request_id: 8,
+            robot: "S1".into(),
+            reason: DeclineReason::Held { agent: "M2".into() },
+        }),
+        Message::Accept(Accept {
+            request_id: 7,
+            agent: "M1".into(),
+            job: "job1".into(),
+            mode: WorkingMode::Assembly,
+            stack: vec!["M1".into(), "O1".into()],
+            executes: true,
+        }),
+        Message::AcceptAck(AcceptAck {
+            request_id: 7,
+            robot: "O1".into(),
+            accepted: true,
+        }),
+        Message::Release(Release {
+            request_id: 7,
+            agent: "M1".into(),
+        }),
+        Message::Leave(Leave {
+            robot: "O1".into(),
+            agent: "M1".into(),
+            reason: "battery at 20%".into(),
+        }),
+        Message::Status(Status {
+            robot: "M1".into(),
+            state: RobotState::Idle,
+            led: Led::Green,
+            pose: [1.0, 2.0, 0.5],
+            battery_pct: 90.0,
+            team_of: None,
+        }),
+        Message::Ack,
+        Message::Hello,
+    ];
+    for (i, m) in messages.iter().enumerate() {
+        let bytes = encode(m).expect("a seed encodes");
+        std::fs::write(format!("{dir}/seed-{i:02}-{}", m.kind()), bytes)?;
+    }
+    Ok(())
+}
