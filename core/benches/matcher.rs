@@ -3,10 +3,10 @@
 //! `Decision::teams_checked` for every case (the figures of `docs/benchmarks.md`).
 //!
 //! ```text
-//! cargo bench -p capmesh-agent --bench matcher             # criterion, then the table
-//! cargo bench -p capmesh-agent --bench matcher -- summary  # the table only (~15 s)
-//! cargo bench -p capmesh-agent --bench matcher -- m2/      # criterion, one group (no table)
-//! MATCHER_TABLE=m2-distinct cargo bench -p capmesh-agent --bench matcher -- summary
+//! cargo bench -p capmesh-core --bench matcher             # criterion, then the table
+//! cargo bench -p capmesh-core --bench matcher -- summary  # the table only (~15 s)
+//! cargo bench -p capmesh-core --bench matcher -- m2/      # criterion, one group (no table)
+//! MATCHER_TABLE=m2-distinct cargo bench -p capmesh-core --bench matcher -- summary
 //! ```
 //!
 //! Every decision is the whole of [`decide`]: the agent's own verification, every
@@ -17,8 +17,9 @@
 //! (B x2, M x3, one of every other model) in an order that puts L, M, S1 and O1 in every
 //! fleet of 8, with id `<model>-<i>`, all idle. The agent is one more robot, `agent-<model>`.
 //! Variants: `distinct` lifts neighbour `i`'s components to `z = 1 + i` (no job constrains
-//! `z`, and `θ-hat` does not see positions), so no two neighbours are alike and class
-//! collapsing has nothing to merge; `ports+1` gives every assemblable robot one more port.
+//! `z`, and `θ-hat` does not see positions), so no two neighbours are alike; their job views
+//! (`types::job_view`) are, so classes merge them again; `ports+1` gives every assemblable
+//! robot one more port.
 
 use capmesh_core::spec::parse_scenario;
 use capmesh_core::{decide, DecideOptions, Decision, Method};
@@ -247,10 +248,10 @@ fn cases() -> Vec<Case> {
         Case::new("m2-unpruned/job5-L", Active, "job5", "L", TO_100).unpruned(),
         Case::new("m2-unpruned/job3c-h30-M", Active, "job3c-h30", "M", SMALL).unpruned(),
         Case::new("m2-unpruned/grip7-h14-M", Active, "grip7-h14", "M", SMALL).unpruned(),
-        // Method 2 over neighbours that are all different: classes merge nothing.
+        // Method 2 over neighbours that are all different (as real fleets are): identical
+        // hardware merges nothing, the job's view of them merges them again.
         Case::new("m2-distinct/job3c-M", Active, "job3c", "M", ALL).fleet(Fleet::Distinct),
-        Case::new("m2-distinct/grip7-h14-M", Active, "grip7-h14", "M", SMALL)
-            .fleet(Fleet::Distinct),
+        Case::new("m2-distinct/grip7-h14-M", Active, "grip7-h14", "M", ALL).fleet(Fleet::Distinct),
     ];
     // Growth with the largest team (agent included), pruned and not.
     for size in 2..=7 {

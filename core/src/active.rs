@@ -32,10 +32,21 @@
 //!   can only be the top of a tower), before any tower order: [`team::tower_valid`] would
 //!   reject every order of such a team.
 //!
+//! Before any of it, every robot is taken as the job sees it ([`types::job_view`]): a
+//! component's position is clamped, axis by axis, to the highest position the job requires
+//! of its (domain, type), components of types the job does not require keep only their
+//! count, and entries that become alike are merged. Whether a tower meets the job depends
+//! only on thresholds (a component at `y >= 9`, lifted or not, serves every requirement at
+//! `y <= 9` that one at `y = 9` serves), and `θ-hat` only on counts, so every team meets the
+//! job, and scores, exactly as before; robots that differ only where the job does not look
+//! (a camera one plane further back, a wheel a little higher) become identical. The one
+//! thing that can change is which of two equally good tower orders [`team::arrange`] lists
+//! first when only such job-invisible details told them apart.
+//!
 //! With [`DecideOptions::collapse_equivalent`] (the default; off only to measure the
 //! unpruned search):
-//! - *classes*: neighbours with identical hardware (components, height, ports, connectors)
-//!   are one class, and a team takes the lowest ids of a class, so layer k enumerates
+//! - *classes*: neighbours with identical hardware as the job sees it (components, height,
+//!   ports, connectors) are one class, and a team takes the lowest ids of a class, so layer k enumerates
 //!   multisets of classes instead of subsets of robots (9 classes in the paper's fleet,
 //!   whatever its size). Swapping a member for an identical robot gives the same tower
 //!   (only the ids change), so each skipped team is a copy of a kept one;
@@ -130,11 +141,16 @@ impl<'a> ActiveAgent<'a> {
         let mut d = Decision::new(Method::Active, self.job, self.agent);
         d.responsive = replies.len();
         let mut seen = std::collections::BTreeSet::new();
-        let neighbours: Vec<&RobotSpec> = replies
+        // Every robot as the job sees it (`types::job_view`): the same teams meet the job
+        // with the same scores, and robots that differ only where the job does not look
+        // fall into one class.
+        let views: Vec<RobotSpec> = replies
             .iter()
             .map(|r| &r.robot)
             .filter(|r| r.id != self.agent.id && seen.insert(r.id.as_str()))
+            .map(|r| types::job_view(r, &self.job.requirements))
             .collect();
+        let neighbours: Vec<&RobotSpec> = views.iter().collect();
 
         // Layer 1: single neighbours.
         let single_mode = if self.can_solo() {
@@ -205,6 +221,7 @@ impl<'a> ActiveAgent<'a> {
         options: &DecideOptions,
         lacks: String,
     ) {
+        let agent = types::job_view(self.agent, &self.job.requirements);
         let helpers: Vec<&RobotSpec> = neighbours
             .iter()
             .copied()
@@ -261,14 +278,14 @@ impl<'a> ActiveAgent<'a> {
         let mut first_layer = self.counting_bound(&class_counts);
         let bounds = options
             .collapse_equivalent
-            .then(|| Bounds::new(self.agent, &self.needs, &classes));
+            .then(|| Bounds::new(&agent, &self.needs, &classes));
         if let Some(b) = &bounds {
             first_layer = first_layer.max(b.reach_layer.unwrap_or(max_helpers + 1));
         }
         let mut search = Search {
             needs: &self.needs,
             job_counts: &self.job_counts,
-            agent: self.agent,
+            agent: &agent,
             classes: &classes,
             bounds: bounds.as_ref(),
             chosen: Vec::new(),

@@ -635,6 +635,54 @@ proptest! {
     }
 }
 
+/// Fleets where no two robots are alike, as real ones are (every robot's positions differ a
+/// little): each neighbour's components moved by its own offsets on each axis.
+fn distinct_fleet_and_job() -> impl Strategy<Value = (Fleet, JobSpec)> {
+    (fleet_and_job(), vec((0u32..3, 0u32..3, 0u32..3), 16)).prop_map(
+        |((mut fleet, job), offsets)| {
+            for (i, n) in fleet.neighbours.iter_mut().enumerate() {
+                let (dx, dy, dz) = offsets[i % offsets.len()];
+                let lift = u32::try_from(i).unwrap_or(0) % 3;
+                for c in &mut n.model.components {
+                    c.position[0] += dx;
+                    c.position[1] += dy.min(lift);
+                    c.position[2] += dz + lift;
+                }
+            }
+            (fleet, job)
+        },
+    )
+}
+
+proptest! {
+    #![proptest_config(config(256))]
+
+    /// On fleets where no two robots are alike, the search over robots as the job sees them
+    /// (job views, classes, bounds) decides as the exhaustive search does: feasible exactly
+    /// when some team is, with a smallest team, and the same choice and best score as the
+    /// unpruned subset search.
+    #[test]
+    fn method2_on_distinct_fleets_decides_as_the_exhaustive_search((fleet, job) in distinct_fleet_and_job()) {
+        let neighbours = fleet.neighbour_refs();
+        let options = DecideOptions::default();
+        let d = decide(Method::Active, &fleet.agent, &neighbours, &job, &options);
+        let min = exhaustive_min_helpers(&fleet, &job, options.max_team_size);
+        prop_assert_eq!(d.feasible, min.is_some(), "exhaustive minimum {:?}; {}", min, d.why);
+        if let Some(min) = min {
+            prop_assert_eq!(d.helpers.len(), min, "{:?} {:?}; {}", d.mode, d.helpers, d.why);
+        }
+        let unpruned = DecideOptions { collapse_equivalent: false, ..Default::default() };
+        let full = decide(Method::Active, &fleet.agent, &neighbours, &job, &unpruned);
+        prop_assert_eq!(full.mode, d.mode);
+        prop_assert_eq!(&full.helpers, &d.helpers);
+        prop_assert_eq!(&full.stack, &d.stack);
+        prop_assert_eq!(
+            full.candidates.first().map(|c| c.score),
+            d.candidates.first().map(|c| c.score)
+        );
+    }
+}
+
 /// The shrunk counter-example `method2_team_is_a_smallest_one` found, kept as a plain test:
 /// two neighbours of identical hardware, `N0` and `N5`, either of which can stack with the
 /// agent `N4` to give the three perception sensors the job asks for. Which one sits at the

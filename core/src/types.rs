@@ -11,7 +11,7 @@
 //! - `θ-hat` compares the per-(domain, type) counts over the union of both sides, so extra
 //!   components the job did not ask for lower the similarity.
 
-use capmesh_protocol::{Component, Domain};
+use capmesh_protocol::{Component, Domain, RobotSpec};
 use nalgebra::DMatrix;
 use std::collections::BTreeMap;
 use std::fmt;
@@ -152,6 +152,44 @@ pub fn verify_types<'a>(
         }
     }
     TypeVerification { shortfalls }
+}
+
+/// A robot as a Method 2 job sees it: each component's position clamped, axis by axis, to
+/// the highest position the job requires of the component's (domain, type); components of
+/// types the job does not require at `[1, 1, 1]`; levels (Method 1's) at 1; entries that
+/// became alike merged, counts added. Every tower of such robots meets the job exactly when
+/// the tower of the robots themselves does (requirements are thresholds per axis, at most
+/// the clamp), and has the same type counts, so the same `θ-hat`. Ids, height, ports and
+/// connectors are kept.
+pub fn job_view(robot: &RobotSpec, required: &[Component]) -> RobotSpec {
+    let mut highest: BTreeMap<(Domain, u32), [u32; 3]> = BTreeMap::new();
+    for r in required {
+        let h = highest.entry((r.domain, r.kind)).or_insert([0; 3]);
+        for (axis, p) in r.position.iter().enumerate() {
+            h[axis] = h[axis].max(*p);
+        }
+    }
+    let mut merged: BTreeMap<(Domain, u32, [u32; 3]), u32> = BTreeMap::new();
+    for c in &robot.model.components {
+        let position = match highest.get(&(c.domain, c.kind)) {
+            Some(h) => [0, 1, 2].map(|axis| c.position[axis].min(h[axis])),
+            None => [1, 1, 1],
+        };
+        let n = merged.entry((c.domain, c.kind, position)).or_default();
+        *n = n.saturating_add(c.count);
+    }
+    let mut view = robot.clone();
+    view.model.components = merged
+        .into_iter()
+        .map(|((domain, kind, position), count)| Component {
+            domain,
+            level: 1,
+            kind,
+            count,
+            position,
+        })
+        .collect();
+    view
 }
 
 /// A job's required components, grouped once by (domain, type) for checking many teams
