@@ -58,6 +58,10 @@
 //! - *count bound* (per team): the team's components of each required (domain, type) (only
 //!   one member's locomotion: the bottom's) must be at least as many as the job requires,
 //!   or no order meets it;
+//! - *stacking bound* (per team): the members serving a requirement group have a lowest
+//!   one, and only robots outside the group stand below it: some subset of members must
+//!   bring enough fitting components while the others are tall enough to lift its highest
+//!   one to the required height (`Bounds::stackable`), or no order meets the job;
 //! - *reach bound* (per layer): the tallest team of a layer (the agent and the tallest
 //!   helpers) bounds every team's height in it, so a layer in which even that height is too
 //!   low for some required component (given the best lift any robot's component needs) has
@@ -358,6 +362,10 @@ struct Profile {
     /// is lifted by at most `H − height`, so such a component reaches at most `lift + H`.
     /// Locomotion only works on the ground (never lifted): `READY` when one fits as it is.
     lift: Vec<Option<i64>>,
+    /// Per requirement group: the components of its (domain, type) that fit the group's
+    /// least position on x and z (only those can serve any of its requirements), and the
+    /// highest `y` among them.
+    fitting: Vec<(u32, i64)>,
 }
 
 /// Locomotion that meets a required position without being lifted.
@@ -369,6 +377,7 @@ impl Profile {
         let height = i64::from(robot.model.height_units);
         let mut counts = Vec::new();
         let mut lift = Vec::new();
+        let mut fitting = Vec::new();
         for ((domain, kind), need) in needs.groups() {
             let of_type = || {
                 comps
@@ -376,6 +385,17 @@ impl Profile {
                     .filter(move |c| c.domain == domain && c.kind == kind && c.count > 0)
             };
             counts.push(of_type().fold(0u32, |n, c| n.saturating_add(c.count)));
+            let least = least_position(need);
+            let fit_least = || {
+                of_type().filter(move |c| c.position[0] >= least[0] && c.position[2] >= least[2])
+            };
+            fitting.push((
+                fit_least().fold(0u32, |n, c| n.saturating_add(c.count)),
+                fit_least()
+                    .map(|c| i64::from(c.position[1]))
+                    .max()
+                    .unwrap_or(0),
+            ));
             for p in need {
                 let mut fit = of_type().filter(|c| c.position[0] >= p[0] && c.position[2] >= p[2]);
                 lift.push(if domain == Domain::Locomotion {
@@ -389,8 +409,15 @@ impl Profile {
             height,
             counts,
             lift,
+            fitting,
         }
     }
+}
+
+/// The least of `need`'s positions on every axis (a component that serves any of them fits
+/// it).
+fn least_position(need: &[[u32; 3]]) -> [u32; 3] {
+    [0, 1, 2].map(|axis| need.iter().map(|p| p[axis]).min().unwrap_or(0))
 }
 
 /// The pruning bounds of [`DecideOptions::collapse_equivalent`] (see the module doc).
@@ -402,6 +429,8 @@ struct Bounds {
     locomotion: Vec<bool>,
     /// Per required component: the required y.
     need_y: Vec<i64>,
+    /// Per requirement group: the least required y.
+    least_y: Vec<i64>,
     /// The first layer (number of helpers) tall enough for every required component;
     /// `None`: none is.
     reach_layer: Option<usize>,
@@ -414,7 +443,9 @@ impl Bounds {
         let mut need_counts = Vec::new();
         let mut locomotion = Vec::new();
         let mut need_y = Vec::new();
+        let mut least_y = Vec::new();
         for ((domain, _), need) in needs.groups() {
+            least_y.push(i64::from(least_position(need)[1]));
             need_counts.push(need.len() as u32);
             locomotion.push(domain == Domain::Locomotion);
             need_y.extend(need.iter().map(|p| i64::from(p[1])));
@@ -454,6 +485,7 @@ impl Bounds {
             need_counts,
             locomotion,
             need_y,
+            least_y,
             reach_layer,
         }
     }
@@ -476,12 +508,49 @@ impl Bounds {
                 return false;
             }
         }
-        self.need_y.iter().enumerate().all(|(j, &y)| {
+        let reaches = self.need_y.iter().enumerate().all(|(j, &y)| {
             members()
                 .map(|(p, _)| p.lift[j])
                 .fold(self.agent.lift[j], Option::max)
                 .is_some_and(|lift| lift.saturating_add(height) >= y)
-        })
+        });
+        reaches && self.stackable(chosen, height)
+    }
+
+    /// The stacking bound: in any tower order, the members whose components serve a group
+    /// (`S`) have a lowest one, and everything below it is outside `S`; so the members
+    /// outside `S` must be tall enough to lift `S`'s highest fitting component to the
+    /// group's least required `y`, and `S` must bring enough fitting components. A team for
+    /// which no subset `S` does that, for some group, meets the job in no order. (Locomotion
+    /// is not lifted: the count bound covers it.) Teams have at most
+    /// [`DecideOptions::max_team_size`] members, so trying every subset is cheap next to
+    /// trying tower orders.
+    fn stackable(&self, chosen: &[(usize, usize)], height: i64) -> bool {
+        let mut team: Vec<&Profile> = vec![&self.agent];
+        for &(c, n) in chosen {
+            team.extend(std::iter::repeat_n(&self.classes[c], n));
+        }
+        if team.len() > 16 {
+            return true; // a bound only; never hit with the default team sizes
+        }
+        (0..self.need_counts.len())
+            .filter(|&g| !self.locomotion[g])
+            .all(|g| {
+                (1u32..1 << team.len()).any(|s| {
+                    let (mut count, mut lifted, mut top) = (0u32, 0i64, i64::MIN);
+                    for (i, p) in team.iter().enumerate() {
+                        if s & (1 << i) != 0 {
+                            let (n, y) = p.fitting[g];
+                            count = count.saturating_add(n);
+                            lifted += p.height;
+                            if n > 0 {
+                                top = top.max(y);
+                            }
+                        }
+                    }
+                    count >= self.need_counts[g] && height - lifted >= self.least_y[g] - top
+                })
+            })
     }
 }
 
