@@ -23,7 +23,9 @@
 //!   by the job layer's Laplacian;
 //! - [`control`]: hardware control (Sec. VI-A): `W(G^R)` and the least-cost component;
 //! - [`plan`]: the team's action policy for pick-and-place jobs (Sec. VI-B): lanes per
-//!   working mode, reactive to the ODKG, every action routed by [`control`].
+//!   working mode, reactive to the ODKG, every action routed by [`control`];
+//! - [`rules`]: the world's rules (reach, docking, ports, landing, heat, goal), shared by the
+//!   planner and the physics stub.
 //!
 //! And [`spec`]: robots, fleets and jobs parsed from TOML text (the agent reads the files).
 
@@ -37,6 +39,7 @@ pub mod passive;
 pub mod plan;
 #[cfg(test)]
 mod properties;
+pub mod rules;
 pub mod spec;
 pub mod team;
 pub mod types;

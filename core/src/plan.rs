@@ -58,10 +58,11 @@
 //! yet); `Assemble`, `Detach` and `Release` are bound to the part that must act (its ports,
 //! the gripper in contact) and carry the trivial route from that part.
 //!
-//! Distances follow the world's rules: an object is *in reach* when the robot's centre is
-//! within its half-extent (`max(size x, z) / 2`) + [`REACH_MARGIN`] on the floor, and a
-//! `MoveTo` asks for half-extent + [`REACH_MARGIN`] - [`APPROACH_SLACK`]; a robot approaching another for
-//! docking asks for [`DOCK_WITHIN`], docking needs [`DOCK_REACH`]. A lane's position is its
+//! Distances follow the world's rules ([`crate::rules`]): an object is *in reach* when the
+//! robot's centre is within its half-extent (`max(size x, z) / 2`) + [`REACH_MARGIN_UNITS`]
+//! on the floor, and a `MoveTo` asks for half-extent + [`REACH_MARGIN_UNITS`] -
+//! [`APPROACH_SLACK_UNITS`]; a robot approaching another for docking asks for
+//! [`DOCK_WITHIN_UNITS`], docking needs [`DOCK_REACH_UNITS`]. A lane's position is its
 //! bottom robot's (the one that drives; carried robots go where it goes).
 //!
 //! [`Planner::record`] tells the planner how an action ended: a failure fails the lane with
@@ -125,20 +126,10 @@ use capmesh_protocol::messages::to_robot::Site;
 use capmesh_protocol::{Component, Domain, JobSpec, RobotSpec};
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 
-/// A grasp or release needs the robot's centre within the object's half-extent plus this
-/// (horizontal distance): the world's rule.
-pub const REACH_MARGIN: f64 = 1.5;
-/// How much closer than the reach a `MoveTo` toward an object asks to get: the robot stops
-/// within half-extent + [`REACH_MARGIN`] - this, so the grasp or release that follows has
-/// room to spare, yet a box at the centre of a table (radius 1, robot radius 0.4: no closer
-/// than 1.4) is still reachable (0.25 + 1.5 - 0.2 = 1.55).
-pub const APPROACH_SLACK: f64 = 0.2;
-/// Docking for `Assemble` needs the robots' centres this close.
-pub const DOCK_REACH: f64 = 1.6;
-/// A `MoveTo` toward a robot to dock asks to end this close.
-pub const DOCK_WITHIN: f64 = 1.2;
-/// Slack for floating-point distance comparisons.
-const EPS: f64 = 1e-9;
+use crate::rules;
+pub use crate::rules::{
+    is_heat_sensor, APPROACH_SLACK_UNITS, DOCK_REACH_UNITS, DOCK_WITHIN_UNITS, REACH_MARGIN_UNITS,
+};
 
 /// The robots that act on a job, from a Phase 1 decision.
 #[derive(Debug, Clone, PartialEq)]
@@ -326,6 +317,9 @@ pub struct Step {
     /// `Detect`: the boxes the team knew to be hot when planning (a sensor that cannot tell
     /// heat keeps them hot).
     pub known_hot: BTreeSet<String>,
+    /// `Release`: how many boxes the team knew to rest on the support when planning, which
+    /// decides where the box lands ([`rules::landing_units`]).
+    pub support_load: usize,
 }
 
 /// What a lane does next.
@@ -539,7 +533,11 @@ impl Planner {
         };
 
         let n = lanes.len();
-        let place_top = site_graph.objects.get(&place).map(top).unwrap_or(0.0);
+        let place_top = site_graph
+            .objects
+            .get(&place)
+            .map(rules::top_units)
+            .unwrap_or(0.0);
         for (index, lane) in lanes.iter_mut().enumerate() {
             if lane.boxes.is_empty() && lane.gather.is_empty() {
                 continue; // nothing to do: finishes at once
@@ -594,7 +592,7 @@ impl Planner {
                 .filter(|(_, (c, usable))| *usable && c.domain == Domain::Manipulation)
                 .map(|(r, _)| reach_of(r))
                 .fold(0.0, f64::max);
-            if reach + EPS < height {
+            if !rules::gripper_reaches(reach, height) {
                 return Err(PlanError::Unreachable { who, height, reach });
             }
             let grasp = job
@@ -616,7 +614,9 @@ impl Planner {
             };
             match lane.graph.route(&lane.source, request) {
                 Err(_) => return Err(fail(Action::Grasp, &grasp)),
-                Ok(r) if grasp.is_none() && reach_of(&r.target) + EPS < height => {
+                Ok(r)
+                    if grasp.is_none() && !rules::gripper_reaches(reach_of(&r.target), height) =>
+                {
                     return Err(PlanError::Unreachable {
                         who,
                         height,
@@ -794,7 +794,10 @@ impl Planner {
             match &g {
                 Gather::Meet { mover, to } => {
                     let (a, b) = (body_of(bodies, mover)?, body_of(bodies, to)?);
-                    if distance(floor_of(a), floor_of(b)) <= DOCK_REACH + EPS {
+                    if rules::within(
+                        rules::floor_distance_units(floor_of(a), floor_of(b)),
+                        DOCK_REACH_UNITS,
+                    ) {
                         self.lanes[li].gather.pop_front();
                         continue;
                     }
@@ -900,7 +903,7 @@ impl Planner {
             });
         let command = Command::MoveTo {
             goal_units: floor_of(target),
-            within_units: DOCK_WITHIN,
+            within_units: DOCK_WITHIN_UNITS,
         };
         let why = format!("{mover} drives to {to} so that the two can assemble");
         Step {
@@ -1052,9 +1055,11 @@ impl Planner {
             component,
             onto: self.place.clone(),
         };
+        let support_load = view.support.values().filter(|s| **s == self.place).count();
         Ok(Step {
             object: view.object(b).ok(),
             support: Some(place),
+            support_load,
             ..bare(li, &gripper.member, command, Action::Release, route, why)
         })
     }
@@ -1081,7 +1086,7 @@ impl Planner {
         let a = &target.attributes;
         let command = Command::MoveTo {
             goal_units: [a.location[0], a.location[2]],
-            within_units: half_extent(a) + REACH_MARGIN - APPROACH_SLACK,
+            within_units: rules::approach_within_units(a),
         };
         let robot = route.target.member.clone();
         Ok(Step {
@@ -1262,6 +1267,7 @@ fn bare(
         object: None,
         support: None,
         known_hot: BTreeSet::new(),
+        support_load: 0,
     }
 }
 
@@ -1358,11 +1364,6 @@ impl<'a> View<'a> {
     }
 }
 
-/// A sensor (or requirement) that tells heat: perception of level >= 3 or type 3.
-pub fn is_heat_sensor(c: &Component) -> bool {
-    c.domain == Domain::Perception && (c.level >= 3 || c.kind == 3)
-}
-
 fn verb(action: Action) -> &'static str {
     match action {
         Action::Detect => "detect",
@@ -1398,34 +1399,9 @@ fn floor_of(b: &Body) -> [f64; 2] {
     [b.pose[0], b.pose[1]]
 }
 
-fn distance(p: [f64; 2], q: [f64; 2]) -> f64 {
-    (p[0] - q[0]).hypot(p[1] - q[1])
-}
-
-fn half_extent(a: &ObjectAttributes) -> f64 {
-    a.size[0].max(a.size[2]) / 2.0
-}
-
-fn top(a: &ObjectAttributes) -> f64 {
-    a.location[1] + a.size[1]
-}
-
 /// Within grasp/release distance of the object (an unknown position is not).
 fn in_reach(position: Option<[f64; 2]>, a: &ObjectAttributes) -> bool {
-    position.is_some_and(|p| {
-        distance(p, [a.location[0], a.location[2]]) <= half_extent(a) + REACH_MARGIN + EPS
-    })
-}
-
-/// Where a released box lands: the point of the support's footprint nearest the robot, on
-/// its top.
-fn landing(body: &Body, support: &ObjectAttributes) -> [f64; 3] {
-    let clamp = |v: f64, centre: f64, size: f64| v.clamp(centre - size / 2.0, centre + size / 2.0);
-    [
-        clamp(body.pose[0], support.location[0], support.size[0]),
-        top(support),
-        clamp(body.pose[1], support.location[2], support.size[2]),
-    ]
+    position.is_some_and(|p| rules::in_reach(p, a, REACH_MARGIN_UNITS))
 }
 
 /// The ODKG observations of an action's outcome (module doc, "Knowledge"). A failed action
@@ -1513,7 +1489,7 @@ pub fn observations(step: &Step, outcome: &Outcome) -> Vec<Observation> {
             }
             let mut landed = object.clone();
             if let Some(s) = &step.support {
-                landed.attributes.location = landing(&outcome.body, &s.attributes);
+                landed.attributes.location = rules::landing_units(&s.attributes, step.support_load);
             }
             out.push(Observation::PutNode(Node::Object(landed)));
         }
@@ -1786,7 +1762,7 @@ mod tests {
                     {
                         return Err(format!("{robot} has no locomotion"));
                     }
-                    let d = distance(at, *goal_units);
+                    let d = rules::floor_distance_units(at, *goal_units);
                     if d > *within_units {
                         let t = within_units / d;
                         let b = self.bodies.get_mut(&robot).unwrap();
@@ -1805,7 +1781,9 @@ mod tests {
                     Ok(self
                         .objects
                         .iter()
-                        .filter(|(_, a)| distance(at, [a.location[0], a.location[2]]) <= 15.0)
+                        .filter(|(_, a)| {
+                            rules::floor_distance_units(at, rules::floor_point(a)) <= 15.0
+                        })
                         .map(|(id, a)| Seen {
                             object: ObjectNode {
                                 id: id.clone(),
@@ -1832,7 +1810,7 @@ mod tests {
                     }
                     let a = self.objects.get(object).ok_or("no such object")?;
                     let reach = body.base_height_units + f64::from(c.position[1]);
-                    if reach + EPS < a.location[1] {
+                    if !rules::gripper_reaches(reach, a.location[1]) {
                         return Err(format!("{robot}#{i} reaches {reach}, {object} is higher"));
                     }
                     if !in_reach(Some(at), a) {
@@ -1858,7 +1836,12 @@ mod tests {
                         return Err(format!("{onto} is out of reach"));
                     }
                     let (_, object) = b.holding.remove(k);
-                    let location = landing(&body, &support);
+                    let load = self
+                        .on
+                        .values()
+                        .filter(|s| s.as_ref() == Some(onto))
+                        .count();
+                    let location = rules::landing_units(&support, load);
                     self.objects.get_mut(&object).unwrap().location = location;
                     self.on.insert(object, Some(onto.clone()));
                     Ok(Vec::new())
@@ -1878,7 +1861,10 @@ mod tests {
                     if top == robot {
                         return Err(format!("{robot} cannot stand on itself"));
                     }
-                    if distance(at, floor_of(&self.bodies[&top])) > DOCK_REACH + EPS {
+                    if !rules::within(
+                        rules::floor_distance_units(at, floor_of(&self.bodies[&top])),
+                        DOCK_REACH_UNITS,
+                    ) {
                         return Err(format!("{robot} is too far from {onto} to dock"));
                     }
                     self.bodies.get_mut(&robot).unwrap().carried_by = Some(top);
@@ -2189,7 +2175,7 @@ mod tests {
             steps[0].command,
             Command::MoveTo {
                 goal_units: [-3.0, 8.0],
-                within_units: DOCK_WITHIN
+                within_units: DOCK_WITHIN_UNITS
             }
         );
         assert_eq!(
@@ -2272,7 +2258,7 @@ mod tests {
                 "M1",
                 &Command::MoveTo {
                     goal_units: [-2.0, 4.0],
-                    within_units: DOCK_WITHIN
+                    within_units: DOCK_WITHIN_UNITS
                 }
             )
         );
@@ -2348,7 +2334,7 @@ mod tests {
                 "M1",
                 &Command::MoveTo {
                     goal_units: [-2.0, 3.0],
-                    within_units: DOCK_WITHIN
+                    within_units: DOCK_WITHIN_UNITS
                 }
             )
         );

@@ -115,10 +115,10 @@ pub fn tower_valid(tower: &[&RobotSpec], method: Method) -> bool {
     if f <= 1 {
         return true;
     }
-    let ports_ok = tower.iter().enumerate().all(|(i, r)| {
-        let used = if i + 1 == f { 1 } else { 2 };
-        r.model.ports >= used
-    });
+    let ports_ok = tower
+        .iter()
+        .enumerate()
+        .all(|(i, r)| r.model.ports >= crate::rules::ports_needed(i + 1 < f));
     ports_ok && tower.windows(2).all(|w| compatible(w[0], w[1], method))
 }
 

@@ -19,6 +19,10 @@
 //! # Rules (the project's documented physics choices; constants are [`WorldConfig`]'s
 //! defaults)
 //!
+//! The rules the planner plans by (reach, docking, ports, landing, heat) are defined once in
+//! [`capmesh_core::rules`] and called from here; the config's reach and dock range default to
+//! its constants.
+//!
 //! - **Preconditions** of every action are checked when it is submitted (a failure is an
 //!   immediate [`Outcome`] whose error names the robot, the component and the object) and,
 //!   for the timed actions, again when it ends (the world may have changed meanwhile: the
@@ -65,7 +69,7 @@
 //! - **Assemble{onto}**, `assemble_s` (4 s): the acting robot must stand on the floor (with
 //!   whatever stands on it; a robot without locomotion may join too, the dock lifts it), and
 //!   be within `dock_range_units` (1.6, centre to centre) of the tower of `onto`, a tower it
-//!   is not part of. Ports follow `capmesh_core::team`: the
+//!   is not part of. Ports follow `capmesh_core::rules::ports_needed`: the
 //!   ground contact takes one port of the bottom member and every joint one port of each
 //!   side, so the tower's current top, which becomes a middle (or bottom) member, needs at
 //!   least 2 ports and the joining robot at least 1 (2 if something stands on it); adjacent
@@ -95,6 +99,7 @@
 //! `On` relation comes in the first chunk (in the following ones only if they do not fit in
 //! one message). There is always at least one chunk.
 
+use capmesh_core::rules;
 use capmesh_protocol::graph::{Edge, ObjectAttributes, ObjectKind, ObjectNode, Relation};
 use capmesh_protocol::messages::driver_to_robot::{Body, Outcome, Seen, Snapshot};
 use capmesh_protocol::messages::robot_to_driver::{Act, Command};
@@ -146,9 +151,11 @@ pub struct WorldConfig {
     /// Largest tangential perturbation of the planner (relative to the unit attraction).
     pub perturbation: f64,
     /// Grasp and release reach: horizontal distance from the robot's centre to an object's
-    /// location, beyond the object's half extent `max(size x, z) / 2`.
+    /// location, beyond the object's half extent `max(size x, z) / 2`. The planner plans with
+    /// [`rules::REACH_MARGIN_UNITS`], the default.
     pub grasp_reach_units: f64,
-    /// Largest centre-to-centre distance for [`Command::Assemble`].
+    /// Largest centre-to-centre distance for [`Command::Assemble`]. The planner plans with
+    /// [`rules::DOCK_REACH_UNITS`], the default.
     pub dock_range_units: f64,
     /// Where a detached robot lands, centre to centre from its tower.
     pub detach_offset_units: f64,
@@ -183,8 +190,8 @@ impl Default for WorldConfig {
             repulsion_range_units: 1.5,
             table_radius_units: 1.0,
             perturbation: 0.05,
-            grasp_reach_units: 1.5,
-            dock_range_units: 1.6,
+            grasp_reach_units: rules::REACH_MARGIN_UNITS,
+            dock_range_units: rules::DOCK_REACH_UNITS,
             detach_offset_units: 1.2,
             sense_range_units: 6.0,
             detect_s: 0.5,
@@ -319,25 +326,6 @@ fn kind_name(kind: &ObjectKind) -> String {
         ObjectKind::Other(name) => format!("a {name}"),
     }
 }
-
-/// Half the larger horizontal extent of an object.
-fn half_extent(o: &ObjectNode) -> f64 {
-    o.attributes.size[0].max(o.attributes.size[2]) / 2.0
-}
-
-/// The 3 x 3 grid of places on a support, centre first.
-const SLOTS: [[f64; 2]; 9] = [
-    [0.0, 0.0],
-    [1.0, 0.0],
-    [-1.0, 0.0],
-    [0.0, 1.0],
-    [0.0, -1.0],
-    [1.0, 1.0],
-    [-1.0, -1.0],
-    [1.0, -1.0],
-    [-1.0, 1.0],
-];
-const SLOT_SPACING_UNITS: f64 = 0.6;
 
 fn snapshot_len(s: &Snapshot) -> usize {
     wire::encode(&Message::Snapshot(s.clone()))
@@ -875,9 +863,10 @@ impl World {
 
     fn check_reach(&self, id: &str, o: &ObjectNode) -> Result<(), String> {
         let r = &self.robots[id];
-        let d = dist([r.pose[0], r.pose[1]], xz(o.attributes.location));
-        let reach = half_extent(o) + self.cfg.grasp_reach_units;
-        if d > reach + 1e-9 {
+        let d =
+            rules::floor_distance_units([r.pose[0], r.pose[1]], rules::floor_point(&o.attributes));
+        let reach = rules::reach_units(&o.attributes, self.cfg.grasp_reach_units);
+        if !rules::within(d, reach) {
             return Err(format!(
                 "`{}` is out of reach of robot `{id}`: {d:.2} units away, reach {reach:.2}",
                 o.id
@@ -923,7 +912,7 @@ impl World {
                 self.check_reach(id, o)?;
                 let reach = self.reach_height(id, c);
                 let height = o.attributes.location[1];
-                if reach + 1e-9 < height {
+                if !rules::gripper_reaches(reach, height) {
                     return Err(format!(
                         "`{object}` at height {height:.2} is too high for robot `{id}`'s component {component} (it reaches {reach:.2})"
                     ));
@@ -939,7 +928,7 @@ impl World {
                     ));
                 }
                 let o = self.object_checked(onto)?;
-                if !matches!(o.attributes.kind, ObjectKind::Place | ObjectKind::Table) {
+                if !rules::can_support(&o.attributes.kind) {
                     return Err(format!(
                         "robot `{id}` cannot release onto `{onto}`: it is {}, not a place or a table",
                         kind_name(&o.attributes.kind)
@@ -947,8 +936,8 @@ impl World {
                 }
                 self.check_reach(id, o)?;
                 let reach = self.reach_height(id, c);
-                let top = o.attributes.location[1] + o.attributes.size[1];
-                if reach + 1e-9 < top {
+                let top = rules::top_units(&o.attributes);
+                if !rules::gripper_reaches(reach, top) {
                     return Err(format!(
                         "the top of `{onto}` at height {top:.2} is too high for robot `{id}`'s component {component} (it reaches {reach:.2})"
                     ));
@@ -989,13 +978,14 @@ impl World {
         }
         let top_id = tower.last().cloned().unwrap_or_else(|| onto.to_string());
         let top = &self.robots[&top_id];
-        if top.spec.model.ports < 2 {
+        let carrier_needs = rules::ports_needed(true);
+        if top.spec.model.ports < carrier_needs {
             return Err(format!(
-                "robot `{id}` cannot join the tower of `{onto}`: its top, `{top_id}`, has {} port(s) and a robot standing on it needs 2",
+                "robot `{id}` cannot join the tower of `{onto}`: its top, `{top_id}`, has {} port(s) and a robot standing on it needs {carrier_needs}",
                 top.spec.model.ports
             ));
         }
-        let needed = if me.above.is_some() { 2 } else { 1 };
+        let needed = rules::ports_needed(me.above.is_some());
         if me.spec.model.ports < needed {
             return Err(format!(
                 "robot `{id}` has {} port(s): joining a tower needs {needed}",
@@ -1011,7 +1001,7 @@ impl World {
         }
         let bottom = &self.robots[&tower[0]];
         let d = dist([me.pose[0], me.pose[1]], [bottom.pose[0], bottom.pose[1]]);
-        if d > self.cfg.dock_range_units + 1e-9 {
+        if !rules::within(d, self.cfg.dock_range_units) {
             return Err(format!(
                 "robot `{id}` is {d:.2} units from the tower of `{onto}`: the dock range is {:.2}",
                 self.cfg.dock_range_units
@@ -1113,12 +1103,9 @@ impl World {
                 let (_, object) = r.holding.remove(pos);
                 self.held.remove(&object);
                 let k = self.on.values().filter(|s| *s == onto).count();
-                let support = &self.objects[onto];
-                let top = support.attributes.location[1] + support.attributes.size[1];
-                let slot = scale(SLOTS[k % SLOTS.len()], SLOT_SPACING_UNITS);
-                let at = add(xz(support.attributes.location), slot);
+                let at = rules::landing_units(&self.objects[onto].attributes, k);
                 if let Some(o) = self.objects.get_mut(&object) {
-                    o.attributes.location = [at[0], top, at[1]];
+                    o.attributes.location = at;
                 }
                 self.on.insert(object, onto.clone());
                 self.objects_dirty = true;
@@ -1191,7 +1178,7 @@ impl World {
         let Some(c) = r.spec.model.components.get(component as usize) else {
             return Vec::new();
         };
-        let hot_known = c.level >= 3 || c.kind == 3;
+        let hot_known = rules::is_heat_sensor(c);
         let me = [r.pose[0], r.pose[1]];
         let mut ids: BTreeSet<&str> = BTreeSet::new();
         for (oid, o) in &self.objects {
