@@ -1,0 +1,292 @@
+//! Force-based driving (module doc of [`super`], MoveTo): the forces on a driving robot, the
+//! hard limits on its steps, one step of a move, and the small `[x, z]` vector helpers.
+
+use super::{World, STALL_S};
+use capmesh_protocol::messages::driver_to_robot::Seen;
+use capmesh_protocol::Domain;
+use rand::Rng;
+
+pub(super) fn sub(a: [f64; 2], b: [f64; 2]) -> [f64; 2] {
+    [a[0] - b[0], a[1] - b[1]]
+}
+
+pub(super) fn add(a: [f64; 2], b: [f64; 2]) -> [f64; 2] {
+    [a[0] + b[0], a[1] + b[1]]
+}
+
+pub(super) fn scale(a: [f64; 2], k: f64) -> [f64; 2] {
+    [a[0] * k, a[1] * k]
+}
+
+pub(super) fn dot(a: [f64; 2], b: [f64; 2]) -> f64 {
+    a[0] * b[0] + a[1] * b[1]
+}
+
+pub(super) fn norm(a: [f64; 2]) -> f64 {
+    a[0].hypot(a[1])
+}
+
+pub(super) fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
+    norm(sub(a, b))
+}
+
+/// `a` rotated by -90 degrees in the `[x, z]` plane: "right" of a heading, by capmesh's
+/// convention.
+pub(super) fn right_of(a: [f64; 2]) -> [f64; 2] {
+    [a[1], -a[0]]
+}
+
+pub(super) fn xz(location: [f64; 3]) -> [f64; 2] {
+    [location[0], location[2]]
+}
+
+impl World {
+    pub(super) fn check_move(&self, id: &str, goal: [f64; 2], within: f64) -> Result<(), String> {
+        let r = &self.robots[id];
+        if !(goal[0].is_finite() && goal[1].is_finite() && within.is_finite() && within >= 0.0) {
+            return Err(format!(
+                "robot `{id}`: MoveTo goal {goal:?} within {within} is not a finite goal and distance"
+            ));
+        }
+        if let Some(carrier) = &r.below {
+            return Err(format!(
+                "robot `{id}` is carried by `{carrier}`: only the bottom of a tower drives"
+            ));
+        }
+        let has_wheels = r
+            .spec
+            .model
+            .components
+            .iter()
+            .any(|c| c.domain == Domain::Locomotion);
+        let speed = r.spec.model.speed_units_per_s;
+        if !(has_wheels && speed.is_finite() && speed > 0.0) {
+            return Err(format!(
+                "robot `{id}` (model {}) cannot drive: {}",
+                r.spec.model.name,
+                if has_wheels {
+                    format!("its speed is {speed} units/s")
+                } else {
+                    "it has no locomotion component".to_string()
+                }
+            ));
+        }
+        Ok(())
+    }
+
+    /// Whether an edge at boundary point `q` (of a platform) is too high to cross.
+    pub(super) fn wall_at(&self, q: [f64; 2], outward: [f64; 2]) -> bool {
+        let eps = 1e-6;
+        let inside = self.floor_at(sub(q, scale(outward, eps)));
+        let outside = self.floor_at(add(q, scale(outward, eps)));
+        (inside - outside).abs() > self.cfg.max_step_units + 1e-9
+    }
+
+    /// The total force on a robot at `p` heading for `goal` (unit attraction `att`). A table
+    /// whose disc holds the goal, or a robot standing on it, is where the robot is going (to
+    /// grasp from it, dock with it): it does not repel, or the robot would
+    /// settle outside reach (the goal-non-reachable-with-obstacle-nearby case of potential
+    /// fields); the hard limit of [`World::step_allowed`] still keeps the robot off it.
+    pub(super) fn force(
+        &mut self,
+        id: &str,
+        p: [f64; 2],
+        att: [f64; 2],
+        goal: [f64; 2],
+    ) -> [f64; 2] {
+        let range = self.cfg.repulsion_range_units.max(1e-6);
+        let r = self.cfg.robot_radius_units;
+        let mut f = att;
+        let repel = |f: &mut [f64; 2], q: [f64; 2], surface: f64| {
+            if surface >= range {
+                return;
+            }
+            let v = sub(p, q);
+            let n = norm(v);
+            if n < 1e-12 {
+                return;
+            }
+            let away = scale(v, 1.0 / n);
+            let w = ((range - surface) / range).clamp(0.0, 2.0);
+            let t0 = right_of(away);
+            let side = dot(t0, att);
+            let tangent = if side.abs() < 1e-3 {
+                right_of(att)
+            } else if side > 0.0 {
+                t0
+            } else {
+                scale(t0, -1.0)
+            };
+            let gate = (-dot(away, att)).max(0.0);
+            *f = add(*f, scale(add(away, scale(tangent, gate)), w));
+        };
+        for (other, o) in &self.robots {
+            if other == id || o.below.is_some() {
+                continue;
+            }
+            let q = [o.pose[0], o.pose[1]];
+            if dist(goal, q) <= r {
+                // The robot it is going to (to dock with it).
+                continue;
+            }
+            repel(&mut f, q, dist(p, q) - 2.0 * r);
+        }
+        for t in self.tables() {
+            if dist(goal, t) <= self.cfg.table_radius_units {
+                // The table it is going to (the goal, a box on it, is on its disc).
+                continue;
+            }
+            repel(&mut f, t, dist(p, t) - self.cfg.table_radius_units - r);
+        }
+        for pl in &self.cfg.platforms {
+            let outside = !pl.contains(p);
+            let q = if outside {
+                [
+                    p[0].clamp(pl.min[0], pl.max[0]),
+                    p[1].clamp(pl.min[1], pl.max[1]),
+                ]
+            } else {
+                // The nearest edge from inside.
+                let cands = [
+                    ([pl.min[0], p[1]], p[0] - pl.min[0]),
+                    ([pl.max[0], p[1]], pl.max[0] - p[0]),
+                    ([p[0], pl.min[1]], p[1] - pl.min[1]),
+                    ([p[0], pl.max[1]], pl.max[1] - p[1]),
+                ];
+                cands
+                    .iter()
+                    .min_by(|a, b| a.1.total_cmp(&b.1))
+                    .map_or(p, |c| c.0)
+            };
+            let v = sub(p, q);
+            let n = norm(v);
+            if n < 1e-9 || n - r >= range {
+                continue;
+            }
+            let outward = if outside {
+                scale(v, 1.0 / n)
+            } else {
+                scale(v, -1.0 / n)
+            };
+            if self.wall_at(q, outward) {
+                repel(&mut f, q, n - r);
+            }
+        }
+        let u: f64 = self.rng.random_range(-1.0..=1.0);
+        add(f, scale(right_of(att), self.cfg.perturbation * u))
+    }
+
+    /// A step from `from` to `to` is allowed: no closer than `2 r` to another tower or
+    /// `table radius + r` to a table (unless it moves away), no edge higher than the step.
+    pub(super) fn step_allowed(&self, id: &str, from: [f64; 2], to: [f64; 2]) -> bool {
+        let r = self.cfg.robot_radius_units;
+        if (self.floor_at(to) - self.floor_at(from)).abs() > self.cfg.max_step_units + 1e-9 {
+            return false;
+        }
+        let blocked = |q: [f64; 2], min: f64| {
+            let dn = dist(to, q);
+            dn < min && dn < dist(from, q)
+        };
+        for (other, o) in &self.robots {
+            if other == id || o.below.is_some() {
+                continue;
+            }
+            if blocked([o.pose[0], o.pose[1]], 2.0 * r) {
+                return false;
+            }
+        }
+        !self
+            .tables()
+            .any(|t| blocked(t, self.cfg.table_radius_units + r))
+    }
+
+    /// One step of a MoveTo for the bottom robot `id`; `Some` when the move ended.
+    pub(super) fn drive(
+        &mut self,
+        id: &str,
+        goal: [f64; 2],
+        within: f64,
+        deadline_step: u64,
+    ) -> Option<Result<Vec<Seen>, String>> {
+        let (pose, speed) = {
+            let r = &self.robots[id];
+            (r.pose, r.spec.model.speed_units_per_s)
+        };
+        let p = [pose[0], pose[1]];
+        let to_goal = sub(goal, p);
+        let d = norm(to_goal);
+        if d <= within + 1e-9 {
+            self.progress.remove(id);
+            return Some(Ok(Vec::new()));
+        }
+        if self.robots[id].battery_pct <= 0.0 {
+            return Some(Err(format!(
+                "robot `{id}`'s battery is empty: it stopped {d:.2} units from the goal"
+            )));
+        }
+        let att = scale(to_goal, 1.0 / d);
+        let mut f = self.force(id, p, att, goal);
+        // Stalled (no nearer by 0.05 for STALL_S): a local minimum of the field. Follow the
+        // obstacle's boundary, keeping it on the left, until the robot gets nearer again
+        // (the "bug" escape of force-based planners).
+        let step = self.step_count;
+        let stall_steps = self.steps_for(STALL_S);
+        let (best, at) = *self.progress.entry(id.to_string()).or_insert((d, step));
+        if d < best - 0.05 {
+            self.progress.insert(id.to_string(), (d, step));
+        } else if step.saturating_sub(at) > stall_steps {
+            f = add(scale(right_of(att), 1.0), scale(att, 0.2));
+        }
+        if norm(f) < 1e-9 {
+            f = right_of(att);
+        }
+        let dir = scale(f, 1.0 / norm(f));
+        let len = (speed * self.cfg.dt_s).min(d);
+        // The force's direction first; if a hard limit refuses it, turn it right, then left,
+        // in 30 degree steps: sliding along what blocks the way.
+        let rotate = |v: [f64; 2], a: f64| {
+            let (s, c) = a.sin_cos();
+            [v[0] * c - v[1] * s, v[0] * s + v[1] * c]
+        };
+        let turns = [
+            0.0, -30.0, 30.0, -60.0, 60.0, -90.0, 90.0, -120.0, 120.0_f64,
+        ];
+        let next = turns
+            .iter()
+            .map(|deg| add(p, scale(rotate(dir, deg.to_radians()), len)))
+            .find(|c| dist(*c, p) > 1e-12 && self.step_allowed(id, p, *c));
+        if let Some(next) = next {
+            let moved = dist(next, p);
+            let carried = self.stack_from(id).len() as f64;
+            let heading = (next[1] - p[1]).atan2(next[0] - p[0]);
+            if let Some(r) = self.robots.get_mut(id) {
+                r.pose = [next[0], next[1], heading];
+            }
+            self.drain(id, moved * self.cfg.drain_pct_per_unit * carried);
+            self.sync_tower(id);
+            if dist(next, goal) <= within + 1e-9 {
+                self.progress.remove(id);
+                return Some(Ok(Vec::new()));
+            }
+            if self.robots[id].battery_pct <= 0.0 {
+                return Some(Err(format!(
+                    "robot `{id}`'s battery is empty: it stopped {:.2} units from the goal",
+                    dist(next, goal)
+                )));
+            }
+        }
+        if self.step_count >= deadline_step {
+            self.progress.remove(id);
+            let r = &self.robots[id];
+            return Some(Err(format!(
+                "robot `{id}` is stuck at [{:.2}, {:.2}], {:.2} units from the goal [{:.2}, {:.2}]",
+                r.pose[0],
+                r.pose[1],
+                dist([r.pose[0], r.pose[1]], goal),
+                goal[0],
+                goal[1]
+            )));
+        }
+        None
+    }
+}
