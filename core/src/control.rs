@@ -240,15 +240,26 @@ pub struct ControlGraph {
 impl ControlGraph {
     /// Builds `W(G^R)` from the ODKG's robot layer for `job`, matched by `method`.
     pub fn from_odkg(odkg: &Odkg, job: &JobSpec, method: Method) -> Self {
+        Self::build(odkg, |_| true, job, method)
+    }
+
+    /// `W(G^R)` of some members of the ODKG's robot layer (one lane of a team): their nodes,
+    /// their parts and the collaboration edges among them; `m` counts the members the layer
+    /// has. A member the layer does not have (dropped after a loss) controls nothing.
+    pub fn from_odkg_members(odkg: &Odkg, members: &[&str], job: &JobSpec, method: Method) -> Self {
+        Self::build(odkg, |id| members.contains(&id), job, method)
+    }
+
+    fn build(odkg: &Odkg, keep: impl Fn(&str) -> bool, job: &JobSpec, method: Method) -> Self {
         let mut w = ControlGraph {
             graph: StableUnGraph::default(),
             parts: BTreeMap::new(),
             members: BTreeMap::new(),
             method,
-            m: odkg.robots().count() as u32,
+            m: odkg.robots().filter(|r| keep(&r.id)).count() as u32,
         };
         let m = w.m;
-        for r in odkg.robots() {
+        for r in odkg.robots().filter(|r| keep(&r.id)) {
             let i = w.graph.add_node(WNode::Member(r.id.clone()));
             w.members.insert(r.id.clone(), i);
             if r.ports > 0 {
@@ -345,6 +356,11 @@ impl ControlGraph {
     /// `m`, the number of members.
     pub fn members(&self) -> u32 {
         self.m
+    }
+
+    /// `member` is in the graph (its robot node is in the robot layer it was built from).
+    pub fn has_member(&self, member: &str) -> bool {
+        self.members.contains_key(member)
     }
 
     /// The cost of a part's edge to its member.
@@ -490,6 +506,58 @@ mod tests {
 
     fn c(member: &str, index: u32) -> ComponentRef {
         ComponentRef::component(member, index)
+    }
+
+    /// Hardware control is a path in the team's shared robot layer: once a member is removed
+    /// from it (after a loss), no route reaches or passes its hardware.
+    #[test]
+    fn a_member_removed_from_the_robot_layer_controls_nothing() {
+        let (a, b, cc) = (worker("A", 1), worker("B", 1), worker("C", 1));
+        let job = JobSpec {
+            id: "lost".into(),
+            description: String::new(),
+            levels: Default::default(),
+            requirements: vec![
+                component(Domain::Perception, 1, 1),
+                component(Domain::Manipulation, 1, 1),
+                component(Domain::Locomotion, 1, 1),
+            ],
+            task: None,
+        };
+        let mut odkg = Odkg::new();
+        odkg.observe_all("A", odkg::side_by_side_observations(&[&a, &b, &cc]))
+            .unwrap();
+        let before = ControlGraph::from_odkg(&odkg, &job, Method::Passive);
+        assert!(before.has_member("B"));
+        // B is lost: its component nodes and its robot node leave the shared layer.
+        for i in [P, M, L] {
+            odkg.observe(
+                "A",
+                odkg::Observation::RemoveNode(NodeKey::component("B", i)),
+            )
+            .unwrap();
+        }
+        odkg.observe(
+            "A",
+            odkg::Observation::RemoveNode(NodeKey::Robot("B".into())),
+        )
+        .unwrap();
+        let w = ControlGraph::from_odkg(&odkg, &job, Method::Passive);
+        assert!(!w.has_member("B"));
+        assert_eq!(w.members(), 2);
+        assert_eq!(w.part_cost(&c("B", M)), None);
+        assert!(w.route(&c("B", P), Action::Move).is_err());
+        for source in [c("A", P), c("C", P)] {
+            for action in [Action::Detect, Action::Grasp, Action::Release, Action::Move] {
+                let route = w.route(&source, action).unwrap();
+                assert_ne!(route.target.member, "B", "{route:?}");
+                assert!(route.path.iter().all(|p| !p.starts_with('B')), "{route:?}");
+            }
+        }
+        // A lane's graph of the lost member alone is empty.
+        let lane = ControlGraph::from_odkg_members(&odkg, &["B"], &job, Method::Passive);
+        assert_eq!(lane.members(), 0);
+        assert!(lane.route(&c("B", P), Action::Move).is_err());
     }
 
     /// Fig. 10 as capmesh builds it: workers A, B and C in a tower, B on the ground, A on B,
