@@ -16,6 +16,8 @@
 //! over); a real robot's driver answers the same key.
 
 pub mod physics;
+#[cfg(test)]
+mod planner_tests;
 pub mod service;
 
 pub use physics::{Platform, SetupError, World, WorldConfig, SNAPSHOT_BUDGET_BYTES};

@@ -305,8 +305,8 @@ pub(crate) async fn execute(
         }
         known.insert(member.id.clone(), outcome.body);
     }
-    let planner =
-        Planner::new(&offer.job, team, site).map_err(|e| format!("no plan for {job}: {e}"))?;
+    let planner = Planner::new(&offer.job, team, site, &graph.lock().odkg)
+        .map_err(|e| format!("no plan for {job}: {e}"))?;
     let lanes = planner.lanes();
     let planner = Arc::new(Mutex::new(planner));
     let site_objects: Arc<BTreeSet<String>> =

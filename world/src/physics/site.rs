@@ -136,4 +136,18 @@ impl World {
     pub fn holder_of(&self, id: &str) -> Option<(&str, u32)> {
         self.held.get(id).map(|(r, c)| (r.as_str(), *c))
     }
+
+    /// Puts `object` on `support` at once, where a release would land it: for tests that
+    /// start from a half-done job.
+    #[cfg(test)]
+    pub(crate) fn put_on(&mut self, object: &str, support: &str) {
+        self.on.remove(object);
+        let k = self.on.values().filter(|s| *s == support).count();
+        let at = capmesh_core::rules::landing_units(&self.objects[support].attributes, k);
+        if let Some(o) = self.objects.get_mut(object) {
+            o.attributes.location = at;
+        }
+        self.on.insert(object.to_string(), support.to_string());
+        self.objects_dirty = true;
+    }
 }
