@@ -11,6 +11,9 @@
 //!   runs only while some robot acts, and `Body`/`Snapshot` publications for robots and
 //!   observers.
 //!
+//! Its unit tests also run the Phase 2 planner (`capmesh_core::plan`) against this world
+//! (`planner_tests`), so the planner is tested by the rules it will meet.
+//!
 //! A robot's software asks its body with a `get` on `capmesh/<fleet>/robot/<id>/act` (a
 //! `Message::Act`) and waits for the reply (a `Message::Outcome`, sent when the action is
 //! over); a real robot's driver answers the same key.
@@ -19,6 +22,8 @@ pub mod physics;
 #[cfg(test)]
 mod planner_tests;
 pub mod service;
+#[cfg(test)]
+mod testing;
 
 pub use physics::{Platform, SetupError, World, WorldConfig, SNAPSHOT_BUDGET_BYTES};
 pub use service::{Clock, ServiceStats, WorldError, WorldService, BODIES_PER_SNAPSHOT};

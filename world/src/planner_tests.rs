@@ -5,6 +5,7 @@
 //! (no test binary of their own).
 
 use crate::physics::{World, WorldConfig};
+use crate::testing::paper as paper_scenario;
 use capmesh_core::control::Action;
 use capmesh_core::odkg::{
     side_by_side_observations, tower_observations, Edge, Node, NodeKey, ObjectAttributes,
@@ -14,24 +15,12 @@ use capmesh_core::plan::{
     goal, hot_boxes, initial_observations, observations, site_graph, LaneStep, Phase, PlanError,
     Planner, Step, Team, DOCK_WITHIN_UNITS,
 };
-use capmesh_core::spec::{parse_scenario, Scenario};
 use capmesh_core::{decide, DecideOptions, Method, WorkingMode};
 use capmesh_protocol::messages::driver_to_robot::{Body, Outcome, Seen};
 use capmesh_protocol::messages::robot_to_driver::{Act, Command};
 use capmesh_protocol::messages::to_robot::Site;
 use capmesh_protocol::{JobSpec, RobotSpec, TaskSpec};
 use std::collections::{BTreeMap, BTreeSet};
-use std::sync::OnceLock;
-
-/// The paper's scenario (robots and jobs).
-fn paper_scenario() -> &'static Scenario {
-    static PAPER: OnceLock<Scenario> = OnceLock::new();
-    PAPER.get_or_init(|| {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../orchestrator/scenarios/paper.toml");
-        parse_scenario(&path, &std::fs::read_to_string(&path).unwrap()).unwrap()
-    })
-}
 
 fn on(a: &str, b: &str) -> Edge {
     Edge::objects(Relation::On, a, b).unwrap()

@@ -716,19 +716,9 @@ impl World {
 mod tests {
     use super::motion::{dist, norm};
     use super::*;
-    use capmesh_core::spec::{parse_scenario, Scenario};
+    use crate::testing::paper;
     use capmesh_protocol::wire::{self, Message};
     use capmesh_protocol::TaskSpec;
-    use std::sync::OnceLock;
-
-    fn paper() -> &'static Scenario {
-        static PAPER: OnceLock<Scenario> = OnceLock::new();
-        PAPER.get_or_init(|| {
-            let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-                .join("../orchestrator/scenarios/paper.toml");
-            parse_scenario(&path, &std::fs::read_to_string(&path).unwrap()).unwrap()
-        })
-    }
 
     /// A robot of the paper's fleet (`like`), renamed `id`.
     fn robot(id: &str, like: &str) -> RobotSpec {
