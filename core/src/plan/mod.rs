@@ -5,7 +5,7 @@
 //! The paper plans with TAMP and task partition from `G^job_initial` and `G^job_goal`; all of
 //! its jobs are pick-and-place, so capmesh's planner is a small symbolic policy over that
 //! one task family. It is *reactive*: it keeps no precomputed plan of the work, but looks at
-//! what the team knows (its [`crate::odkg::Odkg`]: objects, `on` relations, who observed what, which
+//! what the team knows (its [`Odkg`]: objects, `on` relations, who observed what, which
 //! gripper is in contact with which box) and at the members' bodies each time a lane asks
 //! for its next action. So a member's observation shared over the mesh changes the next
 //! action of every lane at once, and a lane picks up where the world is, not where a plan
@@ -14,10 +14,11 @@
 //! # Lanes (task partition)
 //!
 //! A *lane* is one mobile unit that works on its own: it has its own control graph `W(G^R)`
-//! ([`crate::control::ControlGraph`]) and its own boxes, and asks [`Planner::next`] for one action at a time.
-//! Hardware control is a path in the team's robot layer (Sec. VI-A): every lane's graph and
-//! parts are read from the team's shared [`crate::odkg::Odkg`] ([`crate::control::ControlGraph::from_odkg_members`]), so
-//! a member dropped from the robot layer after a loss controls nothing.
+//! ([`ControlGraph`]) and its own boxes, and asks [`Planner::next`] for one action at a
+//! time. Hardware control is a path in the team's robot layer (Sec. VI-A): every lane's
+//! graph and parts are read from the team's shared [`Odkg`]
+//! ([`ControlGraph::from_odkg_members`]), so a member dropped from the robot layer after a
+//! loss controls nothing.
 //! - **solo**: one lane, the agent;
 //! - **subcontract**: one lane, the helper (the agent only coordinates);
 //! - **partnership**: one lane per member, each with a one-member graph (so the cheapest
@@ -84,8 +85,8 @@
 //! and `Detach` change nothing in the job layer, and the robot layer is not changed either:
 //! the team's robot layer is put in once for the finished tower
 //! ([`crate::odkg::tower_observations`]) by the caller, which is what hardware control
-//! reads. [`goal`]
-//! builds `G^job_goal` from object kinds, so [`crate::odkg::Odkg::completion`] says when the job is done.
+//! reads. [`goal`] builds `G^job_goal` from object kinds, so [`Odkg::completion`] says when
+//! the job is done.
 //!
 //! # What it can and cannot plan
 //!
@@ -113,6 +114,11 @@
 //!   not take them over;
 //! - a job without a manipulation requirement whose cheapest gripper does not reach (the
 //!   height is added to the job's requirement; with none, the cheapest gripper is checked).
+//!
+//! [`ControlGraph`]: crate::control::ControlGraph
+//! [`ControlGraph::from_odkg_members`]: crate::control::ControlGraph::from_odkg_members
+//! [`Odkg`]: crate::odkg::Odkg
+//! [`Odkg::completion`]: crate::odkg::Odkg::completion
 
 // Modules: `lane` (lanes and their checks), `view` (the team's view of the job),
 // `knowledge` (steps and outcomes as ODKG observations), `planner` (the policy).

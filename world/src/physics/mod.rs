@@ -5,6 +5,10 @@
 //! bit for bit: robots are kept and advanced in id order, and the only randomness is one
 //! seeded [`StdRng`].
 //!
+//! This module holds the world itself (config, bodies, towers, submitting and stepping
+//! actions); `motion` drives robots (force-based), `actions` checks and applies the timed
+//! actions, `site` lays out job sites, `snapshot` publishes the world to observers.
+//!
 //! # Frame
 //!
 //! The world frame has `y` up; floor points are `[x, z]`; a pose is `[x, z, heading]` with
