@@ -5,6 +5,10 @@
 //! bit for bit: robots are kept and advanced in id order, and the only randomness is one
 //! seeded [`StdRng`].
 //!
+//! This module holds the world itself (config, bodies, towers, submitting and stepping
+//! actions); `motion` drives robots (force-based), `actions` checks and applies the timed
+//! actions, `site` lays out job sites, `snapshot` publishes the world to observers.
+//!
 //! # Frame
 //!
 //! The world frame has `y` up; floor points are `[x, z]`; a pose is `[x, z, heading]` with
@@ -18,6 +22,10 @@
 //!
 //! # Rules (the project's documented physics choices; constants are [`WorldConfig`]'s
 //! defaults)
+//!
+//! The rules the planner plans by (reach, docking, ports, landing, heat) are defined once in
+//! [`capmesh_core::rules`] and called from here; the config's reach and dock range default to
+//! its constants.
 //!
 //! - **Preconditions** of every action are checked when it is submitted (a failure is an
 //!   immediate [`Outcome`] whose error names the robot, the component and the object) and,
@@ -65,7 +73,7 @@
 //! - **Assemble{onto}**, `assemble_s` (4 s): the acting robot must stand on the floor (with
 //!   whatever stands on it; a robot without locomotion may join too, the dock lifts it), and
 //!   be within `dock_range_units` (1.6, centre to centre) of the tower of `onto`, a tower it
-//!   is not part of. Ports follow `capmesh_core::team`: the
+//!   is not part of. Ports follow `capmesh_core::rules::ports_needed`: the
 //!   ground contact takes one port of the bottom member and every joint one port of each
 //!   side, so the tower's current top, which becomes a middle (or bottom) member, needs at
 //!   least 2 ports and the joining robot at least 1 (2 if something stands on it); adjacent
@@ -95,14 +103,18 @@
 //! `On` relation comes in the first chunk (in the following ones only if they do not fit in
 //! one message). There is always at least one chunk.
 
-use capmesh_protocol::graph::{Edge, ObjectAttributes, ObjectKind, ObjectNode, Relation};
-use capmesh_protocol::messages::driver_to_robot::{Body, Outcome, Seen, Snapshot};
+mod actions;
+mod motion;
+mod site;
+mod snapshot;
+use capmesh_core::rules;
+use capmesh_protocol::graph::{ObjectKind, ObjectNode};
+use capmesh_protocol::messages::driver_to_robot::{Body, Outcome, Seen};
 use capmesh_protocol::messages::robot_to_driver::{Act, Command};
-use capmesh_protocol::messages::to_robot::Site;
-use capmesh_protocol::wire::{self, Message};
-use capmesh_protocol::{Component, Domain, Method, RobotSpec, TaskSpec};
+use capmesh_protocol::RobotSpec;
+use motion::{dist, xz};
 use rand::rngs::StdRng;
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use std::collections::{BTreeMap, BTreeSet};
 
 /// The most bytes one encoded [`Snapshot`] message is allowed by [`World::snapshots`]: well
@@ -146,9 +158,11 @@ pub struct WorldConfig {
     /// Largest tangential perturbation of the planner (relative to the unit attraction).
     pub perturbation: f64,
     /// Grasp and release reach: horizontal distance from the robot's centre to an object's
-    /// location, beyond the object's half extent `max(size x, z) / 2`.
+    /// location, beyond the object's half extent `max(size x, z) / 2`. The planner plans with
+    /// [`rules::REACH_MARGIN_UNITS`], the default.
     pub grasp_reach_units: f64,
-    /// Largest centre-to-centre distance for [`Command::Assemble`].
+    /// Largest centre-to-centre distance for [`Command::Assemble`]. The planner plans with
+    /// [`rules::DOCK_REACH_UNITS`], the default.
     pub dock_range_units: f64,
     /// Where a detached robot lands, centre to centre from its tower.
     pub detach_offset_units: f64,
@@ -183,8 +197,8 @@ impl Default for WorldConfig {
             repulsion_range_units: 1.5,
             table_radius_units: 1.0,
             perturbation: 0.05,
-            grasp_reach_units: 1.5,
-            dock_range_units: 1.6,
+            grasp_reach_units: rules::REACH_MARGIN_UNITS,
+            dock_range_units: rules::DOCK_REACH_UNITS,
             detach_offset_units: 1.2,
             sense_range_units: 6.0,
             detect_s: 0.5,
@@ -276,75 +290,6 @@ pub struct World {
     objects_dirty: bool,
 }
 
-fn sub(a: [f64; 2], b: [f64; 2]) -> [f64; 2] {
-    [a[0] - b[0], a[1] - b[1]]
-}
-
-fn add(a: [f64; 2], b: [f64; 2]) -> [f64; 2] {
-    [a[0] + b[0], a[1] + b[1]]
-}
-
-fn scale(a: [f64; 2], k: f64) -> [f64; 2] {
-    [a[0] * k, a[1] * k]
-}
-
-fn dot(a: [f64; 2], b: [f64; 2]) -> f64 {
-    a[0] * b[0] + a[1] * b[1]
-}
-
-fn norm(a: [f64; 2]) -> f64 {
-    a[0].hypot(a[1])
-}
-
-fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
-    norm(sub(a, b))
-}
-
-/// `a` rotated by -90 degrees in the `[x, z]` plane: "right" of a heading, by capmesh's
-/// convention.
-fn right_of(a: [f64; 2]) -> [f64; 2] {
-    [a[1], -a[0]]
-}
-
-fn xz(location: [f64; 3]) -> [f64; 2] {
-    [location[0], location[2]]
-}
-
-fn kind_name(kind: &ObjectKind) -> String {
-    match kind {
-        ObjectKind::Box => "a box".into(),
-        ObjectKind::Table => "a table".into(),
-        ObjectKind::Place => "a place".into(),
-        ObjectKind::Ground => "the ground".into(),
-        ObjectKind::Other(name) => format!("a {name}"),
-    }
-}
-
-/// Half the larger horizontal extent of an object.
-fn half_extent(o: &ObjectNode) -> f64 {
-    o.attributes.size[0].max(o.attributes.size[2]) / 2.0
-}
-
-/// The 3 x 3 grid of places on a support, centre first.
-const SLOTS: [[f64; 2]; 9] = [
-    [0.0, 0.0],
-    [1.0, 0.0],
-    [-1.0, 0.0],
-    [0.0, 1.0],
-    [0.0, -1.0],
-    [1.0, 1.0],
-    [-1.0, -1.0],
-    [1.0, -1.0],
-    [-1.0, 1.0],
-];
-const SLOT_SPACING_UNITS: f64 = 0.6;
-
-fn snapshot_len(s: &Snapshot) -> usize {
-    wire::encode(&Message::Snapshot(s.clone()))
-        .map(|b| b.len())
-        .unwrap_or(usize::MAX / 4)
-}
-
 impl World {
     /// An empty world at time 0.
     pub fn new(cfg: WorldConfig) -> World {
@@ -433,136 +378,6 @@ impl World {
         };
         self.dirty.insert(id.to_string());
         true
-    }
-
-    /// Lays out a job's site (see the module documentation) and returns it as the agent
-    /// is told (`hot` false everywhere, `issued_s` now). A prefix used before replaces that
-    /// site (boxes of it that robots hold are dropped from their grippers).
-    pub fn add_site(
-        &mut self,
-        prefix: &str,
-        task: &TaskSpec,
-        table_at: [f64; 2],
-        place_at: [f64; 2],
-    ) -> Site {
-        let _ = self.remove_site(prefix);
-        let table_h = if task.table_height_units.is_finite() {
-            task.table_height_units.max(0.0)
-        } else {
-            0.0
-        };
-        let floor_t = self.floor_at(table_at);
-        let floor_p = self.floor_at(place_at);
-        let node = |id: String, kind, size, weight, location, hot| ObjectNode {
-            id,
-            attributes: ObjectAttributes {
-                kind,
-                size,
-                weight,
-                location,
-                hot,
-            },
-        };
-        let ground = format!("{prefix}.ground");
-        let table = format!("{prefix}.table");
-        let place = format!("{prefix}.place");
-        let mut nodes = vec![
-            node(
-                ground.clone(),
-                ObjectKind::Ground,
-                [0.0; 3],
-                0.0,
-                [table_at[0], 0.0, table_at[1]],
-                false,
-            ),
-            node(
-                table.clone(),
-                ObjectKind::Table,
-                [2.0, table_h, 2.0],
-                20.0,
-                [table_at[0], floor_t, table_at[1]],
-                false,
-            ),
-            node(
-                place.clone(),
-                ObjectKind::Place,
-                [3.0, 0.0, 3.0],
-                0.0,
-                [place_at[0], floor_p, place_at[1]],
-                false,
-            ),
-        ];
-        let mut on = vec![(table.clone(), ground.clone()), (place, ground)];
-        for i in 1..=task.boxes {
-            let id = format!("{prefix}.box{i}");
-            nodes.push(node(
-                id.clone(),
-                ObjectKind::Box,
-                [0.5; 3],
-                1.0,
-                [table_at[0], floor_t + table_h, table_at[1]],
-                i <= task.hot_boxes,
-            ));
-            on.push((id, table.clone()));
-        }
-        let mut relations = Vec::with_capacity(on.len());
-        for (from, to) in on {
-            if let Ok(e) = Edge::objects(Relation::On, &from, &to) {
-                relations.push(e);
-            }
-            self.on.insert(from, to);
-        }
-        self.sites.insert(
-            prefix.to_string(),
-            nodes.iter().map(|n| n.id.clone()).collect(),
-        );
-        for n in &nodes {
-            self.objects.insert(n.id.clone(), n.clone());
-        }
-        self.objects_dirty = true;
-        for n in &mut nodes {
-            n.attributes.hot = false;
-        }
-        Site {
-            objects: nodes,
-            relations,
-            issued_s: self.now_s(),
-        }
-    }
-
-    /// Clears a job's site from the floor (its table stops being an obstacle; boxes robots
-    /// hold are dropped). True when there was one.
-    pub fn remove_site(&mut self, prefix: &str) -> bool {
-        let Some(ids) = self.sites.remove(prefix) else {
-            return false;
-        };
-        for id in ids {
-            self.objects.remove(&id);
-            self.on.remove(&id);
-            if let Some((robot, _)) = self.held.remove(&id) {
-                if let Some(r) = self.robots.get_mut(&robot) {
-                    r.holding.retain(|(_, o)| o != &id);
-                    self.dirty.insert(robot);
-                }
-            }
-        }
-        self.objects_dirty = true;
-        true
-    }
-
-    /// An object as it is now (held boxes are located at their gripper).
-    pub fn object(&self, id: &str) -> Option<&ObjectNode> {
-        self.objects.get(id)
-    }
-
-    /// What an object rests on (`None` while held, and for the ground).
-    pub fn support_of(&self, id: &str) -> Option<&str> {
-        self.on.get(id).map(String::as_str)
-    }
-
-    /// Who holds an object, with which component.
-    pub fn holder_of(&self, id: &str) -> Option<(&str, u32)> {
-        self.held.get(id).map(|(r, c)| (r.as_str(), *c))
     }
 
     /// The floor's height at a point.
@@ -688,28 +503,6 @@ impl World {
         out
     }
 
-    /// Bodies or objects changed since the last [`World::snapshots`].
-    pub fn has_changes(&self) -> bool {
-        !self.dirty.is_empty() || self.objects_dirty
-    }
-
-    /// Marks every body and the objects as changed, so that the next snapshot carries the
-    /// whole world (for an observer that joined late).
-    pub fn touch_all(&mut self) {
-        self.dirty.extend(self.robots.keys().cloned());
-        self.objects_dirty = true;
-    }
-
-    /// The whole world as snapshots (every body, every object), for one observer; what has
-    /// changed since the last [`World::snapshots`] stays to be published.
-    pub fn full_snapshots(&mut self, max_bodies_per_msg: usize) -> Vec<Snapshot> {
-        let saved = (self.dirty.clone(), self.objects_dirty);
-        self.touch_all();
-        let out = self.snapshots(max_bodies_per_msg);
-        (self.dirty, self.objects_dirty) = saved;
-        out
-    }
-
     fn outcome(
         &self,
         robot: &str,
@@ -817,221 +610,6 @@ impl World {
         Ok(())
     }
 
-    fn check_move(&self, id: &str, goal: [f64; 2], within: f64) -> Result<(), String> {
-        let r = &self.robots[id];
-        if !(goal[0].is_finite() && goal[1].is_finite() && within.is_finite() && within >= 0.0) {
-            return Err(format!(
-                "robot `{id}`: MoveTo goal {goal:?} within {within} is not a finite goal and distance"
-            ));
-        }
-        if let Some(carrier) = &r.below {
-            return Err(format!(
-                "robot `{id}` is carried by `{carrier}`: only the bottom of a tower drives"
-            ));
-        }
-        let has_wheels = r
-            .spec
-            .model
-            .components
-            .iter()
-            .any(|c| c.domain == Domain::Locomotion);
-        let speed = r.spec.model.speed_units_per_s;
-        if !(has_wheels && speed.is_finite() && speed > 0.0) {
-            return Err(format!(
-                "robot `{id}` (model {}) cannot drive: {}",
-                r.spec.model.name,
-                if has_wheels {
-                    format!("its speed is {speed} units/s")
-                } else {
-                    "it has no locomotion component".to_string()
-                }
-            ));
-        }
-        Ok(())
-    }
-
-    fn component(&self, id: &str, index: u32, domain: Domain) -> Result<&Component, String> {
-        let r = &self.robots[id];
-        let comps = &r.spec.model.components;
-        let c = comps.get(index as usize).ok_or_else(|| {
-            format!(
-                "robot `{id}` has no component {index} (model {} has {} components)",
-                r.spec.model.name,
-                comps.len()
-            )
-        })?;
-        if c.domain != domain {
-            return Err(format!(
-                "robot `{id}`'s component {index} is {}, not {domain}",
-                c.domain
-            ));
-        }
-        Ok(c)
-    }
-
-    fn reach_height(&self, id: &str, c: &Component) -> f64 {
-        self.base_height(id) + f64::from(c.position[1])
-    }
-
-    fn check_reach(&self, id: &str, o: &ObjectNode) -> Result<(), String> {
-        let r = &self.robots[id];
-        let d = dist([r.pose[0], r.pose[1]], xz(o.attributes.location));
-        let reach = half_extent(o) + self.cfg.grasp_reach_units;
-        if d > reach + 1e-9 {
-            return Err(format!(
-                "`{}` is out of reach of robot `{id}`: {d:.2} units away, reach {reach:.2}",
-                o.id
-            ));
-        }
-        Ok(())
-    }
-
-    fn object_checked(&self, id: &str) -> Result<&ObjectNode, String> {
-        self.objects
-            .get(id)
-            .ok_or_else(|| format!("no object `{id}` in the world"))
-    }
-
-    /// The preconditions of a timed action (`at_start`: when submitted; else when it ends).
-    fn check_effect(&self, id: &str, effect: &Effect, at_start: bool) -> Result<(), String> {
-        match effect {
-            Effect::Detect { component } => {
-                self.component(id, *component, Domain::Perception)?;
-                Ok(())
-            }
-            Effect::Grasp { component, object } => {
-                let c = self.component(id, *component, Domain::Manipulation)?;
-                let o = self.object_checked(object)?;
-                if o.attributes.kind != ObjectKind::Box {
-                    return Err(format!(
-                        "robot `{id}` cannot grasp `{object}`: it is {}, not a box",
-                        kind_name(&o.attributes.kind)
-                    ));
-                }
-                if let Some((holder, hc)) = self.held.get(object) {
-                    return Err(format!(
-                        "robot `{id}` cannot grasp `{object}`: robot `{holder}`'s component {hc} holds it"
-                    ));
-                }
-                let r = &self.robots[id];
-                let holds = r.holding.iter().filter(|(i, _)| i == component).count() as u32;
-                if holds >= c.count.max(1) {
-                    return Err(format!(
-                        "robot `{id}`'s component {component} already holds {holds} object(s), its most"
-                    ));
-                }
-                self.check_reach(id, o)?;
-                let reach = self.reach_height(id, c);
-                let height = o.attributes.location[1];
-                if reach + 1e-9 < height {
-                    return Err(format!(
-                        "`{object}` at height {height:.2} is too high for robot `{id}`'s component {component} (it reaches {reach:.2})"
-                    ));
-                }
-                Ok(())
-            }
-            Effect::Release { component, onto } => {
-                let c = self.component(id, *component, Domain::Manipulation)?;
-                let r = &self.robots[id];
-                if !r.holding.iter().any(|(i, _)| i == component) {
-                    return Err(format!(
-                        "robot `{id}`'s component {component} holds nothing to release"
-                    ));
-                }
-                let o = self.object_checked(onto)?;
-                if !matches!(o.attributes.kind, ObjectKind::Place | ObjectKind::Table) {
-                    return Err(format!(
-                        "robot `{id}` cannot release onto `{onto}`: it is {}, not a place or a table",
-                        kind_name(&o.attributes.kind)
-                    ));
-                }
-                self.check_reach(id, o)?;
-                let reach = self.reach_height(id, c);
-                let top = o.attributes.location[1] + o.attributes.size[1];
-                if reach + 1e-9 < top {
-                    return Err(format!(
-                        "the top of `{onto}` at height {top:.2} is too high for robot `{id}`'s component {component} (it reaches {reach:.2})"
-                    ));
-                }
-                Ok(())
-            }
-            Effect::Assemble { onto } => self.check_assemble(id, onto, at_start),
-            Effect::Detach => {
-                let r = &self.robots[id];
-                if r.below.is_none() {
-                    return Err(format!(
-                        "robot `{id}` stands on the floor: there is no tower to detach from"
-                    ));
-                }
-                Ok(())
-            }
-        }
-    }
-
-    fn check_assemble(&self, id: &str, onto: &str, at_start: bool) -> Result<(), String> {
-        if id == onto {
-            return Err(format!("robot `{id}` cannot assemble onto itself"));
-        }
-        if !self.robots.contains_key(onto) {
-            return Err(format!(
-                "robot `{id}` cannot assemble onto `{onto}`: no such robot in the world"
-            ));
-        }
-        let me = &self.robots[id];
-        if let Some(carrier) = &me.below {
-            return Err(format!(
-                "robot `{id}` is carried by `{carrier}`: it must stand on the floor to join a tower"
-            ));
-        }
-        let tower = self.tower_of(onto);
-        if tower.iter().any(|t| t == id) {
-            return Err(format!("robot `{id}` is already in the tower of `{onto}`"));
-        }
-        let top_id = tower.last().cloned().unwrap_or_else(|| onto.to_string());
-        let top = &self.robots[&top_id];
-        if top.spec.model.ports < 2 {
-            return Err(format!(
-                "robot `{id}` cannot join the tower of `{onto}`: its top, `{top_id}`, has {} port(s) and a robot standing on it needs 2",
-                top.spec.model.ports
-            ));
-        }
-        let needed = if me.above.is_some() { 2 } else { 1 };
-        if me.spec.model.ports < needed {
-            return Err(format!(
-                "robot `{id}` has {} port(s): joining a tower needs {needed}",
-                me.spec.model.ports
-            ));
-        }
-        let connects = capmesh_core::team::compatible(&me.spec, &top.spec, Method::Passive)
-            || capmesh_core::team::compatible(&me.spec, &top.spec, Method::Active);
-        if !connects {
-            return Err(format!(
-                "robot `{id}` and `{top_id}` (the top of `{onto}`'s tower) share no connector standard"
-            ));
-        }
-        let bottom = &self.robots[&tower[0]];
-        let d = dist([me.pose[0], me.pose[1]], [bottom.pose[0], bottom.pose[1]]);
-        if d > self.cfg.dock_range_units + 1e-9 {
-            return Err(format!(
-                "robot `{id}` is {d:.2} units from the tower of `{onto}`: the dock range is {:.2}",
-                self.cfg.dock_range_units
-            ));
-        }
-        if at_start {
-            let joining = self.robots.iter().find(|(other, r)| {
-                other.as_str() != id
-                    && matches!(&r.action, Some((_, Running::Timed { effect: Effect::Assemble { onto: o }, .. }))
-                        if self.tower_of(o).first() == tower.first())
-            });
-            if let Some((other, _)) = joining {
-                return Err(format!(
-                    "robot `{id}` cannot join the tower of `{onto}`: robot `{other}` is joining it"
-                ));
-            }
-        }
-        Ok(())
-    }
-
     /// Advances the clock by `dt_s` and returns the outcomes of the actions that ended, in
     /// robot id order.
     pub fn step(&mut self) -> Vec<Outcome> {
@@ -1086,146 +664,6 @@ impl World {
         }
     }
 
-    /// Ends a timed action: checks its preconditions again and applies it.
-    fn finish(&mut self, id: &str, effect: &Effect) -> Result<Vec<Seen>, String> {
-        self.drain(id, self.cfg.drain_pct_per_action);
-        self.check_effect(id, effect, false)?;
-        match effect {
-            Effect::Detect { component } => Ok(self.detect(id, *component)),
-            Effect::Grasp { component, object } => {
-                self.on.remove(object);
-                self.held
-                    .insert(object.clone(), (id.to_string(), *component));
-                if let Some(r) = self.robots.get_mut(id) {
-                    r.holding.push((*component, object.clone()));
-                }
-                self.objects_dirty = true;
-                self.sync_held(id);
-                Ok(Vec::new())
-            }
-            Effect::Release { component, onto } => {
-                let r = self.robots.get_mut(id).ok_or("robot vanished")?;
-                let pos = r
-                    .holding
-                    .iter()
-                    .position(|(i, _)| i == component)
-                    .ok_or_else(|| format!("robot `{id}`'s component {component} holds nothing"))?;
-                let (_, object) = r.holding.remove(pos);
-                self.held.remove(&object);
-                let k = self.on.values().filter(|s| *s == onto).count();
-                let support = &self.objects[onto];
-                let top = support.attributes.location[1] + support.attributes.size[1];
-                let slot = scale(SLOTS[k % SLOTS.len()], SLOT_SPACING_UNITS);
-                let at = add(xz(support.attributes.location), slot);
-                if let Some(o) = self.objects.get_mut(&object) {
-                    o.attributes.location = [at[0], top, at[1]];
-                }
-                self.on.insert(object, onto.clone());
-                self.objects_dirty = true;
-                Ok(Vec::new())
-            }
-            Effect::Assemble { onto } => {
-                let tower = self.tower_of(onto);
-                let top = tower.last().cloned().unwrap_or_else(|| onto.clone());
-                let bottom_pose = self.robots[&tower[0]].pose;
-                if let Some(t) = self.robots.get_mut(&top) {
-                    t.above = Some(id.to_string());
-                }
-                if let Some(me) = self.robots.get_mut(id) {
-                    me.below = Some(top);
-                    me.pose = bottom_pose;
-                }
-                self.sync_tower(&tower[0]);
-                Ok(Vec::new())
-            }
-            Effect::Detach => {
-                let below = self.robots[id].below.clone().ok_or("not carried")?;
-                let bottom = self.bottom_of(id);
-                let spot = self.detach_spot(&bottom).ok_or_else(|| {
-                    format!("robot `{id}` cannot detach: no room beside the tower of `{bottom}`")
-                })?;
-                if let Some(b) = self.robots.get_mut(&below) {
-                    b.above = None;
-                }
-                let heading = self.robots[&bottom].pose[2];
-                if let Some(me) = self.robots.get_mut(id) {
-                    me.below = None;
-                    me.pose = [spot[0], spot[1], heading];
-                }
-                self.sync_tower(id);
-                self.sync_tower(&bottom);
-                Ok(Vec::new())
-            }
-        }
-    }
-
-    fn detach_spot(&self, bottom: &str) -> Option<[f64; 2]> {
-        let b = &self.robots[bottom];
-        let centre = [b.pose[0], b.pose[1]];
-        let floor = self.floor_at(centre);
-        (0..8).find_map(|k| {
-            let angle = b.pose[2] - std::f64::consts::FRAC_PI_2
-                + f64::from(k) * std::f64::consts::FRAC_PI_4;
-            let p = add(
-                centre,
-                [
-                    self.cfg.detach_offset_units * angle.cos(),
-                    self.cfg.detach_offset_units * angle.sin(),
-                ],
-            );
-            let level = (self.floor_at(p) - floor).abs() <= self.cfg.max_step_units + 1e-9;
-            let free_of_robots = self.robots.iter().all(|(other, r)| {
-                other == bottom
-                    || r.below.is_some()
-                    || dist([r.pose[0], r.pose[1]], p) >= 2.0 * self.cfg.robot_radius_units
-            });
-            let free_of_tables = self
-                .tables()
-                .all(|t| dist(t, p) >= self.cfg.table_radius_units + self.cfg.robot_radius_units);
-            (level && free_of_robots && free_of_tables).then_some(p)
-        })
-    }
-
-    fn detect(&self, id: &str, component: u32) -> Vec<Seen> {
-        let r = &self.robots[id];
-        let Some(c) = r.spec.model.components.get(component as usize) else {
-            return Vec::new();
-        };
-        let hot_known = c.level >= 3 || c.kind == 3;
-        let me = [r.pose[0], r.pose[1]];
-        let mut ids: BTreeSet<&str> = BTreeSet::new();
-        for (oid, o) in &self.objects {
-            if o.attributes.kind == ObjectKind::Ground {
-                continue;
-            }
-            let loc = xz(o.attributes.location);
-            let dx = ((me[0] - loc[0]).abs() - o.attributes.size[0] / 2.0).max(0.0);
-            let dz = ((me[1] - loc[1]).abs() - o.attributes.size[2] / 2.0).max(0.0);
-            if dx.hypot(dz) <= self.cfg.sense_range_units + 1e-9 {
-                ids.insert(oid);
-            }
-        }
-        let supports: Vec<&str> = ids
-            .iter()
-            .filter_map(|o| self.on.get(*o).map(String::as_str))
-            .collect();
-        ids.extend(supports);
-        ids.into_iter()
-            .filter_map(|oid| self.objects.get(oid))
-            .map(|o| {
-                let mut object = o.clone();
-                if !hot_known {
-                    object.attributes.hot = false;
-                }
-                Seen {
-                    on: self.on.get(&o.id).cloned(),
-                    object,
-                    hot_known,
-                }
-            })
-            .collect()
-    }
-
     fn tables(&self) -> impl Iterator<Item = [f64; 2]> + '_ {
         self.objects
             .values()
@@ -1276,305 +714,15 @@ impl World {
         }
         self.objects_dirty = true;
     }
-
-    /// Whether an edge at boundary point `q` (of a platform) is too high to cross.
-    fn wall_at(&self, q: [f64; 2], outward: [f64; 2]) -> bool {
-        let eps = 1e-6;
-        let inside = self.floor_at(sub(q, scale(outward, eps)));
-        let outside = self.floor_at(add(q, scale(outward, eps)));
-        (inside - outside).abs() > self.cfg.max_step_units + 1e-9
-    }
-
-    /// The total force on a robot at `p` heading for `goal` (unit attraction `att`). A table
-    /// whose disc holds the goal, or a robot standing on it, is where the robot is going (to
-    /// grasp from it, dock with it): it does not repel, or the robot would
-    /// settle outside reach (the goal-non-reachable-with-obstacle-nearby case of potential
-    /// fields); the hard limit of [`World::step_allowed`] still keeps the robot off it.
-    fn force(&mut self, id: &str, p: [f64; 2], att: [f64; 2], goal: [f64; 2]) -> [f64; 2] {
-        let range = self.cfg.repulsion_range_units.max(1e-6);
-        let r = self.cfg.robot_radius_units;
-        let mut f = att;
-        let repel = |f: &mut [f64; 2], q: [f64; 2], surface: f64| {
-            if surface >= range {
-                return;
-            }
-            let v = sub(p, q);
-            let n = norm(v);
-            if n < 1e-12 {
-                return;
-            }
-            let away = scale(v, 1.0 / n);
-            let w = ((range - surface) / range).clamp(0.0, 2.0);
-            let t0 = right_of(away);
-            let side = dot(t0, att);
-            let tangent = if side.abs() < 1e-3 {
-                right_of(att)
-            } else if side > 0.0 {
-                t0
-            } else {
-                scale(t0, -1.0)
-            };
-            let gate = (-dot(away, att)).max(0.0);
-            *f = add(*f, scale(add(away, scale(tangent, gate)), w));
-        };
-        for (other, o) in &self.robots {
-            if other == id || o.below.is_some() {
-                continue;
-            }
-            let q = [o.pose[0], o.pose[1]];
-            if dist(goal, q) <= r {
-                // The robot it is going to (to dock with it).
-                continue;
-            }
-            repel(&mut f, q, dist(p, q) - 2.0 * r);
-        }
-        for t in self.tables() {
-            if dist(goal, t) <= self.cfg.table_radius_units {
-                // The table it is going to (the goal, a box on it, is on its disc).
-                continue;
-            }
-            repel(&mut f, t, dist(p, t) - self.cfg.table_radius_units - r);
-        }
-        for pl in &self.cfg.platforms {
-            let outside = !pl.contains(p);
-            let q = if outside {
-                [
-                    p[0].clamp(pl.min[0], pl.max[0]),
-                    p[1].clamp(pl.min[1], pl.max[1]),
-                ]
-            } else {
-                // The nearest edge from inside.
-                let cands = [
-                    ([pl.min[0], p[1]], p[0] - pl.min[0]),
-                    ([pl.max[0], p[1]], pl.max[0] - p[0]),
-                    ([p[0], pl.min[1]], p[1] - pl.min[1]),
-                    ([p[0], pl.max[1]], pl.max[1] - p[1]),
-                ];
-                cands
-                    .iter()
-                    .min_by(|a, b| a.1.total_cmp(&b.1))
-                    .map_or(p, |c| c.0)
-            };
-            let v = sub(p, q);
-            let n = norm(v);
-            if n < 1e-9 || n - r >= range {
-                continue;
-            }
-            let outward = if outside {
-                scale(v, 1.0 / n)
-            } else {
-                scale(v, -1.0 / n)
-            };
-            if self.wall_at(q, outward) {
-                repel(&mut f, q, n - r);
-            }
-        }
-        let u: f64 = self.rng.random_range(-1.0..=1.0);
-        add(f, scale(right_of(att), self.cfg.perturbation * u))
-    }
-
-    /// A step from `from` to `to` is allowed: no closer than `2 r` to another tower or
-    /// `table radius + r` to a table (unless it moves away), no edge higher than the step.
-    fn step_allowed(&self, id: &str, from: [f64; 2], to: [f64; 2]) -> bool {
-        let r = self.cfg.robot_radius_units;
-        if (self.floor_at(to) - self.floor_at(from)).abs() > self.cfg.max_step_units + 1e-9 {
-            return false;
-        }
-        let blocked = |q: [f64; 2], min: f64| {
-            let dn = dist(to, q);
-            dn < min && dn < dist(from, q)
-        };
-        for (other, o) in &self.robots {
-            if other == id || o.below.is_some() {
-                continue;
-            }
-            if blocked([o.pose[0], o.pose[1]], 2.0 * r) {
-                return false;
-            }
-        }
-        !self
-            .tables()
-            .any(|t| blocked(t, self.cfg.table_radius_units + r))
-    }
-
-    /// One step of a MoveTo for the bottom robot `id`; `Some` when the move ended.
-    fn drive(
-        &mut self,
-        id: &str,
-        goal: [f64; 2],
-        within: f64,
-        deadline_step: u64,
-    ) -> Option<Result<Vec<Seen>, String>> {
-        let (pose, speed) = {
-            let r = &self.robots[id];
-            (r.pose, r.spec.model.speed_units_per_s)
-        };
-        let p = [pose[0], pose[1]];
-        let to_goal = sub(goal, p);
-        let d = norm(to_goal);
-        if d <= within + 1e-9 {
-            self.progress.remove(id);
-            return Some(Ok(Vec::new()));
-        }
-        if self.robots[id].battery_pct <= 0.0 {
-            return Some(Err(format!(
-                "robot `{id}`'s battery is empty: it stopped {d:.2} units from the goal"
-            )));
-        }
-        let att = scale(to_goal, 1.0 / d);
-        let mut f = self.force(id, p, att, goal);
-        // Stalled (no nearer by 0.05 for STALL_S): a local minimum of the field. Follow the
-        // obstacle's boundary, keeping it on the left, until the robot gets nearer again
-        // (the "bug" escape of force-based planners).
-        let step = self.step_count;
-        let stall_steps = self.steps_for(STALL_S);
-        let (best, at) = *self.progress.entry(id.to_string()).or_insert((d, step));
-        if d < best - 0.05 {
-            self.progress.insert(id.to_string(), (d, step));
-        } else if step.saturating_sub(at) > stall_steps {
-            f = add(scale(right_of(att), 1.0), scale(att, 0.2));
-        }
-        if norm(f) < 1e-9 {
-            f = right_of(att);
-        }
-        let dir = scale(f, 1.0 / norm(f));
-        let len = (speed * self.cfg.dt_s).min(d);
-        // The force's direction first; if a hard limit refuses it, turn it right, then left,
-        // in 30 degree steps: sliding along what blocks the way.
-        let rotate = |v: [f64; 2], a: f64| {
-            let (s, c) = a.sin_cos();
-            [v[0] * c - v[1] * s, v[0] * s + v[1] * c]
-        };
-        let turns = [
-            0.0, -30.0, 30.0, -60.0, 60.0, -90.0, 90.0, -120.0, 120.0_f64,
-        ];
-        let next = turns
-            .iter()
-            .map(|deg| add(p, scale(rotate(dir, deg.to_radians()), len)))
-            .find(|c| dist(*c, p) > 1e-12 && self.step_allowed(id, p, *c));
-        if let Some(next) = next {
-            let moved = dist(next, p);
-            let carried = self.stack_from(id).len() as f64;
-            let heading = (next[1] - p[1]).atan2(next[0] - p[0]);
-            if let Some(r) = self.robots.get_mut(id) {
-                r.pose = [next[0], next[1], heading];
-            }
-            self.drain(id, moved * self.cfg.drain_pct_per_unit * carried);
-            self.sync_tower(id);
-            if dist(next, goal) <= within + 1e-9 {
-                self.progress.remove(id);
-                return Some(Ok(Vec::new()));
-            }
-            if self.robots[id].battery_pct <= 0.0 {
-                return Some(Err(format!(
-                    "robot `{id}`'s battery is empty: it stopped {:.2} units from the goal",
-                    dist(next, goal)
-                )));
-            }
-        }
-        if self.step_count >= deadline_step {
-            self.progress.remove(id);
-            let r = &self.robots[id];
-            return Some(Err(format!(
-                "robot `{id}` is stuck at [{:.2}, {:.2}], {:.2} units from the goal [{:.2}, {:.2}]",
-                r.pose[0],
-                r.pose[1],
-                dist([r.pose[0], r.pose[1]], goal),
-                goal[0],
-                goal[1]
-            )));
-        }
-        None
-    }
-
-    /// The bodies that changed since the last call, with every object and `On` relation,
-    /// in messages that each stay under [`SNAPSHOT_BUDGET_BYTES`] and carry at most
-    /// `max_bodies_per_msg` bodies (0 counts as 1). Always at least one.
-    pub fn snapshots(&mut self, max_bodies_per_msg: usize) -> Vec<Snapshot> {
-        let max_bodies = max_bodies_per_msg.max(1);
-        let empty = Snapshot {
-            sim_time_s: self.now_s(),
-            bodies: Vec::new(),
-            objects: Vec::new(),
-            relations: Vec::new(),
-        };
-        let base = snapshot_len(&empty);
-        // Varint lengths may grow by a few bytes as a chunk fills.
-        let slack = 16;
-        let mut chunks = Vec::new();
-        let mut cur = empty.clone();
-        let mut cur_len = base;
-        let flush = |chunks: &mut Vec<Snapshot>, cur: &mut Snapshot, cur_len: &mut usize| {
-            chunks.push(std::mem::replace(cur, empty.clone()));
-            *cur_len = base;
-        };
-        let is_empty =
-            |s: &Snapshot| s.bodies.is_empty() && s.objects.is_empty() && s.relations.is_empty();
-        for o in self.objects.values() {
-            let one = Snapshot {
-                objects: vec![o.clone()],
-                ..empty.clone()
-            };
-            let len = snapshot_len(&one) - base;
-            if cur_len + len + slack > SNAPSHOT_BUDGET_BYTES && !is_empty(&cur) {
-                flush(&mut chunks, &mut cur, &mut cur_len);
-            }
-            cur.objects.push(o.clone());
-            cur_len += len;
-        }
-        for (from, to) in &self.on {
-            let Ok(e) = Edge::objects(Relation::On, from, to) else {
-                continue;
-            };
-            let one = Snapshot {
-                relations: vec![e.clone()],
-                ..empty.clone()
-            };
-            let len = snapshot_len(&one) - base;
-            if cur_len + len + slack > SNAPSHOT_BUDGET_BYTES && !is_empty(&cur) {
-                flush(&mut chunks, &mut cur, &mut cur_len);
-            }
-            cur.relations.push(e);
-            cur_len += len;
-        }
-        let dirty = std::mem::take(&mut self.dirty);
-        for id in dirty {
-            let Some(b) = self.body(&id) else { continue };
-            let one = Snapshot {
-                bodies: vec![b.clone()],
-                ..empty.clone()
-            };
-            let len = snapshot_len(&one) - base;
-            if (cur.bodies.len() >= max_bodies || cur_len + len + slack > SNAPSHOT_BUDGET_BYTES)
-                && !is_empty(&cur)
-            {
-                flush(&mut chunks, &mut cur, &mut cur_len);
-            }
-            cur.bodies.push(b);
-            cur_len += len;
-        }
-        if !is_empty(&cur) || chunks.is_empty() {
-            chunks.push(cur);
-        }
-        self.objects_dirty = false;
-        chunks
-    }
 }
 
 #[cfg(test)]
 mod tests {
+    use super::motion::{dist, norm};
     use super::*;
-    use capmesh_core::spec::{parse_scenario, Scenario};
-    use std::sync::OnceLock;
-
-    fn paper() -> &'static Scenario {
-        static PAPER: OnceLock<Scenario> = OnceLock::new();
-        PAPER.get_or_init(|| {
-            let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-                .join("../orchestrator/scenarios/paper.toml");
-            parse_scenario(&path, &std::fs::read_to_string(&path).unwrap()).unwrap()
-        })
-    }
+    use crate::testing::paper;
+    use capmesh_protocol::wire::{self, Message};
+    use capmesh_protocol::TaskSpec;
 
     /// A robot of the paper's fleet (`like`), renamed `id`.
     fn robot(id: &str, like: &str) -> RobotSpec {
