@@ -1,6 +1,8 @@
 //! Getting a robot onto the mesh: zenoh configurations for the topologies capmesh uses, the
-//! zenoh flags its command-line tools share ([`MeshArgs`]), and the one place where received
-//! bytes become messages (decoding, logging and counting drops).
+//! zenoh flags its command-line tools share ([`MeshArgs`]), the one place where received
+//! bytes become messages (decoding, logging and counting drops: [`DropCounter`]), and the
+//! one place where messages are sent ([`encode`], [`reply`], [`publish`], [`put`], and the
+//! request/reply [`call`]).
 //!
 //! Topologies (see `../shared/notes/stack-facts.md` for why):
 //! - **client of a router**: every robot is a client session of one router (embedded in the
@@ -17,6 +19,10 @@
 //! flattened into `capmesh-agent` and `capmesh inject`, and turned into one
 //! `zenoh::Config` by [`MeshArgs::zenoh_config`]. [`tidy`] drops the Rust source locations
 //! zenoh puts in its error text.
+
+mod send;
+
+pub use send::{call, encode, publish, put, reply, Received, Replies, SendError, SEND_TIMEOUT};
 
 use capmesh_protocol::wire::{self, Message, WireError};
 use std::collections::BTreeMap;
@@ -328,16 +334,26 @@ impl DropCounter {
         match wire::decode(bytes) {
             Ok(m) => Some(m),
             Err(e) => {
-                self.count(&e);
-                tracing::warn!(key, bytes = bytes.len(), reason = %e, "dropped a message");
+                self.dropped(key, &e);
                 None
             }
         }
     }
 
+    /// Counts bytes received on `key` that did not decode, and logs why.
+    pub fn dropped(&self, key: &str, e: &WireError) {
+        self.count(e);
+        tracing::warn!(key, reason = %e, "dropped a message");
+    }
+
     /// Counts a message that decoded but was not expected here.
     pub fn unexpected(&self, key: &str, message: &Message) {
-        tracing::warn!(key, kind = message.kind(), "dropped an unexpected message");
+        self.unexpected_kind(key, message.kind());
+    }
+
+    /// Counts a message of `kind` that decoded but was not expected here.
+    pub fn unexpected_kind(&self, key: &str, kind: &str) {
+        tracing::warn!(key, kind, "dropped an unexpected message");
         self.bump("unexpected");
     }
 
@@ -361,15 +377,6 @@ impl DropCounter {
     pub fn total(&self) -> u64 {
         self.counts().values().sum()
     }
-}
-
-/// Encodes a message for sending. Messages capmesh builds stay far below the size limit;
-/// one that does not is a bug, logged, and sent as nothing.
-pub fn encode(message: &Message) -> Vec<u8> {
-    wire::encode(message).unwrap_or_else(|e| {
-        tracing::error!(kind = message.kind(), reason = %e, "cannot encode a message");
-        Vec::new()
-    })
 }
 
 /// A free TCP port on loopback, for a router or peer that tests and simulations start.

@@ -13,7 +13,6 @@ use capmesh_protocol::{JobSpec, Message, Method, RobotSpec};
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
-use zenoh::query::{ConsolidationMode, QueryTarget};
 use zenoh::Session;
 
 /// One robot to start: its description, where it asks and listens, its pose.
@@ -278,18 +277,11 @@ pub async fn offer(
     timeout: Duration,
 ) -> Result<JobRecord> {
     let message = Message::JobOffer(job_offer.clone());
-    let bytes = capmesh_protocol::wire::encode(&message)?;
-    let replies = session
-        .get(keys.rpc(agent))
-        .payload(bytes)
-        .target(QueryTarget::All)
-        .consolidation(ConsolidationMode::None)
-        .timeout(timeout)
+    let mut replies = mesh::call(session, &keys.rpc(agent), &message, timeout)
         .await
         .map_err(|e| anyhow!("offer to {agent}: {e}"))?;
-    while let Ok(reply) = replies.recv_async().await {
-        let Ok(sample) = reply.result() else { continue };
-        match capmesh_protocol::wire::decode(&sample.payload().to_bytes()) {
+    if let Some(reply) = replies.recv_raw().await {
+        match reply.message {
             Ok(Message::JobRecord(record)) => return Ok(record),
             Ok(other) => return Err(anyhow!("{agent} answered the offer with {}", other.kind())),
             Err(e) => {

@@ -308,20 +308,13 @@ async fn wait_for_bodies(fleet: &Fleet, robot: &str) -> Result<()> {
         action_id: 0,
         command: Command::Report,
     });
-    let bytes = capmesh_protocol::wire::encode(&probe)?;
     let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
     while tokio::time::Instant::now() < deadline {
-        if let Ok(replies) = fleet
-            .client()
-            .get(&key)
-            .payload(bytes.clone())
-            .timeout(Duration::from_secs(1))
-            .await
+        if let Ok(mut replies) =
+            capmesh_mesh::call(fleet.client(), &key, &probe, Duration::from_secs(1)).await
         {
-            while let Ok(reply) = replies.recv_async().await {
-                if reply.result().is_ok() {
-                    return Ok(());
-                }
+            if replies.recv_raw().await.is_some() {
+                return Ok(());
             }
         }
         tokio::time::sleep(Duration::from_millis(20)).await;

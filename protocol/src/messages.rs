@@ -178,6 +178,22 @@ pub mod driver_to_robot {
         pub body: Body,
     }
 
+    impl Outcome {
+        /// An action that failed with `error` before any world could say when: the world's
+        /// clock is unknown (0), nothing was seen, and `body` is the body as last known (its
+        /// `robot` is the outcome's). Every failed outcome a robot makes is this one.
+        pub fn failed(body: Body, action_id: u64, error: impl Into<String>) -> Outcome {
+            Outcome {
+                robot: body.robot.clone(),
+                action_id,
+                error: Some(error.into()),
+                sim_time_s: 0.0,
+                seen: Vec::new(),
+                body,
+            }
+        }
+    }
+
     /// The world as observers (the viewer bridge) see it, published on the world's
     /// `snapshot` key: the bodies that changed since the last snapshot, and every object.
     /// A large fleet's bodies come in several snapshots of the same `sim_time_s`.
@@ -211,14 +227,13 @@ pub mod team {
         pub act: super::robot_to_driver::Act,
     }
 
-    /// A member's answer to a [`Perform`]: how the action ended and the ODKG updates the
-    /// member made from it (also published on the team's `odkg` key).
+    /// A member's answer to a [`Perform`]: how the action ended. The member makes no ODKG
+    /// updates of its own: the agent, which planned the step, turns the outcome into
+    /// observations and publishes them on the team's `odkg` key ([`Shared`]).
     #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
     pub struct Performed {
         /// The body's outcome.
         pub outcome: super::driver_to_robot::Outcome,
-        /// What the member learnt from it, stamped by the member.
-        pub updates: Vec<Update>,
     }
 
     /// ODKG updates a member made, published on the team's `odkg` key; every member applies

@@ -183,29 +183,25 @@ const HELLO_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(2);
 
 /// Sends a [`Message::Hello`] to every queryable on `keys` and forwards the answers.
 async fn greet(session: zenoh::Session, keys: Vec<String>, tx: mpsc::Sender<Incoming>) {
-    let Ok(hello) = wire::encode(&Message::Hello) else {
-        return;
-    };
     for key in keys {
-        let replies = match session
-            .get(&key)
-            .payload(hello.clone())
-            .target(zenoh::query::QueryTarget::All)
-            .consolidation(zenoh::query::ConsolidationMode::None)
-            .timeout(HELLO_TIMEOUT)
-            .await
-        {
-            Ok(r) => r,
-            Err(e) => {
-                tracing::debug!(%key, reason = %e, "viz: hello not sent");
-                continue;
-            }
-        };
-        while let Ok(reply) = replies.recv_async().await {
-            if let Ok(sample) = reply.result() {
-                if tx.send(incoming(sample)).await.is_err() {
-                    return;
+        let mut replies =
+            match capmesh_mesh::call(&session, &key, &Message::Hello, HELLO_TIMEOUT).await {
+                Ok(r) => r,
+                Err(e) => {
+                    tracing::debug!(%key, reason = %e, "viz: hello not sent");
+                    continue;
                 }
+            };
+        while let Some(reply) = replies.recv_raw().await {
+            let item = match reply.message {
+                Ok(m) => Incoming::Message(Box::new(m)),
+                Err(error) => Incoming::Bad {
+                    key: reply.key,
+                    error,
+                },
+            };
+            if tx.send(item).await.is_err() {
+                return;
             }
         }
     }

@@ -164,46 +164,24 @@ async fn within<T, E: std::fmt::Display>(
     }
 }
 
-fn encode(message: &Message) -> Option<Vec<u8>> {
-    match wire::encode(message) {
-        Ok(b) => Some(b),
-        Err(e) => {
-            tracing::error!(kind = message.kind(), error = %e, "world: cannot encode a message");
-            None
-        }
-    }
-}
-
+/// Replies `message` to `query` (the mesh's one send path: a message that does not encode
+/// is not sent). True when it was sent.
 async fn reply(query: Query, message: &Message) -> bool {
-    let Some(bytes) = encode(message) else {
-        return false;
-    };
-    let key = query.key_expr().clone();
-    match tokio::time::timeout(NET_TIMEOUT, query.reply(key.clone(), bytes)).await {
-        Ok(Ok(())) => true,
-        Ok(Err(e)) => {
-            tracing::warn!(key = %key, error = %e, "world: reply not sent");
-            false
-        }
-        Err(_) => {
-            tracing::warn!(key = %key, "world: reply timed out");
+    match capmesh_mesh::reply(&query, message).await {
+        Ok(()) => true,
+        Err(e) => {
+            tracing::warn!(error = %e, "world: reply not sent");
             false
         }
     }
 }
 
+/// Publishes `message` (the mesh's one send path). True when it was published.
 async fn put(publisher: &Publisher<'static>, message: &Message) -> bool {
-    let Some(bytes) = encode(message) else {
-        return false;
-    };
-    match tokio::time::timeout(NET_TIMEOUT, publisher.put(bytes)).await {
-        Ok(Ok(())) => true,
-        Ok(Err(e)) => {
-            tracing::warn!(key = %publisher.key_expr(), error = %e, "world: publication failed");
-            false
-        }
-        Err(_) => {
-            tracing::warn!(key = %publisher.key_expr(), "world: publication timed out");
+    match capmesh_mesh::publish(publisher, message).await {
+        Ok(()) => true,
+        Err(e) => {
+            tracing::warn!(error = %e, "world: publication failed");
             false
         }
     }
@@ -301,11 +279,7 @@ impl WorldService {
                 while let Ok(query) = hello.recv_async().await {
                     let snaps = inner.state().world.full_snapshots(BODIES_PER_SNAPSHOT);
                     for s in snaps {
-                        let key = query.key_expr().clone();
-                        let Some(bytes) = encode(&Message::Snapshot(s)) else {
-                            continue;
-                        };
-                        if let Err(e) = query.reply(key, bytes).await {
+                        if let Err(e) = capmesh_mesh::reply(&query, &Message::Snapshot(s)).await {
                             tracing::debug!(error = %e, "world: snapshot reply not sent");
                         }
                     }

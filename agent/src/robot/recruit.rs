@@ -1,0 +1,392 @@
+//! What the agent does in Phase 1: it takes a job offer ([`take_offer`]), recruits a team
+//! ([`recruit`], the one routine for the first round and for replacing a lost helper),
+//! reports the outcome as a [`JobRecord`] and hands the committed team to
+//! [`super::team::supervise`].
+//!
+//! A round ([`phase_one_round`]) asks the agent's own scope once: a [`Routed`] favor request
+//! (Method 1) or capability request (Method 2) built by the method's [`Exchange`], gathered
+//! by one `get` that ends when every queryable has answered (or the round's budget runs
+//! out), and decided by the same [`Exchange`] as offline. [`commit`] then sends an
+//! acceptance to each chosen helper and releases every other robot that answered with help.
+
+use super::graph::join_graph;
+use super::state::Inner;
+use capmesh_core::decision::Decision;
+use capmesh_core::exchange::Exchange;
+use capmesh_core::{passive, Method, WorkingMode};
+use capmesh_protocol::messages::agent_to_neighbour::{Accept, Release, Routed};
+use capmesh_protocol::messages::neighbour_to_agent::{Answer, DeclineReason};
+use capmesh_protocol::messages::robot_to_observer::{
+    EventKind, JobRecord, JobStatus, Matrices, RobotState,
+};
+use capmesh_protocol::messages::to_robot::JobOffer;
+use capmesh_protocol::{Message, RobotSpec};
+use std::collections::BTreeMap;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// The helpers that answered with help: id to their description.
+pub(super) type Answered = BTreeMap<String, RobotSpec>;
+
+/// A job offer on this robot's `rpc` key: the robot, if idle, becomes the agent, recruits a
+/// team and answers with the Phase 1 record (also published on `decision(id)`); a
+/// committed team then works on in the background ([`super::team::supervise`]).
+pub(super) async fn take_offer(inner: &Arc<Inner>, offer: JobOffer) -> JobRecord {
+    let started = Instant::now();
+    let mut record = JobRecord {
+        job: offer.job.id.clone(),
+        agent: inner.id().to_string(),
+        method: offer.method,
+        mode: None,
+        helpers: Vec::new(),
+        stack: Vec::new(),
+        phase1_ms: 0.0,
+        status: JobStatus::Failed,
+        reason: None,
+        responsive: 0,
+        rounds: 0,
+        completion_s: None,
+        actions: 0,
+        why: String::new(),
+        matrices: None,
+    };
+    if let Some(reason) = become_agent(inner, &offer) {
+        record.reason = Some(reason);
+        return record;
+    }
+    inner.publish_status().await;
+
+    record.matrices = Some(matrices(&inner.spec_now(), &offer.job));
+    let recruited = if offer.mode == Some(WorkingMode::Solo) {
+        // Told to work alone (a job handed over, an experiment): no favor to ask for.
+        let me = inner.spec_now();
+        let d = Exchange::new(offer.method, &me, &offer.job).solo(&me, &offer.job);
+        if d.feasible {
+            Recruited::Team(d, Answered::new())
+        } else {
+            Recruited::Infeasible(d)
+        }
+    } else {
+        let recruitment = recruit(inner, &offer).await;
+        record.rounds += recruitment.rounds;
+        record.responsive = recruitment.responsive;
+        recruitment.outcome
+    };
+    record.phase1_ms = started.elapsed().as_secs_f64() * 1e3;
+    match recruited {
+        Recruited::Team(d, answered) => {
+            record.status = JobStatus::Committed;
+            record.mode = d.mode;
+            record.helpers = d.helpers.clone();
+            record.stack = d.stack.clone();
+            record.why = d.why.clone();
+            inner.set_mode(RobotState::Busy);
+            if offer.site.is_some() {
+                let membership = join_graph(inner, inner.id()).await;
+                inner.state().follow(membership);
+            }
+            super::team::supervise(inner.clone(), offer.clone(), record.clone(), d, answered);
+        }
+        Recruited::Infeasible(d) => {
+            record.status = JobStatus::Infeasible;
+            record.why = d.why.clone();
+            record.reason = d.reason;
+            finish_as_agent(inner);
+        }
+        Recruited::AcceptancesFailed => {
+            record.reason = Some(format!(
+                "no team after {} round(s): acceptances kept failing",
+                record.rounds
+            ));
+            finish_as_agent(inner);
+        }
+    }
+    inner.publish_record(&record).await;
+    inner.publish_status().await;
+    record
+}
+
+/// Makes this robot the agent of `offer`, or says why it cannot be.
+fn become_agent(inner: &Inner, offer: &JobOffer) -> Option<String> {
+    let mut s = inner.state();
+    s.expire(Instant::now());
+    if let Err(e) = offer.job.validate() {
+        Some(format!("job {}: {e}", offer.job.id))
+    } else if s.low_battery() {
+        Some(format!("{} is low on battery", inner.id()))
+    } else if offer.handed_over_by.is_some() && s.team_of == offer.handed_over_by {
+        // A subcontract: the agent whose team this robot is in hands it the job.
+        s.mode = RobotState::Agent;
+        s.team_of = Some(inner.id().to_string());
+        s.end_membership();
+        None
+    } else if s.mode != RobotState::Idle || s.hold.is_some() {
+        Some(format!("{} is not idle ({:?})", inner.id(), s.mode))
+    } else {
+        s.mode = RobotState::Agent;
+        s.team_of = Some(inner.id().to_string());
+        None
+    }
+}
+
+/// How a recruitment ended.
+pub(super) enum Recruited {
+    /// A feasible decision, and every chosen helper acknowledged its acceptance.
+    Team(Decision, Answered),
+    /// The last round's decision is not feasible.
+    Infeasible(Decision),
+    /// The budget of rounds went on feasible decisions whose acceptances failed.
+    AcceptancesFailed,
+}
+
+/// A recruitment's outcome and what it cost.
+pub(super) struct Recruitment {
+    pub outcome: Recruited,
+    /// Favor rounds run.
+    pub rounds: u32,
+    /// Robots that answered the last round with help.
+    pub responsive: u32,
+}
+
+/// Recruits a team for `offer`: the first Phase 1 of a job, and the replacement of a lost
+/// helper (the team's remaining members answer that round too, without a new hold).
+///
+/// The rules, one round after the other:
+/// - **Budget**: at most [`Timing::max_rounds`](super::Timing::max_rounds) rounds.
+/// - **Committed**: a feasible decision whose chosen helpers all acknowledged their
+///   acceptance is the team ([`Recruited::Team`]).
+/// - **Acceptance refused**: a feasible decision some helper refused (its hold ran out, or
+///   another agent took it) releases everyone who answered and asks again at once.
+/// - **Contended**: an infeasible round in which a neighbour was held by another agent or
+///   busy, or that ran its whole budget (not every neighbour answered in time), may succeed
+///   a moment later: it is asked again after a [`backoff`] (10-60 ms, different per robot
+///   and round, so that agents that collided do not collide again).
+/// - **Expanding ring** (Method 1 only): the first rounds carry no hops, so the common case
+///   costs no forwarding; an infeasible, uncontended round without hops is asked again at
+///   once with [`Timing::hop_limit`](super::Timing::hop_limit) hops.
+/// - Otherwise an infeasible round is the answer ([`Recruited::Infeasible`]).
+///
+/// When the budget runs out, the last round decides: infeasible, or acceptances failed.
+pub(super) async fn recruit(inner: &Arc<Inner>, offer: &JobOffer) -> Recruitment {
+    let timing = inner.timing().clone();
+    let executes = offer.site.is_some();
+    let mut hops = 0;
+    let mut rounds = 0;
+    let mut responsive = 0;
+    let mut last_infeasible = None;
+    while rounds < timing.max_rounds {
+        rounds += 1;
+        let round = phase_one_round(inner, offer, hops).await;
+        responsive = round.answered.len() as u32;
+        let decision = round.decision;
+        // Not feasible: `commit` only releases everyone who answered.
+        let acknowledged = commit(
+            inner,
+            &decision,
+            &round.answered,
+            round.request_id,
+            executes,
+        )
+        .await;
+        if decision.feasible && acknowledged {
+            return Recruitment {
+                outcome: Recruited::Team(decision, round.answered),
+                rounds,
+                responsive,
+            };
+        }
+        if decision.feasible {
+            last_infeasible = None;
+            tracing::info!(robot = inner.id(), job = %offer.job.id, "an acceptance failed; asking again");
+            continue;
+        }
+        last_infeasible = Some(decision);
+        if round.contended {
+            tracing::info!(robot = inner.id(), job = %offer.job.id, "neighbours held by others, or not all answered in time; asking again");
+            tokio::time::sleep(backoff(inner.id(), rounds)).await;
+            continue;
+        }
+        if hops < timing.hop_limit && offer.method == Method::Passive {
+            hops = timing.hop_limit;
+            continue;
+        }
+        break;
+    }
+    Recruitment {
+        outcome: last_infeasible.map_or(Recruited::AcceptancesFailed, Recruited::Infeasible),
+        rounds,
+        responsive,
+    }
+}
+
+/// `C_job`, the agent's `C_self` and `C_req` on the job's level structure (Fig. 14).
+fn matrices(me: &RobotSpec, job: &capmesh_protocol::JobSpec) -> Matrices {
+    let agent = passive::PassiveAgent::new(me, job);
+    let c_self = capmesh_core::capability::CapabilityMatrix::from_components(
+        agent.c_job().structure(),
+        &me.model.components,
+    );
+    Matrices {
+        c_job: agent.c_job().to_wire(),
+        c_self: c_self.to_wire(),
+        c_req: agent.verification().c_req.to_wire(),
+    }
+}
+
+/// The agent is done with its job (or the job with it): free again, off its team's graph.
+pub(super) fn finish_as_agent(inner: &Inner) {
+    let mut s = inner.state();
+    s.team_of = None;
+    s.end_membership();
+    s.mode = s.free_mode();
+}
+
+/// A pause before asking again, different per robot and round so that agents that
+/// collided do not collide again: 10-60 ms.
+fn backoff(id: &str, round: u32) -> Duration {
+    use std::hash::{Hash, Hasher};
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    (id, round).hash(&mut h);
+    Duration::from_millis(10 + h.finish() % 51)
+}
+
+/// One favor round's outcome.
+struct Round {
+    decision: Decision,
+    answered: Answered,
+    request_id: u64,
+    /// Some robot declined because another agent holds it or it is busy, or the round ran
+    /// out of time before every neighbour answered (a loaded machine, a lossy link): the
+    /// round may succeed when tried again a moment later.
+    contended: bool,
+}
+
+/// One favor round: ask the agent's own scope, gather, decide.
+async fn phase_one_round(inner: &Arc<Inner>, offer: &JobOffer, hops: u8) -> Round {
+    let me = inner.spec_now();
+    let request_id = inner.next_request_id();
+    let timing = inner.timing();
+    let scope = &inner.cfg().scopes.ask;
+    let exchange = Exchange::new(offer.method, &me, &offer.job);
+    let ask = exchange.request(request_id);
+    let routed = Routed {
+        ask,
+        hops_left: hops,
+        budget_ms: timing.round_timeout_ms.min(u64::from(u32::MAX)) as u32,
+        path: vec![me.id.clone()],
+        asked: vec![scope.clone()],
+    };
+    tracing::debug!(robot = %me.id, job = %offer.job.id, request_id, hops, "favor round");
+    inner.set_mode(RobotState::SeekingHelp);
+    inner.publish_status().await;
+    inner
+        .event(
+            EventKind::FavorRequested,
+            &offer.job.id,
+            None,
+            format!(
+                "{} asks scope {scope} for {} ({}, request {request_id}, {hops} hop(s))",
+                me.id, offer.job.id, offer.method
+            ),
+        )
+        .await;
+    // The get ends early when every queryable has answered; one that lasted the whole
+    // budget missed somebody.
+    let (answers, timed_out) = inner
+        .ask_scope(&routed, Duration::from_millis(timing.round_timeout_ms))
+        .await;
+    let mut helpful: Vec<Answer> = Vec::new();
+    let mut answered = Answered::new();
+    let mut contended = timed_out;
+    for answer in answers {
+        let helper = match &answer {
+            Answer::Grant(g) if g.request_id == request_id => &g.helper,
+            Answer::Configuration(c) if c.request_id == request_id => &c.robot,
+            Answer::Decline {
+                reason: DeclineReason::Held { .. } | DeclineReason::Busy,
+                ..
+            } => {
+                contended = true;
+                continue;
+            }
+            _ => continue,
+        };
+        if !answered.contains_key(&helper.id) {
+            answered.insert(helper.id.clone(), helper.clone());
+            helpful.push(answer);
+        }
+    }
+    inner.set_mode(RobotState::Agent);
+    let mut decision = exchange.decide(&helpful, &inner.cfg().options);
+    if let Some(mode) = offer.mode {
+        exchange.restrict(&mut decision, mode);
+    }
+    Round {
+        decision,
+        answered,
+        request_id,
+        contended,
+    }
+}
+
+/// Accepts the chosen helpers and releases everyone else who answered (everyone, when not
+/// every chosen helper acknowledged). True when every chosen helper acknowledged (or none
+/// was needed).
+async fn commit(
+    inner: &Arc<Inner>,
+    d: &Decision,
+    answered: &Answered,
+    request_id: u64,
+    executes: bool,
+) -> bool {
+    let chosen: Vec<String> = if d.feasible {
+        d.helpers.clone()
+    } else {
+        Vec::new()
+    };
+    let mut acks = tokio::task::JoinSet::new();
+    for helper in &chosen {
+        let accept = Accept {
+            request_id,
+            agent: inner.id().to_string(),
+            job: d.job.clone(),
+            mode: d.mode.unwrap_or(WorkingMode::Solo),
+            stack: d.stack.clone(),
+            executes,
+        };
+        let inner = inner.clone();
+        let helper = helper.clone();
+        acks.spawn(async move {
+            let reply = inner.rpc(&helper, &Message::Accept(accept)).await;
+            (
+                helper,
+                matches!(reply, Some(Message::AcceptAck(a)) if a.accepted),
+            )
+        });
+    }
+    let mut all = true;
+    while let Some(joined) = acks.join_next().await {
+        if !matches!(joined, Ok((_, true))) {
+            all = false;
+        }
+    }
+    let to_release: Vec<String> = answered
+        .keys()
+        .filter(|id| !all || !chosen.contains(id))
+        .cloned()
+        .collect();
+    for id in to_release {
+        let inner = inner.clone();
+        tokio::spawn(async move { release(&inner, &id, request_id).await });
+    }
+    all
+}
+
+/// Releases `helper` from this agent's round `request_id` (0: from everything).
+pub(super) async fn release(inner: &Inner, helper: &str, request_id: u64) {
+    let release = Release {
+        request_id,
+        agent: inner.id().to_string(),
+    };
+    let _ = inner.rpc(helper, &Message::Release(release)).await;
+}

@@ -1,0 +1,573 @@
+//! The robot and its state: its configuration ([`RobotConfig`], [`Timing`], [`Scopes`]),
+//! its counters ([`RobotStats`]), the state every handler shares ([`Inner`], with the
+//! [`State`] behind its lock), and the robot's voice on the mesh: its status, its events for
+//! the viewer, its job records, and the request/reply calls it makes (its `rpc` to another
+//! robot, its round on a scope). Every other room of the robot goes through this API; none
+//! touches the session, the publishers or the counters directly.
+
+use super::graph::{GraphHandle, Membership};
+use capmesh_core::decision::DecideOptions;
+use capmesh_mesh::{self as mesh, DropCounter, Replies};
+use capmesh_protocol::keys::Keys;
+use capmesh_protocol::messages::agent_to_neighbour::Routed;
+use capmesh_protocol::messages::driver_to_robot::Body;
+use capmesh_protocol::messages::neighbour_to_agent::{Answer, Leave};
+use capmesh_protocol::messages::robot_to_observer::{
+    Event, EventKind, JobRecord, RobotState, Status,
+};
+use capmesh_protocol::{Message, RobotSpec};
+use std::collections::{BTreeMap, HashSet, VecDeque};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+use zenoh::query::Query;
+use zenoh::Session;
+
+/// Timeouts and limits of the protocol.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Timing {
+    /// The longest an agent gathers answers in one round.
+    pub round_timeout_ms: u64,
+    /// How long a helper that answered with help stays held without an acceptance.
+    pub hold_ms: u64,
+    /// The longest an acceptance (or release) round trip may take.
+    pub rpc_timeout_ms: u64,
+    /// How many times a favor request may be forwarded (in the second round, when the
+    /// agent's own neighbourhood cannot make a team; 1 reaches helpers two hops away).
+    pub hop_limit: u8,
+    /// Time a forwarder keeps back for relaying its answers, per hop.
+    pub forward_margin_ms: u64,
+    /// Rounds an agent runs before it gives up on a job (acceptances refused, neighbours
+    /// held by other agents, the expanding ring).
+    pub max_rounds: u32,
+    /// How long a committed team "works" on a job that has no task (no world to act in:
+    /// Phase 1 studies).
+    pub work_ms: u64,
+    /// The longest one action of a body (a drive across the floor, an assembly) may take,
+    /// in wall time, before the agent counts it failed.
+    pub action_timeout_ms: u64,
+}
+
+impl Default for Timing {
+    fn default() -> Self {
+        Self {
+            round_timeout_ms: 500,
+            hold_ms: 2_000,
+            rpc_timeout_ms: 500,
+            hop_limit: 1,
+            forward_margin_ms: 50,
+            max_rounds: 5,
+            work_ms: 0,
+            action_timeout_ms: 120_000,
+        }
+    }
+}
+
+/// Where a robot asks and listens (see [`capmesh_protocol::keys`]).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Scopes {
+    /// The scope its own requests go to.
+    pub ask: String,
+    /// The scopes whose requests it answers.
+    pub listen: Vec<String>,
+}
+
+impl Scopes {
+    /// One scope for everything: every robot on the network is a neighbour.
+    pub fn single(name: &str) -> Self {
+        Self {
+            ask: name.to_string(),
+            listen: vec![name.to_string()],
+        }
+    }
+}
+
+/// Everything a robot needs to run.
+#[derive(Debug, Clone)]
+pub struct RobotConfig {
+    /// The fleet's key expressions.
+    pub keys: Keys,
+    /// The robot.
+    pub spec: RobotSpec,
+    /// Its neighbourhood.
+    pub scopes: Scopes,
+    /// `world_from_robot` pose: x, y (units), heading (rad).
+    pub pose: [f64; 3],
+    /// Protocol timing.
+    pub timing: Timing,
+    /// Decision knobs (the same as offline).
+    pub options: DecideOptions,
+}
+
+/// A robot's counters, for tests and benchmarks.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct RobotStats {
+    /// Messages dropped, by reason.
+    pub dropped: BTreeMap<String, u64>,
+    /// Requests answered with help (grants and configurations).
+    pub helped: u64,
+    /// Requests declined.
+    pub declined: u64,
+    /// Requests forwarded.
+    pub forwarded: u64,
+    /// Acceptances taken (teams joined).
+    pub joined: u64,
+}
+
+/// Errors that stop a robot from starting.
+#[derive(Debug, thiserror::Error)]
+pub enum RobotError {
+    /// A zenoh declaration failed.
+    #[error("robot {robot}: cannot declare {what}: {message}")]
+    Declare {
+        /// The robot.
+        robot: String,
+        /// What it tried to declare.
+        what: String,
+        /// zenoh's error.
+        message: String,
+    },
+}
+
+/// A neighbour's hold: it answered `agent`'s round `request_id` with help and waits for an
+/// acceptance until `until`.
+#[derive(Debug, Clone)]
+pub(super) struct Hold {
+    pub agent: String,
+    pub request_id: u64,
+    pub until: Instant,
+}
+
+/// What the robot's handlers share, behind [`Inner::state`]'s lock.
+#[derive(Debug)]
+pub(super) struct State {
+    pub mode: RobotState,
+    /// Held for an agent's round (answered with help, no acceptance yet).
+    pub hold: Option<Hold>,
+    /// The agent whose team it is in (its own id when it is the agent).
+    pub team_of: Option<String>,
+    /// The round in which it joined that team.
+    pub team_since: u64,
+    pub battery_pct: f64,
+    /// `world_from_robot` on the floor: x, z, heading (from the body, once it reports).
+    pub pose: [f64; 3],
+    /// The body's last report.
+    pub body: Option<Body>,
+    /// The graph of the team it is in, while it is in one.
+    pub membership: Option<Membership>,
+    /// The graph of the last team it was in (kept for inspection once the job is over).
+    pub last_graph: Option<GraphHandle>,
+    seen: HashSet<(String, u64)>,
+    seen_order: VecDeque<(String, u64)>,
+    pub stats: RobotStats,
+}
+
+const SEEN_CAPACITY: usize = 4096;
+
+impl State {
+    fn new(cfg: &RobotConfig) -> State {
+        State {
+            mode: if cfg.spec.has_idle_battery() {
+                RobotState::Idle
+            } else {
+                RobotState::LowBattery
+            },
+            hold: None,
+            team_of: None,
+            team_since: 0,
+            battery_pct: cfg.spec.battery_pct,
+            pose: cfg.pose,
+            body: None,
+            membership: None,
+            last_graph: None,
+            seen: HashSet::new(),
+            seen_order: VecDeque::new(),
+            stats: RobotStats::default(),
+        }
+    }
+
+    /// Remembers a request; false when it was seen before (a duplicate).
+    pub fn remember(&mut self, agent: &str, request_id: u64) -> bool {
+        let key = (agent.to_string(), request_id);
+        if !self.seen.insert(key.clone()) {
+            return false;
+        }
+        self.seen_order.push_back(key);
+        if self.seen_order.len() > SEEN_CAPACITY {
+            if let Some(old) = self.seen_order.pop_front() {
+                self.seen.remove(&old);
+            }
+        }
+        true
+    }
+
+    /// Frees an expired hold.
+    pub fn expire(&mut self, now: Instant) {
+        if self.hold.as_ref().is_some_and(|h| h.until <= now) {
+            self.hold = None;
+            if self.mode == RobotState::Helper && self.team_of.is_none() {
+                self.mode = RobotState::Idle;
+            }
+        }
+    }
+
+    pub fn low_battery(&self) -> bool {
+        self.battery_pct <= capmesh_protocol::model::IDLE_BATTERY_PCT
+    }
+
+    /// Idle, or low on battery: what a robot is once it is in no team.
+    pub fn free_mode(&self) -> RobotState {
+        if self.low_battery() {
+            RobotState::LowBattery
+        } else {
+            RobotState::Idle
+        }
+    }
+
+    /// Stops following the team graph (kept as the last one).
+    pub fn end_membership(&mut self) {
+        if let Some(m) = self.membership.take() {
+            self.last_graph = Some(m.end());
+        }
+    }
+
+    /// Follows a new team graph (ending the one it followed, if any).
+    pub fn follow(&mut self, membership: Membership) {
+        if let Some(old) = self.membership.replace(membership) {
+            old.end();
+        }
+    }
+}
+
+/// The robot's state shared by its handlers, and its voice on the mesh.
+pub(super) struct Inner {
+    cfg: RobotConfig,
+    session: Session,
+    state: Mutex<State>,
+    drops: DropCounter,
+    next_request: AtomicU64,
+    /// Declared once: a put on a declared publisher costs the router far less than a put
+    /// on a bare key (measured: 4.4 vs 6.5 ms Phase 1 p50 at 1000 robots).
+    status_pub: zenoh::pubsub::Publisher<'static>,
+    decision_pub: zenoh::pubsub::Publisher<'static>,
+    event_pub: zenoh::pubsub::Publisher<'static>,
+    /// Somebody subscribes to this robot's events (zenoh's matching status): events are
+    /// only encoded and sent when someone watches, so they cost Phase 1 nothing otherwise.
+    events_watched: Arc<AtomicBool>,
+    /// Ids of the actions this robot (as an agent) hands out.
+    next_action: AtomicU64,
+    /// While this robot's team works: where lost helpers are reported.
+    lost: Mutex<Option<tokio::sync::mpsc::UnboundedSender<String>>>,
+}
+
+impl Inner {
+    /// Declares the robot's publishers on `session` (status, decision, event, and the
+    /// listener that tells whether anyone watches the events).
+    pub async fn declare(session: Session, cfg: RobotConfig) -> Result<Arc<Inner>, RobotError> {
+        let id = cfg.spec.id.clone();
+        let declare = |what: String| declare_error(&id, what);
+        let status_key = cfg.keys.status(&cfg.spec.id);
+        let status_pub = session
+            .declare_publisher(status_key.clone())
+            .await
+            .map_err(declare(status_key))?;
+        let decision_key = cfg.keys.decision(&cfg.spec.id);
+        let decision_pub = session
+            .declare_publisher(decision_key.clone())
+            .await
+            .map_err(declare(decision_key))?;
+        let event_key = cfg.keys.event(&cfg.spec.id);
+        let event_pub = session
+            .declare_publisher(event_key.clone())
+            .await
+            .map_err(declare(event_key.clone()))?;
+        let events_watched = Arc::new(AtomicBool::new(false));
+        let watched = events_watched.clone();
+        event_pub
+            .matching_listener()
+            .callback(move |status| watched.store(status.matching(), Ordering::Relaxed))
+            .background()
+            .await
+            .map_err(declare(format!("matching listener of {event_key}")))?;
+        Ok(Arc::new(Inner {
+            status_pub,
+            decision_pub,
+            event_pub,
+            events_watched,
+            next_action: AtomicU64::new(1),
+            state: Mutex::new(State::new(&cfg)),
+            drops: DropCounter::default(),
+            lost: Mutex::new(None),
+            next_request: AtomicU64::new(seed_request_ids(&cfg.spec.id)),
+            session,
+            cfg,
+        }))
+    }
+
+    /// The state, locked. Hold the guard briefly and never across an await.
+    pub fn state(&self) -> MutexGuard<'_, State> {
+        // A poisoned lock means a handler panicked mid-update; the state is still the best
+        // information there is, so keep going rather than take the robot down.
+        self.state.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    pub fn id(&self) -> &str {
+        &self.cfg.spec.id
+    }
+
+    pub fn cfg(&self) -> &RobotConfig {
+        &self.cfg
+    }
+
+    pub fn keys(&self) -> &Keys {
+        &self.cfg.keys
+    }
+
+    pub fn timing(&self) -> &Timing {
+        &self.cfg.timing
+    }
+
+    pub fn session(&self) -> &Session {
+        &self.session
+    }
+
+    /// Where what does not decode is counted.
+    pub fn drops(&self) -> &DropCounter {
+        &self.drops
+    }
+
+    /// A fresh request id (a favor round, a handed-over offer).
+    pub fn next_request_id(&self) -> u64 {
+        self.next_request.fetch_add(1, Ordering::Relaxed)
+    }
+
+    /// A fresh action id (a step of the plan).
+    pub fn next_action_id(&self) -> u64 {
+        self.next_action.fetch_add(1, Ordering::Relaxed)
+    }
+
+    /// The robot's description with its battery now.
+    pub fn spec_now(&self) -> RobotSpec {
+        let mut spec = self.cfg.spec.clone();
+        spec.battery_pct = self.state().battery_pct;
+        spec
+    }
+
+    pub fn status(&self) -> Status {
+        let s = self.state();
+        Status {
+            robot: self.id().to_string(),
+            state: s.mode,
+            led: s.mode.led(),
+            pose: s.pose,
+            battery_pct: s.battery_pct,
+            team_of: s.team_of.clone(),
+        }
+    }
+
+    pub async fn publish_status(&self) {
+        let status = self.status();
+        if let Err(e) = mesh::publish(&self.status_pub, &Message::Status(status)).await {
+            tracing::debug!(robot = self.id(), error = %e, "status not published");
+        }
+    }
+
+    /// Publishes a job record on `decision(id)`.
+    pub async fn publish_record(&self, record: &JobRecord) {
+        let message = Message::JobRecord(record.clone());
+        if let Err(e) = mesh::publish(&self.decision_pub, &message).await {
+            tracing::debug!(robot = self.id(), error = %e, "decision not published");
+        }
+    }
+
+    pub fn set_mode(&self, mode: RobotState) {
+        self.state().mode = mode;
+    }
+
+    /// Publishes an event for the viewer, when anyone watches.
+    pub async fn event(&self, kind: EventKind, job: &str, peer: Option<&str>, detail: String) {
+        if !self.events_watched.load(Ordering::Relaxed) {
+            return;
+        }
+        let event = Event {
+            robot: self.id().to_string(),
+            job: job.to_string(),
+            kind,
+            peer: peer.map(str::to_string),
+            detail,
+        };
+        if let Err(e) = mesh::publish(&self.event_pub, &Message::Event(event)).await {
+            tracing::debug!(robot = self.id(), error = %e, "event not published");
+        }
+    }
+
+    /// The body as last reported, or what the robot's description says.
+    pub fn body_now(&self) -> Body {
+        let s = self.state();
+        s.body.clone().unwrap_or_else(|| Body {
+            robot: self.id().to_string(),
+            pose: s.pose,
+            base_height_units: 0.0,
+            height_units: f64::from(self.cfg.spec.model.height_units),
+            battery_pct: s.battery_pct,
+            carried_by: None,
+            holding: Vec::new(),
+        })
+    }
+
+    /// Takes the body's report: pose (and, through [`Inner::set_battery`], the battery).
+    pub fn take_body(&self, body: &Body) {
+        let mut s = self.state();
+        s.pose = body.pose;
+        s.body = Some(body.clone());
+    }
+
+    /// The graph of the team it is in, else of the last one.
+    pub fn team_graph(&self) -> Option<GraphHandle> {
+        let s = self.state();
+        s.membership
+            .as_ref()
+            .map(|m| m.graph.clone())
+            .or_else(|| s.last_graph.clone())
+    }
+
+    /// Sets the battery. A helper whose battery falls to the idle threshold or below leaves
+    /// its team and tells its agent; a robot at or below it is never idle.
+    pub async fn set_battery(&self, pct: f64) {
+        let leaving = {
+            let mut s = self.state();
+            let was = s.battery_pct;
+            s.battery_pct = pct;
+            let leaving = match &s.team_of {
+                Some(agent) if s.low_battery() && agent != self.id() => Some(agent.clone()),
+                _ => None,
+            };
+            if leaving.is_some() {
+                s.team_of = None;
+                s.hold = None;
+            }
+            let changed_mode =
+                if s.low_battery() && matches!(s.mode, RobotState::Idle | RobotState::Helper) {
+                    s.mode = RobotState::LowBattery;
+                    true
+                } else if !s.low_battery() && s.mode == RobotState::LowBattery {
+                    s.mode = RobotState::Idle;
+                    true
+                } else {
+                    false
+                };
+            if !changed_mode && leaving.is_none() && (was - pct).abs() < 1.0 {
+                return;
+            }
+            if leaving.is_some() {
+                s.end_membership();
+            }
+            leaving
+        };
+        if let Some(agent) = leaving {
+            let leave = Leave {
+                robot: self.id().to_string(),
+                agent: agent.clone(),
+                reason: format!("battery at {pct:.0}%"),
+            };
+            let _ = self.rpc(&agent, &Message::Leave(leave)).await;
+        }
+        self.publish_status().await;
+    }
+
+    /// While this robot's team works, lost helpers (a vanished token, a `Leave`) are sent
+    /// to `lost`; `None` when the work is over.
+    pub fn report_losses_to(&self, lost: Option<tokio::sync::mpsc::UnboundedSender<String>>) {
+        *self.lost.lock().unwrap_or_else(|p| p.into_inner()) = lost;
+    }
+
+    /// A helper of this robot's team is lost (it left, or its token vanished).
+    pub fn helper_lost(&self, helper: &str) {
+        if let Some(tx) = self.lost.lock().unwrap_or_else(|p| p.into_inner()).as_ref() {
+            let _ = tx.send(helper.to_string());
+        }
+    }
+
+    /// One request/reply to `robot`'s `rpc` key: its first reply that decodes, if any
+    /// within `rpc_timeout_ms`.
+    pub async fn rpc(&self, robot: &str, message: &Message) -> Option<Message> {
+        let timeout = Duration::from_millis(self.cfg.timing.rpc_timeout_ms);
+        let mut replies = self
+            .call(&self.cfg.keys.rpc(robot), message, timeout)
+            .await?;
+        replies.first(&self.drops, Some).await
+    }
+
+    /// A [`mesh::call`] on this robot's session; `None` (logged) when it could not be sent.
+    pub async fn call(&self, key: &str, message: &Message, timeout: Duration) -> Option<Replies> {
+        match mesh::call(&self.session, key, message, timeout).await {
+            Ok(r) => Some(r),
+            Err(e) => {
+                tracing::debug!(robot = self.id(), %key, error = %e, "request not sent");
+                None
+            }
+        }
+    }
+
+    /// One round on this robot's own scope: every answer that arrives before it closes, and
+    /// whether it closed only when `timeout` ran out (someone did not answer).
+    pub async fn ask_scope(&self, routed: &Routed, timeout: Duration) -> (Vec<Answer>, bool) {
+        let key = self.cfg.keys.favor(&self.cfg.scopes.ask);
+        let message = Message::Ask(routed.clone());
+        let Ok(mut replies) = mesh::call(&self.session, &key, &message, timeout).await else {
+            tracing::warn!(robot = self.id(), "favor round not sent");
+            return (Vec::new(), false);
+        };
+        let mut answers = Vec::new();
+        while let Some(m) = replies.recv(&self.drops).await {
+            match m {
+                Message::Answer(a) => answers.push(a),
+                other => self.drops.unexpected(&key, &other),
+            }
+        }
+        (answers, replies.ran_out())
+    }
+
+    /// Replies `message` to `query` (logged when it cannot be sent).
+    pub async fn reply(&self, query: &Query, message: &Message) {
+        if let Err(e) = mesh::reply(query, message).await {
+            tracing::debug!(robot = self.id(), error = %e, "reply not sent");
+        }
+    }
+
+    /// Decodes a query's payload (counting and logging what does not decode).
+    pub fn decode(&self, query: &Query) -> Option<Message> {
+        let bytes = query
+            .payload()
+            .map(|p| p.to_bytes().into_owned())
+            .unwrap_or_default();
+        self.drops.decode(query.key_expr().as_str(), &bytes)
+    }
+}
+
+/// The error of `robot`'s declaration of `what` that zenoh refused.
+pub(super) fn declare_error(
+    robot: &str,
+    what: impl Into<String>,
+) -> impl FnOnce(zenoh::Error) -> RobotError {
+    let (robot, what) = (robot.to_string(), what.into());
+    move |e| RobotError::Declare {
+        robot,
+        what,
+        message: e.to_string(),
+    }
+}
+
+/// Request ids start from a per-robot, per-start seed so that two runs of a robot do not
+/// reuse ids that peers may still remember.
+fn seed_request_ids(id: &str) -> u64 {
+    use std::hash::{Hash, Hasher};
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    id.hash(&mut h);
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0);
+    // Never 0: a release with request id 0 means "everything this agent holds".
+    ((h.finish() ^ nanos) & 0x0000_ffff_ffff_ffff).max(1)
+}

@@ -1,0 +1,310 @@
+//! Supervising a committed team, the agent's side after Phase 1: the team works
+//! ([`supervise`]) while the agent watches its helpers' liveliness tokens
+//! ([`watch_helpers`]) and their `Leave` messages ([`helper_left`]); a lost helper is
+//! replaced by the same recruiting routine as the first round ([`recruit`]), and the plan
+//! starts again for the new team from what the graph knows. At the end the agent releases
+//! its helpers and publishes the final [`JobRecord`] (done, or failed with the reason). A
+//! subcontract is not supervised but handed over ([`hand_over`]).
+
+use super::execute::{execute, Executed};
+use super::graph::GraphHandle;
+use super::recruit::{finish_as_agent, recruit, release, Answered, Recruited};
+use super::state::Inner;
+use capmesh_core::decision::Decision;
+use capmesh_core::WorkingMode;
+use capmesh_protocol::messages::neighbour_to_agent::Leave;
+use capmesh_protocol::messages::robot_to_observer::{EventKind, JobRecord, JobStatus, RobotState};
+use capmesh_protocol::messages::to_robot::JobOffer;
+use capmesh_protocol::Message;
+use std::sync::Arc;
+use std::time::Duration;
+use tokio::sync::mpsc::UnboundedSender;
+use tokio::task::JoinHandle;
+
+/// A helper's `Leave` (its battery ran low): a lost helper, if this robot's team works.
+pub(super) fn helper_left(inner: &Inner, leave: &Leave) {
+    if leave.agent == inner.id() {
+        tracing::info!(robot = inner.id(), helper = %leave.robot, reason = %leave.reason, "a helper left");
+        inner.helper_lost(&leave.robot);
+    }
+}
+
+/// The team works while the agent watches its helpers. With a site (a job in a world) it
+/// plans and executes ([`execute`]); without one, its "work" is a wait of `work_ms`. A
+/// helper whose liveliness token vanishes, or that leaves (low battery), is replaced by
+/// [`recruit`] (the remaining members answer that round too) and the plan starts again for
+/// the new team from what the graph knows. Then the agent releases its helpers and reports
+/// the job done, or failed with the reason.
+pub(super) fn supervise(
+    inner: Arc<Inner>,
+    offer: JobOffer,
+    mut record: JobRecord,
+    d: Decision,
+    answered: Answered,
+) {
+    tokio::spawn(async move {
+        if d.mode == Some(WorkingMode::Subcontract) && offer.site.is_some() {
+            return hand_over(inner, offer, record, d).await;
+        }
+        let (tx, mut lost_rx) = tokio::sync::mpsc::unbounded_channel();
+        inner.report_losses_to(Some(tx.clone()));
+        let mut decision = d;
+        let mut specs = answered;
+        let mut watchers = watch_helpers(&inner, &decision.helpers, &tx).await;
+        let mut failure = None;
+        let graph = inner.team_graph().unwrap_or_default();
+        let start = |decision: &Decision, specs: &Answered| {
+            Box::pin(do_work(
+                inner.clone(),
+                offer.clone(),
+                decision.clone(),
+                specs.clone(),
+                graph.clone(),
+            ))
+        };
+        let mut work = start(&decision, &specs);
+        loop {
+            let lost = tokio::select! {
+                result = &mut work => match result {
+                    Ok(Some(executed)) => {
+                        record.completion_s = Some(executed.completion_s);
+                        record.actions += executed.actions;
+                        break;
+                    }
+                    Ok(None) => break,
+                    Err(reason) => {
+                        // A helper that vanished makes its steps fail before its liveliness
+                        // token's deletion arrives: wait a moment for it, and replace the
+                        // helper rather than fail the job.
+                        match tokio::time::timeout(LOST_GRACE, lost_rx.recv()).await {
+                            Ok(Some(lost)) if decision.helpers.contains(&lost) => {
+                                tracing::info!(robot = inner.id(), helper = %lost, %reason, "a step failed with its helper gone");
+                                lost
+                            }
+                            _ => {
+                                failure = Some(reason);
+                                break;
+                            }
+                        }
+                    }
+                },
+                Some(lost) = lost_rx.recv() => {
+                    if !decision.helpers.contains(&lost) {
+                        continue;
+                    }
+                    lost
+                }
+            };
+            tracing::info!(robot = inner.id(), helper = %lost, job = %offer.job.id, "lost a helper; recruiting");
+            inner
+                .event(
+                    EventKind::HelperLost,
+                    &offer.job.id,
+                    Some(&lost),
+                    format!("lost {lost}; recruiting"),
+                )
+                .await;
+            for w in watchers.drain(..) {
+                w.abort();
+            }
+            let recruitment = recruit(&inner, &offer).await;
+            record.rounds += recruitment.rounds;
+            let (new, answered) = match recruitment.outcome {
+                Recruited::Team(new, answered) => (new, answered),
+                Recruited::Infeasible(d) => {
+                    failure = Some(no_replacement(&lost, d.reason));
+                    break;
+                }
+                Recruited::AcceptancesFailed => {
+                    failure = Some(no_replacement(&lost, None));
+                    break;
+                }
+            };
+            for old in decision.helpers.iter().filter(|m| !new.helpers.contains(m)) {
+                release(&inner, old, 0).await;
+            }
+            specs.extend(answered);
+            record.mode = new.mode;
+            record.helpers = new.helpers.clone();
+            record.stack = new.stack.clone();
+            decision = new;
+            watchers = watch_helpers(&inner, &decision.helpers, &tx).await;
+            inner.set_mode(RobotState::Busy);
+            work = start(&decision, &specs);
+        }
+        drop(work);
+        for w in watchers {
+            w.abort();
+        }
+        inner.report_losses_to(None);
+        for helper in &decision.helpers {
+            release(&inner, helper, 0).await;
+        }
+        finish_as_agent(&inner);
+        match failure {
+            None => {
+                record.status = JobStatus::Done;
+                tracing::info!(robot = inner.id(), job = %offer.job.id, completion_s = ?record.completion_s, "job done");
+            }
+            Some(reason) => {
+                record.status = JobStatus::Failed;
+                tracing::warn!(robot = inner.id(), job = %offer.job.id, %reason, "job failed");
+                record.reason = Some(reason);
+            }
+        }
+        inner.publish_record(&record).await;
+        inner.publish_status().await;
+    });
+}
+
+/// Why a job failed when `lost` could not be replaced.
+fn no_replacement(lost: &str, reason: Option<String>) -> String {
+    format!(
+        "lost helper {lost} and found no replacement: {}",
+        reason.unwrap_or_else(|| "acceptances kept failing".into())
+    )
+}
+
+/// A subcontract hands the job over (Sec. II-B: "the job is transferred"): the helper gets
+/// it as its own agent, told to work solo, and this robot is free at once. It reports the
+/// job's end when the helper reports it (or fails it if the helper vanishes first).
+pub(super) async fn hand_over(
+    inner: Arc<Inner>,
+    offer: JobOffer,
+    mut record: JobRecord,
+    d: Decision,
+) {
+    let Some(helper) = d.helpers.first().cloned() else {
+        return;
+    };
+    let key = inner.keys().decision(&helper);
+    let finals = inner.session().declare_subscriber(&key).await;
+    let (tx, mut lost_rx) = tokio::sync::mpsc::unbounded_channel();
+    let watchers = watch_helpers(&inner, std::slice::from_ref(&helper), &tx).await;
+    let handover = JobOffer {
+        offer_id: inner.next_request_id(),
+        job: offer.job.clone(),
+        method: offer.method,
+        mode: Some(WorkingMode::Solo),
+        site: offer.site.clone(),
+        handed_over_by: Some(inner.id().to_string()),
+    };
+    let answer = inner.rpc(&helper, &Message::JobOffer(handover)).await;
+    finish_as_agent(&inner);
+    inner.publish_status().await;
+    let outcome = match (answer, finals) {
+        (Some(Message::JobRecord(r)), Ok(finals)) if r.status == JobStatus::Committed => {
+            inner
+                .event(
+                    EventKind::Released,
+                    &offer.job.id,
+                    Some(&helper),
+                    format!("{} hands {} over to {helper}", inner.id(), offer.job.id),
+                )
+                .await;
+            loop {
+                tokio::select! {
+                    sample = finals.recv_async() => {
+                        let Ok(sample) = sample else { break Err("the helper's records stopped".to_string()) };
+                        let key = sample.key_expr().as_str().to_string();
+                        match inner.drops().decode(&key, &sample.payload().to_bytes()) {
+                            Some(Message::JobRecord(r)) if r.job == offer.job.id && r.status != JobStatus::Committed => break Ok(r),
+                            _ => {}
+                        }
+                    }
+                    Some(lost) = lost_rx.recv() => {
+                        break Err(format!("{lost} vanished after the job was handed over"));
+                    }
+                }
+            }
+        }
+        (Some(Message::JobRecord(r)), _) => Err(format!(
+            "{helper} did not take the job over: {}",
+            r.reason.unwrap_or_else(|| format!("{:?}", r.status))
+        )),
+        _ => Err(format!("{helper} did not answer the handover")),
+    };
+    for w in watchers {
+        w.abort();
+    }
+    match outcome {
+        Ok(r) => {
+            record.status = r.status;
+            record.completion_s = r.completion_s;
+            record.actions = r.actions;
+            record.reason = r.reason;
+        }
+        Err(reason) => {
+            record.status = JobStatus::Failed;
+            record.reason = Some(reason);
+        }
+    }
+    inner.publish_record(&record).await;
+}
+
+/// The work of a committed team: the plan executed in the world when the offer has a site,
+/// else a wait of `work_ms`.
+async fn do_work(
+    inner: Arc<Inner>,
+    offer: JobOffer,
+    d: Decision,
+    specs: Answered,
+    graph: GraphHandle,
+) -> Result<Option<Executed>, String> {
+    let Some(site) = &offer.site else {
+        tokio::time::sleep(Duration::from_millis(inner.timing().work_ms)).await;
+        return Ok(None);
+    };
+    let me = inner.spec_now();
+    let team = capmesh_core::plan::Team::from_decision(&d, specs.values().chain([&me]))
+        .map_err(|e| format!("no team for {}: {e}", offer.job.id))?;
+    execute(&inner, &offer, site, team, &graph).await.map(Some)
+}
+
+/// How long an agent whose step failed waits to hear that the helper is gone (its
+/// liveliness token's deletion travels behind the failed step).
+const LOST_GRACE: Duration = Duration::from_millis(500);
+
+/// One liveliness watcher per helper, reporting a vanished token on `lost`.
+async fn watch_helpers(
+    inner: &Arc<Inner>,
+    members: &[String],
+    lost: &UnboundedSender<String>,
+) -> Vec<JoinHandle<()>> {
+    let mut watchers = Vec::new();
+    for helper in members {
+        let key = inner.keys().alive(helper);
+        let Ok(sub) = inner
+            .session()
+            .liveliness()
+            .declare_subscriber(&key)
+            .history(true)
+            .await
+        else {
+            continue;
+        };
+        let lost = lost.clone();
+        let helper = helper.clone();
+        // A helper that vanished before the subscriber existed sends no `Delete`: the
+        // subscriber's history must show its token (a liveliness `get` right after declaring
+        // the subscriber was seen to answer nothing, so wait for the first sample instead).
+        let first = tokio::time::timeout(
+            Duration::from_millis(inner.timing().rpc_timeout_ms),
+            sub.recv_async(),
+        )
+        .await;
+        if !matches!(&first, Ok(Ok(s)) if s.kind() == zenoh::sample::SampleKind::Put) {
+            let _ = lost.send(helper.clone());
+            continue;
+        }
+        watchers.push(tokio::spawn(async move {
+            while let Ok(sample) = sub.recv_async().await {
+                if sample.kind() == zenoh::sample::SampleKind::Delete {
+                    let _ = lost.send(helper.clone());
+                    return;
+                }
+            }
+        }));
+    }
+    watchers
+}

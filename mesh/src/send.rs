@@ -1,0 +1,242 @@
+//! Sending capmesh messages: the one encode-and-send path and the one request/reply call.
+//!
+//! - [`encode`] is the only place a message becomes bytes for the mesh. A message that does
+//!   not encode (over the 64 KiB limit: a bug, capmesh's messages stay far below it) is
+//!   logged once here and **not sent**: every sender below returns
+//!   [`SendError::Encode`] instead of putting an empty or truncated payload on the wire.
+//! - [`reply`], [`publish`] (a declared publisher) and [`put`] (a bare key) send one message,
+//!   each under [`SEND_TIMEOUT`].
+//! - [`call`] is zenoh's `get` the way capmesh uses it everywhere (a favor round on a scope,
+//!   a robot's `rpc`, a body's `act`, a step handed to a helper, an offer from the command
+//!   line, an observer's hello): the message as the query's payload, every queryable on the
+//!   key (`QueryTarget::All`), no consolidation (each robot's answer counts), and a timeout
+//!   after which zenoh ends the query. Like zenoh's own examples, it hands back the reply
+//!   receiver ([`Replies`]) and the caller loops on it; replies are decoded on the way,
+//!   whatever does not decode is logged and counted by the caller's [`DropCounter`].
+//!
+//! ```ignore
+//! let mut replies = mesh::call(&session, &keys.rpc("M1"), &Message::Hello, timeout).await?;
+//! while let Some(message) = replies.recv(&drops).await {
+//!     // ...
+//! }
+//! ```
+
+use crate::DropCounter;
+use capmesh_protocol::wire::{self, Message, WireError};
+use std::time::{Duration, Instant};
+use zenoh::handlers::FifoChannelHandler;
+use zenoh::pubsub::Publisher;
+use zenoh::query::{ConsolidationMode, Query, QueryTarget, Reply};
+use zenoh::Session;
+
+/// The longest a reply or a publication may take to be handed to zenoh.
+pub const SEND_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// How long after a call's own timeout the caller stops waiting for zenoh to end the query
+/// (zenoh ends it at the timeout; this only guards against a query that is never closed).
+const END_GRACE: Duration = Duration::from_secs(1);
+
+/// Why a message was not sent.
+#[derive(Debug, thiserror::Error)]
+pub enum SendError {
+    /// The message does not encode (nothing was sent).
+    #[error("cannot encode a {kind} message: {source}")]
+    Encode {
+        /// The message's kind ([`Message::kind`]).
+        kind: &'static str,
+        /// Why.
+        source: WireError,
+    },
+    /// zenoh refused to send it.
+    #[error("{key}: {message}")]
+    Zenoh {
+        /// The key it was for.
+        key: String,
+        /// zenoh's error, [`crate::tidy`]-ed.
+        message: String,
+    },
+    /// zenoh did not take it within [`SEND_TIMEOUT`].
+    #[error("{key}: not sent within {} ms", SEND_TIMEOUT.as_millis())]
+    Timeout {
+        /// The key it was for.
+        key: String,
+    },
+}
+
+/// Encodes a message for the mesh. A message that does not encode is a bug: it is logged
+/// here (once, for every sender) and nothing is sent.
+pub fn encode(message: &Message) -> Result<Vec<u8>, SendError> {
+    wire::encode(message).map_err(|source| {
+        tracing::error!(kind = message.kind(), reason = %source, "cannot encode a message; not sent");
+        SendError::Encode {
+            kind: message.kind(),
+            source,
+        }
+    })
+}
+
+fn zenoh_error(key: &str, e: zenoh::Error) -> SendError {
+    SendError::Zenoh {
+        key: key.to_string(),
+        message: crate::tidy(&e.to_string()),
+    }
+}
+
+async fn sent(
+    key: &str,
+    send: impl std::future::IntoFuture<Output = zenoh::Result<()>>,
+) -> Result<(), SendError> {
+    match tokio::time::timeout(SEND_TIMEOUT, send).await {
+        Ok(Ok(())) => Ok(()),
+        Ok(Err(e)) => Err(zenoh_error(key, e)),
+        Err(_) => Err(SendError::Timeout {
+            key: key.to_string(),
+        }),
+    }
+}
+
+/// Replies `message` to `query`, on the query's own key.
+pub async fn reply(query: &Query, message: &Message) -> Result<(), SendError> {
+    let bytes = encode(message)?;
+    let key = query.key_expr().clone();
+    sent(key.as_str(), query.reply(key.clone(), bytes)).await
+}
+
+/// Publishes `message` on a declared publisher.
+pub async fn publish(publisher: &Publisher<'_>, message: &Message) -> Result<(), SendError> {
+    let bytes = encode(message)?;
+    sent(publisher.key_expr().as_str(), publisher.put(bytes)).await
+}
+
+/// Puts `message` on `key` (no declared publisher).
+pub async fn put(session: &Session, key: &str, message: &Message) -> Result<(), SendError> {
+    let bytes = encode(message)?;
+    sent(key, session.put(key, bytes)).await
+}
+
+/// Asks every queryable on `key` with `message` (no consolidation: every answer counts) and
+/// returns the replies as they come; zenoh ends the query after `timeout`, or earlier once
+/// every queryable has answered.
+pub async fn call(
+    session: &Session,
+    key: &str,
+    message: &Message,
+    timeout: Duration,
+) -> Result<Replies, SendError> {
+    let bytes = encode(message)?;
+    let asked_at = Instant::now();
+    let receiver = session
+        .get(key)
+        .payload(bytes)
+        .target(QueryTarget::All)
+        .consolidation(ConsolidationMode::None)
+        .timeout(timeout)
+        .await
+        .map_err(|e| zenoh_error(key, e))?;
+    Ok(Replies {
+        receiver,
+        key: key.to_string(),
+        asked_at,
+        timeout,
+    })
+}
+
+/// One reply of a [`call`], decoded or not.
+#[derive(Debug)]
+pub struct Received {
+    /// The key it was sent on.
+    pub key: String,
+    /// The message, or why its bytes are not one.
+    pub message: Result<Message, WireError>,
+}
+
+/// The replies of a [`call`], in arrival order, until the query ends.
+#[derive(Debug)]
+pub struct Replies {
+    receiver: FifoChannelHandler<Reply>,
+    key: String,
+    asked_at: Instant,
+    timeout: Duration,
+}
+
+impl Replies {
+    /// The key that was asked.
+    pub fn key(&self) -> &str {
+        &self.key
+    }
+
+    /// True once the call's timeout has passed: a query that ended only then did not hear
+    /// from every queryable.
+    pub fn ran_out(&self) -> bool {
+        self.asked_at.elapsed() >= self.timeout
+    }
+
+    /// The next reply as it came (decoded or not); `None` when the query is over. Error
+    /// replies (a queryable's `reply_err`, which capmesh never sends) are skipped.
+    pub async fn recv_raw(&mut self) -> Option<Received> {
+        let deadline = tokio::time::Instant::from_std(self.asked_at + self.timeout + END_GRACE);
+        loop {
+            let reply = match tokio::time::timeout_at(deadline, self.receiver.recv_async()).await {
+                Ok(Ok(reply)) => reply,
+                Ok(Err(_)) | Err(_) => return None,
+            };
+            match reply.result() {
+                Ok(sample) => {
+                    return Some(Received {
+                        key: sample.key_expr().as_str().to_string(),
+                        message: wire::decode(&sample.payload().to_bytes()),
+                    })
+                }
+                Err(e) => {
+                    tracing::debug!(key = %self.key, error = ?e, "an error reply, skipped");
+                }
+            }
+        }
+    }
+
+    /// The next reply that decodes; `None` when the query is over. What does not decode is
+    /// logged and counted by `drops`, and skipped.
+    pub async fn recv(&mut self, drops: &DropCounter) -> Option<Message> {
+        while let Some(received) = self.recv_raw().await {
+            match received.message {
+                Ok(m) => return Some(m),
+                Err(e) => drops.dropped(&received.key, &e),
+            }
+        }
+        None
+    }
+
+    /// The first reply that `pick` takes (`Some`); the messages it does not take are
+    /// counted as unexpected.
+    pub async fn first<T>(
+        &mut self,
+        drops: &DropCounter,
+        mut pick: impl FnMut(Message) -> Option<T>,
+    ) -> Option<T> {
+        while let Some(message) = self.recv(drops).await {
+            let kind = message.kind();
+            match pick(message) {
+                Some(t) => return Some(t),
+                None => drops.unexpected_kind(&self.key, kind),
+            }
+        }
+        None
+    }
+
+    /// Every reply until the query is over that `pick` takes; the rest count as unexpected.
+    pub async fn collect<T>(
+        mut self,
+        drops: &DropCounter,
+        mut pick: impl FnMut(Message) -> Option<T>,
+    ) -> Vec<T> {
+        let mut out = Vec::new();
+        while let Some(message) = self.recv(drops).await {
+            let kind = message.kind();
+            match pick(message) {
+                Some(t) => out.push(t),
+                None => drops.unexpected_kind(&self.key, kind),
+            }
+        }
+        out
+    }
+}
