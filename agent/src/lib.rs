@@ -4,9 +4,9 @@
 //! moves those decisions' messages over the robot's own zenoh session:
 //!
 //! - [`spec`]: robot and scenario files read from disk (parsed by `capmesh_core::spec`);
-//! - [`robot`]: one robot on the mesh: state machine, favor rounds, acceptances, timeouts,
-//!   and Phases 2 and 3: the team's shared ODKG and the execution of the plan through the
-//!   members' bodies.
+//! - [`robot`]: one robot on the mesh, one file per role: its state, what a neighbour does,
+//!   the agent's Phase 1 (one recruiting routine), supervising a team, and Phases 2 and 3
+//!   (the team's shared ODKG and the execution of the plan through the members' bodies).
 //!
 //! The `capmesh-agent` binary (what a Raspberry Pi runs) is one [`robot::Robot`] on one
 //! session.

@@ -12,24 +12,24 @@
 //!   `event(id)`.
 //!
 //! # Following a job offer, room by room
-//! 1. **Here**: [`Robot::start`] declares the keys; [`handle_rpc`] takes a `JobOffer` on
+//! 1. **Here**: [`Robot::start`] declares the keys; `handle_rpc` takes a `JobOffer` on
 //!    `rpc(id)`.
-//! 2. **[`recruit`]** (the agent's Phase 1): the robot, if idle, becomes the agent
+//! 2. **`recruit`** (the agent's Phase 1): the robot, if idle, becomes the agent
 //!    (`take_offer`) and recruits a team with the one recruiting routine (`recruit`: its
 //!    rules, rounds budget, contended retry with backoff, the expanding ring for Method 1,
 //!    acceptances, are documented there). Each round is a `get` on the agent's own scope;
 //!    the record of Phase 1 is the offer's reply and goes out on `decision(id)`.
-//! 3. **[`neighbour`]** (every other robot on that scope): answers with a grant or
+//! 3. **`neighbour`** (every other robot on that scope): answers with a grant or
 //!    configuration (and is then *held*), or declines, or forwards a Method 1 request it
 //!    cannot help with; takes the acceptance into the team, or the release out of it.
-//! 4. **[`team`]** (the agent, after the commit): supervises the team's work, replaces a
+//! 4. **`team`** (the agent, after the commit): supervises the team's work, replaces a
 //!    lost helper with the same recruiting routine, releases the helpers and publishes the
 //!    final record; a subcontract is handed over to the helper instead.
-//! 5. **[`execute`]** (Phases 2 and 3): with a site, plans and runs every lane through the
-//!    members' bodies, sharing the team's graph ([`graph`]); without one (Phase 1 studies),
+//! 5. **`execute`** (Phases 2 and 3): with a site, plans and runs every lane through the
+//!    members' bodies, sharing the team's graph (`graph`); without one (Phase 1 studies),
 //!    work is a wait of `work_ms`.
 //!
-//! [`state`] holds what every room shares: the configuration, the state behind its lock,
+//! `state` holds what every room shares: the configuration, the state behind its lock,
 //! and the robot's voice on the mesh (status, events, records, its `rpc` and scope calls).
 
 mod execute;

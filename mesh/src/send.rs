@@ -225,7 +225,7 @@ impl Replies {
 
     /// Every reply until the query is over that `pick` takes; the rest count as unexpected.
     pub async fn collect<T>(
-        mut self,
+        &mut self,
         drops: &DropCounter,
         mut pick: impl FnMut(Message) -> Option<T>,
     ) -> Vec<T> {

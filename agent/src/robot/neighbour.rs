@@ -295,14 +295,7 @@ fn release_from(inner: &Inner, release: &Release) -> bool {
 /// the helper frees itself.
 fn watch_agent(inner: Arc<Inner>, agent: String) {
     tokio::spawn(async move {
-        let key = inner.keys().alive(&agent);
-        let Ok(sub) = inner
-            .session()
-            .liveliness()
-            .declare_subscriber(&key)
-            .history(true)
-            .await
-        else {
+        let Some(sub) = inner.watch_alive(&agent).await else {
             return;
         };
         loop {

@@ -488,6 +488,28 @@ impl Inner {
         }
     }
 
+    /// Follows `robot`'s liveliness token (with history: a token already there shows as a
+    /// first `Put`); `None` (logged) when zenoh refuses.
+    pub async fn watch_alive(&self, robot: &str) -> Option<AliveSubscriber> {
+        let key = self.cfg.keys.alive(robot);
+        let declared = self
+            .session
+            .liveliness()
+            .declare_subscriber(&key)
+            .history(true);
+        match tokio::time::timeout(mesh::SEND_TIMEOUT, declared).await {
+            Ok(Ok(sub)) => Some(sub),
+            Ok(Err(e)) => {
+                tracing::warn!(robot = self.id(), %key, error = %e, "cannot follow a liveliness token");
+                None
+            }
+            Err(_) => {
+                tracing::warn!(robot = self.id(), %key, "following a liveliness token timed out");
+                None
+            }
+        }
+    }
+
     /// One request/reply to `robot`'s `rpc` key: its first reply that decodes, if any
     /// within `rpc_timeout_ms`.
     pub async fn rpc(&self, robot: &str, message: &Message) -> Option<Message> {
@@ -503,7 +525,7 @@ impl Inner {
         match mesh::call(&self.session, key, message, timeout).await {
             Ok(r) => Some(r),
             Err(e) => {
-                tracing::debug!(robot = self.id(), %key, error = %e, "request not sent");
+                tracing::warn!(robot = self.id(), %key, error = %e, "request not sent");
                 None
             }
         }
@@ -514,17 +536,15 @@ impl Inner {
     pub async fn ask_scope(&self, routed: &Routed, timeout: Duration) -> (Vec<Answer>, bool) {
         let key = self.cfg.keys.favor(&self.cfg.scopes.ask);
         let message = Message::Ask(routed.clone());
-        let Ok(mut replies) = mesh::call(&self.session, &key, &message, timeout).await else {
-            tracing::warn!(robot = self.id(), "favor round not sent");
+        let Some(mut replies) = self.call(&key, &message, timeout).await else {
             return (Vec::new(), false);
         };
-        let mut answers = Vec::new();
-        while let Some(m) = replies.recv(&self.drops).await {
-            match m {
-                Message::Answer(a) => answers.push(a),
-                other => self.drops.unexpected(&key, &other),
-            }
-        }
+        let answers = replies
+            .collect(&self.drops, |m| match m {
+                Message::Answer(a) => Some(a),
+                _ => None,
+            })
+            .await;
         (answers, replies.ran_out())
     }
 
@@ -544,6 +564,10 @@ impl Inner {
         self.drops.decode(query.key_expr().as_str(), &bytes)
     }
 }
+
+/// A subscriber to a robot's liveliness token.
+pub(super) type AliveSubscriber =
+    zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
 
 /// The error of `robot`'s declaration of `what` that zenoh refused.
 pub(super) fn declare_error(

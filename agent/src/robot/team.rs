@@ -273,14 +273,7 @@ async fn watch_helpers(
 ) -> Vec<JoinHandle<()>> {
     let mut watchers = Vec::new();
     for helper in members {
-        let key = inner.keys().alive(helper);
-        let Ok(sub) = inner
-            .session()
-            .liveliness()
-            .declare_subscriber(&key)
-            .history(true)
-            .await
-        else {
+        let Some(sub) = inner.watch_alive(helper).await else {
             continue;
         };
         let lost = lost.clone();
