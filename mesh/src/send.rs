@@ -240,3 +240,32 @@ impl Replies {
         out
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use capmesh_protocol::messages::robot_to_observer::{Event, EventKind};
+
+    fn event(detail_bytes: usize) -> Message {
+        Message::Event(Event {
+            robot: "M1".into(),
+            job: "J1".into(),
+            kind: EventKind::FavorRequested,
+            peer: None,
+            detail: "x".repeat(detail_bytes),
+        })
+    }
+
+    #[test]
+    fn a_message_that_does_not_encode_is_refused_not_sent_empty() {
+        let bytes = encode(&event(10)).unwrap();
+        assert_eq!(wire::decode(&bytes).unwrap(), event(10));
+        match encode(&event(wire::MAX_MESSAGE_BYTES)) {
+            Err(SendError::Encode {
+                kind: "event",
+                source: WireError::TooLarge { .. },
+            }) => {}
+            other => panic!("expected a refusal, got {other:?}"),
+        }
+    }
+}
