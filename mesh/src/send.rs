@@ -213,14 +213,7 @@ impl Replies {
         drops: &DropCounter,
         mut pick: impl FnMut(Message) -> Option<T>,
     ) -> Option<T> {
-        while let Some(message) = self.recv(drops).await {
-            let kind = message.kind();
-            match pick(message) {
-                Some(t) => return Some(t),
-                None => drops.unexpected_kind(&self.key, kind),
-            }
-        }
-        None
+        self.next_taken(drops, &mut pick).await
     }
 
     /// Every reply until the query is over that `pick` takes; the rest count as unexpected.
@@ -230,14 +223,25 @@ impl Replies {
         mut pick: impl FnMut(Message) -> Option<T>,
     ) -> Vec<T> {
         let mut out = Vec::new();
+        while let Some(t) = self.next_taken(drops, &mut pick).await {
+            out.push(t);
+        }
+        out
+    }
+
+    async fn next_taken<T>(
+        &mut self,
+        drops: &DropCounter,
+        pick: &mut impl FnMut(Message) -> Option<T>,
+    ) -> Option<T> {
         while let Some(message) = self.recv(drops).await {
             let kind = message.kind();
             match pick(message) {
-                Some(t) => out.push(t),
+                Some(t) => return Some(t),
                 None => drops.unexpected_kind(&self.key, kind),
             }
         }
-        out
+        None
     }
 }
 
