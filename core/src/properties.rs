@@ -610,29 +610,47 @@ fn exhaustive_min_helpers(fleet: &Fleet, job: &JobSpec, max_team_size: usize) ->
     None
 }
 
-proptest! {
-    #![proptest_config(config(256))]
-
-    #[test]
-    fn method2_team_is_a_smallest_one((fleet, job) in fleet_and_job()) {
-        let neighbours = fleet.neighbour_refs();
-        let options = DecideOptions::default();
-        let d = decide(Method::Active, &fleet.agent, &neighbours, &job, &options);
-        let min = exhaustive_min_helpers(&fleet, &job, options.max_team_size);
-        prop_assert_eq!(d.feasible, min.is_some(), "exhaustive minimum {:?}; {}", min, d.why);
-        if let Some(min) = min {
-            prop_assert_eq!(d.helpers.len(), min, "{:?} {:?}; {}", d.mode, d.helpers, d.why);
-        }
-
-        let unpruned = DecideOptions { collapse_equivalent: false, ..Default::default() };
-        let full = decide(Method::Active, &fleet.agent, &neighbours, &job, &unpruned);
-        prop_assert_eq!(full.mode, d.mode);
-        prop_assert_eq!(&full.helpers, &d.helpers);
+/// Method 2 decides as the exhaustive search does: feasible exactly when some team is, with
+/// a smallest team, and the same choice (mode, helpers, tower) and best score as the
+/// unpruned subset search.
+fn method2_decides_as_the_exhaustive_search(
+    fleet: &Fleet,
+    job: &JobSpec,
+) -> Result<(), TestCaseError> {
+    let neighbours = fleet.neighbour_refs();
+    let options = DecideOptions::default();
+    let d = decide(Method::Active, &fleet.agent, &neighbours, job, &options);
+    let min = exhaustive_min_helpers(fleet, job, options.max_team_size);
+    prop_assert_eq!(
+        d.feasible,
+        min.is_some(),
+        "exhaustive minimum {:?}; {}",
+        min,
+        d.why
+    );
+    if let Some(min) = min {
         prop_assert_eq!(
-            full.candidates.first().map(|c| c.score),
-            d.candidates.first().map(|c| c.score)
+            d.helpers.len(),
+            min,
+            "{:?} {:?}; {}",
+            d.mode,
+            d.helpers,
+            d.why
         );
     }
+    let unpruned = DecideOptions {
+        collapse_equivalent: false,
+        ..Default::default()
+    };
+    let full = decide(Method::Active, &fleet.agent, &neighbours, job, &unpruned);
+    prop_assert_eq!(full.mode, d.mode);
+    prop_assert_eq!(&full.helpers, &d.helpers);
+    prop_assert_eq!(&full.stack, &d.stack);
+    prop_assert_eq!(
+        full.candidates.first().map(|c| c.score),
+        d.candidates.first().map(|c| c.score)
+    );
+    Ok(())
 }
 
 /// Fleets where no two robots are alike, as real ones are (every robot's positions differ a
@@ -657,29 +675,16 @@ fn distinct_fleet_and_job() -> impl Strategy<Value = (Fleet, JobSpec)> {
 proptest! {
     #![proptest_config(config(256))]
 
-    /// On fleets where no two robots are alike, the search over robots as the job sees them
-    /// (job views, classes, bounds) decides as the exhaustive search does: feasible exactly
-    /// when some team is, with a smallest team, and the same choice and best score as the
-    /// unpruned subset search.
+    #[test]
+    fn method2_team_is_a_smallest_one((fleet, job) in fleet_and_job()) {
+        method2_decides_as_the_exhaustive_search(&fleet, &job)?;
+    }
+
+    /// The same on fleets where no two robots are alike: the search over robots as the job
+    /// sees them (job views, classes, bounds) still decides as the exhaustive one.
     #[test]
     fn method2_on_distinct_fleets_decides_as_the_exhaustive_search((fleet, job) in distinct_fleet_and_job()) {
-        let neighbours = fleet.neighbour_refs();
-        let options = DecideOptions::default();
-        let d = decide(Method::Active, &fleet.agent, &neighbours, &job, &options);
-        let min = exhaustive_min_helpers(&fleet, &job, options.max_team_size);
-        prop_assert_eq!(d.feasible, min.is_some(), "exhaustive minimum {:?}; {}", min, d.why);
-        if let Some(min) = min {
-            prop_assert_eq!(d.helpers.len(), min, "{:?} {:?}; {}", d.mode, d.helpers, d.why);
-        }
-        let unpruned = DecideOptions { collapse_equivalent: false, ..Default::default() };
-        let full = decide(Method::Active, &fleet.agent, &neighbours, &job, &unpruned);
-        prop_assert_eq!(full.mode, d.mode);
-        prop_assert_eq!(&full.helpers, &d.helpers);
-        prop_assert_eq!(&full.stack, &d.stack);
-        prop_assert_eq!(
-            full.candidates.first().map(|c| c.score),
-            d.candidates.first().map(|c| c.score)
-        );
+        method2_decides_as_the_exhaustive_search(&fleet, &job)?;
     }
 }
 
