@@ -127,6 +127,38 @@ async fn a_helper_two_hops_away_is_found() {
     within("stop", fleet.stop()).await;
 }
 
+/// Method 2 widens its ring too: when the agent's neighbourhood cannot make a team, its
+/// neighbours pass the capability request on to their own scopes and relay the
+/// configurations; the helper two hops away is chosen and accepted, the relay released.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn method_2_finds_a_helper_two_hops_away() {
+    let s = paper();
+    let m1 = s.robot("M1").unwrap();
+    let s1 = s.robot("S1").unwrap(); // no heat sensor: M1 and S1 cannot do job1
+    let o1 = s.robot("O1").unwrap(); // the only heat sensor, out of M1's range
+    let members = vec![
+        member(m1, "a", &["a"]),
+        member(s1, "b", &["a", "b"]),
+        member(o1, "b", &["b"]),
+    ];
+    let fleet = within("start", Fleet::start(members, &options("hops-active")))
+        .await
+        .unwrap();
+    let job = s.job("job1").unwrap();
+    let record = within("job1", fleet.offer(job, "M1", Method::Active))
+        .await
+        .unwrap();
+    assert_eq!(record.status, JobStatus::Committed, "{record:?}");
+    assert_eq!(record.helpers, vec!["O1".to_string()], "{record:?}");
+    assert_eq!(
+        record.rounds, 2,
+        "a first round, then the wider ring: {record:?}"
+    );
+    assert_eq!(fleet.robot("S1").unwrap().stats().forwarded, 1);
+    assert_eq!(fleet.robot("O1").unwrap().team_of().as_deref(), Some("M1"));
+    within("stop", fleet.stop()).await;
+}
+
 /// Many agents ask at once in one neighbourhood: every robot ends in at most one team.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn no_robot_joins_two_teams() {

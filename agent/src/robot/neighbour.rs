@@ -44,6 +44,13 @@ pub(super) async fn handle_ask(inner: Arc<Inner>, query: Query) {
         return; // its own request, heard on its own scope
     }
     let me = inner.spec_now();
+    // Method 2's wider ring: every robot that hears a capability request with hops left
+    // passes it on to its own scope (unless that scope was asked already) and relays the
+    // configurations it gathers, besides answering for itself. (A Method 1 neighbour
+    // forwards only when it cannot help: it judges the favor itself.)
+    let relay = matches!(routed.ask, Ask::Capability(_))
+        && routed.hops_left > 0
+        && !routed.asked.contains(&inner.cfg().scopes.ask);
     let verdict = {
         let mut s = inner.state();
         s.expire(Instant::now());
@@ -80,6 +87,14 @@ pub(super) async fn handle_ask(inner: Arc<Inner>, query: Query) {
             Verdict::Decline(DeclineReason::CannotHelp)
         }
     };
+    let duplicate = matches!(verdict, Verdict::Decline(DeclineReason::Duplicate));
+    if relay && !duplicate {
+        let detail = format!("passes {agent}'s request {request_id} on to its scope");
+        relay_configurations(&inner, &query, routed.clone(), started).await;
+        inner
+            .event(EventKind::FavorForwarded, "", Some(&agent), detail)
+            .await;
+    }
     match verdict {
         Verdict::Help(answer) => {
             inner.state().stats.helped += 1;
@@ -185,6 +200,36 @@ async fn forward(inner: &Arc<Inner>, query: &Query, mut routed: Routed, started:
         reason: DeclineReason::CannotHelp,
     };
     inner.reply(query, &Message::Answer(decline)).await;
+}
+
+/// Passes a capability request on to this robot's own scope (one hop fewer, the budget
+/// less what is spent) and relays every configuration it gathers (Method 2's wider ring).
+/// The robots that answer are held for the agent as in its own round; the agent releases
+/// those it does not choose.
+async fn relay_configurations(
+    inner: &Arc<Inner>,
+    query: &Query,
+    mut routed: Routed,
+    started: Instant,
+) {
+    let spent = started.elapsed().as_millis() as u64 + inner.timing().forward_margin_ms;
+    let budget = u64::from(routed.budget_ms).saturating_sub(spent);
+    if budget <= inner.timing().forward_margin_ms {
+        return;
+    }
+    routed.hops_left -= 1;
+    routed.budget_ms = budget as u32;
+    routed.path.push(inner.id().to_string());
+    routed.asked.push(inner.cfg().scopes.ask.clone());
+    inner.state().stats.forwarded += 1;
+    let (answers, _) = inner
+        .ask_scope(&routed, Duration::from_millis(budget))
+        .await;
+    for answer in answers {
+        if matches!(answer, Answer::Configuration(_)) {
+            inner.reply(query, &Message::Answer(answer)).await;
+        }
+    }
 }
 
 /// An acceptance from an agent: joins its team if held for that round (or already in it),

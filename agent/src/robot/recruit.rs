@@ -13,7 +13,7 @@ use super::graph::join_graph;
 use super::state::Inner;
 use capmesh_core::decision::Decision;
 use capmesh_core::exchange::Exchange;
-use capmesh_core::{passive, Method, WorkingMode};
+use capmesh_core::{passive, WorkingMode};
 use capmesh_protocol::messages::agent_to_neighbour::{Accept, Release, Routed};
 use capmesh_protocol::messages::neighbour_to_agent::{Answer, DeclineReason};
 use capmesh_protocol::messages::robot_to_observer::{
@@ -161,9 +161,12 @@ pub(super) struct Recruitment {
 ///   busy, or that ran its whole budget (not every neighbour answered in time), may succeed
 ///   a moment later: it is asked again after a [`backoff`] (10-60 ms, different per robot
 ///   and round, so that agents that collided do not collide again).
-/// - **Expanding ring** (Method 1 only): the first rounds carry no hops, so the common case
+/// - **Expanding ring** (both methods): the first rounds carry no hops, so the common case
 ///   costs no forwarding; an infeasible, uncontended round without hops is asked again at
-///   once with [`Timing::hop_limit`](super::Timing::hop_limit) hops.
+///   once with [`Timing::hop_limit`](super::Timing::hop_limit) hops. Method 1's
+///   neighbours that cannot help pass the favor on; Method 2's neighbours all pass the
+///   capability request on to their own scopes and relay the configurations (the agent
+///   alone judges them).
 /// - Otherwise an infeasible round is the answer ([`Recruited::Infeasible`]).
 ///
 /// When the budget runs out, the last round decides: infeasible, or acceptances failed.
@@ -206,7 +209,7 @@ pub(super) async fn recruit(inner: &Arc<Inner>, offer: &JobOffer) -> Recruitment
             tokio::time::sleep(backoff(inner.id(), rounds)).await;
             continue;
         }
-        if hops < timing.hop_limit && offer.method == Method::Passive {
+        if hops < timing.hop_limit {
             hops = timing.hop_limit;
             continue;
         }
