@@ -18,7 +18,7 @@
 //! fleet of 8, with id `<model>-<i>`, all idle. The agent is one more robot, `agent-<model>`.
 //! Variants: `distinct` lifts neighbour `i`'s components to `z = 1 + i` (no job constrains
 //! `z`, and `θ-hat` does not see positions), so no two neighbours are alike; their job views
-//! (`types::job_view`) are, so classes merge them again; `ports+1` gives every assemblable
+//! (`types::JobSight`) are, so classes merge them again; `ports+1` gives every assemblable
 //! robot one more port.
 
 use capmesh_core::spec::parse_scenario;

@@ -32,7 +32,7 @@
 //!   can only be the top of a tower), before any tower order: [`team::tower_valid`] would
 //!   reject every order of such a team.
 //!
-//! Before any of it, every robot is taken as the job sees it ([`types::job_view`]): a
+//! Before any of it, every robot is taken as the job sees it ([`types::JobSight`]): a
 //! component's position is clamped, axis by axis, to the highest position the job requires
 //! of its (domain, type), components of types the job does not require keep only their
 //! count, and entries that become alike are merged. Whether a tower meets the job depends
@@ -93,6 +93,8 @@ pub struct ActiveAgent<'a> {
     job_counts: TypeCounts,
     needs: TypeRequirements,
     own: TypeVerification,
+    /// What the job sees of a robot ([`types::JobSight`]).
+    sight: types::JobSight,
 }
 
 /// A neighbour's side of Method 2: an idle robot replies with its configuration, with no
@@ -124,6 +126,7 @@ impl<'a> ActiveAgent<'a> {
             job_counts: types::type_counts(&job.requirements),
             needs: TypeRequirements::new(&job.requirements),
             own: types::verify_types(&job.requirements, &agent.model.components),
+            sight: types::JobSight::new(&job.requirements),
         }
     }
 
@@ -145,14 +148,14 @@ impl<'a> ActiveAgent<'a> {
         let mut d = Decision::new(Method::Active, self.job, self.agent);
         d.responsive = replies.len();
         let mut seen = std::collections::BTreeSet::new();
-        // Every robot as the job sees it (`types::job_view`): the same teams meet the job
+        // Every robot as the job sees it (`types::JobSight`): the same teams meet the job
         // with the same scores, and robots that differ only where the job does not look
         // fall into one class.
         let views: Vec<RobotSpec> = replies
             .iter()
             .map(|r| &r.robot)
             .filter(|r| r.id != self.agent.id && seen.insert(r.id.as_str()))
-            .map(|r| types::job_view(r, &self.job.requirements))
+            .map(|r| self.sight.view(r))
             .collect();
         let neighbours: Vec<&RobotSpec> = views.iter().collect();
 
@@ -225,7 +228,7 @@ impl<'a> ActiveAgent<'a> {
         options: &DecideOptions,
         lacks: String,
     ) {
-        let agent = types::job_view(self.agent, &self.job.requirements);
+        let agent = self.sight.view(self.agent);
         let helpers: Vec<&RobotSpec> = neighbours
             .iter()
             .copied()

@@ -154,42 +154,81 @@ pub fn verify_types<'a>(
     TypeVerification { shortfalls }
 }
 
-/// A robot as a Method 2 job sees it: each component's position clamped, axis by axis, to
-/// the highest position the job requires of the component's (domain, type); components of
-/// types the job does not require at `[1, 1, 1]`; levels (Method 1's) at 1; entries that
-/// became alike merged, counts added. Every tower of such robots meets the job exactly when
-/// the tower of the robots themselves does (requirements are thresholds per axis, at most
-/// the clamp), and has the same type counts, so the same `θ-hat`. Ids, height, ports and
-/// connectors are kept.
-pub fn job_view(robot: &RobotSpec, required: &[Component]) -> RobotSpec {
-    let mut highest: BTreeMap<(Domain, u32), [u32; 3]> = BTreeMap::new();
-    for r in required {
-        let h = highest.entry((r.domain, r.kind)).or_insert([0; 3]);
-        for (axis, p) in r.position.iter().enumerate() {
-            h[axis] = h[axis].max(*p);
+/// What a Method 2 job sees of a robot: per required (domain, type), the highest position
+/// it requires on each axis. Built once per decision; [`JobSight::view`] projects robots.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct JobSight {
+    /// Sorted by (domain, type).
+    highest: Vec<((Domain, u32), [u32; 3])>,
+}
+
+impl JobSight {
+    /// The sight of a job that requires `required`.
+    pub fn new<'a>(required: impl IntoIterator<Item = &'a Component>) -> Self {
+        let mut highest: BTreeMap<(Domain, u32), [u32; 3]> = BTreeMap::new();
+        for r in required {
+            let h = highest.entry((r.domain, r.kind)).or_insert([0; 3]);
+            for (axis, p) in r.position.iter().enumerate() {
+                h[axis] = h[axis].max(*p);
+            }
+        }
+        Self {
+            highest: highest.into_iter().collect(),
         }
     }
-    let mut merged: BTreeMap<(Domain, u32, [u32; 3]), u32> = BTreeMap::new();
-    for c in &robot.model.components {
-        let position = match highest.get(&(c.domain, c.kind)) {
-            Some(h) => [0, 1, 2].map(|axis| c.position[axis].min(h[axis])),
-            None => [1, 1, 1],
-        };
-        let n = merged.entry((c.domain, c.kind, position)).or_default();
-        *n = n.saturating_add(c.count);
+
+    /// The robot as the job sees it: each component's position clamped, axis by axis, to
+    /// the highest position the job requires of the component's (domain, type); components
+    /// of types the job does not require at `[1, 1, 1]`; levels (Method 1's) at 1; entries
+    /// that became alike merged, counts added. Every tower of such robots meets the job
+    /// exactly when the tower of the robots themselves does (requirements are thresholds
+    /// per axis, at most the clamp), and has the same type counts, so the same `θ-hat`. Id,
+    /// height, ports and connectors are kept.
+    pub fn view(&self, robot: &RobotSpec) -> RobotSpec {
+        let mut components: Vec<Component> = robot
+            .model
+            .components
+            .iter()
+            .map(|c| {
+                let seen = self
+                    .highest
+                    .binary_search_by(|(key, _)| key.cmp(&(c.domain, c.kind)))
+                    .ok()
+                    .map(|i| self.highest[i].1);
+                Component {
+                    domain: c.domain,
+                    level: 1,
+                    kind: c.kind,
+                    count: c.count,
+                    position: seen.map_or([1, 1, 1], |h| {
+                        [0, 1, 2].map(|axis| c.position[axis].min(h[axis]))
+                    }),
+                }
+            })
+            .collect();
+        components.sort_unstable_by_key(|c| (c.domain, c.kind, c.position));
+        components.dedup_by(|later, kept| {
+            let alike = (later.domain, later.kind, later.position)
+                == (kept.domain, kept.kind, kept.position);
+            if alike {
+                kept.count = kept.count.saturating_add(later.count);
+            }
+            alike
+        });
+        RobotSpec {
+            id: robot.id.clone(),
+            battery_pct: robot.battery_pct,
+            model: capmesh_protocol::RobotModel {
+                name: robot.model.name.clone(),
+                height_units: robot.model.height_units,
+                ports: robot.model.ports,
+                collaborability_level: robot.model.collaborability_level,
+                collaborability_types: robot.model.collaborability_types.clone(),
+                speed_units_per_s: robot.model.speed_units_per_s,
+                components,
+            },
+        }
     }
-    let mut view = robot.clone();
-    view.model.components = merged
-        .into_iter()
-        .map(|((domain, kind, position), count)| Component {
-            domain,
-            level: 1,
-            kind,
-            count,
-            position,
-        })
-        .collect();
-    view
 }
 
 /// A job's required components, grouped once by (domain, type) for checking many teams

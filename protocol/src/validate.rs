@@ -38,10 +38,16 @@ pub const MAX_SPEED_UNITS_PER_S: f64 = 100.0;
 /// The longest id or name, in bytes.
 pub const MAX_ID_BYTES: usize = 64;
 
-fn at_most(field: impl Into<String>, value: u64, max: u64) -> Result<(), SpecError> {
+/// `value <= max`, or an error about the field `field()` names (built only on failure: robots
+/// arriving in messages are checked on every round).
+fn at_most<F: Into<String>>(
+    field: impl FnOnce() -> F,
+    value: u64,
+    max: u64,
+) -> Result<(), SpecError> {
     if value > max {
         return Err(SpecError::new(
-            field,
+            field(),
             format!("must be at most {max} (is {value})"),
         ));
     }
@@ -91,7 +97,19 @@ impl SpecError {
     }
 }
 
-fn check_component(c: &Component, path: &str, is_job: bool) -> Result<(), SpecError> {
+/// `list[index]` as a field path, formatted only when an error names it.
+struct Entry<'a>(&'a str, usize);
+
+impl std::fmt::Display for Entry<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}[{}]", self.0, self.1)
+    }
+}
+
+/// Checks `list[index]` (`components` of a robot, `requirements` of a job). Field names are
+/// built only for an error.
+fn check_component(c: &Component, list: &str, index: usize, is_job: bool) -> Result<(), SpecError> {
+    let path = Entry(list, index);
     if c.level == 0 {
         return Err(SpecError::new(format!("{path}.level"), "must be >= 1"));
     }
@@ -101,11 +119,15 @@ fn check_component(c: &Component, path: &str, is_job: bool) -> Result<(), SpecEr
     if c.count == 0 {
         return Err(SpecError::new(format!("{path}.count"), "must be >= 1"));
     }
-    at_most(format!("{path}.level"), c.level.into(), MAX_LEVEL.into())?;
-    at_most(format!("{path}.type"), c.kind.into(), MAX_TYPE.into())?;
-    at_most(format!("{path}.count"), c.count.into(), MAX_COUNT.into())?;
+    at_most(|| format!("{path}.level"), c.level.into(), MAX_LEVEL.into())?;
+    at_most(|| format!("{path}.type"), c.kind.into(), MAX_TYPE.into())?;
+    at_most(|| format!("{path}.count"), c.count.into(), MAX_COUNT.into())?;
     for p in c.position {
-        at_most(format!("{path}.position"), p.into(), MAX_PLANE_UNITS.into())?;
+        at_most(
+            || format!("{path}.position"),
+            p.into(),
+            MAX_PLANE_UNITS.into(),
+        )?;
     }
     if c.position.contains(&0) {
         let what = if is_job {
@@ -127,26 +149,26 @@ impl RobotModel {
             return Err(SpecError::new("height_units", "must be >= 1"));
         }
         at_most(
-            "height_units",
+            || "height_units",
             self.height_units.into(),
             MAX_HEIGHT_UNITS.into(),
         )?;
-        at_most("ports", self.ports.into(), MAX_PORTS.into())?;
+        at_most(|| "ports", self.ports.into(), MAX_PORTS.into())?;
         at_most(
-            "collaborability_level",
+            || "collaborability_level",
             self.collaborability_level.into(),
             MAX_LEVEL.into(),
         )?;
         at_most(
-            "collaborability_types",
+            || "collaborability_types",
             self.collaborability_types.len() as u64,
             MAX_CONNECTOR_TYPES as u64,
         )?;
         if let Some(&t) = self.collaborability_types.iter().find(|&&t| t > MAX_TYPE) {
-            at_most("collaborability_types", t.into(), MAX_TYPE.into())?;
+            at_most(|| "collaborability_types", t.into(), MAX_TYPE.into())?;
         }
         at_most(
-            "components",
+            || "components",
             self.components.len() as u64,
             MAX_COMPONENTS as u64,
         )?;
@@ -168,7 +190,7 @@ impl RobotModel {
             return Err(SpecError::new("collaborability_types", "types start at 1"));
         }
         for (i, c) in self.components.iter().enumerate() {
-            check_component(c, &format!("components[{i}]"), false)?;
+            check_component(c, "components", i, false)?;
         }
         Ok(())
     }
@@ -194,19 +216,19 @@ impl JobSpec {
             return Err(SpecError::new("requirements", "a job requires something"));
         }
         at_most(
-            "requirements",
+            || "requirements",
             self.requirements.len() as u64,
             MAX_COMPONENTS as u64,
         )?;
         for d in Domain::ALL {
             let levels = self.levels.levels(d);
             at_most(
-                format!("levels.{d}"),
+                || format!("levels.{d}"),
                 levels.len() as u64,
                 MAX_LEVELS_PER_DOMAIN as u64,
             )?;
             if let Some(&l) = levels.iter().find(|&&l| l > MAX_LEVEL) {
-                at_most(format!("levels.{d}"), l.into(), MAX_LEVEL.into())?;
+                at_most(|| format!("levels.{d}"), l.into(), MAX_LEVEL.into())?;
             }
             if levels.contains(&0) {
                 return Err(SpecError::new(format!("levels.{d}"), "levels start at 1"));
@@ -219,11 +241,10 @@ impl JobSpec {
             }
         }
         for (i, c) in self.requirements.iter().enumerate() {
-            let path = format!("requirements[{i}]");
-            check_component(c, &path, true)?;
+            check_component(c, "requirements", i, true)?;
             if !self.levels.levels(c.domain).contains(&c.level) {
                 return Err(SpecError::new(
-                    format!("{path}.level"),
+                    format!("requirements[{i}].level"),
                     format!("level {} is not in levels.{}", c.level, c.domain),
                 ));
             }
