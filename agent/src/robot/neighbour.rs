@@ -172,45 +172,15 @@ fn help(me: &RobotSpec, routed: &Routed) -> Option<Answer> {
     exchange::answer(&routed.ask, me)
 }
 
-/// Passes a request on to this robot's own scope and relays every grant it gathers, then
-/// declines for itself (Fig. 5).
-async fn forward(inner: &Arc<Inner>, query: &Query, mut routed: Routed, started: Instant) {
-    let request_id = routed.ask.request_id();
-    let spent = started.elapsed().as_millis() as u64 + inner.timing().forward_margin_ms;
-    let budget = u64::from(routed.budget_ms).saturating_sub(spent);
-    if budget > inner.timing().forward_margin_ms {
-        routed.hops_left -= 1;
-        routed.budget_ms = budget as u32;
-        routed.path.push(inner.id().to_string());
-        routed.asked.push(inner.cfg().scopes.ask.clone());
-        inner.state().stats.forwarded += 1;
-        let (answers, _) = inner
-            .ask_scope(&routed, Duration::from_millis(budget))
-            .await;
-        for answer in answers {
-            if matches!(answer, Answer::Grant(_)) {
-                inner.reply(query, &Message::Answer(answer)).await;
-            }
-        }
-    }
-    inner.state().stats.declined += 1;
-    let decline = Answer::Decline {
-        request_id,
-        robot: inner.id().to_string(),
-        reason: DeclineReason::CannotHelp,
-    };
-    inner.reply(query, &Message::Answer(decline)).await;
-}
-
-/// Passes a capability request on to this robot's own scope (one hop fewer, the budget
-/// less what is spent) and relays every configuration it gathers (Method 2's wider ring).
-/// The robots that answer are held for the agent as in its own round; the agent releases
-/// those it does not choose.
-async fn relay_configurations(
+/// Passes a request on to this robot's own scope (one hop fewer, the budget less what is
+/// spent and a margin for relaying) and relays to the asker every answer it gathers that
+/// `relayed` keeps. Nothing is passed on when too little of the budget is left.
+async fn pass_on(
     inner: &Arc<Inner>,
     query: &Query,
     mut routed: Routed,
     started: Instant,
+    relayed: fn(&Answer) -> bool,
 ) {
     let spent = started.elapsed().as_millis() as u64 + inner.timing().forward_margin_ms;
     let budget = u64::from(routed.budget_ms).saturating_sub(spent);
@@ -225,11 +195,36 @@ async fn relay_configurations(
     let (answers, _) = inner
         .ask_scope(&routed, Duration::from_millis(budget))
         .await;
-    for answer in answers {
-        if matches!(answer, Answer::Configuration(_)) {
-            inner.reply(query, &Message::Answer(answer)).await;
-        }
+    for answer in answers.into_iter().filter(relayed) {
+        inner.reply(query, &Message::Answer(answer)).await;
     }
+}
+
+/// A Method 1 neighbour that cannot help passes the favor on and relays every grant it
+/// gathers, then declines for itself (Fig. 5).
+async fn forward(inner: &Arc<Inner>, query: &Query, routed: Routed, started: Instant) {
+    let request_id = routed.ask.request_id();
+    pass_on(inner, query, routed, started, |a| {
+        matches!(a, Answer::Grant(_))
+    })
+    .await;
+    inner.state().stats.declined += 1;
+    let decline = Answer::Decline {
+        request_id,
+        robot: inner.id().to_string(),
+        reason: DeclineReason::CannotHelp,
+    };
+    inner.reply(query, &Message::Answer(decline)).await;
+}
+
+/// Method 2's wider ring: a capability request passed on, every configuration gathered
+/// relayed. The robots that answer are held for the agent as in its own round; the agent
+/// releases those it does not choose.
+async fn relay_configurations(inner: &Arc<Inner>, query: &Query, routed: Routed, started: Instant) {
+    pass_on(inner, query, routed, started, |a| {
+        matches!(a, Answer::Configuration(_))
+    })
+    .await;
 }
 
 /// An acceptance from an agent: joins its team if held for that round (or already in it),
