@@ -86,8 +86,8 @@ impl<'a> Exchange<'a> {
         }
     }
 
-    /// The decision when the offer says how to work: `Solo` without asking anyone (a job
-    /// handed over, an experiment), or the round's decision narrowed to `mode`.
+    /// Narrows a round's decision to the working mode the offer asks for (an experiment
+    /// comparing modes, Fig. 16); see [`Decision::restrict_to`].
     pub fn restrict(&self, decision: &mut Decision, mode: WorkingMode) {
         decision.restrict_to(mode, self.can_solo());
     }

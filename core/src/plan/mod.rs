@@ -266,7 +266,7 @@ pub struct Step {
     /// heat keeps them hot).
     pub known_hot: BTreeSet<String>,
     /// `Release`: how many boxes the team knew to rest on the support when planning, which
-    /// decides where the box lands ([`rules::landing_units`]).
+    /// decides where the box lands ([`crate::rules::landing_units`]).
     pub support_load: usize,
 }
 

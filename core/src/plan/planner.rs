@@ -133,7 +133,7 @@ impl Planner {
 
     /// The next action of `lane`, from what the team knows and where the bodies are
     /// (module doc for the policy). `bodies` should hold every member's last reported body;
-    /// knowledge should hold at least [`initial_observations`] (objects it lacks are taken
+    /// knowledge should hold at least [`initial_observations`](super::initial_observations) (objects it lacks are taken
     /// from the site).
     pub fn next(
         &mut self,
