@@ -235,6 +235,7 @@ async fn two_robot_processes_form_the_job2_partnership() {
         offer_id: 1,
         job,
         method: Method::Passive,
+        chain: false,
         mode: None,
         site: None,
         handed_over_by: None,

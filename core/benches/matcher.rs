@@ -1,5 +1,5 @@
-//! Phase 1 decision time: one Method 1 decision and one Method 2 assembly search over 8, 24,
-//! 100 and 1000 idle neighbours, timed by criterion, then a table of µs per decision and
+//! Phase 1 decision time: one Method 1 decision (with and without capmesh's chained favor)
+//! and one Method 2 assembly search over 8, 24, 100 and 1000 idle neighbours, timed by criterion, then a table of µs per decision and
 //! `Decision::teams_checked` for every case (the figures of `docs/benchmarks.md`).
 //!
 //! ```text
@@ -183,6 +183,12 @@ impl Case {
         self
     }
 
+    /// Method 1 with capmesh's chained favor.
+    fn chained(mut self) -> Self {
+        self.options.chain = true;
+        self
+    }
+
     fn max_team(mut self, size: usize) -> Self {
         self.options.max_team_size = size;
         self
@@ -252,6 +258,13 @@ fn cases() -> Vec<Case> {
         // hardware merges nothing, the job's view of them merges them again.
         Case::new("m2-distinct/job3c-M", Active, "job3c", "M", ALL).fleet(Fleet::Distinct),
         Case::new("m2-distinct/grip7-h14-M", Active, "grip7-h14", "M", ALL).fleet(Fleet::Distinct),
+        // Method 1 with capmesh's chained favor: the three-robot towers of Job 3(c) and Job 5
+        // that the paper's Method 1 cannot form (Method 2's rows above for comparison).
+        Case::new("m1-chain/job3c-M", Passive, "job3c", "M", ALL).chained(),
+        Case::new("m1-chain/job5-L", Passive, "job5", "L", ALL).chained(),
+        Case::new("m1-chain-distinct/job5-L", Passive, "job5", "L", ALL)
+            .chained()
+            .fleet(Fleet::Distinct),
     ];
     // Growth with the largest team (agent included), pruned and not.
     for size in 2..=7 {

@@ -176,6 +176,9 @@ pub struct DecideOptions {
     /// solutions (see [`crate::active`]). The same decision either way; off only to measure
     /// the plain subset search.
     pub collapse_equivalent: bool,
+    /// Method 1 with capmesh's chained favor (its own extension, off by default; see
+    /// [`crate::passive`]). On the mesh a job offer's `chain` turns it on as well.
+    pub chain: bool,
 }
 
 impl Default for DecideOptions {
@@ -183,6 +186,7 @@ impl Default for DecideOptions {
         Self {
             max_team_size: 6,
             collapse_equivalent: true,
+            chain: false,
         }
     }
 }

@@ -33,6 +33,15 @@ impl<'a> Exchange<'a> {
         }
     }
 
+    /// With capmesh's chained favor for Method 1 ([`PassiveAgent::chained`]); Method 2
+    /// ignores it.
+    pub fn chained(self, on: bool) -> Self {
+        match self {
+            Exchange::Passive(p) => Exchange::Passive(Box::new(p.chained(on))),
+            active => active,
+        }
+    }
+
     /// The method.
     pub fn method(&self) -> Method {
         match self {
@@ -71,7 +80,7 @@ impl<'a> Exchange<'a> {
                         _ => None,
                     })
                     .collect();
-                p.select(&grants)
+                p.select(&grants, options)
             }
             Exchange::Active(a) => {
                 let replies: Vec<ConfigurationReply> = answers
@@ -112,7 +121,9 @@ pub fn answer(ask: &Ask, me: &RobotSpec) -> Option<Answer> {
 }
 
 /// Runs one Phase 1 offline: `neighbours` are the robots in the agent's neighbourhood (those
-/// that are not idle decline, as they would on the mesh).
+/// that are not idle decline, as they would on the mesh). With `options.chain`, Method 1
+/// runs capmesh's chained favor: every neighbour hears the request directly here, so the
+/// partial grants it would gather on the mesh are among the answers already.
 pub fn decide(
     method: Method,
     agent: &RobotSpec,
@@ -120,7 +131,7 @@ pub fn decide(
     job: &JobSpec,
     options: &DecideOptions,
 ) -> Decision {
-    let exchange = Exchange::new(method, agent, job);
+    let exchange = Exchange::new(method, agent, job).chained(options.chain);
     let ask = exchange.request(1);
     let answers: Vec<Answer> = neighbours
         .iter()

@@ -440,6 +440,7 @@ fn check_decision(
     fleet: &Fleet,
     job: &JobSpec,
     d: &Decision,
+    chain: bool,
 ) -> Result<(), TestCaseError> {
     let agent = &fleet.agent;
     let agent_meets = meets(method, job, &agent.model.components);
@@ -479,7 +480,7 @@ fn check_decision(
         }
         Some(WorkingMode::Assembly) => {
             prop_assert!(d.stack.len() >= 2, "an assembly of {:?}", d.stack);
-            if method == Method::Passive {
+            if method == Method::Passive && !chain {
                 prop_assert_eq!(d.stack.len(), 2, "Method 1 joins one helper");
             }
             let mut ids = BTreeSet::new();
@@ -533,7 +534,26 @@ proptest! {
         let neighbours = fleet.neighbour_refs();
         for method in [Method::Passive, Method::Active] {
             let d = decide(method, &fleet.agent, &neighbours, &job, &DecideOptions::default());
-            check_decision(method, &fleet, &job, &d)?;
+            check_decision(method, &fleet, &job, &d, false)?;
+        }
+    }
+
+    /// Method 1 with capmesh's chained favor: every team it returns does the job, and every
+    /// team the paper's Method 1 finds, it finds too.
+    #[test]
+    fn chained_method1_teams_do_the_job((fleet, job) in fleet_and_job()) {
+        let neighbours = fleet.neighbour_refs();
+        let plain = decide(Method::Passive, &fleet.agent, &neighbours, &job, &DecideOptions::default());
+        let options = DecideOptions { chain: true, ..DecideOptions::default() };
+        let chained = decide(Method::Passive, &fleet.agent, &neighbours, &job, &options);
+        check_decision(Method::Passive, &fleet, &job, &chained, true)?;
+        if plain.feasible {
+            prop_assert_eq!(
+                (plain.mode, &plain.helpers, &plain.stack),
+                (chained.mode, &chained.helpers, &chained.stack)
+            );
+        } else if chained.feasible {
+            prop_assert!(chained.helpers.len() >= 2, "{:?}", chained);
         }
     }
 }

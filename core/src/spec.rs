@@ -35,6 +35,10 @@ pub struct Injection {
     pub agent: String,
     /// The method it matches with.
     pub method: capmesh_protocol::Method,
+    /// Method 1 with capmesh's chained favor (its own extension, off by default: see
+    /// [`crate::passive`]).
+    #[serde(default)]
+    pub chain: bool,
     /// Work only in this mode (experiments); absent: Fig. 3 decides.
     #[serde(default)]
     pub mode: Option<capmesh_protocol::WorkingMode>,

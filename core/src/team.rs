@@ -208,7 +208,7 @@ pub fn arrange(
 
 /// Everything about two robots that [`tower_valid`] and a tower's components depend on is
 /// the same (ids aside).
-fn same_hardware(a: &RobotSpec, b: &RobotSpec) -> bool {
+pub(crate) fn same_hardware(a: &RobotSpec, b: &RobotSpec) -> bool {
     let (a, b) = (&a.model, &b.model);
     a.ports == b.ports
         && a.height_units == b.height_units

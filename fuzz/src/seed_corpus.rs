@@ -70,6 +70,7 @@ fn main() -> std::io::Result<()> {
             offer_id: 1,
             job,
             method: Method::Passive,
+            chain: false,
             mode: Some(WorkingMode::Solo),
             site: None,
             handed_over_by: None,
@@ -84,6 +85,7 @@ fn main() -> std::io::Result<()> {
                 collaborability_level: 1,
                 collaborability_types: vec![1],
             }),
+            chain: true,
         }))),
         Message::Ask(routed(Ask::Capability(CapabilityRequest {
             request_id: 8,
@@ -94,6 +96,7 @@ fn main() -> std::io::Result<()> {
             c_fav: rows(),
             covers_job: false,
             covers_req: true,
+            covers_part: false,
             helper: robot(),
         })),
         Message::Answer(Answer::Configuration(ConfigurationReply {

@@ -34,6 +34,10 @@ pub struct Case {
     pub agent: String,
     /// The method.
     pub method: Method,
+    /// Method 1 with capmesh's chained favor (its own extension; such a case is capmesh's,
+    /// not the paper's).
+    #[serde(default)]
+    pub chain: bool,
     /// The agent's neighbourhood; every other robot when absent.
     pub neighbours: Option<Vec<String>>,
     /// Battery overrides, robot id to percent.
@@ -129,13 +133,11 @@ pub fn run(scenario: &Scenario, case: &Case) -> Result<Decision> {
         .with_context(|| format!("case {}: unknown agent `{}`", case.id, case.agent))?;
     let neighbours = crate::select_neighbours(&robots, agent, case.neighbours.as_deref())
         .with_context(|| format!("case {}", case.id))?;
-    Ok(decide(
-        case.method,
-        agent,
-        &neighbours,
-        job,
-        &DecideOptions::default(),
-    ))
+    let options = DecideOptions {
+        chain: case.chain,
+        ..DecideOptions::default()
+    };
+    Ok(decide(case.method, agent, &neighbours, job, &options))
 }
 
 /// The outcome a decision gives, in the shape of [`Expect`].
@@ -198,11 +200,16 @@ pub fn markdown(scenario_path: &str, cases_path: &str, rows: &[(Case, Decision)]
         if let Some(best) = d.candidates.first() {
             let _ = write!(capmesh, " (score {:.1})", best.score);
         }
+        let method = if case.chain {
+            format!("{} + chain", case.method)
+        } else {
+            case.method.to_string()
+        };
         let _ = writeln!(
             out,
             "| {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             case.id,
-            case.method,
+            method,
             case.agent,
             case.job,
             neighbours,

@@ -203,12 +203,24 @@ impl Fleet {
 
     /// Offers a job to `agent` and waits for its Phase 1 outcome.
     pub async fn offer(&self, job: &JobSpec, agent: &str, method: Method) -> Result<JobRecord> {
+        self.offer_with(job, agent, method, false).await
+    }
+
+    /// [`Fleet::offer`], with or without Method 1's chained favor (capmesh's extension).
+    pub async fn offer_with(
+        &self,
+        job: &JobSpec,
+        agent: &str,
+        method: Method,
+        chain: bool,
+    ) -> Result<JobRecord> {
         self.offer_job(
             agent,
             JobOffer {
                 offer_id: 0,
                 job: job.clone(),
                 method,
+                chain,
                 mode: None,
                 site: None,
                 handed_over_by: None,

@@ -71,6 +71,8 @@ pub struct JobRun<'a> {
     pub agent: &'a str,
     /// The matching method.
     pub method: Method,
+    /// Method 1 with capmesh's chained favor (its own extension; `false` is the paper's).
+    pub chain: bool,
     /// Work only in this mode (experiments), or let Fig. 3 decide.
     pub mode: Option<WorkingMode>,
 }
@@ -191,6 +193,7 @@ impl Simulation {
                     offer_id: 0,
                     job: run.job.clone(),
                     method: run.method,
+                    chain: run.chain,
                     mode: run.mode,
                     site,
                     handed_over_by: None,

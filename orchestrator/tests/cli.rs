@@ -52,6 +52,9 @@ fn every_paper_case_through_capmesh_match() {
         .map(String::from)
         .to_vec();
         args.extend(["--method".into(), case.method.to_string()]);
+        if case.chain {
+            args.push("--chain".into());
+        }
         if let Some(n) = &case.neighbours {
             args.extend(["--neighbours".into(), n.join(",")]);
         }

@@ -52,6 +52,10 @@ pub struct FavorRequest {
     pub c_req: Option<CapabilityRows>,
     /// The agent's connectors, sent with `c_req`.
     pub assembly: Option<AssemblyOffer>,
+    /// capmesh's chained favor (its own extension of Method 1, off by default): a neighbour
+    /// that covers only part of `c_req` grants that part (`covers_part`) and asks its own
+    /// scope for the rest, so teams of three or more can form.
+    pub chain: bool,
 }
 
 /// Method 1 favor grant: the neighbour's own capability `C_fav` for the request's level
@@ -66,6 +70,9 @@ pub struct FavorGrant {
     pub covers_job: bool,
     /// The helper covers `C_req` and can assemble with the agent.
     pub covers_req: bool,
+    /// The helper covers part of `C_req` and can assemble with the agent (only for a
+    /// request with `chain`): it asks for the rest and relays what it gathers.
+    pub covers_part: bool,
     /// The helper's description, so the agent can verify a team from scratch.
     pub helper: RobotSpec,
 }

@@ -22,6 +22,9 @@ pub mod to_robot {
         pub job: JobSpec,
         /// Which method the agent matches with.
         pub method: Method,
+        /// Method 1 with capmesh's chained favor (its own extension, off by default; see
+        /// [`crate::FavorRequest::chain`]). Ignored by Method 2.
+        pub chain: bool,
         /// Work only in this mode (experiments that compare modes, Fig. 16): candidates of
         /// other modes are dropped, and `Solo` ignores every helper. `None`: Fig. 3 decides.
         pub mode: Option<WorkingMode>,

@@ -11,7 +11,7 @@ use crate::messages::{
 use serde::{Deserialize, Serialize};
 
 /// Bumped on every incompatible change of [`Message`].
-pub const PROTOCOL_VERSION: u16 = 3;
+pub const PROTOCOL_VERSION: u16 = 4;
 
 /// The first two bytes of every capmesh message.
 pub const MAGIC: [u8; 2] = *b"CM";

@@ -86,6 +86,7 @@ async fn run(
             job: spec,
             agent,
             method,
+            chain: false,
             mode: None,
         }),
     )
@@ -715,6 +716,7 @@ async fn a_helper_lost_mid_job_is_replaced_and_the_job_ends_done() {
                 job,
                 agent: "S2",
                 method: Method::Passive,
+                chain: false,
                 mode: None,
             }),
             lose_the_helper
@@ -764,6 +766,7 @@ async fn a_subcontract_hands_the_job_over_and_frees_the_agent() {
                 job,
                 agent: "S2",
                 method: Method::Active,
+                chain: false,
                 mode: None,
             }),
             watch

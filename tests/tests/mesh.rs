@@ -80,9 +80,12 @@ async fn paper_cases_decide_the_same_on_the_mesh() {
             .await
             .unwrap();
         let job = scenario.job(&case.job).unwrap();
-        let record = within(&case.id, fleet.offer(job, &case.agent, case.method))
-            .await
-            .unwrap();
+        let record = within(
+            &case.id,
+            fleet.offer_with(job, &case.agent, case.method, case.chain),
+        )
+        .await
+        .unwrap();
         let offline = cases::run(&scenario, case).unwrap();
         let same = record.mode == offline.mode
             && record.helpers == offline.helpers
@@ -124,6 +127,49 @@ async fn a_helper_two_hops_away_is_found() {
     assert_eq!(record.stack, vec!["M1".to_string(), "O1".to_string()]);
     assert_eq!(fleet.robot("S1").unwrap().stats().forwarded, 1);
     assert_eq!(fleet.robot("O1").unwrap().team_of().as_deref(), Some("M1"));
+    within("stop", fleet.stop()).await;
+}
+
+/// capmesh's chained favor on the mesh: L1's neighbourhood holds M1 (the gripper part of
+/// Job 5's `C_req`) but no level-3 sensor; M1 grants its part, asks its own scope for the
+/// rest and relays O1's grant; L1 forms the tower L1 / M1 / O1 and both join. Without the
+/// chain the same fleet finds no team (the paper's Method 1).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_chained_favor_forms_a_tower_of_three_across_scopes() {
+    let s = paper();
+    let l1 = s.robot("L1").unwrap();
+    let m1 = s.robot("M1").unwrap();
+    let o1 = s.robot("O1").unwrap(); // the level-3 sensor, out of L1's range
+    let members = vec![
+        member(l1, "a", &["a"]),
+        member(m1, "b", &["a", "b"]),
+        member(o1, "b", &["b"]),
+    ];
+    let fleet = within("start", Fleet::start(members, &options("chain")))
+        .await
+        .unwrap();
+    let job = s.job("job5").unwrap();
+    let plain = within("job5", fleet.offer(job, "L1", Method::Passive))
+        .await
+        .unwrap();
+    assert_eq!(plain.status, JobStatus::Infeasible, "{plain:?}");
+    let record = within(
+        "job5 chained",
+        fleet.offer_with(job, "L1", Method::Passive, true),
+    )
+    .await
+    .unwrap();
+    assert_eq!(record.status, JobStatus::Committed, "{record:?}");
+    assert_eq!(record.stack, ["L1", "M1", "O1"], "{record:?}");
+    assert_eq!(record.helpers, ["M1", "O1"], "{record:?}");
+    assert!(fleet.robot("M1").unwrap().stats().forwarded >= 1);
+    for helper in ["M1", "O1"] {
+        assert_eq!(
+            fleet.robot(helper).unwrap().team_of().as_deref(),
+            Some("L1"),
+            "{helper}"
+        );
+    }
     within("stop", fleet.stop()).await;
 }
 

@@ -7,7 +7,8 @@
 //! ([`handle_release`]), and, while in a team, watches its agent's liveliness token
 //! ([`watch_agent`]). A held or busy robot declines every other agent, so no robot is ever
 //! committed to two teams. What it offers is [`capmesh_core::exchange::answer`]'s, the same
-//! check as offline.
+//! check as offline. With capmesh's chained favor, a Method 1 neighbour that grants part of
+//! `C_req` also asks its own scope for the rest and relays those grants ([`chain_on`]).
 
 use super::graph::join_graph;
 use super::state::{Hold, Inner, Timing};
@@ -98,7 +99,18 @@ pub(super) async fn handle_ask(inner: Arc<Inner>, query: Query) {
     match verdict {
         Verdict::Help(answer) => {
             inner.state().stats.helped += 1;
+            let rest = chain_on(&inner, &routed, &answer, &me);
             inner.reply(&query, &Message::Answer(answer)).await;
+            if let Some(rest) = rest {
+                let detail = format!("asks its scope for the rest of {agent}'s C_req");
+                pass_on(&inner, &query, rest, started, |a| {
+                    matches!(a, Answer::Grant(_))
+                })
+                .await;
+                inner
+                    .event(EventKind::FavorForwarded, "", Some(&agent), detail)
+                    .await;
+            }
             inner.publish_status().await;
             let detail = format!("helps {agent} (request {request_id})");
             inner
@@ -165,6 +177,24 @@ fn expire_hold_later(inner: Arc<Inner>, agent: String, request_id: u64, hold: Du
                 .await;
         }
     });
+}
+
+/// The chained favor to pass on after granting part of `C_req` (capmesh's extension of
+/// Method 1): the request narrowed to what this robot leaves of `C_req`, while hops are left
+/// and its scope was not asked yet.
+fn chain_on(inner: &Inner, routed: &Routed, answer: &Answer, me: &RobotSpec) -> Option<Routed> {
+    let (Ask::Favor(request), Answer::Grant(grant)) = (&routed.ask, answer) else {
+        return None;
+    };
+    if !grant.covers_part || routed.hops_left == 0 || routed.asked.contains(&inner.cfg().scopes.ask)
+    {
+        return None;
+    }
+    let rest = capmesh_core::passive::residual_request(request, me)?;
+    Some(Routed {
+        ask: Ask::Favor(rest),
+        ..routed.clone()
+    })
 }
 
 /// What this robot offers for a request, if anything (the same checks as offline).

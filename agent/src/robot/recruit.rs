@@ -270,7 +270,8 @@ async fn phase_one_round(inner: &Arc<Inner>, offer: &JobOffer, hops: u8) -> Roun
     let request_id = inner.next_request_id();
     let timing = inner.timing();
     let scope = &inner.cfg().scopes.ask;
-    let exchange = Exchange::new(offer.method, &me, &offer.job);
+    let chain = offer.chain || inner.cfg().options.chain;
+    let exchange = Exchange::new(offer.method, &me, &offer.job).chained(chain);
     let ask = exchange.request(request_id);
     let routed = Routed {
         ask,

@@ -185,6 +185,7 @@ pub(super) async fn hand_over(
         offer_id: inner.next_request_id(),
         job: offer.job.clone(),
         method: offer.method,
+        chain: offer.chain,
         mode: Some(WorkingMode::Solo),
         site: offer.site.clone(),
         handed_over_by: Some(inner.id().to_string()),

@@ -79,9 +79,15 @@ struct MatchArgs {
     /// Override a robot's battery, `ID=PCT` (repeatable); below 30% a robot is not idle.
     #[arg(long, value_parser = parse_battery)]
     battery: Vec<(String, f64)>,
-    /// Largest team Method 2's assembly search builds, agent included.
+    /// Largest team Method 2's assembly search (and Method 1's chained favor) builds, agent
+    /// included.
     #[arg(long, default_value_t = DecideOptions::default().max_team_size)]
     max_team_size: usize,
+    /// Method 1 with capmesh's chained favor (its own extension, off by default): a
+    /// neighbour that covers part of C_req grants it and asks for the rest, so teams of three
+    /// or more form.
+    #[arg(long)]
+    chain: bool,
     /// Print one JSON object instead of a table.
     #[arg(long)]
     json: bool,
@@ -147,6 +153,7 @@ fn run_match(args: MatchArgs) -> Result<()> {
         .map_err(|e| anyhow::anyhow!("--{e}"))?;
     let options = DecideOptions {
         max_team_size: args.max_team_size.max(1),
+        chain: args.chain,
         ..DecideOptions::default()
     };
     let decision = decide(args.method, agent, &neighbours, job, &options);
@@ -198,7 +205,11 @@ fn run_cases(args: CasesArgs) -> Result<()> {
             "{:<8} {:<22} {:<7} paper: {}\n{:<39} capmesh: {}",
             status,
             case.id,
-            case.method.to_string(),
+            if case.chain {
+                format!("{}+chain", case.method)
+            } else {
+                case.method.to_string()
+            },
             case.paper,
             "",
             cases::summary(d)

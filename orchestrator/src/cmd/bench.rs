@@ -62,6 +62,9 @@ pub struct Phase1Args {
     /// passive (Method 1, strength levels) or active (Method 2, types).
     #[arg(long, default_value = "passive")]
     pub method: Method,
+    /// Method 1 with capmesh's chained favor (its own extension, off by default).
+    #[arg(long)]
+    pub chain: bool,
     /// The job offered in every sample.
     #[arg(long, default_value = "job2")]
     pub job: String,
@@ -196,8 +199,17 @@ fn listeners(members: &[Member], scope: &str, asking: &str) -> usize {
 /// thing as ever). When none could (assembly and subcontract jobs: job1, job3c, job5), every
 /// idle robot whose neighbourhood (the robots listening on its scope) makes the job
 /// feasible offline, so Phase 1 includes recruiting and accepting every helper of the team.
-fn agents(members: &[Member], job: &JobSpec, method: Method, seed: u64) -> Vec<String> {
-    let options = DecideOptions::default();
+fn agents(
+    members: &[Member],
+    job: &JobSpec,
+    method: Method,
+    chain: bool,
+    seed: u64,
+) -> Vec<String> {
+    let options = DecideOptions {
+        chain,
+        ..DecideOptions::default()
+    };
     let idle: Vec<&Member> = members
         .iter()
         .filter(|m| m.spec.has_idle_battery())
@@ -399,7 +411,7 @@ async fn rounds(
 
         s.unsettled += usize::from(!settle(fleet, gap).await);
         let sent = Instant::now();
-        let outcome = fleet.offer(job, agent, args.method).await;
+        let outcome = fleet.offer_with(job, agent, args.method, args.chain).await;
         let offer_ms = sent.elapsed().as_secs_f64() * 1e3;
 
         s.unsettled += usize::from(!settle(fleet, gap).await);
@@ -605,7 +617,7 @@ async fn phase1(args: Phase1Args) -> Result<()> {
         ..Layout::default()
     };
     let members = placement::place(robots, &layout);
-    let agents = agents(&members, &job, args.method, args.seed);
+    let agents = agents(&members, &job, args.method, args.chain, args.seed);
     if agents.is_empty() {
         bail!(
             "no robot of the fleet can take {}, alone or with its neighbourhood; pick another \
@@ -729,6 +741,7 @@ async fn phase1(args: Phase1Args) -> Result<()> {
         let out = json!({
             "robots": args.robots,
             "method": args.method.to_string(),
+            "chain": args.chain,
             "job": job.id,
             "scenario": args.scenario.display().to_string(),
             "seed": args.seed,

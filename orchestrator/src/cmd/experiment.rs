@@ -40,6 +40,9 @@ pub struct EfficiencyArgs {
 pub enum Experiment {
     /// Completion time of each job under each working mode that can do it (Fig. 16).
     Efficiency(EfficiencyArgs),
+    /// Method 1's chained favor (capmesh's extension) beside Method 1 and Method 2: jobs
+    /// made feasible, team sizes, decision cost, offline on the paper's and random fleets.
+    Chain(super::chain::ChainArgs),
 }
 
 /// One run's outcome, a row of the CSV.
@@ -243,6 +246,7 @@ pub fn orderings(cells: &[(String, BTreeMap<String, Cell>)]) -> Vec<(String, boo
 pub async fn run(experiment: Experiment) -> Result<()> {
     match experiment {
         Experiment::Efficiency(args) => efficiency(args).await,
+        Experiment::Chain(args) => super::chain::run(args),
     }
 }
 
@@ -334,6 +338,7 @@ pub async fn run_once(scenario: &Scenario, entry: &Injection, seed: u64) -> Resu
             job,
             agent: &entry.agent,
             method: entry.method,
+            chain: entry.chain,
             mode: entry.mode,
         })
         .await;

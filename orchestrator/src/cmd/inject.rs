@@ -65,6 +65,11 @@ pub struct Args {
     /// passive (Method 1, strength levels) or active (Method 2, types).
     #[arg(long, default_value = "passive")]
     pub method: Method,
+    /// Method 1 with capmesh's chained favor (its own extension, off by default): a
+    /// neighbour that covers part of C_req grants it and asks for the rest, so teams of three
+    /// or more form.
+    #[arg(long)]
+    pub chain: bool,
     /// The fleet: `capmesh/<fleet>/...` in every key expression.
     #[arg(long, value_name = "NAME", default_value = "capmesh")]
     pub fleet: String,
@@ -198,6 +203,7 @@ async fn offer(
                 offer_id,
                 job: job.clone(),
                 method: args.method,
+                chain: args.chain,
                 mode: None,
                 site: None,
                 handed_over_by: None,

@@ -2,6 +2,7 @@
 //! arguments and an async `run`.
 
 pub mod bench;
+pub mod chain;
 pub mod experiment;
 pub mod inject;
 pub mod sim;

@@ -36,6 +36,10 @@ pub struct Args {
     /// Peers connected directly instead of clients of an embedded router (small fleets).
     #[arg(long)]
     peers: bool,
+    /// Every Method 1 job with capmesh's chained favor (its own extension, off by default;
+    /// an injection can also say `chain = true`).
+    #[arg(long)]
+    chain: bool,
     /// The longest an agent gathers answers in one round.
     #[arg(long, default_value_t = Timing::default().round_timeout_ms)]
     round_timeout_ms: u64,
@@ -169,6 +173,7 @@ pub async fn run(args: Args) -> Result<()> {
             job,
             agent: &inj.agent,
             method: inj.method,
+            chain: inj.chain || args.chain,
             mode: inj.mode,
         };
         match sim.run_job(run).await {
