@@ -5,8 +5,8 @@
 //!
 //! What a robot declares (key expressions from [`capmesh_protocol::keys`]):
 //! - a queryable on `favor(scope)` for every scope it listens to: Phase 1 requests;
-//! - a queryable on `rpc(id)`: job offers, acceptances, releases, leaves, steps to perform,
-//!   an observer's hello;
+//! - a queryable on `rpc(id)`: job offers, acceptances, renewals, releases, leaves, steps
+//!   to perform, an observer's hello;
 //! - a subscriber on `body(id)`: its body's pose and battery;
 //! - a liveliness token `alive(id)`, and publications on `status(id)`, `decision(id)` and
 //!   `event(id)`.
@@ -31,6 +31,10 @@
 //!
 //! `state` holds what every room shares: the configuration, the state behind its lock,
 //! and the robot's voice on the mesh (status, events, records, its `rpc` and scope calls).
+//!
+//! Every queryable handles at most `Timing::max_in_flight` queries at once (each in a task
+//! of its own); one more is refused at once ([`shed`]) and counted as `overloaded`, so a
+//! burst of requests costs bounded memory and every job offer still gets an answer.
 
 mod execute;
 mod graph;
@@ -168,7 +172,8 @@ impl Robot {
 }
 
 /// Handles every query of `queryable` in a task of its own, so a slow one (a forward, a job
-/// offer that runs a whole Phase 1) never holds up the next.
+/// offer that runs a whole Phase 1) never holds up the next; at most
+/// `Timing::max_in_flight` at once, the rest refused at once ([`shed`]).
 fn serve<F, Fut>(
     inner: &Arc<Inner>,
     queryable: zenoh::query::Queryable<zenoh::handlers::FifoChannelHandler<Query>>,
@@ -179,11 +184,51 @@ where
     Fut: std::future::Future<Output = ()> + Send + 'static,
 {
     let inner = inner.clone();
+    let slots = Arc::new(tokio::sync::Semaphore::new(
+        inner.timing().max_in_flight.max(1),
+    ));
     tokio::spawn(async move {
         while let Ok(query) = queryable.recv_async().await {
-            tokio::spawn(handler(inner.clone(), query));
+            match slots.clone().try_acquire_owned() {
+                Ok(slot) => {
+                    let work = handler(inner.clone(), query);
+                    tokio::spawn(async move {
+                        work.await;
+                        drop(slot);
+                    });
+                }
+                Err(_) => shed(&inner, query).await,
+            }
         }
     })
+}
+
+/// A query beyond `max_in_flight`: counted as `overloaded` and answered at once without
+/// work: a job offer with a failed record that says so, a favor request with a `Busy`
+/// decline; anything else gets no answer (the query ends).
+async fn shed(inner: &Arc<Inner>, query: Query) {
+    inner.drops().overloaded(query.key_expr().as_str());
+    let Some(message) = inner.decode(&query) else {
+        return;
+    };
+    let answer = match message {
+        Message::JobOffer(offer) => {
+            let mut record = recruit::refusal(inner, &offer);
+            record.reason = Some(format!(
+                "{} is overloaded: {} requests in flight",
+                inner.id(),
+                inner.timing().max_in_flight
+            ));
+            Message::JobRecord(record)
+        }
+        Message::Ask(routed) => neighbour::decline(
+            inner.id(),
+            routed.ask.request_id(),
+            capmesh_protocol::messages::neighbour_to_agent::DeclineReason::Busy,
+        ),
+        _ => return,
+    };
+    inner.reply(&query, &answer).await;
 }
 
 /// Runs a robot until `shutdown` completes, then closes its session (the mini-redis shape:
@@ -213,6 +258,7 @@ async fn handle_rpc(inner: Arc<Inner>, query: Query) {
             inner.reply(&query, &Message::JobRecord(record)).await;
         }
         Message::Accept(accept) => neighbour::handle_accept(inner, query, accept).await,
+        Message::Renew(renew) => neighbour::handle_renew(inner, query, renew).await,
         Message::Release(release) => neighbour::handle_release(inner, query, release).await,
         Message::Leave(leave) => {
             team::helper_left(&inner, &leave);

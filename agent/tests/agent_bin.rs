@@ -238,6 +238,7 @@ async fn two_robot_processes_form_the_job2_partnership() {
         mode: None,
         site: None,
         handed_over_by: None,
+        history: Vec::new(),
     };
     let record = tokio::time::timeout(DEADLINE, offer(&session, &keys, "M2", job_offer))
         .await

@@ -3,7 +3,7 @@
 //! message carries must survive validation (the receiver's first step).
 #![no_main]
 
-use capmesh_protocol::messages::neighbour_to_agent::Answer;
+use capmesh_protocol::messages::neighbour_to_agent::{Answer, Response};
 use capmesh_protocol::wire::{decode, encode, Message};
 use libfuzzer_sys::fuzz_target;
 
@@ -22,10 +22,19 @@ fuzz_target!(|data: &[u8]| {
         Message::JobOffer(offer) => {
             let _ = offer.job.validate();
         }
-        Message::Answer(Answer::Grant(g)) => {
+        Message::Accept(accept) => {
+            let _ = accept.offer.job.validate();
+        }
+        Message::Answer(Response {
+            answer: Answer::Grant(g),
+            ..
+        }) => {
             let _ = g.helper.validate();
         }
-        Message::Answer(Answer::Configuration(c)) => {
+        Message::Answer(Response {
+            answer: Answer::Configuration(c),
+            ..
+        }) => {
             let _ = c.robot.validate();
         }
         _ => {}

@@ -3,8 +3,10 @@
 //! so the fuzzer starts from real structure. Run from `fuzz/`:
 //! `cargo +nightly run --bin seed_corpus -- corpus/wire_decode`.
 
-use capmesh_protocol::messages::agent_to_neighbour::{Accept, Ask, Release, Routed};
-use capmesh_protocol::messages::neighbour_to_agent::{AcceptAck, Answer, DeclineReason, Leave};
+use capmesh_protocol::messages::agent_to_neighbour::{Accept, Ask, Release, Renew, Routed};
+use capmesh_protocol::messages::neighbour_to_agent::{
+    AcceptAck, Answer, DeclineReason, Leave, Response,
+};
 use capmesh_protocol::messages::robot_to_observer::{Led, RobotState, Status};
 use capmesh_protocol::messages::to_robot::JobOffer;
 use capmesh_protocol::wire::{encode, Message};
@@ -65,15 +67,17 @@ fn main() -> std::io::Result<()> {
         path: vec!["M1".into()],
         asked: vec!["lab".into()],
     };
+    let offer = JobOffer {
+        offer_id: 1,
+        job,
+        method: Method::Passive,
+        mode: Some(WorkingMode::Solo),
+        site: None,
+        handed_over_by: None,
+        history: vec!["taken over by S1 after M2 was lost".into()],
+    };
     let messages = [
-        Message::JobOffer(JobOffer {
-            offer_id: 1,
-            job,
-            method: Method::Passive,
-            mode: Some(WorkingMode::Solo),
-            site: None,
-            handed_over_by: None,
-        }),
+        Message::JobOffer(offer.clone()),
         Message::Ask(routed(Ask::Favor(FavorRequest {
             request_id: 7,
             agent: "M1".into(),
@@ -89,26 +93,36 @@ fn main() -> std::io::Result<()> {
             request_id: 8,
             agent: "M1".into(),
         }))),
-        Message::Answer(Answer::Grant(FavorGrant {
-            request_id: 7,
-            c_fav: rows(),
-            covers_job: false,
-            covers_req: true,
-            helper: robot(),
-        })),
-        Message::Answer(Answer::Configuration(ConfigurationReply {
-            request_id: 8,
-            robot: robot(),
-        })),
-        Message::Answer(Answer::Decline {
-            request_id: 8,
-            robot: "S1".into(),
-            reason: DeclineReason::Held { agent: "M2".into() },
+        Message::Answer(Response {
+            answer: Answer::Grant(FavorGrant {
+                request_id: 7,
+                c_fav: rows(),
+                covers_job: false,
+                covers_req: true,
+                helper: robot(),
+            }),
+            token: 0x1234_5678_9abc_def0,
+        }),
+        Message::Answer(Response {
+            answer: Answer::Configuration(ConfigurationReply {
+                request_id: 8,
+                robot: robot(),
+            }),
+            token: 99,
+        }),
+        Message::Answer(Response {
+            answer: Answer::Decline {
+                request_id: 8,
+                robot: "S1".into(),
+                reason: DeclineReason::Held { agent: "M2".into() },
+            },
+            token: 0,
         }),
         Message::Accept(Accept {
             request_id: 7,
             agent: "M1".into(),
-            job: "job1".into(),
+            token: 0x1234_5678_9abc_def0,
+            offer,
             mode: WorkingMode::Assembly,
             stack: vec!["M1".into(), "O1".into()],
             executes: true,
@@ -121,10 +135,16 @@ fn main() -> std::io::Result<()> {
         Message::Release(Release {
             request_id: 7,
             agent: "M1".into(),
+            token: 0x1234_5678_9abc_def0,
+        }),
+        Message::Renew(Renew {
+            agent: "M1".into(),
+            token: 0x1234_5678_9abc_def0,
         }),
         Message::Leave(Leave {
             robot: "O1".into(),
             agent: "M1".into(),
+            token: 0x1234_5678_9abc_def0,
             reason: "battery at 20%".into(),
         }),
         Message::Status(Status {

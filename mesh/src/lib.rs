@@ -357,6 +357,20 @@ impl DropCounter {
         self.bump("unexpected");
     }
 
+    /// Counts a message of `kind` that decoded and was expected here, but is not believed:
+    /// an acceptance, release or renewal whose token is not the one of the hold or
+    /// membership it names (replayed, stale or forged).
+    pub fn refused(&self, key: &str, kind: &str) {
+        tracing::info!(key, kind, "refused a message (stale or forged token)");
+        self.bump("refused");
+    }
+
+    /// Counts a query on `key` refused at once because too many were handled already.
+    pub fn overloaded(&self, key: &str) {
+        tracing::warn!(key, "refused a query: too many in flight");
+        self.bump("overloaded");
+    }
+
     fn count(&self, e: &WireError) {
         self.bump(e.kind());
     }
@@ -368,7 +382,7 @@ impl DropCounter {
     }
 
     /// Drops so far, by reason (`malformed`, `version`, `too_large`, `not_capmesh`,
-    /// `unexpected`).
+    /// `unexpected`, `refused`, `overloaded`).
     pub fn counts(&self) -> BTreeMap<String, u64> {
         self.counts.lock().map(|c| c.clone()).unwrap_or_default()
     }

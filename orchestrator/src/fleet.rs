@@ -212,6 +212,7 @@ impl Fleet {
                 mode: None,
                 site: None,
                 handed_over_by: None,
+                history: Vec::new(),
             },
         )
         .await
@@ -220,12 +221,23 @@ impl Fleet {
     /// Offers `job_offer` (its id replaced by the fleet's next) to `agent` and waits for its
     /// Phase 1 outcome.
     pub async fn offer_job(&self, agent: &str, mut job_offer: JobOffer) -> Result<JobRecord> {
-        job_offer.offer_id = self.next_offer.fetch_add(1, Ordering::Relaxed);
+        job_offer.offer_id = self.next_offer_id();
+        self.offer_exactly(agent, &job_offer).await
+    }
+
+    /// A fresh offer id of this fleet.
+    pub fn next_offer_id(&self) -> u64 {
+        self.next_offer.fetch_add(1, Ordering::Relaxed)
+    }
+
+    /// Offers `job_offer` as it is (its id kept) to `agent` and waits for its Phase 1
+    /// outcome.
+    pub async fn offer_exactly(&self, agent: &str, job_offer: &JobOffer) -> Result<JobRecord> {
         offer(
             &self.client,
             &self.keys,
             agent,
-            &job_offer,
+            job_offer,
             self.offer_timeout,
         )
         .await
@@ -268,7 +280,10 @@ impl Fleet {
     }
 }
 
-/// Offers a job to a robot over any session and waits for the Phase 1 outcome.
+/// Offers a job to a robot over any session and waits for the Phase 1 outcome: the first
+/// reply that is `agent`'s record of this offer. Replies that do not decode, of another kind,
+/// or from another robot or offer (a forger answering on the robot's key) are skipped and
+/// counted; the offer fails only when no such record comes within `timeout`.
 pub async fn offer(
     session: &Session,
     keys: &Keys,
@@ -280,19 +295,27 @@ pub async fn offer(
     let mut replies = mesh::call(session, &keys.rpc(agent), &message, timeout)
         .await
         .map_err(|e| anyhow!("offer to {agent}: {e}"))?;
-    if let Some(reply) = replies.recv_raw().await {
+    let mut skipped = Vec::new();
+    while let Some(reply) = replies.recv_raw().await {
         match reply.message {
-            Ok(Message::JobRecord(record)) => return Ok(record),
-            Ok(other) => return Err(anyhow!("{agent} answered the offer with {}", other.kind())),
-            Err(e) => {
-                return Err(anyhow!(
-                    "{agent} answered the offer with bytes that do not decode: {e}"
-                ))
+            Ok(Message::JobRecord(r)) if r.agent == agent && r.offer_id == job_offer.offer_id => {
+                return Ok(r)
             }
+            Ok(Message::JobRecord(r)) => {
+                skipped.push(format!("a record of {} for offer {}", r.agent, r.offer_id))
+            }
+            Ok(other) => skipped.push(format!("a {} message", other.kind())),
+            Err(e) => skipped.push(format!("bytes that do not decode ({e})")),
         }
     }
+    let skipped = if skipped.is_empty() {
+        String::new()
+    } else {
+        skipped.truncate(4);
+        format!(" (skipped: {})", skipped.join("; "))
+    };
     Err(anyhow!(
-        "no robot `{agent}` answered within {} ms",
+        "no robot `{agent}` answered within {} ms{skipped}",
         timeout.as_millis()
     ))
 }

@@ -4,6 +4,8 @@
 //!
 //! - [`cases`]: the paper's reference cases as data, run through the robots' decision code;
 //! - [`fleet`]: a whole fleet in one process, every robot its own zenoh session;
+//! - [`follow`]: an offered job followed to its one final record, re-offered when its agent
+//!   is lost with no successor;
 //! - [`placement`]: where a simulated fleet stands, and so who hears whom;
 //! - [`report`]: decisions as a table for people and as JSON for scripts;
 //! - [`simulation`]: a fleet, the physics stub and jobs run from injection to done;
@@ -17,6 +19,7 @@
 pub mod cases;
 pub mod cmd;
 pub mod fleet;
+pub mod follow;
 pub mod placement;
 pub mod report;
 pub mod simulation;

@@ -8,18 +8,25 @@
 //! the work is, so helpers come to it), the place [`MIN_TABLE_TO_PLACE_UNITS`] to twice
 //! that from the table; the agent gets it with the offer, as `G^job_initial`. A finished job's
 //! site is cleared from the floor.
+//!
+//! A job is followed to its one final record ([`crate::follow`]): when its agent is lost
+//! and no member takes it over, the simulation re-offers it to the live robot nearest its
+//! table, with the site as the world holds it then (boxes already placed stay placed).
 
 use crate::fleet::{Fleet, FleetOptions, Member};
+use crate::follow::{self, FollowOptions, Reoffer};
 use anyhow::{anyhow, Context, Result};
+use capmesh_protocol::graph::{Edge, ObjectKind, ObjectNode, Relation};
 use capmesh_protocol::messages::robot_to_driver::{Act, Command};
 use capmesh_protocol::messages::robot_to_observer::{JobRecord, JobStatus};
-use capmesh_protocol::messages::to_robot::JobOffer;
+use capmesh_protocol::messages::to_robot::{JobOffer, Site};
 use capmesh_protocol::{JobSpec, Message, Method, WorkingMode};
 use capmesh_viz::{Bridge, Logger, RerunTarget};
 use capmesh_world::physics::{World, WorldConfig};
 use capmesh_world::service::{Clock, WorldService};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
+use std::collections::BTreeSet;
 use std::time::Duration;
 
 /// The nearest a job's place is to its table.
@@ -45,6 +52,9 @@ pub struct SimOptions {
     /// A job's table stands this near the agent it is given to (`None`: anywhere on the
     /// floor).
     pub site_from_agent_units: Option<f64>,
+    /// How a job whose agent is lost is waited for and re-offered (its `job_timeout` is
+    /// replaced by [`SimOptions::job_timeout`]).
+    pub follow: FollowOptions,
 }
 
 impl Default for SimOptions {
@@ -58,6 +68,7 @@ impl Default for SimOptions {
             job_timeout: Duration::from_secs(300),
             keep_sites: false,
             site_from_agent_units: Some(4.0),
+            follow: FollowOptions::default(),
         }
     }
 }
@@ -157,9 +168,15 @@ impl Simulation {
         &self.world
     }
 
-    /// Runs one job: lays out its site (when it has a task), offers it, and waits for the
-    /// final record (done, failed or infeasible). A job without a task ends at Phase 1.
+    /// Runs one job: lays out its site (when it has a task), offers it, and follows it to
+    /// its final record (done, failed or infeasible), re-offering it when its agent is lost
+    /// with no successor. A job without a task ends at Phase 1.
     pub async fn run_job(&self, run: JobRun<'_>) -> Result<JobRecord> {
+        Ok(self.run_job_followed(run).await?.record)
+    }
+
+    /// [`Simulation::run_job`], with what happened on the way (robots lost, re-offers).
+    pub async fn run_job_followed(&self, run: JobRun<'_>) -> Result<follow::Followed> {
         let n = self
             .jobs_run
             .fetch_add(1, std::sync::atomic::Ordering::Relaxed)
@@ -175,35 +192,86 @@ impl Simulation {
         });
         let prefix = format!("{}#{n}", run.job.id);
         let keys = self.fleet.keys().clone();
-        // Subscribe before offering so the final record cannot slip by.
-        let finals = self
+        // Subscribe before offering so no record of the job can slip by (a successor's
+        // comes from another robot).
+        let records = self
             .fleet
             .client()
-            .declare_subscriber(keys.decision(run.agent))
+            .declare_subscriber(keys.all_decisions())
             .await
             .map_err(|e| anyhow!("decision subscriber: {e}"))?;
         let has_site = site.is_some();
-        let first = self
-            .fleet
-            .offer_job(
-                run.agent,
-                JobOffer {
-                    offer_id: 0,
-                    job: run.job.clone(),
-                    method: run.method,
-                    mode: run.mode,
-                    site,
-                    handed_over_by: None,
-                },
-            )
-            .await?;
+        let offer = JobOffer {
+            offer_id: self.fleet.next_offer_id(),
+            job: run.job.clone(),
+            method: run.method,
+            mode: run.mode,
+            site,
+            handed_over_by: None,
+            history: Vec::new(),
+        };
+        let first = self.fleet.offer_exactly(run.agent, &offer).await?;
         if first.status != JobStatus::Committed || !has_site {
             self.clear_site(&prefix);
-            return Ok(first);
+            return Ok(follow::Followed {
+                record: first,
+                reoffers: 0,
+                lost: Vec::new(),
+            });
         }
-        let last = self.final_record(&finals, &run).await;
+        let opts = FollowOptions {
+            job_timeout: self.opts.job_timeout,
+            ..self.opts.follow.clone()
+        };
+        let table = offer
+            .site
+            .iter()
+            .flat_map(|s| &s.objects)
+            .find(|o| o.attributes.kind == ObjectKind::Table)
+            .map_or([0.0; 2], |t| {
+                [t.attributes.location[0], t.attributes.location[2]]
+            });
+        let reoffer = Nearest { sim: self, table };
+        let followed = follow::follow(
+            self.fleet.client(),
+            &keys,
+            &records,
+            &offer,
+            first,
+            &opts,
+            &reoffer,
+        )
+        .await;
         self.clear_site(&prefix);
-        last
+        followed
+    }
+
+    /// The site of `offer` as the world holds it now: the objects where they are (heat
+    /// still unknown), each on what it rests on; a box a robot holds has no support.
+    fn site_now(&self, site: &Site) -> Site {
+        self.world.with_world(|w| {
+            let objects: Vec<ObjectNode> = site
+                .objects
+                .iter()
+                .map(|o| {
+                    let mut now = w.object(&o.id).cloned().unwrap_or_else(|| o.clone());
+                    now.attributes.hot = false;
+                    now
+                })
+                .collect();
+            let relations = objects
+                .iter()
+                .filter_map(|o| {
+                    let support = w.support_of(&o.id)?;
+                    Edge::objects(Relation::On, &o.id, support).ok()
+                })
+                .collect();
+            Site {
+                objects,
+                relations,
+                issued_s: site.issued_s,
+            }
+        })
     }
 
     /// Where job `n`'s table and place stand: the table within
@@ -263,39 +331,40 @@ impl Simulation {
         }
     }
 
-    async fn final_record(
-        &self,
-        finals: &zenoh::pubsub::Subscriber<
-            zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>,
-        >,
-        run: &JobRun<'_>,
-    ) -> Result<JobRecord> {
-        let deadline = tokio::time::Instant::now() + self.opts.job_timeout;
-        loop {
-            let sample = tokio::time::timeout_at(deadline, finals.recv_async())
-                .await
-                .map_err(|_| {
-                    anyhow!(
-                        "{} gave no final record for {} within {:?}",
-                        run.agent,
-                        run.job.id,
-                        self.opts.job_timeout
-                    )
-                })?
-                .map_err(|e| anyhow!("decision subscriber: {e}"))?;
-            let bytes = sample.payload().to_bytes();
-            if let Ok(Message::JobRecord(r)) = capmesh_protocol::wire::decode(&bytes) {
-                if r.job == run.job.id && r.status != JobStatus::Committed {
-                    return Ok(r);
-                }
-            }
-        }
-    }
-
     /// Stops the world, every robot and the mesh.
     pub async fn stop(self) {
         self.world.stop().await;
         self.fleet.stop().await;
+    }
+}
+
+/// A lost job goes to the live robot nearest its table, with the site as it is now.
+struct Nearest<'a> {
+    sim: &'a Simulation,
+    /// The job's table on the floor (`[x, z]`).
+    table: [f64; 2],
+}
+
+impl Reoffer for Nearest<'_> {
+    fn candidates(&self, live: &BTreeSet<String>, lost: &BTreeSet<String>) -> Vec<String> {
+        let world = &self.sim.world;
+        let mut ranked: Vec<(f64, String)> = live
+            .difference(lost)
+            .filter_map(|id| {
+                let body = world.with_world(|w| w.body(id))?;
+                let d = (body.pose[0] - self.table[0]).hypot(body.pose[1] - self.table[1]);
+                Some((d, id.clone()))
+            })
+            .collect();
+        ranked.sort_by(|a, b| a.0.total_cmp(&b.0).then_with(|| a.1.cmp(&b.1)));
+        ranked.into_iter().map(|(_, id)| id).collect()
+    }
+
+    fn refresh(&self, offer: &mut JobOffer) {
+        if let Some(site) = &offer.site {
+            let now = self.sim.site_now(site);
+            offer.site = Some(now);
+        }
     }
 }
 

@@ -31,6 +31,9 @@ pub mod to_robot {
         /// The agent that hands this job over (subcontract): the receiver, a helper in that
         /// agent's team, takes the job as its own agent and leaves the team.
         pub handed_over_by: Option<String>,
+        /// What happened to this job before this offer, one line each (`taken over by S1
+        /// after M2 was lost`, `re-offered to L1 after ...`); copied into every record of it.
+        pub history: Vec<String>,
     }
 
     /// `G^job_initial` of a job as the world holds it: the objects (every box's `hot` is
@@ -221,6 +224,9 @@ pub mod team {
     pub struct Perform {
         /// The agent (the member executes only for the team it is in).
         pub agent: String,
+        /// The member's token in that team (the one of its acceptance): a step that does not
+        /// carry it is refused.
+        pub token: u64,
         /// The job.
         pub job: String,
         /// The action, for the member's body.
@@ -306,8 +312,13 @@ pub mod agent_to_neighbour {
         pub request_id: u64,
         /// The agent.
         pub agent: String,
-        /// The job.
-        pub job: String,
+        /// The token of the helper's hold, as its answer gave it: an acceptance that does not
+        /// echo it is refused. It stays the helper's token in the team (renewals, steps,
+        /// release and leave carry it).
+        pub token: u64,
+        /// The job as it was offered to the agent: what a member needs to take the job over
+        /// if the agent is lost.
+        pub offer: super::to_robot::JobOffer,
         /// The working mode the helper joins.
         pub mode: WorkingMode,
         /// For an assembly, the tower bottom to top.
@@ -321,10 +332,25 @@ pub mod agent_to_neighbour {
     /// The helper is free again: not chosen, or the job is over.
     #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
     pub struct Release {
-        /// The round or team it concerns.
+        /// The round or team it concerns (for logs).
         pub request_id: u64,
         /// The agent releasing it.
         pub agent: String,
+        /// The token of the hold or membership it ends: a release with another token (a
+        /// replayed or stale one) frees nothing.
+        pub token: u64,
+    }
+
+    /// The agent renews a helper's membership of its team (a lease: a membership that is
+    /// not renewed within the helper's `lease_ms` ends on its own). Asked on the helper's
+    /// `rpc` key; the reply is an [`super::neighbour_to_agent::AcceptAck`] whose
+    /// `accepted` says whether the helper is still in the team.
+    #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+    pub struct Renew {
+        /// The agent.
+        pub agent: String,
+        /// The helper's token in the team.
+        pub token: u64,
     }
 }
 
@@ -369,6 +395,17 @@ pub mod neighbour_to_agent {
         },
     }
 
+    /// An [`Answer`] as it travels back to the agent: a robot that answers with help is
+    /// *held* for the agent, and the hold has a fresh random token that only the agent
+    /// learns; its acceptance or release must echo it. 0 for a decline.
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+    pub struct Response {
+        /// The answer.
+        pub answer: Answer,
+        /// The hold's token (0: no hold).
+        pub token: u64,
+    }
+
     /// A helper leaves its team (battery at or below the idle threshold, or shutting down):
     /// the agent recruits a replacement. Sent on the agent's `rpc` key.
     #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -377,6 +414,8 @@ pub mod neighbour_to_agent {
         pub robot: String,
         /// The agent whose team it leaves.
         pub agent: String,
+        /// The helper's token in the team (a leave without it is not believed).
+        pub token: u64,
         /// Why.
         pub reason: String,
     }
@@ -504,6 +543,9 @@ pub mod robot_to_observer {
     /// `failed`, with `completion_s` and `actions`).
     #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
     pub struct JobRecord {
+        /// The offer this record answers (every record of one offered job carries its id,
+        /// whichever robot ends up its agent).
+        pub offer_id: u64,
         /// The job.
         pub job: String,
         /// The agent.
@@ -536,6 +578,9 @@ pub mod robot_to_observer {
         /// The Method 1 matrices of Fig. 14, for the viewer: `C_job`, the agent's `C_self`
         /// and `C_req` (what the agent lacks), on the job's level structure.
         pub matrices: Option<Matrices>,
+        /// What happened to the job on the way, one line each: `taken over by S1 after M2
+        /// was lost`, `re-offered to L1 after M2 was lost with its team`.
+        pub history: Vec<String>,
     }
 
     /// `C_job`, `C_self` and `C_req` of one decision.

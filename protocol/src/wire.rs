@@ -11,7 +11,7 @@ use crate::messages::{
 use serde::{Deserialize, Serialize};
 
 /// Bumped on every incompatible change of [`Message`].
-pub const PROTOCOL_VERSION: u16 = 3;
+pub const PROTOCOL_VERSION: u16 = 4;
 
 /// The first two bytes of every capmesh message.
 pub const MAGIC: [u8; 2] = *b"CM";
@@ -28,8 +28,8 @@ pub enum Message {
     JobOffer(to_robot::JobOffer),
     /// A Phase 1 request on a neighbourhood scope.
     Ask(agent_to_neighbour::Routed),
-    /// An answer to an [`Message::Ask`].
-    Answer(neighbour_to_agent::Answer),
+    /// An answer to an [`Message::Ask`], with the token of the hold it grants.
+    Answer(neighbour_to_agent::Response),
     /// The agent accepts a helper.
     Accept(agent_to_neighbour::Accept),
     /// The helper's answer to an acceptance.
@@ -64,6 +64,8 @@ pub enum Message {
     /// `rpc` key and on the world's `snapshot` key): a robot answers with its
     /// [`Message::Status`], the physics stub with [`Message::Snapshot`]s of the whole world.
     Hello,
+    /// The agent renews a helper's membership of its team.
+    Renew(agent_to_neighbour::Renew),
 }
 
 impl Message {
@@ -89,6 +91,7 @@ impl Message {
             Message::Shared(_) => "shared",
             Message::Event(_) => "event",
             Message::Hello => "hello",
+            Message::Renew(_) => "renew",
         }
     }
 }

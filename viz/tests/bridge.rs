@@ -107,6 +107,8 @@ fn rows(rows: &[(Domain, u32, u32, [u32; 3])]) -> CapabilityRows {
 
 fn record(status: JobStatus) -> Message {
     Message::JobRecord(JobRecord {
+        offer_id: 1,
+        history: Vec::new(),
         job: "job3b".into(),
         agent: "L1".into(),
         method: Method::Passive,

@@ -13,7 +13,11 @@
 //!   and its kinematic relations are the goal's (`Odkg::completion`); `completion_s` is the
 //!   world's clock then, minus the offer's `issued_s`.
 //! - **A helper** ([`handle_perform`]) executes a [`Perform`] with its own body, only for
-//!   the team it is in, and answers with a [`Performed`] (the outcome).
+//!   the team it is in and under its token there (a step renews its membership's lease),
+//!   and answers with a [`Performed`] (the outcome).
+//!
+//! The agent takes only the outcome of the action it asked, from the robot it asked: an
+//! `Outcome` or `Performed` of another action or robot is counted as unexpected.
 
 use super::graph::{share, GraphHandle};
 use super::state::Inner;
@@ -52,7 +56,7 @@ pub(super) async fn drive(inner: &Inner, act: Act) -> Outcome {
     };
     let outcome = replies
         .first(inner.drops(), |m| match m {
-            Message::Outcome(o) if o.action_id == act.action_id => Some(o),
+            Message::Outcome(o) if o.action_id == act.action_id && o.robot == act.robot => Some(o),
             _ => None,
         })
         .await;
@@ -94,14 +98,18 @@ async fn perform_here(inner: &Arc<Inner>, agent: &str, job: &str, act: Act) -> O
     outcome
 }
 
-/// A member's side of a [`Perform`]: only for the team it is in.
+/// A member's side of a [`Perform`]: only for the team it is in, under its token there
+/// (the step renews the membership), and only for its own body.
 pub(super) async fn handle_perform(inner: Arc<Inner>, query: Query, perform: Perform) {
-    let in_team = inner.state().team_of.as_deref() == Some(perform.agent.as_str());
+    let in_team = super::neighbour::renew_lease(&inner, &perform.agent, perform.token)
+        && perform.act.robot == inner.id();
     let performed = if in_team {
+        let _performing = inner.performing();
         Performed {
             outcome: perform_here(&inner, &perform.agent, &perform.job, perform.act).await,
         }
     } else {
+        inner.drops().refused(query.key_expr().as_str(), "perform");
         Performed {
             outcome: Outcome::failed(
                 inner.body_now(),
@@ -126,6 +134,9 @@ pub(super) struct Executed {
     pub actions: u32,
 }
 
+/// Every helper's token in the team, by id (a step handed to a helper carries it).
+pub(super) type Tokens = BTreeMap<String, u64>;
+
 /// The agent's side: plans for `team` and runs every lane until the job is done.
 pub(super) async fn execute(
     inner: &Arc<Inner>,
@@ -133,7 +144,9 @@ pub(super) async fn execute(
     site: &Site,
     team: Team,
     graph: &GraphHandle,
+    tokens: &Tokens,
 ) -> Result<Executed, String> {
+    let tokens = Arc::new(tokens.clone());
     let job = offer.job.id.clone();
     let me = inner.id().to_string();
     // Phase 2: the team's robot layer and G_initial. After a lost helper was replaced the
@@ -154,12 +167,16 @@ pub(super) async fn execute(
     if !knows_the_job {
         observations.extend(plan::initial_observations(site));
     }
-    let made = graph.lock().observe_all(&me, observations);
-    share(inner, &me, &job, &made).await;
+    graph.lock().observe_all(&me, observations);
+    // The whole log, not only what was just observed: members that joined now (a
+    // replacement, a take-over's new team) learn what the team knew, so that any of them
+    // can finish the job if this agent is lost.
+    let log = graph.lock().log.clone();
+    share(inner, &me, &job, &log).await;
     // Where everyone is: the planner needs every member's body before the first step.
     let mut known = BTreeMap::new();
     for member in &team.members {
-        let outcome = dispatch(inner, &job, &member.id, Command::Report).await;
+        let outcome = dispatch(inner, &tokens, &job, &member.id, Command::Report).await;
         if let Some(e) = outcome.error {
             return Err(format!("{} cannot report its body: {e}", member.id));
         }
@@ -177,8 +194,9 @@ pub(super) async fn execute(
     let mut tasks = tokio::task::JoinSet::new();
     for lane in 0..lanes {
         let site_objects = site_objects.clone();
-        let (inner, planner, bodies, done_at, actions, graph, job) = (
+        let (inner, tokens, planner, bodies, done_at, actions, graph, job) = (
             inner.clone(),
+            tokens.clone(),
             planner.clone(),
             bodies.clone(),
             done_at.clone(),
@@ -201,7 +219,7 @@ pub(super) async fn execute(
                     LaneStep::Finished => return Ok(()),
                     LaneStep::Failed(reason) => return Err(reason),
                 };
-                let outcome = run_step(&inner, &job, &step, &graph, &site_objects).await;
+                let outcome = run_step(&inner, &tokens, &job, &step, &graph, &site_objects).await;
                 actions.fetch_add(1, Ordering::Relaxed);
                 bodies
                     .lock()
@@ -250,7 +268,7 @@ pub(super) async fn execute(
                 .get(id)
                 .is_some_and(|b| b.carried_by.is_some());
             if carried {
-                let outcome = dispatch(inner, &job, id, Command::Detach).await;
+                let outcome = dispatch(inner, &tokens, &job, id, Command::Detach).await;
                 if let Some(e) = &outcome.error {
                     tracing::warn!(robot = %id, error = %e, "could not leave the failed tower");
                 }
@@ -282,12 +300,13 @@ pub(super) async fn execute(
 /// what it taught the team goes into the graph and out to the members.
 async fn run_step(
     inner: &Arc<Inner>,
+    tokens: &Tokens,
     job: &str,
     step: &Step,
     graph: &GraphHandle,
     site_objects: &BTreeSet<String>,
 ) -> Outcome {
-    let outcome = dispatch(inner, job, &step.robot, step.command.clone()).await;
+    let outcome = dispatch(inner, tokens, job, &step.robot, step.command.clone()).await;
     let me = inner.id().to_string();
     // Sensors see every object in range, other jobs' too; the job layer holds this job's.
     let observations = plan::observations(step, &outcome)
@@ -331,8 +350,15 @@ fn concerns(o: &Observation, site: &BTreeSet<String>) -> bool {
     }
 }
 
-/// Hands `command` to `robot`'s body: this robot's own, or a member's through a [`Perform`].
-async fn dispatch(inner: &Arc<Inner>, job: &str, robot: &str, command: Command) -> Outcome {
+/// Hands `command` to `robot`'s body: this robot's own, or a member's through a [`Perform`]
+/// (with the member's token).
+async fn dispatch(
+    inner: &Arc<Inner>,
+    tokens: &Tokens,
+    job: &str,
+    robot: &str,
+    command: Command,
+) -> Outcome {
     let act = Act {
         robot: robot.to_string(),
         action_id: inner.next_action_id(),
@@ -344,6 +370,7 @@ async fn dispatch(inner: &Arc<Inner>, job: &str, robot: &str, command: Command) 
     }
     let perform = Message::Perform(Perform {
         agent: me.clone(),
+        token: tokens.get(robot).copied().unwrap_or(0),
         job: job.into(),
         act: act.clone(),
     });
@@ -356,7 +383,11 @@ async fn dispatch(inner: &Arc<Inner>, job: &str, robot: &str, command: Command) 
     };
     let performed = replies
         .first(inner.drops(), |m| match m {
-            Message::Performed(p) if p.outcome.action_id == act.action_id => Some(p.outcome),
+            Message::Performed(p)
+                if p.outcome.action_id == act.action_id && p.outcome.robot == robot =>
+            {
+                Some(p.outcome)
+            }
             _ => None,
         })
         .await;

@@ -6,7 +6,11 @@
 //! ([`capmesh_core::odkg`]), so members converge. A subscriber that was not declared yet
 //! misses a publication, so the agent also publishes its whole log once the job is over
 //! (anti-entropy): after that, every member that is still on the mesh holds the same graph.
-//! Anyone may publish on the key; updates are only ever merged.
+//! The agent also publishes its whole log when a team starts working (after a replacement or
+//! a take-over too), so that every member holds what the team knows, and a member that
+//! takes the job over when the agent is lost finishes from it.
+//! Anyone may publish on the key; updates are only ever merged (a replayed one changes
+//! nothing), and what does not decode is counted and dropped.
 
 use super::state::Inner;
 use capmesh_core::odkg::{Observation, Odkg, Update};
@@ -100,6 +104,16 @@ pub(super) async fn join_graph(inner: &Arc<Inner>, agent: &str) -> Membership {
         agent: agent.into(),
         ..Default::default()
     })));
+    join_graph_with(inner, agent, graph).await
+}
+
+/// Subscribes to `agent`'s team graph, starting from `graph` (what a member that takes a
+/// job over already knows of it).
+pub(super) async fn join_graph_with(
+    inner: &Arc<Inner>,
+    agent: &str,
+    graph: GraphHandle,
+) -> Membership {
     let key = inner.keys().team_odkg(agent);
     let sub = inner.session().declare_subscriber(&key).await;
     let task = match sub {

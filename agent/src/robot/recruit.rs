@@ -7,15 +7,21 @@
 //! (Method 1) or capability request (Method 2) built by the method's [`Exchange`], gathered
 //! by one `get` that ends when every queryable has answered (or the round's budget runs
 //! out), and decided by the same [`Exchange`] as offline. [`commit`] then sends an
-//! acceptance to each chosen helper and releases every other robot that answered with help.
+//! acceptance to each chosen helper (echoing the token of its hold) and releases every other
+//! robot that answered with help (with the token of its hold).
+//!
+//! A member whose agent is lost and that is the team's successor takes the job over
+//! ([`take_over`]): it becomes the agent of the same offer, keeps the team's graph (what
+//! the team knows of the job), recruits afresh and finishes; its records say so in their
+//! `history` (`taken over by S1 after M2 was lost`).
 
-use super::graph::join_graph;
+use super::graph::{join_graph, join_graph_with, GraphHandle};
 use super::state::Inner;
 use capmesh_core::decision::Decision;
 use capmesh_core::exchange::Exchange;
 use capmesh_core::{passive, WorkingMode};
 use capmesh_protocol::messages::agent_to_neighbour::{Accept, Release, Routed};
-use capmesh_protocol::messages::neighbour_to_agent::{Answer, DeclineReason};
+use capmesh_protocol::messages::neighbour_to_agent::{Answer, DeclineReason, Response};
 use capmesh_protocol::messages::robot_to_observer::{
     EventKind, JobRecord, JobStatus, Matrices, RobotState,
 };
@@ -25,15 +31,39 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-/// The helpers that answered with help: id to their description.
-pub(super) type Answered = BTreeMap<String, RobotSpec>;
+/// A robot that answered a round with help: its description and the token of its hold
+/// (its token in the team, once accepted).
+#[derive(Debug, Clone)]
+pub(super) struct Answerer {
+    pub spec: RobotSpec,
+    pub token: u64,
+}
+
+/// The helpers that answered with help, by id.
+pub(super) type Answered = BTreeMap<String, Answerer>;
 
 /// A job offer on this robot's `rpc` key: the robot, if idle, becomes the agent, recruits a
 /// team and answers with the Phase 1 record (also published on `decision(id)`); a
 /// committed team then works on in the background ([`super::team::supervise`]).
 pub(super) async fn take_offer(inner: &Arc<Inner>, offer: JobOffer) -> JobRecord {
     let started = Instant::now();
-    let mut record = JobRecord {
+    let mut record = first_record(inner, &offer);
+    if let Some(reason) = become_agent(inner, &offer) {
+        record.reason = Some(reason);
+        return record;
+    }
+    lead(inner, offer, record, started, None).await
+}
+
+/// The record of a refused `offer` (its reason still to be said): failed, no team.
+pub(super) fn refusal(inner: &Inner, offer: &JobOffer) -> JobRecord {
+    first_record(inner, offer)
+}
+
+/// The record of `offer` before anything happened: failed, no team.
+fn first_record(inner: &Inner, offer: &JobOffer) -> JobRecord {
+    JobRecord {
+        offer_id: offer.offer_id,
         job: offer.job.id.clone(),
         agent: inner.id().to_string(),
         method: offer.method,
@@ -49,11 +79,20 @@ pub(super) async fn take_offer(inner: &Arc<Inner>, offer: JobOffer) -> JobRecord
         actions: 0,
         why: String::new(),
         matrices: None,
-    };
-    if let Some(reason) = become_agent(inner, &offer) {
-        record.reason = Some(reason);
-        return record;
+        history: offer.history.clone(),
     }
+}
+
+/// This robot is the agent of `offer`: recruits (unless told to work solo), publishes the
+/// Phase 1 record and hands a committed team to [`super::team::supervise`]. `graph` is what
+/// the team already knows of the job (a take-over), else the team starts a graph of its own.
+async fn lead(
+    inner: &Arc<Inner>,
+    offer: JobOffer,
+    mut record: JobRecord,
+    started: Instant,
+    graph: Option<GraphHandle>,
+) -> JobRecord {
     inner.publish_status().await;
 
     record.matrices = Some(matrices(&inner.spec_now(), &offer.job));
@@ -82,7 +121,10 @@ pub(super) async fn take_offer(inner: &Arc<Inner>, offer: JobOffer) -> JobRecord
             record.why = d.why.clone();
             inner.set_mode(RobotState::Busy);
             if offer.site.is_some() {
-                let membership = join_graph(inner, inner.id()).await;
+                let membership = match graph {
+                    Some(known) => join_graph_with(inner, inner.id(), known).await,
+                    None => join_graph(inner, inner.id()).await,
+                };
                 inner.state().follow(membership);
             }
             super::team::supervise(inner.clone(), offer.clone(), record.clone(), d, answered);
@@ -114,10 +156,13 @@ fn become_agent(inner: &Inner, offer: &JobOffer) -> Option<String> {
         Some(format!("job {}: {e}", offer.job.id))
     } else if s.low_battery() {
         Some(format!("{} is low on battery", inner.id()))
-    } else if offer.handed_over_by.is_some() && s.team_of == offer.handed_over_by {
+    } else if offer.handed_over_by.is_some()
+        && s.team.as_ref().map(|t| &t.agent) == offer.handed_over_by.as_ref()
+    {
         // A subcontract: the agent whose team this robot is in hands it the job.
         s.mode = RobotState::Agent;
         s.team_of = Some(inner.id().to_string());
+        s.team = None;
         s.end_membership();
         None
     } else if s.mode != RobotState::Idle || s.hold.is_some() {
@@ -172,7 +217,6 @@ pub(super) struct Recruitment {
 /// When the budget runs out, the last round decides: infeasible, or acceptances failed.
 pub(super) async fn recruit(inner: &Arc<Inner>, offer: &JobOffer) -> Recruitment {
     let timing = inner.timing().clone();
-    let executes = offer.site.is_some();
     let mut hops = 0;
     let mut rounds = 0;
     let mut responsive = 0;
@@ -183,14 +227,7 @@ pub(super) async fn recruit(inner: &Arc<Inner>, offer: &JobOffer) -> Recruitment
         responsive = round.answered.len() as u32;
         let decision = round.decision;
         // Not feasible: `commit` only releases everyone who answered.
-        let acknowledged = commit(
-            inner,
-            &decision,
-            &round.answered,
-            round.request_id,
-            executes,
-        )
-        .await;
+        let acknowledged = commit(inner, offer, &decision, &round.answered, round.request_id).await;
         if decision.feasible && acknowledged {
             return Recruitment {
                 outcome: Recruited::Team(decision, round.answered),
@@ -301,7 +338,7 @@ async fn phase_one_round(inner: &Arc<Inner>, offer: &JobOffer, hops: u8) -> Roun
     let mut helpful: Vec<Answer> = Vec::new();
     let mut answered = Answered::new();
     let mut contended = timed_out;
-    for answer in answers {
+    for Response { answer, token } in answers {
         let helper = match &answer {
             Answer::Grant(g) if g.request_id == request_id => &g.helper,
             Answer::Configuration(c) if c.request_id == request_id => &c.robot,
@@ -315,7 +352,11 @@ async fn phase_one_round(inner: &Arc<Inner>, offer: &JobOffer, hops: u8) -> Roun
             _ => continue,
         };
         if !answered.contains_key(&helper.id) {
-            answered.insert(helper.id.clone(), helper.clone());
+            let answerer = Answerer {
+                spec: helper.clone(),
+                token,
+            };
+            answered.insert(helper.id.clone(), answerer);
             helpful.push(answer);
         }
     }
@@ -332,15 +373,15 @@ async fn phase_one_round(inner: &Arc<Inner>, offer: &JobOffer, hops: u8) -> Roun
     }
 }
 
-/// Accepts the chosen helpers and releases everyone else who answered (everyone, when not
-/// every chosen helper acknowledged). True when every chosen helper acknowledged (or none
-/// was needed).
+/// Accepts the chosen helpers (each under the token of its hold) and releases everyone
+/// else who answered (everyone, when not every chosen helper acknowledged). True when every
+/// chosen helper acknowledged (or none was needed).
 async fn commit(
     inner: &Arc<Inner>,
+    offer: &JobOffer,
     d: &Decision,
     answered: &Answered,
     request_id: u64,
-    executes: bool,
 ) -> bool {
     let chosen: Vec<String> = if d.feasible {
         d.helpers.clone()
@@ -349,13 +390,18 @@ async fn commit(
     };
     let mut acks = tokio::task::JoinSet::new();
     for helper in &chosen {
+        let Some(token) = answered.get(helper).map(|a| a.token) else {
+            // The decision names only robots that answered; never trust one that did not.
+            return false;
+        };
         let accept = Accept {
             request_id,
             agent: inner.id().to_string(),
-            job: d.job.clone(),
+            token,
+            offer: offer.clone(),
             mode: d.mode.unwrap_or(WorkingMode::Solo),
             stack: d.stack.clone(),
-            executes,
+            executes: offer.site.is_some(),
         };
         let inner = inner.clone();
         let helper = helper.clone();
@@ -373,23 +419,73 @@ async fn commit(
             all = false;
         }
     }
-    let to_release: Vec<String> = answered
-        .keys()
-        .filter(|id| !all || !chosen.contains(id))
-        .cloned()
-        .collect();
-    for id in to_release {
-        let inner = inner.clone();
-        tokio::spawn(async move { release(&inner, &id, request_id).await });
+    for (id, a) in answered
+        .iter()
+        .filter(|(id, _)| !all || !chosen.contains(id))
+    {
+        let (inner, id, token) = (inner.clone(), id.clone(), a.token);
+        tokio::spawn(async move { release(&inner, &id, request_id, token).await });
     }
     all
 }
 
-/// Releases `helper` from this agent's round `request_id` (0: from everything).
-pub(super) async fn release(inner: &Inner, helper: &str, request_id: u64) {
+/// Releases `helper` from this agent's hold or team under `token` (round `request_id`).
+pub(super) async fn release(inner: &Inner, helper: &str, request_id: u64, token: u64) {
     let release = Release {
         request_id,
         agent: inner.id().to_string(),
+        token,
     };
     let _ = inner.rpc(helper, &Message::Release(release)).await;
+}
+
+/// The longest a successor waits for the steps it still performs for the lost agent.
+const STEPS_IN_FLIGHT_WAIT: Duration = Duration::from_secs(60);
+
+/// This robot, a member of `lost`'s team under `token`, is the successor
+/// ([`super::neighbour::successor`]): it becomes the agent of the same offer, with the
+/// team's graph as it holds it. It says so at once (a `committed` record with the history
+/// line, so that whoever offered the job knows it is not lost), waits for the steps it still
+/// performs for the lost agent to end, then recruits afresh and leads the job to its final
+/// record like any agent ([`lead`]); the team's plan starts from what the graph knows.
+pub(super) async fn take_over(
+    inner: &Arc<Inner>,
+    mut offer: JobOffer,
+    graph: GraphHandle,
+    lost: &str,
+    token: u64,
+) {
+    let started = Instant::now();
+    {
+        let mut s = inner.state();
+        if !s.member_of(lost, token) {
+            return;
+        }
+        s.team = None;
+        s.team_of = Some(inner.id().to_string());
+        s.mode = RobotState::Agent;
+        s.stats.taken_over += 1;
+        // Stop following the lost agent's key; the graph goes on under this robot's.
+        s.end_membership();
+    }
+    let line = format!("taken over by {} after {lost} was lost", inner.id());
+    tracing::info!(robot = inner.id(), job = %offer.job.id, "{line}");
+    offer.history.push(line.clone());
+    offer.handed_over_by = None;
+    graph.lock().agent = inner.id().to_string();
+    let mut record = first_record(inner, &offer);
+    record.status = JobStatus::Committed;
+    record.why = line.clone();
+    inner.publish_record(&record).await;
+    inner.publish_status().await;
+    inner
+        .event(EventKind::HelperLost, &offer.job.id, Some(lost), line)
+        .await;
+    let deadline = Instant::now() + STEPS_IN_FLIGHT_WAIT;
+    while inner.is_performing() && Instant::now() < deadline {
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let mut record = first_record(inner, &offer);
+    record.rounds = 0;
+    let _ = lead(inner, offer, record, started, Some(graph)).await;
 }

@@ -2,8 +2,13 @@
 //! its counters ([`RobotStats`]), the state every handler shares ([`Inner`], with the
 //! [`State`] behind its lock), and the robot's voice on the mesh: its status, its events for
 //! the viewer, its job records, and the request/reply calls it makes (its `rpc` to another
-//! robot, its round on a scope). Every other room of the robot goes through this API; none
-//! touches the session, the publishers or the counters directly.
+//! robot, which takes only the reply of the kind and sender it expects; its round on a
+//! scope). Every other room of the robot goes through this API; none touches the session,
+//! the publishers or the counters directly.
+//!
+//! What a message claims is bounded by this robot's own limits ([`Timing`]): a round's
+//! budget by `round_timeout_ms`, a membership by `lease_ms` unless the agent renews it, the
+//! handlers running at once by `max_in_flight`.
 
 use super::graph::{GraphHandle, Membership};
 use capmesh_core::decision::DecideOptions;
@@ -11,7 +16,7 @@ use capmesh_mesh::{self as mesh, DropCounter, Replies};
 use capmesh_protocol::keys::Keys;
 use capmesh_protocol::messages::agent_to_neighbour::Routed;
 use capmesh_protocol::messages::driver_to_robot::Body;
-use capmesh_protocol::messages::neighbour_to_agent::{Answer, Leave};
+use capmesh_protocol::messages::neighbour_to_agent::{Leave, Response};
 use capmesh_protocol::messages::robot_to_observer::{
     Event, EventKind, JobRecord, RobotState, Status,
 };
@@ -46,6 +51,14 @@ pub struct Timing {
     /// The longest one action of a body (a drive across the floor, an assembly) may take,
     /// in wall time, before the agent counts it failed.
     pub action_timeout_ms: u64,
+    /// A helper's membership of a team ends on its own when its agent has not renewed it
+    /// for this long (the agent renews every quarter of it, and every step it hands the
+    /// helper renews it too).
+    pub lease_ms: u64,
+    /// The most queries of one key (a scope's favor requests, the robot's `rpc`) handled at
+    /// once; more are answered at once with a refusal (a job offer: a failed record naming
+    /// the overload; a favor request: a `Busy` decline) and counted as `overloaded`.
+    pub max_in_flight: usize,
 }
 
 impl Default for Timing {
@@ -59,6 +72,8 @@ impl Default for Timing {
             max_rounds: 5,
             work_ms: 0,
             action_timeout_ms: 120_000,
+            lease_ms: 6_000,
+            max_in_flight: 64,
         }
     }
 }
@@ -112,6 +127,10 @@ pub struct RobotStats {
     pub forwarded: u64,
     /// Acceptances taken (teams joined).
     pub joined: u64,
+    /// Jobs this robot took over as the successor of a lost agent.
+    pub taken_over: u64,
+    /// Memberships that ended because the agent did not renew them in time, or vanished.
+    pub orphaned: u64,
 }
 
 /// Errors that stop a robot from starting.
@@ -130,12 +149,24 @@ pub enum RobotError {
 }
 
 /// A neighbour's hold: it answered `agent`'s round `request_id` with help and waits for an
-/// acceptance until `until`.
+/// acceptance (echoing `token`) until `until`.
 #[derive(Debug, Clone)]
 pub(super) struct Hold {
     pub agent: String,
     pub request_id: u64,
+    pub token: u64,
     pub until: Instant,
+}
+
+/// A helper's membership of a team, as the helper holds it: whose team, since which round,
+/// under which token, until when unless renewed, and the job (for a take-over).
+#[derive(Debug, Clone)]
+pub(super) struct Team {
+    pub agent: String,
+    pub since: u64,
+    pub token: u64,
+    pub lease_until: Instant,
+    pub offer: capmesh_protocol::messages::to_robot::JobOffer,
 }
 
 /// What the robot's handlers share, behind [`Inner::state`]'s lock.
@@ -146,8 +177,9 @@ pub(super) struct State {
     pub hold: Option<Hold>,
     /// The agent whose team it is in (its own id when it is the agent).
     pub team_of: Option<String>,
-    /// The round in which it joined that team.
-    pub team_since: u64,
+    /// A helper's membership (its token, lease and job); `None` for an agent or a free
+    /// robot.
+    pub team: Option<Team>,
     pub battery_pct: f64,
     /// `world_from_robot` on the floor: x, z, heading (from the body, once it reports).
     pub pose: [f64; 3],
@@ -174,7 +206,7 @@ impl State {
             },
             hold: None,
             team_of: None,
-            team_since: 0,
+            team: None,
             battery_pct: cfg.spec.battery_pct,
             pose: cfg.pose,
             body: None,
@@ -224,6 +256,25 @@ impl State {
         }
     }
 
+    /// True when this robot is a helper in `agent`'s team under `token`.
+    pub fn member_of(&self, agent: &str, token: u64) -> bool {
+        self.team_of.as_deref() == Some(agent)
+            && self
+                .team
+                .as_ref()
+                .is_some_and(|t| t.agent == agent && t.token == token)
+    }
+
+    /// Leaves the team it is in as a helper (graph kept as the last one); free again.
+    pub fn leave_team(&mut self) {
+        self.team_of = None;
+        self.team = None;
+        self.end_membership();
+        if self.hold.is_none() && matches!(self.mode, RobotState::Helper | RobotState::Busy) {
+            self.mode = self.free_mode();
+        }
+    }
+
     /// Stops following the team graph (kept as the last one).
     pub fn end_membership(&mut self) {
         if let Some(m) = self.membership.take() {
@@ -257,7 +308,18 @@ pub(super) struct Inner {
     /// Ids of the actions this robot (as an agent) hands out.
     next_action: AtomicU64,
     /// While this robot's team works: where lost helpers are reported.
-    lost: Mutex<Option<tokio::sync::mpsc::UnboundedSender<String>>>,
+    lost: Mutex<Option<tokio::sync::mpsc::UnboundedSender<Lost>>>,
+    /// Steps this robot performs for an agent right now (a successor waits for them).
+    performing: std::sync::atomic::AtomicUsize,
+}
+
+/// A helper of this robot's team is lost: its liveliness token vanished (`token: None`, the
+/// robot's own observation), or it says it leaves (`token`: what its `Leave` carried, to be
+/// checked against the helper's token in the team), or it no longer knows the team.
+#[derive(Debug, Clone)]
+pub(super) struct Lost {
+    pub helper: String,
+    pub token: Option<u64>,
 }
 
 impl Inner {
@@ -298,6 +360,7 @@ impl Inner {
             state: Mutex::new(State::new(&cfg)),
             drops: DropCounter::default(),
             lost: Mutex::new(None),
+            performing: std::sync::atomic::AtomicUsize::new(0),
             next_request: AtomicU64::new(seed_request_ids(&cfg.spec.id)),
             session,
             cfg,
@@ -344,6 +407,17 @@ impl Inner {
     /// A fresh action id (a step of the plan).
     pub fn next_action_id(&self) -> u64 {
         self.next_action.fetch_add(1, Ordering::Relaxed)
+    }
+
+    /// Steps performed for an agent right now (counted while [`Performing`] lives).
+    pub fn performing(&self) -> Performing<'_> {
+        self.performing.fetch_add(1, Ordering::SeqCst);
+        Performing(&self.performing)
+    }
+
+    /// True while some step is performed for an agent.
+    pub fn is_performing(&self) -> bool {
+        self.performing.load(Ordering::SeqCst) > 0
     }
 
     /// The robot's description with its battery now.
@@ -438,12 +512,13 @@ impl Inner {
             let mut s = self.state();
             let was = s.battery_pct;
             s.battery_pct = pct;
-            let leaving = match &s.team_of {
-                Some(agent) if s.low_battery() && agent != self.id() => Some(agent.clone()),
+            let leaving = match &s.team {
+                Some(team) if s.low_battery() => Some((team.agent.clone(), team.token)),
                 _ => None,
             };
             if leaving.is_some() {
                 s.team_of = None;
+                s.team = None;
                 s.hold = None;
             }
             let changed_mode =
@@ -464,10 +539,11 @@ impl Inner {
             }
             leaving
         };
-        if let Some(agent) = leaving {
+        if let Some((agent, token)) = leaving {
             let leave = Leave {
                 robot: self.id().to_string(),
                 agent: agent.clone(),
+                token,
                 reason: format!("battery at {pct:.0}%"),
             };
             let _ = self.rpc(&agent, &Message::Leave(leave)).await;
@@ -477,15 +553,44 @@ impl Inner {
 
     /// While this robot's team works, lost helpers (a vanished token, a `Leave`) are sent
     /// to `lost`; `None` when the work is over.
-    pub fn report_losses_to(&self, lost: Option<tokio::sync::mpsc::UnboundedSender<String>>) {
+    pub fn report_losses_to(&self, lost: Option<tokio::sync::mpsc::UnboundedSender<Lost>>) {
         *self.lost.lock().unwrap_or_else(|p| p.into_inner()) = lost;
     }
 
     /// A helper of this robot's team is lost (it left, or its token vanished).
-    pub fn helper_lost(&self, helper: &str) {
+    pub fn helper_lost(&self, lost: Lost) {
         if let Some(tx) = self.lost.lock().unwrap_or_else(|p| p.into_inner()).as_ref() {
-            let _ = tx.send(helper.to_string());
+            let _ = tx.send(lost);
         }
+    }
+
+    /// True when `robot`'s liveliness token is on the mesh now (a liveliness `get`; false
+    /// when nothing answers within `rpc_timeout_ms`).
+    pub async fn is_alive(&self, robot: &str) -> bool {
+        self.alive_among(&self.cfg.keys.alive(robot))
+            .await
+            .is_some_and(|alive| alive.contains(robot))
+    }
+
+    /// The robots whose liveliness tokens match `key` now; `None` when the liveliness
+    /// `get` could not be asked.
+    pub async fn alive_among(&self, key: &str) -> Option<HashSet<String>> {
+        let timeout = Duration::from_millis(self.cfg.timing.rpc_timeout_ms);
+        let asked = self.session.liveliness().get(key).timeout(timeout);
+        let replies = match tokio::time::timeout(mesh::SEND_TIMEOUT, asked).await {
+            Ok(Ok(r)) => r,
+            _ => return None,
+        };
+        let mut alive = HashSet::new();
+        let deadline = tokio::time::Instant::now() + timeout + Duration::from_millis(500);
+        while let Ok(Ok(reply)) = tokio::time::timeout_at(deadline, replies.recv_async()).await {
+            if let Ok(sample) = reply.result() {
+                if let Some(id) = self.cfg.keys.robot_of(sample.key_expr().as_str()) {
+                    alive.insert(id.to_string());
+                }
+            }
+        }
+        Some(alive)
     }
 
     /// Follows `robot`'s liveliness token (with history: a token already there shows as a
@@ -510,14 +615,19 @@ impl Inner {
         }
     }
 
-    /// One request/reply to `robot`'s `rpc` key: its first reply that decodes, if any
-    /// within `rpc_timeout_ms`.
+    /// One request/reply to `robot`'s `rpc` key: its first reply of the kind `message`
+    /// expects from `robot` ([`expected_reply`]), if any within `rpc_timeout_ms`; every
+    /// other reply (another kind, another sender, another round) is counted as unexpected.
     pub async fn rpc(&self, robot: &str, message: &Message) -> Option<Message> {
         let timeout = Duration::from_millis(self.cfg.timing.rpc_timeout_ms);
         let mut replies = self
             .call(&self.cfg.keys.rpc(robot), message, timeout)
             .await?;
-        replies.first(&self.drops, Some).await
+        replies
+            .first(&self.drops, |reply| {
+                expected_reply(robot, message, &reply).then_some(reply)
+            })
+            .await
     }
 
     /// A [`mesh::call`] on this robot's session; `None` (logged) when it could not be sent.
@@ -533,7 +643,7 @@ impl Inner {
 
     /// One round on this robot's own scope: every answer that arrives before it closes, and
     /// whether it closed only when `timeout` ran out (someone did not answer).
-    pub async fn ask_scope(&self, routed: &Routed, timeout: Duration) -> (Vec<Answer>, bool) {
+    pub async fn ask_scope(&self, routed: &Routed, timeout: Duration) -> (Vec<Response>, bool) {
         let key = self.cfg.keys.favor(&self.cfg.scopes.ask);
         let message = Message::Ask(routed.clone());
         let Some(mut replies) = self.call(&key, &message, timeout).await else {
@@ -541,7 +651,7 @@ impl Inner {
         };
         let answers = replies
             .collect(&self.drops, |m| match m {
-                Message::Answer(a) => Some(a),
+                Message::Answer(r) => Some(r),
                 _ => None,
             })
             .await;
@@ -563,6 +673,50 @@ impl Inner {
             .unwrap_or_default();
         self.drops.decode(query.key_expr().as_str(), &bytes)
     }
+}
+
+/// True when `reply` is what `robot` answers to `request` on its `rpc` key: an
+/// acceptance or renewal is answered by an `AcceptAck` of that robot (and round), a job offer
+/// by a `JobRecord` of that robot for that offer, a release or leave by an `Ack`. Anything
+/// else (another kind, a forged sender, a stale round) is not believed.
+pub(super) fn expected_reply(robot: &str, request: &Message, reply: &Message) -> bool {
+    match (request, reply) {
+        (Message::Accept(a), Message::AcceptAck(ack)) => {
+            ack.robot == robot && ack.request_id == a.request_id
+        }
+        (Message::Renew(_), Message::AcceptAck(ack)) => ack.robot == robot,
+        (Message::JobOffer(o), Message::JobRecord(r)) => {
+            r.agent == robot && r.offer_id == o.offer_id && r.job == o.job.id
+        }
+        (Message::Release(_) | Message::Leave(_), Message::Ack) => true,
+        (Message::Hello, Message::Status(st)) => st.robot == robot,
+        _ => false,
+    }
+}
+
+/// Counts a step performed for an agent while it lives (see [`Inner::performing`]).
+pub(super) struct Performing<'a>(&'a std::sync::atomic::AtomicUsize);
+
+impl Drop for Performing<'_> {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::SeqCst);
+    }
+}
+
+/// A fresh random token for a hold (and then a membership): SipHash keyed from the
+/// operating system's randomness (std's `RandomState`) over a counter and the clock, never
+/// 0 (0 means "no hold"). A forger that did not see the grant cannot guess it.
+pub(super) fn fresh_token() -> u64 {
+    use std::hash::{BuildHasher, Hasher};
+    static COUNTER: AtomicU64 = AtomicU64::new(0);
+    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+    h.write_u64(COUNTER.fetch_add(1, Ordering::Relaxed));
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos())
+        .unwrap_or(0);
+    h.write_u128(nanos);
+    h.finish().max(1)
 }
 
 /// A subscriber to a robot's liveliness token.
@@ -592,6 +746,5 @@ fn seed_request_ids(id: &str) -> u64 {
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_nanos() as u64)
         .unwrap_or(0);
-    // Never 0: a release with request id 0 means "everything this agent holds".
     ((h.finish() ^ nanos) & 0x0000_ffff_ffff_ffff).max(1)
 }

@@ -1,17 +1,20 @@
 //! Supervising a committed team, the agent's side after Phase 1: the team works
-//! ([`supervise`]) while the agent watches its helpers' liveliness tokens
-//! ([`watch_helpers`]) and their `Leave` messages ([`helper_left`]); a lost helper is
-//! replaced by the same recruiting routine as the first round ([`recruit`]), and the plan
-//! starts again for the new team from what the graph knows. At the end the agent releases
-//! its helpers and publishes the final [`JobRecord`] (done, or failed with the reason). A
-//! subcontract is not supervised but handed over ([`hand_over`]).
+//! ([`supervise`]) while the agent renews its helpers' memberships ([`renew_members`]: a
+//! lease each helper ends on its own when it is not renewed) and watches their liveliness
+//! tokens ([`watch_helpers`]) and their `Leave` messages ([`helper_left`], believed only
+//! with the helper's token); a lost helper is replaced by the same recruiting routine as
+//! the first round ([`recruit`]), and the plan starts again for the new team from what the
+//! graph knows. At the end the agent releases its helpers and publishes the final
+//! [`JobRecord`] (done, or failed with the reason). A subcontract is not supervised but
+//! handed over ([`hand_over`]).
 
 use super::execute::{execute, Executed};
 use super::graph::GraphHandle;
 use super::recruit::{finish_as_agent, recruit, release, Answered, Recruited};
-use super::state::Inner;
+use super::state::{Inner, Lost};
 use capmesh_core::decision::Decision;
 use capmesh_core::WorkingMode;
+use capmesh_protocol::messages::agent_to_neighbour::Renew;
 use capmesh_protocol::messages::neighbour_to_agent::Leave;
 use capmesh_protocol::messages::robot_to_observer::{EventKind, JobRecord, JobStatus, RobotState};
 use capmesh_protocol::messages::to_robot::JobOffer;
@@ -21,12 +24,24 @@ use std::time::Duration;
 use tokio::sync::mpsc::UnboundedSender;
 use tokio::task::JoinHandle;
 
-/// A helper's `Leave` (its battery ran low): a lost helper, if this robot's team works.
+/// A helper's `Leave` (its battery ran low): a lost helper, if this robot's team works and
+/// the leave carries the helper's token ([`supervise`] checks it).
 pub(super) fn helper_left(inner: &Inner, leave: &Leave) {
     if leave.agent == inner.id() {
-        tracing::info!(robot = inner.id(), helper = %leave.robot, reason = %leave.reason, "a helper left");
-        inner.helper_lost(&leave.robot);
+        tracing::info!(robot = inner.id(), helper = %leave.robot, reason = %leave.reason, "a helper leaves");
+        inner.helper_lost(Lost {
+            helper: leave.robot.clone(),
+            token: Some(leave.token),
+        });
     }
+}
+
+/// True when `lost` concerns a helper of `decision` (and, for a `Leave`, carries its token).
+fn is_member(lost: &Lost, decision: &Decision, specs: &Answered) -> bool {
+    decision.helpers.contains(&lost.helper)
+        && lost
+            .token
+            .is_none_or(|t| specs.get(&lost.helper).is_some_and(|a| a.token == t))
 }
 
 /// The team works while the agent watches its helpers. With a site (a job in a world) it
@@ -51,6 +66,7 @@ pub(super) fn supervise(
         let mut decision = d;
         let mut specs = answered;
         let mut watchers = watch_helpers(&inner, &decision.helpers, &tx).await;
+        watchers.push(renew_members(&inner, &decision, &specs, &tx));
         let mut failure = None;
         let graph = inner.team_graph().unwrap_or_default();
         let start = |decision: &Decision, specs: &Answered| {
@@ -77,9 +93,9 @@ pub(super) fn supervise(
                         // token's deletion arrives: wait a moment for it, and replace the
                         // helper rather than fail the job.
                         match tokio::time::timeout(LOST_GRACE, lost_rx.recv()).await {
-                            Ok(Some(lost)) if decision.helpers.contains(&lost) => {
-                                tracing::info!(robot = inner.id(), helper = %lost, %reason, "a step failed with its helper gone");
-                                lost
+                            Ok(Some(lost)) if is_member(&lost, &decision, &specs) => {
+                                tracing::info!(robot = inner.id(), helper = %lost.helper, %reason, "a step failed with its helper gone");
+                                lost.helper
                             }
                             _ => {
                                 failure = Some(reason);
@@ -89,10 +105,13 @@ pub(super) fn supervise(
                     }
                 },
                 Some(lost) = lost_rx.recv() => {
-                    if !decision.helpers.contains(&lost) {
+                    if !is_member(&lost, &decision, &specs) {
+                        if lost.token.is_some() {
+                            inner.drops().refused(&inner.keys().rpc(inner.id()), "leave");
+                        }
                         continue;
                     }
-                    lost
+                    lost.helper
                 }
             };
             tracing::info!(robot = inner.id(), helper = %lost, job = %offer.job.id, "lost a helper; recruiting");
@@ -121,7 +140,9 @@ pub(super) fn supervise(
                 }
             };
             for old in decision.helpers.iter().filter(|m| !new.helpers.contains(m)) {
-                release(&inner, old, 0).await;
+                if let Some(a) = specs.get(old) {
+                    release(&inner, old, 0, a.token).await;
+                }
             }
             specs.extend(answered);
             record.mode = new.mode;
@@ -129,6 +150,7 @@ pub(super) fn supervise(
             record.stack = new.stack.clone();
             decision = new;
             watchers = watch_helpers(&inner, &decision.helpers, &tx).await;
+            watchers.push(renew_members(&inner, &decision, &specs, &tx));
             inner.set_mode(RobotState::Busy);
             work = start(&decision, &specs);
         }
@@ -138,7 +160,9 @@ pub(super) fn supervise(
         }
         inner.report_losses_to(None);
         for helper in &decision.helpers {
-            release(&inner, helper, 0).await;
+            if let Some(a) = specs.get(helper) {
+                release(&inner, helper, 0, a.token).await;
+            }
         }
         finish_as_agent(&inner);
         match failure {
@@ -188,6 +212,7 @@ pub(super) async fn hand_over(
         mode: Some(WorkingMode::Solo),
         site: offer.site.clone(),
         handed_over_by: Some(inner.id().to_string()),
+        history: offer.history.clone(),
     };
     let answer = inner.rpc(&helper, &Message::JobOffer(handover)).await;
     finish_as_agent(&inner);
@@ -213,7 +238,9 @@ pub(super) async fn hand_over(
                         }
                     }
                     Some(lost) = lost_rx.recv() => {
-                        break Err(format!("{lost} vanished after the job was handed over"));
+                        if lost.token.is_none() {
+                            break Err(format!("{} vanished after the job was handed over", lost.helper));
+                        }
                     }
                 }
             }
@@ -256,20 +283,73 @@ async fn do_work(
         return Ok(None);
     };
     let me = inner.spec_now();
-    let team = capmesh_core::plan::Team::from_decision(&d, specs.values().chain([&me]))
+    let members = specs.values().map(|a| &a.spec).chain([&me]);
+    let team = capmesh_core::plan::Team::from_decision(&d, members)
         .map_err(|e| format!("no team for {}: {e}", offer.job.id))?;
-    execute(&inner, &offer, site, team, &graph).await.map(Some)
+    let tokens = specs.iter().map(|(id, a)| (id.clone(), a.token)).collect();
+    execute(&inner, &offer, site, team, &graph, &tokens)
+        .await
+        .map(Some)
 }
 
 /// How long an agent whose step failed waits to hear that the helper is gone (its
 /// liveliness token's deletion travels behind the failed step).
 const LOST_GRACE: Duration = Duration::from_millis(500);
 
+/// Renews every helper's membership every quarter of `lease_ms` (a `Renew` on its `rpc`
+/// key). A helper that answers that it is no longer in the team (its lease ran out, it
+/// freed itself) is reported on `lost`; one that does not answer is left to its liveliness
+/// watcher.
+fn renew_members(
+    inner: &Arc<Inner>,
+    decision: &Decision,
+    specs: &Answered,
+    lost: &UnboundedSender<Lost>,
+) -> JoinHandle<()> {
+    let members: Vec<(String, u64)> = decision
+        .helpers
+        .iter()
+        .filter_map(|h| specs.get(h).map(|a| (h.clone(), a.token)))
+        .collect();
+    let (inner, lost) = (inner.clone(), lost.clone());
+    tokio::spawn(async move {
+        let every = Duration::from_millis((inner.timing().lease_ms / 4).max(10));
+        let mut members = members;
+        loop {
+            tokio::time::sleep(every).await;
+            let mut renewals = tokio::task::JoinSet::new();
+            for (helper, token) in members.clone() {
+                let inner = inner.clone();
+                renewals.spawn(async move {
+                    let renew = Message::Renew(Renew {
+                        agent: inner.id().to_string(),
+                        token,
+                    });
+                    let reply = inner.rpc(&helper, &renew).await;
+                    (helper, reply)
+                });
+            }
+            while let Some(Ok((helper, reply))) = renewals.join_next().await {
+                if let Some(Message::AcceptAck(ack)) = reply {
+                    if !ack.accepted {
+                        tracing::info!(robot = inner.id(), %helper, "a helper is no longer in the team");
+                        members.retain(|(h, _)| h != &helper);
+                        let _ = lost.send(Lost {
+                            helper,
+                            token: None,
+                        });
+                    }
+                }
+            }
+        }
+    })
+}
+
 /// One liveliness watcher per helper, reporting a vanished token on `lost`.
 async fn watch_helpers(
     inner: &Arc<Inner>,
     members: &[String],
-    lost: &UnboundedSender<String>,
+    lost: &UnboundedSender<Lost>,
 ) -> Vec<JoinHandle<()>> {
     let mut watchers = Vec::new();
     for helper in members {
@@ -277,23 +357,28 @@ async fn watch_helpers(
             continue;
         };
         let lost = lost.clone();
-        let helper = helper.clone();
         // A helper that vanished before the subscriber existed sends no `Delete`: the
-        // subscriber's history must show its token (a liveliness `get` right after declaring
-        // the subscriber was seen to answer nothing, so wait for the first sample instead).
+        // subscriber's history must show its token, or a liveliness `get` find it (either
+        // alone was seen to miss a live token right after the declaration).
         let first = tokio::time::timeout(
             Duration::from_millis(inner.timing().rpc_timeout_ms),
             sub.recv_async(),
         )
         .await;
-        if !matches!(&first, Ok(Ok(s)) if s.kind() == zenoh::sample::SampleKind::Put) {
-            let _ = lost.send(helper.clone());
+        let gone = Lost {
+            helper: helper.clone(),
+            token: None,
+        };
+        if !matches!(&first, Ok(Ok(s)) if s.kind() == zenoh::sample::SampleKind::Put)
+            && !inner.is_alive(helper).await
+        {
+            let _ = lost.send(gone);
             continue;
         }
         watchers.push(tokio::spawn(async move {
             while let Ok(sample) = sub.recv_async().await {
                 if sample.kind() == zenoh::sample::SampleKind::Delete {
-                    let _ = lost.send(helper.clone());
+                    let _ = lost.send(gone);
                     return;
                 }
             }

@@ -5,6 +5,7 @@
 //! capmesh inject --job ID --to ROBOT [--scenario FILE] [--method passive|active] [--fleet NAME]
 //!                [--zenoh-config FILE] [--mode peer|client] [--listen ENDPOINT]...
 //!                [--connect ENDPOINT]... [--multicast] [--timeout-ms MS] [--json]
+//!                [--follow [--job-timeout-ms MS]]
 //! ```
 //!
 //! The job's definition comes from the scenario file (default
@@ -18,7 +19,13 @@
 //! It waits (within `--timeout-ms`) until the robot's liveliness token is visible, offers the
 //! job on the robot's `rpc` key ([`crate::fleet::offer`]) with the time that is left, and
 //! prints the outcome: `mode`, `members`, `stack`, `phase1_ms`, `status` and `reason`, or with
-//! `--json` the whole `JobRecord` as one JSON object.
+//! `--json` the whole `JobRecord` as one JSON object. A reply that does not decode, of another
+//! kind, or that is not the robot's record of this offer is skipped, not taken for the answer.
+//!
+//! With `--follow` it then follows a committed job to its final record
+//! ([`crate::follow`]), within `--job-timeout-ms`: when the agent is lost and no member of
+//! its team takes the job over, it re-offers the job (same offer id) to another live robot,
+//! lowest id first, and prints the final record (its `history` says what happened).
 //!
 //! Exit codes: **0** when the robot answered with an outcome, whatever its `status`
 //! (`committed`, `infeasible`, or `failed` when it refused the job, e.g. not idle); **2** on
@@ -29,11 +36,12 @@
 //! into the exit code with [`InjectError::exit_code`].
 
 use crate::fleet;
+use crate::follow::{self, FollowOptions};
 use anyhow::{anyhow, Result};
 use capmesh_agent::spec;
 use capmesh_mesh::{tidy, MeshArgs, Mode};
 use capmesh_protocol::keys::{check_chunk, Keys};
-use capmesh_protocol::messages::robot_to_observer::JobRecord;
+use capmesh_protocol::messages::robot_to_observer::{JobRecord, JobStatus};
 use capmesh_protocol::messages::to_robot::JobOffer;
 use capmesh_protocol::{JobSpec, Method};
 use std::path::PathBuf;
@@ -77,6 +85,13 @@ pub struct Args {
     /// Print the JobRecord as one JSON object.
     #[arg(long)]
     pub json: bool,
+    /// Follow a committed job to its final record, re-offering it to another live robot
+    /// when its agent is lost with no successor.
+    #[arg(long)]
+    pub follow: bool,
+    /// With --follow: the longest the job may take to its final record.
+    #[arg(long, value_name = "MS", default_value_t = 300_000)]
+    pub job_timeout_ms: u64,
 }
 
 /// Why an injection did not produce an outcome.
@@ -187,26 +202,54 @@ async fn offer(
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_nanos() as u64)
         .unwrap_or(1);
+    let job_offer = JobOffer {
+        offer_id,
+        job: job.clone(),
+        method: args.method,
+        mode: None,
+        site: None,
+        handed_over_by: None,
+        history: Vec::new(),
+    };
+    // Declared before the offer, so that no record of it slips by.
+    let records = if args.follow {
+        let sub = tokio::time::timeout(
+            Duration::from_secs(5),
+            session.declare_subscriber(keys.all_decisions()),
+        )
+        .await
+        .map_err(|_| mesh(anyhow!("the records subscriber was not declared in time")))?
+        .map_err(|e| mesh(anyhow!("records subscriber: {}", tidy(&e.to_string()))))?;
+        Some(sub)
+    } else {
+        None
+    };
     // `fleet::offer` is bounded by its own timeout; the outer one is a backstop.
     let answer = tokio::time::timeout(
         left + Duration::from_millis(500),
-        fleet::offer(
-            session,
-            keys,
-            &args.to,
-            &JobOffer {
-                offer_id,
-                job: job.clone(),
-                method: args.method,
-                mode: None,
-                site: None,
-                handed_over_by: None,
-            },
-            left,
-        ),
+        fleet::offer(session, keys, &args.to, &job_offer, left),
     )
     .await;
     match answer {
+        Ok(Ok(record)) if record.status == JobStatus::Committed && records.is_some() => {
+            let opts = FollowOptions {
+                job_timeout: Duration::from_millis(args.job_timeout_ms),
+                ..FollowOptions::default()
+            };
+            let records = records.as_ref().expect("declared with --follow");
+            follow::follow(
+                session,
+                keys,
+                records,
+                &job_offer,
+                record,
+                &opts,
+                &follow::AnyLiveRobot,
+            )
+            .await
+            .map(|f| f.record)
+            .map_err(mesh)
+        }
         Ok(Ok(record)) => Ok(record),
         Ok(Err(e)) => Err(mesh(e.context(format!(
             "robot `{}` is on the mesh but gave no Phase 1 outcome within {} ms",
@@ -271,5 +314,8 @@ pub fn outcome(r: &JobRecord) -> String {
     out.push_str(&format!("phase1_ms: {:.1}\n", r.phase1_ms));
     out.push_str(&format!("status:    {status}\n"));
     out.push_str(&format!("reason:    {reason}\n"));
+    for line in &r.history {
+        out.push_str(&format!("history:   {line}\n"));
+    }
     out
 }

@@ -1,0 +1,332 @@
+//! Following an offered job to its one final record, as whoever offered it does (`capmesh
+//! sim`'s orchestrator, `capmesh inject --follow`): no job is silently dropped.
+//!
+//! Every record of one offered job carries its `offer_id`, whichever robot ends up its agent.
+//! [`follow`] reads them from `robot/*/decision` (a subscriber declared before the offer)
+//! and watches the liveliness token of the robot responsible for the job: the agent of the
+//! last `committed` record. When that robot is lost:
+//! - a member of its team that takes the job over says so at once (a `committed` record
+//!   from another robot, `taken over by S1 after M2 was lost`): the successor is followed;
+//! - when no such record comes within [`FollowOptions::takeover_grace`] (no survivor, or a
+//!   team without a shared graph), the job is **re-offered** with the same `offer_id` to
+//!   another live robot, chosen by the caller ([`Reoffer`]), which starts Phase 1 afresh;
+//!   its records say so in their `history` (`re-offered to L1 after M2 was lost`).
+//!
+//! The first record of the offer that is not `committed` (done, failed, infeasible) is the
+//! final one. When no robot takes a re-offer, [`follow`] makes the final record itself:
+//! failed, with the reason.
+
+use crate::fleet;
+use anyhow::Result;
+use capmesh_protocol::keys::Keys;
+use capmesh_protocol::messages::robot_to_observer::{JobRecord, JobStatus};
+use capmesh_protocol::messages::to_robot::JobOffer;
+use capmesh_protocol::Message;
+use std::collections::BTreeSet;
+use std::time::Duration;
+use zenoh::sample::SampleKind;
+use zenoh::Session;
+
+/// A subscriber to the fleet's records (`robot/*/decision`).
+pub type Records =
+    zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+
+/// How [`follow`] waits and re-offers.
+#[derive(Debug, Clone)]
+pub struct FollowOptions {
+    /// How long after the responsible robot is lost a successor may take to say it took the
+    /// job over, before the job is re-offered.
+    pub takeover_grace: Duration,
+    /// The most robots a lost job is re-offered to, in all.
+    pub max_reoffers: u32,
+    /// How long one re-offer may take to be answered (its Phase 1 outcome).
+    pub offer_timeout: Duration,
+    /// The longest the whole job may take, from the first record to the final one.
+    pub job_timeout: Duration,
+}
+
+impl Default for FollowOptions {
+    fn default() -> Self {
+        Self {
+            takeover_grace: Duration::from_secs(3),
+            max_reoffers: 8,
+            offer_timeout: Duration::from_secs(30),
+            job_timeout: Duration::from_secs(300),
+        }
+    }
+}
+
+/// What the caller knows about re-offering a lost job.
+pub trait Reoffer {
+    /// The robots to re-offer the job to, best first, among the `live` ones (never one in
+    /// `lost`).
+    fn candidates(&self, live: &BTreeSet<String>, lost: &BTreeSet<String>) -> Vec<String>;
+
+    /// The offer as it should go out now (e.g. the site as the world holds it now).
+    fn refresh(&self, offer: &mut JobOffer);
+}
+
+/// Re-offers to any live robot, lowest id first, with the offer as it was.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct AnyLiveRobot;
+
+impl Reoffer for AnyLiveRobot {
+    fn candidates(&self, live: &BTreeSet<String>, lost: &BTreeSet<String>) -> Vec<String> {
+        live.difference(lost).cloned().collect()
+    }
+
+    fn refresh(&self, _offer: &mut JobOffer) {}
+}
+
+/// How a followed job ended.
+#[derive(Debug, Clone)]
+pub struct Followed {
+    /// The final record.
+    pub record: JobRecord,
+    /// Robots it was re-offered to.
+    pub reoffers: u32,
+    /// Robots found lost while they were responsible for it.
+    pub lost: Vec<String>,
+}
+
+/// Follows `offer`, whose Phase 1 outcome was `first` (a `committed` record), to its final
+/// record (see the module documentation). `records` must have been declared before the offer
+/// went out.
+pub async fn follow(
+    session: &Session,
+    keys: &Keys,
+    records: &Records,
+    offer: &JobOffer,
+    first: JobRecord,
+    opts: &FollowOptions,
+    reoffer: &dyn Reoffer,
+) -> Result<Followed> {
+    let deadline = tokio::time::Instant::now() + opts.job_timeout;
+    let mut responsible = first.agent.clone();
+    let mut lost: Vec<String> = Vec::new();
+    let mut reoffers = 0;
+    let mut offer = offer.clone();
+    let mut latest = first;
+    'follow: loop {
+        let watch = watch(session, keys, &responsible).await;
+        let mut gone = !watch.present;
+        loop {
+            if gone {
+                break;
+            }
+            let next = tokio::time::timeout_at(deadline, async {
+                tokio::select! {
+                    r = next_record(records, offer.offer_id) => Event::Record(r.map(Box::new)),
+                    lost = lost_token(&watch) => Event::Lost(lost),
+                }
+            })
+            .await;
+            match next {
+                Err(_) => {
+                    return Ok(Followed {
+                        record: synthetic(
+                            &latest,
+                            format!(
+                                "no final record within {:?} ({responsible} was responsible)",
+                                opts.job_timeout
+                            ),
+                        ),
+                        reoffers,
+                        lost,
+                    })
+                }
+                Ok(Event::Record(None)) => anyhow::bail!("the records subscriber closed"),
+                Ok(Event::Record(Some(r))) if r.status != JobStatus::Committed => {
+                    return Ok(Followed {
+                        record: *r,
+                        reoffers,
+                        lost,
+                    })
+                }
+                Ok(Event::Record(Some(r))) => {
+                    let moved = r.agent != responsible;
+                    responsible = r.agent.clone();
+                    latest = *r;
+                    if moved {
+                        continue 'follow;
+                    }
+                }
+                Ok(Event::Lost(true)) => gone = true,
+                Ok(Event::Lost(false)) => {}
+            }
+        }
+        // The responsible robot is lost: a successor says so, or the job is re-offered.
+        tracing::info!(robot = %responsible, job = %offer.job.id, "the job's agent is lost");
+        lost.push(responsible.clone());
+        let grace = tokio::time::Instant::now() + opts.takeover_grace;
+        loop {
+            match tokio::time::timeout_at(grace.min(deadline), next_record(records, offer.offer_id))
+                .await
+            {
+                Ok(Some(r)) if r.status != JobStatus::Committed => {
+                    return Ok(Followed {
+                        record: r,
+                        reoffers,
+                        lost,
+                    })
+                }
+                Ok(Some(r)) if !lost.contains(&r.agent) => {
+                    responsible = r.agent.clone();
+                    latest = r;
+                    continue 'follow;
+                }
+                Ok(Some(_)) => {}
+                Ok(None) => anyhow::bail!("the records subscriber closed"),
+                Err(_) => break,
+            }
+        }
+        let live = live_robots(session, keys).await;
+        let lost_set: BTreeSet<String> = lost.iter().cloned().collect();
+        let mut refusals = Vec::new();
+        for candidate in reoffer.candidates(&live, &lost_set) {
+            if reoffers >= opts.max_reoffers {
+                break;
+            }
+            reoffers += 1;
+            let mut again = offer.clone();
+            reoffer.refresh(&mut again);
+            again.handed_over_by = None;
+            again.history.push(format!(
+                "re-offered to {candidate} after {} was lost",
+                lost.join(", ")
+            ));
+            let answer = fleet::offer(session, keys, &candidate, &again, opts.offer_timeout).await;
+            match answer {
+                Ok(r) if r.status == JobStatus::Committed => {
+                    offer = again;
+                    responsible = r.agent.clone();
+                    latest = r;
+                    continue 'follow;
+                }
+                Ok(r) if r.status == JobStatus::Failed => {
+                    refusals.push(format!(
+                        "{candidate}: {}",
+                        r.reason.unwrap_or_else(|| "refused".into())
+                    ));
+                }
+                Ok(r) => {
+                    return Ok(Followed {
+                        record: r,
+                        reoffers,
+                        lost,
+                    })
+                }
+                Err(e) => refusals.push(format!("{candidate}: {e:#}")),
+            }
+        }
+        let why = format!(
+            "{} was lost and nobody took the job over; re-offered to {reoffers} robot(s){}",
+            lost.join(", "),
+            if refusals.is_empty() {
+                String::new()
+            } else {
+                format!(": {}", refusals.join("; "))
+            }
+        );
+        return Ok(Followed {
+            record: synthetic(&latest, why),
+            reoffers,
+            lost,
+        });
+    }
+}
+
+enum Event {
+    Record(Option<Box<JobRecord>>),
+    Lost(bool),
+}
+
+/// The final record [`follow`] makes itself when no robot gives one: failed, with `why`.
+fn synthetic(latest: &JobRecord, why: String) -> JobRecord {
+    let mut r = latest.clone();
+    r.status = JobStatus::Failed;
+    r.completion_s = None;
+    r.history.push(why.clone());
+    r.reason = Some(why);
+    r
+}
+
+/// The next record of offer `offer_id` (others are skipped); `None` when the subscriber
+/// closed.
+async fn next_record(records: &Records, offer_id: u64) -> Option<JobRecord> {
+    loop {
+        let sample = records.recv_async().await.ok()?;
+        if let Ok(Message::JobRecord(r)) =
+            capmesh_protocol::wire::decode(&sample.payload().to_bytes())
+        {
+            if r.offer_id == offer_id {
+                return Some(r);
+            }
+        }
+    }
+}
+
+/// A robot's liveliness, watched: whether its token was there when the watch began.
+struct Watch {
+    present: bool,
+    sub: Option<Records>,
+}
+
+async fn watch(session: &Session, keys: &Keys, robot: &str) -> Watch {
+    let key = keys.alive(robot);
+    let sub = tokio::time::timeout(
+        Duration::from_secs(5),
+        session.liveliness().declare_subscriber(&key).history(true),
+    )
+    .await
+    .ok()
+    .and_then(Result::ok);
+    let mut present = false;
+    if let Some(sub) = &sub {
+        if let Ok(Ok(s)) = tokio::time::timeout(Duration::from_millis(500), sub.recv_async()).await
+        {
+            present = s.kind() == SampleKind::Put;
+        }
+    }
+    if !present {
+        present = live_robots(session, keys).await.contains(robot);
+    }
+    Watch { present, sub }
+}
+
+/// Resolves when the watched token goes (`true`); never when it cannot be watched.
+async fn lost_token(watch: &Watch) -> bool {
+    let Some(sub) = &watch.sub else {
+        return std::future::pending().await;
+    };
+    loop {
+        match sub.recv_async().await {
+            Ok(s) if s.kind() == SampleKind::Delete => return true,
+            Ok(_) => {}
+            Err(_) => return std::future::pending().await,
+        }
+    }
+}
+
+/// The robots whose liveliness tokens are on the mesh now.
+pub async fn live_robots(session: &Session, keys: &Keys) -> BTreeSet<String> {
+    let mut live = BTreeSet::new();
+    let timeout = Duration::from_secs(2);
+    let Ok(Ok(replies)) = tokio::time::timeout(
+        timeout,
+        session.liveliness().get(keys.all_alive()).timeout(timeout),
+    )
+    .await
+    else {
+        return live;
+    };
+    let deadline = tokio::time::Instant::now() + timeout + Duration::from_millis(500);
+    while let Ok(Ok(reply)) = tokio::time::timeout_at(deadline, replies.recv_async()).await {
+        if let Ok(sample) = reply.result() {
+            if let Some(id) = keys.robot_of(sample.key_expr().as_str()) {
+                live.insert(id.to_string());
+            }
+        }
+    }
+    live
+}
