@@ -10,7 +10,8 @@
 //! - when no such record comes within [`FollowOptions::takeover_grace`] (no survivor, or a
 //!   team without a shared graph), the job is **re-offered** with the same `offer_id` to
 //!   another live robot, chosen by the caller ([`Reoffer`]), which starts Phase 1 afresh;
-//!   its records say so in their `history` (`re-offered to L1 after M2 was lost`).
+//!   its records say so in their `history` (`re-offered to L1 after M2 was lost and no
+//!   member took the job over`).
 //!
 //! The first record of the offer that is not `committed` (done, failed, infeasible) is the
 //! final one. When no robot takes a re-offer, [`follow`] makes the final record itself:
@@ -192,7 +193,7 @@ pub async fn follow(
             reoffer.refresh(&mut again);
             again.handed_over_by = None;
             again.history.push(format!(
-                "re-offered to {candidate} after {} was lost",
+                "re-offered to {candidate} after {} was lost and no member took the job over",
                 lost.join(", ")
             ));
             let answer = fleet::offer(session, keys, &candidate, &again, opts.offer_timeout).await;

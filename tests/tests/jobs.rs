@@ -782,3 +782,160 @@ async fn a_subcontract_hands_the_job_over_and_frees_the_agent() {
     assert!(job_layer_done(&g));
     assert_eq!(robots_in(&g), BTreeSet::from(["S1".to_string()]));
 }
+
+/// Every record on the fleet's decision keys: declared before a job is offered, so that
+/// [`finals_of`] can count its final records.
+async fn all_records(sim: &Simulation) -> Decisions {
+    let key = sim.fleet().keys().all_decisions();
+    within("records", async {
+        sim.fleet().client().declare_subscriber(key).await
+    })
+    .await
+    .unwrap()
+}
+
+/// The final records (not `committed`) of offer `offer_id` published so far (and in the
+/// next half second).
+async fn finals_of(records: &Decisions, offer_id: u64) -> Vec<JobRecord> {
+    use capmesh_protocol::{wire, Message};
+    let mut out = Vec::new();
+    while let Ok(Ok(sample)) =
+        tokio::time::timeout(Duration::from_millis(500), records.recv_async()).await
+    {
+        if let Ok(Message::JobRecord(r)) = wire::decode(&sample.payload().to_bytes()) {
+            if r.offer_id == offer_id && r.status != JobStatus::Committed {
+                out.push(r);
+            }
+        }
+    }
+    out
+}
+
+/// Waits until `robot` holds a team graph in which it is a member (the agent shared the
+/// team's robot layer): what a member needs to take the job over.
+async fn knows_its_team(sim: &Simulation, robot: &str) {
+    within("the team's graph reaches the member", async {
+        loop {
+            let g = sim.fleet().robot(robot).unwrap().team_graph();
+            if g.is_some_and(|g| robots_in(&g).contains(robot)) {
+                return;
+            }
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+    })
+    .await
+}
+
+/// The agent vanishes in the middle of the job (its session closes: its liveliness token
+/// goes): S1, the only surviving member, is the successor (the lowest live id of the team's
+/// graph), takes the job over as its agent and finishes it from what the graph knows; the
+/// final record says so, and it is the job's one final record.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_agent_lost_mid_job_is_taken_over_by_a_member() {
+    let (s, sim, decisions) = slow_sim_watching("jobstakeover", "S2").await;
+    let records = all_records(&sim).await;
+    let lose_the_agent = async {
+        let r = committed(&decisions).await;
+        assert_eq!(r.helpers, strings(&["S1"]), "{r:?}");
+        knows_its_team(&sim, "S1").await;
+        sim.fleet()
+            .robot("S2")
+            .unwrap()
+            .session()
+            .close()
+            .await
+            .unwrap();
+    };
+    let job = s.job("job2").unwrap();
+    let (followed, ()) = within("job2 with a lost agent", async {
+        tokio::join!(
+            sim.run_job_followed(JobRun {
+                job,
+                agent: "S2",
+                method: Method::Passive,
+                mode: None,
+            }),
+            lose_the_agent
+        )
+    })
+    .await;
+    let followed = followed.unwrap();
+    let record = &followed.record;
+    assert_eq!(record.status, JobStatus::Done, "{record:?}");
+    assert_eq!(record.agent, "S1", "{record:?}");
+    assert_eq!(
+        record.history,
+        strings(&["taken over by S1 after S2 was lost"]),
+        "{record:?}"
+    );
+    assert_eq!(followed.reoffers, 0, "{followed:?}");
+    assert_eq!(followed.lost, strings(&["S2"]), "{followed:?}");
+    assert!(record.completion_s.is_some_and(|c| c > 0.0), "{record:?}");
+    let s1 = sim.fleet().robot("S1").unwrap();
+    assert_eq!(s1.stats().taken_over, 1);
+    let g = s1.team_graph().unwrap();
+    assert!(job_layer_done(&g), "S1's graph says the job is done");
+    assert!(!robots_in(&g).contains("S2"), "S2 left the robot layer");
+    let finals = finals_of(&records, record.offer_id).await;
+    assert_eq!(finals.len(), 1, "one final record: {finals:?}");
+}
+
+/// The agent and its only helper vanish mid-job: no member survives, so whoever offered
+/// the job (the simulation, watching the agent's liveliness) re-offers it, with the site as
+/// it stands, to the live robot nearest the table, which starts Phase 1 afresh and finishes
+/// it; the final record says so.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_agent_lost_with_its_team_is_re_offered_and_done_by_others() {
+    let (s, sim, decisions) = slow_sim_watching("jobsreoffer", "S2").await;
+    let records = all_records(&sim).await;
+    let lose_the_team = async {
+        let r = committed(&decisions).await;
+        assert_eq!(r.helpers, strings(&["S1"]), "{r:?}");
+        knows_its_team(&sim, "S1").await;
+        for id in ["S1", "S2"] {
+            sim.fleet()
+                .robot(id)
+                .unwrap()
+                .session()
+                .close()
+                .await
+                .unwrap();
+        }
+    };
+    let job = s.job("job2").unwrap();
+    let (followed, ()) = within("job2 with its team lost", async {
+        tokio::join!(
+            sim.run_job_followed(JobRun {
+                job,
+                agent: "S2",
+                method: Method::Passive,
+                mode: None,
+            }),
+            lose_the_team
+        )
+    })
+    .await;
+    let followed = followed.unwrap();
+    let record = &followed.record;
+    assert_eq!(record.status, JobStatus::Done, "{record:?}");
+    assert!(
+        !["S1", "S2"].contains(&record.agent.as_str()),
+        "done by another robot: {record:?}"
+    );
+    assert!(
+        !record.helpers.iter().any(|h| h == "S1" || h == "S2"),
+        "{record:?}"
+    );
+    assert_eq!(followed.reoffers, 1, "{followed:?}");
+    assert_eq!(
+        record.history,
+        [format!(
+            "re-offered to {} after S2 was lost and no member took the job over",
+            record.agent
+        )],
+        "{record:?}"
+    );
+    assert!(record.completion_s.is_some_and(|c| c > 0.0), "{record:?}");
+    let finals = finals_of(&records, record.offer_id).await;
+    assert_eq!(finals.len(), 1, "one final record: {finals:?}");
+}

@@ -252,7 +252,12 @@ pub fn summary(records: &[JobRecord]) -> String {
                 .map(|c| format!("{c:.1}"))
                 .unwrap_or_else(|| "-".into()),
             r.status.to_string(),
-            r.reason.as_deref().unwrap_or("")
+            r.reason
+                .iter()
+                .chain(&r.history)
+                .cloned()
+                .collect::<Vec<_>>()
+                .join("; ")
         );
     }
     let count = |status| records.iter().filter(|r| r.status == status).count();
