@@ -846,3 +846,154 @@ async fn forged_replies_and_releases_are_not_believed() {
     let _ = forger.close().await;
     within("stop", fleet.stop()).await;
 }
+
+// ---- many jobs at once (issue 12, item 2) ----
+
+/// Every record of a burst: answered (a record of that robot for that offer), and a reason
+/// for each that is not committed.
+fn check_answered(records: &[capmesh_protocol::messages::robot_to_observer::JobRecord]) {
+    for r in records {
+        match r.status {
+            JobStatus::Committed => {}
+            JobStatus::Failed | JobStatus::Infeasible => assert!(
+                r.reason.as_deref().is_some_and(|x| !x.is_empty()),
+                "a refusal without a reason: {r:?}"
+            ),
+            JobStatus::Done => panic!("a Phase 1 outcome is not done: {r:?}"),
+        }
+    }
+}
+
+/// The committed teams of a burst share no robot, and every member is in its agent's team.
+fn no_robot_in_two_teams(
+    fleet: &Fleet,
+    records: &[capmesh_protocol::messages::robot_to_observer::JobRecord],
+) -> usize {
+    let mut member_of: BTreeMap<String, String> = BTreeMap::new();
+    let mut committed = 0;
+    for r in records.iter().filter(|r| r.status == JobStatus::Committed) {
+        committed += 1;
+        for m in r.helpers.iter().chain(std::iter::once(&r.agent)) {
+            if let Some(other) = member_of.insert(m.clone(), r.agent.clone()) {
+                panic!("{m} is in the teams of {other} and {}", r.agent);
+            }
+        }
+        for m in &r.helpers {
+            assert_eq!(
+                fleet.robot(m).unwrap().team_of().as_deref(),
+                Some(r.agent.as_str()),
+                "{m}"
+            );
+        }
+    }
+    committed
+}
+
+/// A burst of 200 job offers, first all to one robot, then across a fleet of 24 in one
+/// neighbourhood (teams keep working for a minute, so every team formed during the burst
+/// stands at its end): every offer is answered, within bounded time, committed or refused
+/// with a reason (not idle, overloaded, infeasible, acceptances failed); no robot is in two
+/// teams. Each robot handles at most `max_in_flight` queries at once.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_burst_of_200_offers_is_answered() {
+    let s = paper();
+    let mut members = Vec::new();
+    for copy in 0..2 {
+        for r in &s.robots {
+            let mut spec = r.clone();
+            spec.id = format!("{}-{copy}", r.id);
+            members.push(member(&spec, "all", &["all"]));
+        }
+    }
+    let mut opts = options("burst");
+    opts.timing.work_ms = 60_000;
+    opts.timing.max_in_flight = 16;
+    let ids: Vec<String> = members.iter().map(|m| m.spec.id.clone()).collect();
+    let fleet = Arc::new(within("start", Fleet::start(members, &opts)).await.unwrap());
+    let jobs = ["job2", "job3a", "job1", "job4", "job3b"];
+    let burst = |targets: Vec<String>| {
+        let mut offers = tokio::task::JoinSet::new();
+        for (i, agent) in targets.into_iter().enumerate() {
+            let job = s.job(jobs[i % jobs.len()]).unwrap().clone();
+            let fleet = fleet.clone();
+            let method = [Method::Passive, Method::Active][i % 2];
+            offers.spawn(async move { fleet.offer(&job, &agent, method).await });
+        }
+        offers
+    };
+
+    // 200 offers to one robot: it takes one, and refuses the rest with a reason.
+    let started = std::time::Instant::now();
+    let mut offers = burst(vec!["M1-0".to_string(); 200]);
+    let mut records = Vec::new();
+    while let Some(done) = within("offers to one robot", offers.join_next()).await {
+        records.push(done.unwrap().expect("every offer is answered"));
+    }
+    let one_s = started.elapsed().as_secs_f64();
+    assert_eq!(records.len(), 200);
+    check_answered(&records);
+    assert_eq!(no_robot_in_two_teams(&fleet, &records), 1, "{records:?}");
+    for r in records.iter().filter(|r| r.status != JobStatus::Committed) {
+        let reason = r.reason.as_deref().unwrap();
+        assert!(
+            reason.contains("is not idle") || reason.contains("overloaded"),
+            "{reason}"
+        );
+    }
+
+    // 200 offers across the fleet (the robots not yet in a team, in turn).
+    let started = std::time::Instant::now();
+    let busy: Vec<String> = records
+        .iter()
+        .filter(|r| r.status == JobStatus::Committed)
+        .flat_map(|r| r.helpers.iter().chain([&r.agent]).cloned())
+        .collect();
+    let targets: Vec<String> = (0..200).map(|i| ids[i % ids.len()].clone()).collect();
+    let mut offers = burst(targets);
+    let mut across = Vec::new();
+    while let Some(done) = within("offers across the fleet", offers.join_next()).await {
+        across.push(done.unwrap().expect("every offer is answered"));
+    }
+    let fleet_s = started.elapsed().as_secs_f64();
+    assert_eq!(across.len(), 200);
+    check_answered(&across);
+    let all: Vec<_> = records.iter().chain(&across).cloned().collect();
+    let committed = no_robot_in_two_teams(&fleet, &all);
+    assert!(
+        committed >= 4,
+        "only {committed} team(s) formed: {across:?}"
+    );
+    for id in &busy {
+        assert!(
+            !across
+                .iter()
+                .any(|r| r.status == JobStatus::Committed && &r.agent == id),
+            "{id} was in a team already"
+        );
+    }
+    // Bounded: within the fleet's offer timeout (30 s), whatever the machine.
+    assert!(one_s < 30.0 && fleet_s < 30.0, "{one_s} s, {fleet_s} s");
+    let kinds = |rs: &[capmesh_protocol::messages::robot_to_observer::JobRecord]| {
+        let mut k: BTreeMap<String, usize> = BTreeMap::new();
+        for r in rs {
+            let reason = r.reason.as_deref().unwrap_or("");
+            let why = ["not idle", "overloaded", "acceptances", "low on battery"]
+                .into_iter()
+                .find(|w| reason.contains(w))
+                .unwrap_or("");
+            *k.entry(format!("{} {why}", r.status).trim().to_string())
+                .or_default() += 1;
+        }
+        k
+    };
+    eprintln!(
+        "burst: 200 offers to one robot answered in {one_s:.2} s {:?}; 200 across 24 robots \
+         in {fleet_s:.2} s {:?}",
+        kinds(&records),
+        kinds(&across)
+    );
+    let Ok(fleet) = Arc::try_unwrap(fleet) else {
+        panic!("fleet still shared")
+    };
+    within("stop", fleet.stop()).await;
+}
