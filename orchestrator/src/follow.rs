@@ -9,7 +9,9 @@
 //!   from another robot, `taken over by S1 after M2 was lost`): the successor is followed;
 //! - when no such record comes within [`FollowOptions::takeover_grace`] (no survivor, or a
 //!   team without a shared graph), the job is **re-offered** with the same `offer_id` to
-//!   another live robot, chosen by the caller ([`Reoffer`]), which starts Phase 1 afresh;
+//!   another live robot, chosen by the caller ([`Reoffer`]), which starts Phase 1 afresh
+//!   (a robot that refuses it, or finds it infeasible from where it stands, passes it on to
+//!   the next candidate);
 //!   its records say so in their `history` (`re-offered to L1 after M2 was lost and no
 //!   member took the job over`).
 //!
@@ -32,6 +34,12 @@ use zenoh::Session;
 pub type Records =
     zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
 
+/// Passes over the live robots when re-offering a lost job.
+const REOFFER_PASSES: usize = 3;
+
+/// The pause between two passes.
+const REOFFER_PAUSE: Duration = Duration::from_secs(1);
+
 /// How [`follow`] waits and re-offers.
 #[derive(Debug, Clone)]
 pub struct FollowOptions {
@@ -50,7 +58,7 @@ impl Default for FollowOptions {
     fn default() -> Self {
         Self {
             takeover_grace: Duration::from_secs(3),
-            max_reoffers: 8,
+            max_reoffers: 24,
             offer_timeout: Duration::from_secs(30),
             job_timeout: Duration::from_secs(300),
         }
@@ -88,6 +96,8 @@ pub struct Followed {
     pub reoffers: u32,
     /// Robots found lost while they were responsible for it.
     pub lost: Vec<String>,
+    /// Robots that did not take a re-offer, and why.
+    pub refusals: Vec<String>,
 }
 
 /// Follows `offer`, whose Phase 1 outcome was `first` (a `committed` record), to its final
@@ -134,6 +144,7 @@ pub async fn follow(
                         ),
                         reoffers,
                         lost,
+                        refusals: Vec::new(),
                     })
                 }
                 Ok(Event::Record(None)) => anyhow::bail!("the records subscriber closed"),
@@ -142,6 +153,7 @@ pub async fn follow(
                         record: *r,
                         reoffers,
                         lost,
+                        refusals: Vec::new(),
                     })
                 }
                 Ok(Event::Record(Some(r))) => {
@@ -169,6 +181,7 @@ pub async fn follow(
                         record: r,
                         reoffers,
                         lost,
+                        refusals: Vec::new(),
                     })
                 }
                 Ok(Some(r)) if !lost.contains(&r.agent) => {
@@ -181,44 +194,63 @@ pub async fn follow(
                 Err(_) => break,
             }
         }
-        let live = live_robots(session, keys).await;
         let lost_set: BTreeSet<String> = lost.iter().cloned().collect();
         let mut refusals = Vec::new();
-        for candidate in reoffer.candidates(&live, &lost_set) {
-            if reoffers >= opts.max_reoffers {
-                break;
+        let mut infeasible = None;
+        // Robots that are busy now (held by the lost agent's last round, say, until the
+        // hold runs out) may take it a moment later: a few passes, a pause between them.
+        'passes: for pass in 0..REOFFER_PASSES {
+            if pass > 0 {
+                if tokio::time::Instant::now() + REOFFER_PAUSE >= deadline {
+                    break;
+                }
+                tokio::time::sleep(REOFFER_PAUSE).await;
             }
-            reoffers += 1;
-            let mut again = offer.clone();
-            reoffer.refresh(&mut again);
-            again.handed_over_by = None;
-            again.history.push(format!(
-                "re-offered to {candidate} after {} was lost and no member took the job over",
-                lost.join(", ")
-            ));
-            let answer = fleet::offer(session, keys, &candidate, &again, opts.offer_timeout).await;
-            match answer {
-                Ok(r) if r.status == JobStatus::Committed => {
-                    offer = again;
-                    responsible = r.agent.clone();
-                    latest = r;
-                    continue 'follow;
+            let live = live_robots(session, keys).await;
+            for candidate in reoffer.candidates(&live, &lost_set) {
+                if reoffers >= opts.max_reoffers || tokio::time::Instant::now() >= deadline {
+                    break 'passes;
                 }
-                Ok(r) if r.status == JobStatus::Failed => {
-                    refusals.push(format!(
-                        "{candidate}: {}",
-                        r.reason.unwrap_or_else(|| "refused".into())
-                    ));
+                reoffers += 1;
+                let mut again = offer.clone();
+                reoffer.refresh(&mut again);
+                again.handed_over_by = None;
+                again.history.push(format!(
+                    "re-offered to {candidate} after {} was lost and no member took the job over",
+                    lost.join(", ")
+                ));
+                let answer =
+                    fleet::offer(session, keys, &candidate, &again, opts.offer_timeout).await;
+                match answer {
+                    Ok(r) if r.status == JobStatus::Committed => {
+                        offer = again;
+                        responsible = r.agent.clone();
+                        latest = r;
+                        continue 'follow;
+                    }
+                    Ok(r) => {
+                        // Refused (not idle), or infeasible from where it stands: the next
+                        // robot may do it.
+                        refusals.push(format!(
+                            "{candidate}: {}",
+                            r.reason.clone().unwrap_or_else(|| r.status.to_string())
+                        ));
+                        if r.status == JobStatus::Infeasible {
+                            infeasible = Some(r);
+                        }
+                    }
+                    Err(e) => refusals.push(format!("{candidate}: {e:#}")),
                 }
-                Ok(r) => {
-                    return Ok(Followed {
-                        record: r,
-                        reoffers,
-                        lost,
-                    })
-                }
-                Err(e) => refusals.push(format!("{candidate}: {e:#}")),
             }
+        }
+        if let Some(r) = infeasible {
+            // Nobody could: the last robot that judged the job says why.
+            return Ok(Followed {
+                record: r,
+                reoffers,
+                lost,
+                refusals,
+            });
         }
         let why = format!(
             "{} was lost and nobody took the job over; re-offered to {reoffers} robot(s){}",
@@ -233,6 +265,7 @@ pub async fn follow(
             record: synthetic(&latest, why),
             reoffers,
             lost,
+            refusals,
         });
     }
 }

@@ -217,6 +217,7 @@ impl Simulation {
                 record: first,
                 reoffers: 0,
                 lost: Vec::new(),
+                refusals: Vec::new(),
             });
         }
         let opts = FollowOptions {

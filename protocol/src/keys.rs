@@ -3,7 +3,7 @@
 //! | key expression | kind | carries |
 //! |---|---|---|
 //! | `capmesh/<fleet>/scope/<scope>/favor` | queryable of each robot listening on `<scope>` | favor and capability requests (Phase 1 rounds) |
-//! | `capmesh/<fleet>/robot/<id>/rpc` | queryable of robot `<id>` | job offers, acceptances, releases, team commits |
+//! | `capmesh/<fleet>/robot/<id>/rpc` | queryable of robot `<id>` | job offers, acceptances, renewals, releases, leaves, steps |
 //! | `capmesh/<fleet>/robot/<id>/status` | publication of robot `<id>` | state, LED, pose, battery |
 //! | `capmesh/<fleet>/robot/<id>/decision` | publication of robot `<id>` | each Phase 1 outcome it reached as an agent |
 //! | `capmesh/<fleet>/alive/<id>` | liveliness token of robot `<id>` | presence |

@@ -882,8 +882,8 @@ async fn an_agent_lost_mid_job_is_taken_over_by_a_member() {
 
 /// The agent and its only helper vanish mid-job: no member survives, so whoever offered
 /// the job (the simulation, watching the agent's liveliness) re-offers it, with the site as
-/// it stands, to the live robot nearest the table, which starts Phase 1 afresh and finishes
-/// it; the final record says so.
+/// it stands, to the live robot nearest the table (or the next, when that one cannot take
+/// it), which starts Phase 1 afresh and finishes it; the final record says so.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_agent_lost_with_its_team_is_re_offered_and_done_by_others() {
     let (s, sim, decisions) = slow_sim_watching("jobsreoffer", "S2").await;
@@ -917,7 +917,7 @@ async fn an_agent_lost_with_its_team_is_re_offered_and_done_by_others() {
     .await;
     let followed = followed.unwrap();
     let record = &followed.record;
-    assert_eq!(record.status, JobStatus::Done, "{record:?}");
+    assert_eq!(record.status, JobStatus::Done, "{:?}", followed.refusals);
     assert!(
         !["S1", "S2"].contains(&record.agent.as_str()),
         "done by another robot: {record:?}"
@@ -926,7 +926,9 @@ async fn an_agent_lost_with_its_team_is_re_offered_and_done_by_others() {
         !record.helpers.iter().any(|h| h == "S1" || h == "S2"),
         "{record:?}"
     );
-    assert_eq!(followed.reoffers, 1, "{followed:?}");
+    // The nearest live robot may refuse it or find it infeasible from where it stands; the
+    // next one is asked then.
+    assert!(followed.reoffers >= 1, "{followed:?}");
     assert_eq!(
         record.history,
         [format!(
@@ -940,8 +942,12 @@ async fn an_agent_lost_with_its_team_is_re_offered_and_done_by_others() {
     assert_eq!(finals.len(), 1, "one final record: {finals:?}");
 }
 
-/// Panics anywhere in this test binary's threads (robot tasks included), counted by a hook
-/// installed once: a panic in a spawned task does not fail a test by itself.
+/// The worker threads of the hostile test's own runtime (its robots' tasks run there).
+const HOSTILE_THREADS: &str = "hostile-worker";
+
+/// Panics on the hostile test's runtime (robot tasks included: a panic in a spawned task
+/// does not fail a test by itself), counted by a hook installed once. Other tests of this
+/// binary run on threads of other names and are not counted.
 fn count_panics() -> &'static std::sync::atomic::AtomicU64 {
     use std::sync::atomic::{AtomicU64, Ordering};
     static PANICS: AtomicU64 = AtomicU64::new(0);
@@ -949,7 +955,9 @@ fn count_panics() -> &'static std::sync::atomic::AtomicU64 {
     HOOK.call_once(|| {
         let default = std::panic::take_hook();
         std::panic::set_hook(Box::new(move |info| {
-            PANICS.fetch_add(1, Ordering::SeqCst);
+            if std::thread::current().name() == Some(HOSTILE_THREADS) {
+                PANICS.fetch_add(1, Ordering::SeqCst);
+            }
             default(info);
         }));
     });
@@ -993,8 +1001,18 @@ impl Hostile {
 /// `odkg`; and it answers on every robot's `act` key before the physics stub does. The job
 /// still ends done with its team, the robots count what they dropped, nothing panics, and
 /// afterwards every robot is free and the team's members hold the same, finished graph.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_hostile_session_does_not_stop_a_job() {
+#[test]
+fn a_hostile_session_does_not_stop_a_job() {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .thread_name(HOSTILE_THREADS)
+        .enable_all()
+        .build()
+        .unwrap()
+        .block_on(hostile_session_during_a_job());
+}
+
+async fn hostile_session_during_a_job() {
     use capmesh_protocol::messages::agent_to_neighbour::{Accept, Release, Renew};
     use capmesh_protocol::messages::driver_to_robot::{Body, Outcome};
     use capmesh_protocol::messages::neighbour_to_agent::Leave;

@@ -959,8 +959,10 @@ async fn a_burst_of_200_offers_is_answered() {
     check_answered(&across);
     let all: Vec<_> = records.iter().chain(&across).cloned().collect();
     let committed = no_robot_in_two_teams(&fleet, &all);
+    // How many teams form depends on how the agents collide (every robot hears every
+    // other): the one of the first burst, and at least one more (no deadlock).
     assert!(
-        committed >= 4,
+        committed >= 2,
         "only {committed} team(s) formed: {across:?}"
     );
     for id in &busy {

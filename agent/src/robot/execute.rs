@@ -38,7 +38,29 @@ use zenoh::query::Query;
 
 /// One action of this robot's own body: a `get` on its `act` key, answered by the driver
 /// when the action is over. A missing or broken driver is a failed outcome, never a hang.
-pub(super) async fn drive(inner: &Inner, act: Act) -> Outcome {
+///
+/// A body does one action at a time, to its end: the action runs in a task of its own under
+/// the body's lock, so an action whose caller gave up (the team's work cut short when a
+/// helper was lost, a step performed for an agent that is gone) still ends before the next
+/// one starts, and the next plan begins from a body that is not in the middle of something
+/// (its `Report` waits for it).
+pub(super) async fn drive(inner: &Arc<Inner>, act: Act) -> Outcome {
+    let (own, action_id) = (inner.clone(), act.action_id);
+    let run = tokio::spawn(async move {
+        let _body = own.body_lock().lock().await;
+        drive_now(&own, act).await
+    });
+    match run.await {
+        Ok(outcome) => outcome,
+        Err(e) => Outcome::failed(
+            inner.body_now(),
+            action_id,
+            format!("the action stopped: {e}"),
+        ),
+    }
+}
+
+async fn drive_now(inner: &Inner, act: Act) -> Outcome {
     let failed =
         |error: String, inner: &Inner| Outcome::failed(inner.body_now(), act.action_id, error);
     let key = inner.keys().act(inner.id());
@@ -182,12 +204,20 @@ pub(super) async fn execute(
         }
         known.insert(member.id.clone(), outcome.body);
     }
+    let site_objects: Arc<BTreeSet<String>> =
+        Arc::new(site.objects.iter().map(|o| o.id.clone()).collect());
+    // What the bodies hold that the graph does not know: a grasp whose outcome never
+    // reached the graph (a step cut short when a helper was lost, or one a successor
+    // performed for the agent it replaces).
+    let held = held_observations(&graph.lock().odkg, &known, &site_objects);
+    if !held.is_empty() {
+        let made = graph.lock().observe_all(&me, held);
+        share(inner, &me, &job, &made).await;
+    }
     let planner = Planner::new(&offer.job, team, site, &graph.lock().odkg)
         .map_err(|e| format!("no plan for {job}: {e}"))?;
     let lanes = planner.lanes();
     let planner = Arc::new(Mutex::new(planner));
-    let site_objects: Arc<BTreeSet<String>> =
-        Arc::new(site.objects.iter().map(|o| o.id.clone()).collect());
     let bodies: Arc<Mutex<BTreeMap<String, Body>>> = Arc::new(Mutex::new(known));
     let done_at: Arc<Mutex<Option<f64>>> = Arc::default();
     let actions = Arc::new(std::sync::atomic::AtomicU32::new(0));
@@ -332,6 +362,41 @@ fn gone_members(odkg: &Odkg, team: &Team) -> Vec<Observation> {
     for r in odkg.robots() {
         if !stays(&r.id) {
             out.push(Observation::RemoveNode(NodeKey::Robot(r.id.clone())));
+        }
+    }
+    out
+}
+
+/// The observations that make the graph hold what `bodies` hold of the site's objects: the
+/// object off whatever it rests on in the graph, in contact with the component that holds
+/// it.
+fn held_observations(
+    odkg: &Odkg,
+    bodies: &BTreeMap<String, Body>,
+    site: &BTreeSet<String>,
+) -> Vec<Observation> {
+    let edges = odkg.edges();
+    let mut out = Vec::new();
+    for body in bodies.values() {
+        for (component, object) in body.holding.iter().filter(|(_, o)| site.contains(o)) {
+            let key = NodeKey::Object(object.clone());
+            let Ok(contact) = odkg::Edge::new(
+                odkg::Relation::InContact,
+                NodeKey::component(&body.robot, *component),
+                key.clone(),
+            ) else {
+                continue;
+            };
+            if odkg.contains_edge(&contact) {
+                continue;
+            }
+            for on in edges
+                .iter()
+                .filter(|e| e.relation == odkg::Relation::On && e.from == key)
+            {
+                out.push(Observation::RemoveEdge(on.clone()));
+            }
+            out.push(Observation::PutEdge(contact));
         }
     }
     out

@@ -57,6 +57,7 @@ pub(super) async fn handle_ask(inner: Arc<Inner>, query: Query) {
     if agent == inner.id() {
         return; // its own request, heard on its own scope
     }
+    drop_orphan_hold(&inner, Some(&agent)).await;
     let me = inner.spec_now();
     // Method 2's wider ring: every robot that hears a capability request with hops left
     // passes it on to its own scope (unless that scope was asked already) and relays the
@@ -144,6 +145,40 @@ pub(super) async fn handle_ask(inner: Arc<Inner>, query: Query) {
                 .event(EventKind::FavorForwarded, "", Some(&agent), detail)
                 .await;
         }
+    }
+}
+
+/// A hold for an agent that is gone ends at once: its acceptance or release will never come
+/// (an agent that dies right after its round takes its releases with it). Checked when
+/// another agent asks (`except`: that agent) or a job is offered, with a liveliness `get`.
+pub(super) async fn drop_orphan_hold(inner: &Inner, except: Option<&str>) {
+    let held = {
+        let s = inner.state();
+        s.hold
+            .as_ref()
+            .filter(|h| Some(h.agent.as_str()) != except)
+            .map(|h| (h.agent.clone(), h.token))
+    };
+    let Some((agent, token)) = held else {
+        return;
+    };
+    if inner.is_alive(&agent).await {
+        return;
+    }
+    let freed = {
+        let mut s = inner.state();
+        let same = s.hold.as_ref().is_some_and(|h| h.token == token);
+        if same {
+            s.hold = None;
+            if s.mode == RobotState::Helper && s.team_of.is_none() {
+                s.mode = s.free_mode();
+            }
+        }
+        same
+    };
+    if freed {
+        tracing::info!(robot = inner.id(), %agent, "the agent that holds this robot is gone; free again");
+        inner.publish_status().await;
     }
 }
 

@@ -48,6 +48,7 @@ pub(super) type Answered = BTreeMap<String, Answerer>;
 pub(super) async fn take_offer(inner: &Arc<Inner>, offer: JobOffer) -> JobRecord {
     let started = Instant::now();
     let mut record = first_record(inner, &offer);
+    super::neighbour::drop_orphan_hold(inner, None).await;
     if let Some(reason) = become_agent(inner, &offer) {
         record.reason = Some(reason);
         return record;

@@ -311,6 +311,8 @@ pub(super) struct Inner {
     lost: Mutex<Option<tokio::sync::mpsc::UnboundedSender<Lost>>>,
     /// Steps this robot performs for an agent right now (a successor waits for them).
     performing: std::sync::atomic::AtomicUsize,
+    /// Held while the body does an action: one at a time, each to its end.
+    body_lock: tokio::sync::Mutex<()>,
 }
 
 /// A helper of this robot's team is lost: its liveliness token vanished (`token: None`, the
@@ -361,6 +363,7 @@ impl Inner {
             drops: DropCounter::default(),
             lost: Mutex::new(None),
             performing: std::sync::atomic::AtomicUsize::new(0),
+            body_lock: tokio::sync::Mutex::new(()),
             next_request: AtomicU64::new(seed_request_ids(&cfg.spec.id)),
             session,
             cfg,
@@ -413,6 +416,11 @@ impl Inner {
     pub fn performing(&self) -> Performing<'_> {
         self.performing.fetch_add(1, Ordering::SeqCst);
         Performing(&self.performing)
+    }
+
+    /// The body's lock (see `execute::drive`).
+    pub fn body_lock(&self) -> &tokio::sync::Mutex<()> {
+        &self.body_lock
     }
 
     /// True while some step is performed for an agent.

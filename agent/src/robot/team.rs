@@ -92,12 +92,21 @@ pub(super) fn supervise(
                         // A helper that vanished makes its steps fail before its liveliness
                         // token's deletion arrives: wait a moment for it, and replace the
                         // helper rather than fail the job.
-                        match tokio::time::timeout(LOST_GRACE, lost_rx.recv()).await {
-                            Ok(Some(lost)) if is_member(&lost, &decision, &specs) => {
-                                tracing::info!(robot = inner.id(), helper = %lost.helper, %reason, "a step failed with its helper gone");
-                                lost.helper
+                        let heard = match tokio::time::timeout(LOST_GRACE, lost_rx.recv()).await {
+                            Ok(Some(lost)) if is_member(&lost, &decision, &specs) => Some(lost.helper),
+                            _ => None,
+                        };
+                        // The deletion may travel slower than that on a loaded machine: ask.
+                        let gone = match heard {
+                            Some(h) => Some(h),
+                            None => first_gone(&inner, &decision.helpers).await,
+                        };
+                        match gone {
+                            Some(helper) => {
+                                tracing::info!(robot = inner.id(), %helper, %reason, "a step failed with its helper gone");
+                                helper
                             }
-                            _ => {
+                            None => {
                                 failure = Some(reason);
                                 break;
                             }
@@ -290,6 +299,12 @@ async fn do_work(
     execute(&inner, &offer, site, team, &graph, &tokens)
         .await
         .map(Some)
+}
+
+/// The first of `helpers` whose liveliness token is not on the mesh (a liveliness `get`).
+async fn first_gone(inner: &Inner, helpers: &[String]) -> Option<String> {
+    let alive = inner.alive_among(&inner.keys().all_alive()).await?;
+    helpers.iter().find(|h| !alive.contains(*h)).cloned()
 }
 
 /// How long an agent whose step failed waits to hear that the helper is gone (its
