@@ -305,14 +305,16 @@ impl World {
                 ],
             );
             let level = (self.floor_at(p) - floor).abs() <= self.cfg.max_step_units + 1e-9;
-            let free_of_robots = self.robots.iter().all(|(other, r)| {
-                other == bottom
-                    || r.below.is_some()
-                    || dist([r.pose[0], r.pose[1]], p) >= 2.0 * self.cfg.robot_radius_units
+            let two_r = 2.0 * self.cfg.robot_radius_units;
+            let free_of_robots = self.robot_index.near(p, two_r).into_iter().all(|other| {
+                let r = &self.robots[other];
+                other == bottom || r.below.is_some() || dist([r.pose[0], r.pose[1]], p) >= two_r
             });
+            let table_clear = self.cfg.table_radius_units + self.cfg.robot_radius_units;
             let free_of_tables = self
-                .tables()
-                .all(|t| dist(t, p) >= self.cfg.table_radius_units + self.cfg.robot_radius_units);
+                .tables_near(p, table_clear)
+                .into_iter()
+                .all(|t| dist(t, p) >= table_clear);
             (level && free_of_robots && free_of_tables).then_some(p)
         })
     }

@@ -104,7 +104,9 @@
 //! one message). There is always at least one chunk.
 
 mod actions;
+mod index;
 mod motion;
+pub mod nav;
 mod site;
 mod snapshot;
 use capmesh_core::rules;
@@ -274,10 +276,13 @@ pub struct World {
     cfg: WorldConfig,
     step_count: u64,
     rng: StdRng,
-    /// Per driving robot: the nearest it has been to its goal and the step it got there
-    /// (a robot that stops getting nearer follows the obstacle's boundary for a while).
-    progress: BTreeMap<String, (f64, u64)>,
+    /// Per driving robot: its planned way and its progress along it ([`nav`]).
+    nav: BTreeMap<String, nav::Nav>,
     robots: BTreeMap<String, RobotState>,
+    /// Every robot's floor point (carried ones at their tower's), for the obstacle checks.
+    robot_index: index::Grid,
+    /// Every table's floor point, by object id.
+    table_index: index::Grid,
     objects: BTreeMap<String, ObjectNode>,
     /// Object -> what it rests on.
     on: BTreeMap<String, String>,
@@ -297,12 +302,16 @@ impl World {
         if !(cfg.dt_s.is_finite() && cfg.dt_s > 0.0) {
             cfg.dt_s = WorldConfig::default().dt_s;
         }
+        // A cell as wide as the farthest a robot's surface feels another's.
+        let obstacle_cell = cfg.repulsion_range_units + 2.0 * cfg.robot_radius_units;
         World {
             rng: StdRng::seed_from_u64(cfg.seed),
             cfg,
             step_count: 0,
-            progress: BTreeMap::new(),
+            nav: BTreeMap::new(),
             robots: BTreeMap::new(),
+            robot_index: index::Grid::new(obstacle_cell),
+            table_index: index::Grid::new(obstacle_cell),
             objects: BTreeMap::new(),
             on: BTreeMap::new(),
             held: BTreeMap::new(),
@@ -310,6 +319,16 @@ impl World {
             dirty: BTreeSet::new(),
             objects_dirty: false,
         }
+    }
+
+    /// A world whose spatial index has cells `cell_units` wide: one huge cell holds every
+    /// body, so every check looks at every pair (the reference the index is tested against).
+    #[cfg(test)]
+    fn with_index_cell(cfg: WorldConfig, cell_units: f64) -> World {
+        let mut w = World::new(cfg);
+        w.robot_index = index::Grid::new(cell_units);
+        w.table_index = index::Grid::new(cell_units);
+        w
     }
 
     /// The constants.
@@ -357,6 +376,7 @@ impl World {
                 reported_pct: battery.floor() as i64,
             },
         );
+        self.robot_index.put(&spec.id, [pose[0], pose[1]]);
         self.dirty.insert(spec.id.clone());
         Ok(())
     }
@@ -406,7 +426,7 @@ impl World {
     /// supersedes the one in progress, as on a real robot.
     pub fn preempt(&mut self, id: &str, by: u64) -> Option<Outcome> {
         let (running, _) = self.robots.get_mut(id)?.action.take()?;
-        self.progress.remove(id);
+        self.nav.remove(id);
         self.dirty.insert(id.to_string());
         Some(self.outcome(
             id,
@@ -558,9 +578,22 @@ impl World {
                 if let Err(e) = self.check_move(&act.robot, *goal_units, *within_units) {
                     return fail(self, e);
                 }
+                // The way is planned now; the deadline allows three times its length.
+                let way = self.plan_way(&act.robot, *goal_units, *within_units, false);
                 let r = &self.robots[&act.robot];
                 let d = dist([r.pose[0], r.pose[1]], *goal_units);
-                let limit = 3.0 * d / r.spec.model.speed_units_per_s + 20.0;
+                let length = way.as_ref().map_or(d, |w| w.length_units.max(d));
+                let limit = 3.0 * length / r.spec.model.speed_units_per_s + 20.0;
+                let step = self.step_count;
+                let nav = match way {
+                    Ok(route) => nav::Nav::Route(route),
+                    Err(reason) => nav::Nav::NoWay {
+                        since: step,
+                        retry_at: step + self.steps_for(nav::REPLAN_S),
+                        reason,
+                    },
+                };
+                self.nav.insert(act.robot.clone(), nav);
                 Running::Move {
                     goal: *goal_units,
                     within: *within_units,
@@ -664,11 +697,16 @@ impl World {
         }
     }
 
-    fn tables(&self) -> impl Iterator<Item = [f64; 2]> + '_ {
-        self.objects
-            .values()
+    /// The floor points of the tables that may be within `radius` of `p` (a superset, from
+    /// the index), in object id order.
+    fn tables_near(&self, p: [f64; 2], radius: f64) -> Vec<[f64; 2]> {
+        self.table_index
+            .near(p, radius)
+            .into_iter()
+            .filter_map(|t| self.objects.get(t))
             .filter(|o| o.attributes.kind == ObjectKind::Table)
             .map(|o| xz(o.attributes.location))
+            .collect()
     }
 
     /// Puts every robot standing on `bottom` at its x, z and heading, and the boxes they hold
@@ -681,6 +719,7 @@ impl World {
             if let Some(r) = self.robots.get_mut(&id) {
                 r.pose = pose;
             }
+            self.robot_index.put(&id, [pose[0], pose[1]]);
             self.dirty.insert(id.clone());
             self.sync_held(&id);
         }
@@ -858,6 +897,197 @@ mod tests {
             assert_eq!(out[id].error, None, "{:?}", out[id]);
         }
         assert!(closest >= 0.8 - 1e-9, "robots overlapped: {closest}");
+    }
+
+    #[test]
+    fn a_robot_is_routed_around_a_wall_of_idle_robots_and_tables() {
+        // A wall across the straight line: idle robots 0.7 apart (a robot needs 0.8 to
+        // pass between two), closed at both ends by a table.
+        let mut robots: Vec<(String, [f64; 2])> = (0..13)
+            .map(|k| (format!("W{k:02}"), [0.0, -4.2 + 0.7 * f64::from(k)]))
+            .collect();
+        robots.push(("A".into(), [-6.0, 0.3]));
+        let mut w = World::new(WorldConfig::default());
+        for (id, at) in &robots {
+            w.add_robot(&robot(id, "M1"), [at[0], at[1], 0.0]).unwrap();
+        }
+        w.add_site("n", &task(1, 0, 1.0), [0.0, 5.4], [30.0, 30.0]);
+        w.add_site("s", &task(1, 0, 1.0), [0.0, -5.6], [30.0, -30.0]);
+        w.submit(move_to("A", [6.0, 0.0], 0.3)).unwrap();
+        let (mut to_robots, mut to_tables) = (f64::MAX, f64::MAX);
+        let out = run_with(&mut w, |w| {
+            let p = xz_of(w, "A");
+            for (id, _) in robots.iter().filter(|(id, _)| id != "A") {
+                to_robots = to_robots.min(dist(p, xz_of(w, id)));
+            }
+            to_tables = to_tables.min(dist(p, [0.0, 5.4])).min(dist(p, [0.0, -5.6]));
+        });
+        assert_eq!(out["A"].error, None, "{:?}", out["A"]);
+        assert!(dist(xz_of(&w, "A"), [6.0, 0.0]) <= 0.3 + 1e-9);
+        assert!(to_robots >= 0.8 - 1e-9, "touched the wall: {to_robots}");
+        assert!(to_tables >= 1.4 - 1e-9, "touched a table: {to_tables}");
+        // Around the end of the wall (about 2 x 7.7 units) at speed 1, not much more.
+        assert!(out["A"].sim_time_s < 25.0, "{:?}", out["A"]);
+        // The wall stood still.
+        for (id, at) in robots.iter().filter(|(id, _)| id != "A") {
+            assert_eq!(xz_of(&w, id), *at);
+        }
+    }
+
+    #[test]
+    fn a_walled_in_robot_fails_saying_so() {
+        // A ring of idle robots 0.7 apart around A.
+        let mut w = World::new(WorldConfig::default());
+        for k in 0..18 {
+            let a = f64::from(k) * std::f64::consts::TAU / 18.0;
+            w.add_robot(
+                &robot(&format!("W{k:02}"), "M1"),
+                [2.0 * a.cos(), 2.0 * a.sin(), 0.0],
+            )
+            .unwrap();
+        }
+        w.add_robot(&robot("A", "M1"), [0.0, 0.0, 0.0]).unwrap();
+        w.submit(move_to("A", [10.0, 0.0], 0.3)).unwrap();
+        let mut farthest = 0.0f64;
+        let out = run_with(&mut w, |w| farthest = farthest.max(norm(xz_of(w, "A"))));
+        let e = out["A"].error.clone().unwrap();
+        assert!(
+            e.contains("robot `A` is walled in") && e.contains("robot `W00`, robot `W01`"),
+            "{e}"
+        );
+        assert!(farthest < 1.2 + 1e-9, "left the ring: {farthest}");
+        // It waited for a way for WALLED_IN_S, then gave up.
+        let t = out["A"].sim_time_s;
+        assert!(
+            (nav::WALLED_IN_S..nav::WALLED_IN_S + 0.5).contains(&t),
+            "{t}"
+        );
+        // Two idle robots that leave open the ring: the next move gets there.
+        assert_eq!(
+            one(&mut w, move_to("W00", [5.0, 5.0], 0.3)).unwrap().error,
+            None
+        );
+        assert_eq!(
+            one(&mut w, move_to("W01", [5.0, 7.0], 0.3)).unwrap().error,
+            None
+        );
+        let o = one(&mut w, move_to("A", [10.0, 0.0], 0.3)).unwrap();
+        assert_eq!(o.error, None, "{o:?}");
+    }
+
+    #[test]
+    fn two_movers_crossing_paths_both_arrive_the_lower_id_first() {
+        // A and B would reach the crossing at the same moment; A's id comes first, so B
+        // gives way, whatever the seed of the perturbation.
+        for seed in 0..5 {
+            let mut w = world_seeded(seed, &[("A", "M1", [-5.0, 0.0]), ("B", "M1", [0.0, -5.0])]);
+            w.submit(move_to("A", [5.0, 0.0], 0.3)).unwrap();
+            w.submit(move_to("B", [0.0, 5.0], 0.3)).unwrap();
+            let mut closest = f64::MAX;
+            let out = run_with(&mut w, |w| {
+                closest = closest.min(dist(xz_of(w, "A"), xz_of(w, "B")))
+            });
+            let (a, b) = (&out["A"], &out["B"]);
+            assert_eq!(
+                (a.error.as_deref(), b.error.as_deref()),
+                (None, None),
+                "seed {seed}"
+            );
+            assert!(closest >= 0.8 - 1e-9, "seed {seed}: overlapped, {closest}");
+            // A drives about straight through (9.7 units at speed 1); B waited for it.
+            assert!(a.sim_time_s < 9.7 + 0.6, "seed {seed}: {a:?}");
+            assert!(
+                b.sim_time_s > a.sim_time_s + 0.5,
+                "seed {seed}: {a:?} {b:?}"
+            );
+        }
+        // Head on: A keeps its lane, B steps out of it.
+        for seed in 0..5 {
+            let mut w = world_seeded(seed, &[("A", "M1", [-5.0, 0.0]), ("B", "M1", [5.0, 0.0])]);
+            w.submit(move_to("A", [5.0, 0.0], 0.3)).unwrap();
+            w.submit(move_to("B", [-5.0, 0.0], 0.3)).unwrap();
+            let (mut closest, mut a_aside) = (f64::MAX, 0.0f64);
+            let out = run_with(&mut w, |w| {
+                closest = closest.min(dist(xz_of(w, "A"), xz_of(w, "B")));
+                a_aside = a_aside.max(xz_of(w, "A")[1].abs());
+            });
+            assert_eq!(out["A"].error, None, "seed {seed}");
+            assert_eq!(out["B"].error, None, "seed {seed}");
+            assert!(closest >= 0.8 - 1e-9, "seed {seed}: overlapped, {closest}");
+            assert!(a_aside < 0.5, "seed {seed}: A left its lane by {a_aside}");
+        }
+    }
+
+    #[test]
+    fn the_spatial_index_gives_the_same_contacts_as_every_pair() {
+        use rand::{Rng, SeedableRng};
+        for seed in 0..3u64 {
+            let mut rng = StdRng::seed_from_u64(seed);
+            let cfg = WorldConfig {
+                seed,
+                ..WorldConfig::default()
+            };
+            let mut indexed = World::new(cfg.clone());
+            let mut pairs = World::with_index_cell(cfg, 1e12);
+            for k in 0..120 {
+                let spec = robot(&format!("R{k:03}"), ["M1", "S1", "L1", "O1"][k % 4]);
+                let pose = [
+                    rng.random_range(0.0..40.0),
+                    rng.random_range(0.0..40.0),
+                    0.0,
+                ];
+                indexed.add_robot(&spec, pose).unwrap();
+                pairs.add_robot(&spec, pose).unwrap();
+            }
+            for k in 0..8 {
+                let table = [rng.random_range(0.0..40.0), rng.random_range(0.0..40.0)];
+                for w in [&mut indexed, &mut pairs] {
+                    w.add_site(&format!("s{k}"), &task(1, 0, 1.0), table, [20.0, 20.0]);
+                }
+            }
+            // The checks themselves, at random points.
+            let ids = indexed.robot_ids();
+            for _ in 0..300 {
+                let id = &ids[rng.random_range(0..ids.len())];
+                let p = [rng.random_range(-2.0..42.0), rng.random_range(-2.0..42.0)];
+                let to = [
+                    p[0] + rng.random_range(-0.1..0.1),
+                    p[1] + rng.random_range(-0.1..0.1),
+                ];
+                let goal = [rng.random_range(0.0..40.0), rng.random_range(0.0..40.0)];
+                let att = [1.0, 0.0];
+                assert_eq!(
+                    indexed.step_allowed(id, p, to),
+                    pairs.step_allowed(id, p, to),
+                    "seed {seed}: {id} {p:?} -> {to:?}"
+                );
+                assert_eq!(
+                    indexed.force(id, p, att, goal, true),
+                    pairs.force(id, p, att, goal, true),
+                    "seed {seed}: {id} at {p:?}"
+                );
+            }
+            // And a whole run of many movers among them: the same bodies, bit for bit.
+            for (k, id) in ids.iter().enumerate().filter(|(k, _)| k % 4 != 3).take(12) {
+                let goal = [rng.random_range(0.0..40.0), rng.random_range(0.0..40.0)];
+                for w in [&mut indexed, &mut pairs] {
+                    let _ = w.submit(act(
+                        id,
+                        k as u64,
+                        Command::MoveTo {
+                            goal_units: goal,
+                            within_units: 0.3,
+                        },
+                    ));
+                }
+            }
+            for _ in 0..300 {
+                assert_eq!(indexed.step(), pairs.step(), "seed {seed}");
+            }
+            for id in &ids {
+                assert_eq!(indexed.body(id), pairs.body(id), "seed {seed}: {id}");
+            }
+        }
     }
 
     fn scripted(seed: u64) -> Vec<Body> {
@@ -1121,8 +1351,9 @@ mod tests {
         let out = run_with(&mut w, |w| {
             highest = highest.max(w.body("M1").unwrap().base_height_units)
         });
+        // A wall 200 units long: no way around it on the planner's map.
         let e = out["M1"].error.clone().unwrap();
-        assert!(e.contains("stuck"), "{e}");
+        assert!(e.contains("finds no way") && e.contains("M1"), "{e}");
         assert_eq!(highest, 0.0);
         assert!(xz_of(&w, "M1")[0] < -1.0);
 

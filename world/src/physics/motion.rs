@@ -1,7 +1,9 @@
 //! Force-based driving (module doc of [`super`], MoveTo): the forces on a driving robot, the
-//! hard limits on its steps, one step of a move, and the small `[x, z]` vector helpers.
+//! hard limits on its steps, one step of a move (along the way [`super::nav`] plans, giving
+//! way by its rule), and the small `[x, z]` vector helpers.
 
-use super::{World, STALL_S};
+use super::nav::{Yield, WALLED_IN_S};
+use super::{Running, World, STALL_S};
 use capmesh_protocol::messages::driver_to_robot::Seen;
 use capmesh_protocol::Domain;
 use rand::Rng;
@@ -87,12 +89,16 @@ impl World {
     /// grasp from it, dock with it): it does not repel, or the robot would
     /// settle outside reach (the goal-non-reachable-with-obstacle-nearby case of potential
     /// fields); the hard limit of [`World::step_allowed`] still keeps the robot off it.
+    /// Without `statics` only moving robots with the right of way (a lower id) repel: the
+    /// standing ones, tables and platform edges are on the planned way's map already, and
+    /// the other moving robots give way to this one.
     pub(super) fn force(
         &mut self,
         id: &str,
         p: [f64; 2],
         att: [f64; 2],
         goal: [f64; 2],
+        statics: bool,
     ) -> [f64; 2] {
         let range = self.cfg.repulsion_range_units.max(1e-6);
         let r = self.cfg.robot_radius_units;
@@ -120,8 +126,16 @@ impl World {
             let gate = (-dot(away, att)).max(0.0);
             *f = add(*f, scale(add(away, scale(tangent, gate)), w));
         };
-        for (other, o) in &self.robots {
-            if other == id || o.below.is_some() {
+        // The index gives a superset of the robots and tables within reach, in id order: the
+        // same sum as over every body.
+        for other in self.robot_index.near(p, range + 2.0 * r) {
+            let o = &self.robots[other];
+            // On the way, only moving robots with the right of way repel (the others give
+            // way, and the hard limit keeps them apart).
+            if other == id
+                || o.below.is_some()
+                || !(statics || (other < id && self.is_mover(other)))
+            {
                 continue;
             }
             let q = [o.pose[0], o.pose[1]];
@@ -131,45 +145,48 @@ impl World {
             }
             repel(&mut f, q, dist(p, q) - 2.0 * r);
         }
-        for t in self.tables() {
-            if dist(goal, t) <= self.cfg.table_radius_units {
-                // The table it is going to (the goal, a box on it, is on its disc).
-                continue;
+        if statics {
+            let tr = self.cfg.table_radius_units;
+            for t in self.tables_near(p, range + tr + r) {
+                if dist(goal, t) <= tr {
+                    // The table it is going to (the goal, a box on it, is on its disc).
+                    continue;
+                }
+                repel(&mut f, t, dist(p, t) - tr - r);
             }
-            repel(&mut f, t, dist(p, t) - self.cfg.table_radius_units - r);
-        }
-        for pl in &self.cfg.platforms {
-            let outside = !pl.contains(p);
-            let q = if outside {
-                [
-                    p[0].clamp(pl.min[0], pl.max[0]),
-                    p[1].clamp(pl.min[1], pl.max[1]),
-                ]
-            } else {
-                // The nearest edge from inside.
-                let cands = [
-                    ([pl.min[0], p[1]], p[0] - pl.min[0]),
-                    ([pl.max[0], p[1]], pl.max[0] - p[0]),
-                    ([p[0], pl.min[1]], p[1] - pl.min[1]),
-                    ([p[0], pl.max[1]], pl.max[1] - p[1]),
-                ];
-                cands
-                    .iter()
-                    .min_by(|a, b| a.1.total_cmp(&b.1))
-                    .map_or(p, |c| c.0)
-            };
-            let v = sub(p, q);
-            let n = norm(v);
-            if n < 1e-9 || n - r >= range {
-                continue;
-            }
-            let outward = if outside {
-                scale(v, 1.0 / n)
-            } else {
-                scale(v, -1.0 / n)
-            };
-            if self.wall_at(q, outward) {
-                repel(&mut f, q, n - r);
+            for pl in &self.cfg.platforms {
+                let outside = !pl.contains(p);
+                let q = if outside {
+                    [
+                        p[0].clamp(pl.min[0], pl.max[0]),
+                        p[1].clamp(pl.min[1], pl.max[1]),
+                    ]
+                } else {
+                    // The nearest edge from inside.
+                    let cands = [
+                        ([pl.min[0], p[1]], p[0] - pl.min[0]),
+                        ([pl.max[0], p[1]], pl.max[0] - p[0]),
+                        ([p[0], pl.min[1]], p[1] - pl.min[1]),
+                        ([p[0], pl.max[1]], pl.max[1] - p[1]),
+                    ];
+                    cands
+                        .iter()
+                        .min_by(|a, b| a.1.total_cmp(&b.1))
+                        .map_or(p, |c| c.0)
+                };
+                let v = sub(p, q);
+                let n = norm(v);
+                if n < 1e-9 || n - r >= range {
+                    continue;
+                }
+                let outward = if outside {
+                    scale(v, 1.0 / n)
+                } else {
+                    scale(v, -1.0 / n)
+                };
+                if self.wall_at(q, outward) {
+                    repel(&mut f, q, n - r);
+                }
             }
         }
         let u: f64 = self.rng.random_range(-1.0..=1.0);
@@ -187,7 +204,8 @@ impl World {
             let dn = dist(to, q);
             dn < min && dn < dist(from, q)
         };
-        for (other, o) in &self.robots {
+        for other in self.robot_index.near(to, 2.0 * r) {
+            let o = &self.robots[other];
             if other == id || o.below.is_some() {
                 continue;
             }
@@ -195,12 +213,44 @@ impl World {
                 return false;
             }
         }
+        let tr = self.cfg.table_radius_units;
         !self
-            .tables()
-            .any(|t| blocked(t, self.cfg.table_radius_units + r))
+            .tables_near(to, tr + r)
+            .into_iter()
+            .any(|t| blocked(t, tr + r))
     }
 
-    /// One step of a MoveTo for the bottom robot `id`; `Some` when the move ended.
+    /// The direction straight away from the towers and tables robot `id` at `p` stands
+    /// closer to than the hard limit allows (the sum of the directions away from each), if
+    /// any.
+    pub(super) fn way_out(&self, id: &str, p: [f64; 2]) -> Option<[f64; 2]> {
+        let r = self.cfg.robot_radius_units;
+        let tr = self.cfg.table_radius_units;
+        let mut out = [0.0, 0.0];
+        let mut away = |q: [f64; 2], limit: f64| {
+            let v = sub(p, q);
+            let n = norm(v);
+            if n < limit && n > 1e-9 {
+                out = add(out, scale(v, 1.0 / n));
+            }
+        };
+        for other in self.robot_index.near(p, 2.0 * r) {
+            let o = &self.robots[other];
+            if other != id && o.below.is_none() {
+                away([o.pose[0], o.pose[1]], 2.0 * r);
+            }
+        }
+        for t in self.tables_near(p, tr + r) {
+            away(t, tr + r);
+        }
+        let n = norm(out);
+        (n > 1e-9).then(|| scale(out, 1.0 / n))
+    }
+
+    /// One step of a MoveTo for the bottom robot `id`; `Some` when the move ended. The
+    /// robot follows its planned way (module doc of [`super::nav`]), by the force field
+    /// toward the goal itself for the last metres, gives way by the yield rule, and plans
+    /// again when it stalls.
     pub(super) fn drive(
         &mut self,
         id: &str,
@@ -216,44 +266,91 @@ impl World {
         let to_goal = sub(goal, p);
         let d = norm(to_goal);
         if d <= within + 1e-9 {
-            self.progress.remove(id);
+            self.nav.remove(id);
             return Some(Ok(Vec::new()));
         }
         if self.robots[id].battery_pct <= 0.0 {
+            self.nav.remove(id);
             return Some(Err(format!(
                 "robot `{id}`'s battery is empty: it stopped {d:.2} units from the goal"
             )));
         }
-        let att = scale(to_goal, 1.0 / d);
-        let mut f = self.force(id, p, att, goal);
-        // Stalled (no nearer by 0.05 for STALL_S): a local minimum of the field. Follow the
-        // obstacle's boundary, keeping it on the left, until the robot gets nearer again
-        // (the "bug" escape of force-based planners).
         let step = self.step_count;
-        let stall_steps = self.steps_for(STALL_S);
-        let (best, at) = *self.progress.entry(id.to_string()).or_insert((d, step));
-        if d < best - 0.05 {
-            self.progress.insert(id.to_string(), (d, step));
-        } else if step.saturating_sub(at) > stall_steps {
-            f = add(scale(right_of(att), 1.0), scale(att, 0.2));
+        if let Err((since, reason)) = self.way(id, goal, within) {
+            // No way (yet): stand still, try again, give up after a while.
+            if step.saturating_sub(since) >= self.steps_for(WALLED_IN_S) || step >= deadline_step {
+                self.nav.remove(id);
+                return Some(Err(reason));
+            }
+            return None;
         }
+        let (carrot, final_mode, left) = self.carrot(id, p, goal, within)?;
+        let toward = if final_mode { goal } else { carrot };
+        let v = sub(toward, p);
+        let att = if norm(v) > 1e-9 {
+            scale(v, 1.0 / norm(v))
+        } else {
+            scale(to_goal, 1.0 / d)
+        };
+        let mut f = self.force(id, p, att, goal, final_mode);
         if norm(f) < 1e-9 {
             f = right_of(att);
         }
+        let rule = self.yield_rule(id, p, att);
+        let giving_way = rule != Yield::Go;
+        // Stalled (no 0.05 further along the way for STALL_S): on the way, plan again; in the
+        // last metres (a local minimum of the field), first follow the obstacle's boundary,
+        // keeping it on the left (the "bug" escape), then plan again.
+        let stall_steps = self.steps_for(STALL_S);
+        let stuck_for = self.steps_without_progress(id, left, giving_way);
+        if stuck_for > stall_steps {
+            if final_mode && stuck_for <= 2 * stall_steps {
+                f = add(scale(right_of(att), 1.0), scale(att, 0.2));
+            } else {
+                self.replan(id, goal, within, final_mode);
+            }
+        }
+        if giving_way {
+            // Giving way costs no time of the move's deadline.
+            if let Some(Running::Move { deadline_step, .. }) = self
+                .robots
+                .get_mut(id)
+                .and_then(|r| r.action.as_mut())
+                .map(|a| &mut a.1)
+            {
+                *deadline_step += 1;
+            }
+        }
         let dir = scale(f, 1.0 / norm(f));
         let len = (speed * self.cfg.dt_s).min(d);
-        // The force's direction first; if a hard limit refuses it, turn it right, then left,
-        // in 30 degree steps: sliding along what blocks the way.
         let rotate = |v: [f64; 2], a: f64| {
             let (s, c) = a.sin_cos();
             [v[0] * c - v[1] * s, v[0] * s + v[1] * c]
         };
-        let turns = [
-            0.0, -30.0, 30.0, -60.0, 60.0, -90.0, 90.0, -120.0, 120.0_f64,
-        ];
-        let next = turns
+        // The force's direction first; if a hard limit refuses it, turn it right, then left,
+        // in 30 degree steps: sliding along what blocks the way. Stepping aside tries only
+        // that direction and 30 degrees either side of it; waiting takes no step.
+        let (from, turns): ([f64; 2], &[f64]) = match rule {
+            Yield::Go => (
+                dir,
+                &[0.0, -30.0, 30.0, -60.0, 60.0, -90.0, 90.0, -120.0, 120.0],
+            ),
+            Yield::Aside(aside) => (aside, &[0.0, -30.0, 30.0]),
+            Yield::Wait => (dir, &[]),
+        };
+        let mut candidates: Vec<[f64; 2]> = turns
             .iter()
-            .map(|deg| add(p, scale(rotate(dir, deg.to_radians()), len)))
+            .map(|deg| add(p, scale(rotate(from, deg.to_radians()), len)))
+            .collect();
+        if rule != Yield::Wait {
+            // Last, straight out of whatever it already stands too close to (a robot wedged
+            // between two may leave only within a narrow angle).
+            if let Some(out) = self.way_out(id, p) {
+                candidates.push(add(p, scale(out, len)));
+            }
+        }
+        let next = candidates
+            .into_iter()
             .find(|c| dist(*c, p) > 1e-12 && self.step_allowed(id, p, *c));
         if let Some(next) = next {
             let moved = dist(next, p);
@@ -265,18 +362,23 @@ impl World {
             self.drain(id, moved * self.cfg.drain_pct_per_unit * carried);
             self.sync_tower(id);
             if dist(next, goal) <= within + 1e-9 {
-                self.progress.remove(id);
+                self.nav.remove(id);
                 return Some(Ok(Vec::new()));
             }
             if self.robots[id].battery_pct <= 0.0 {
+                self.nav.remove(id);
                 return Some(Err(format!(
                     "robot `{id}`'s battery is empty: it stopped {:.2} units from the goal",
                     dist(next, goal)
                 )));
             }
         }
+        let deadline_step = match self.robots[id].action {
+            Some((_, Running::Move { deadline_step, .. })) => deadline_step,
+            _ => deadline_step,
+        };
         if self.step_count >= deadline_step {
-            self.progress.remove(id);
+            self.nav.remove(id);
             let r = &self.robots[id];
             return Some(Err(format!(
                 "robot `{id}` is stuck at [{:.2}, {:.2}], {:.2} units from the goal [{:.2}, {:.2}]",

@@ -90,6 +90,10 @@ impl World {
         );
         for n in &nodes {
             self.objects.insert(n.id.clone(), n.clone());
+            if n.attributes.kind == ObjectKind::Table {
+                self.table_index
+                    .put(&n.id, [n.attributes.location[0], n.attributes.location[2]]);
+            }
         }
         self.objects_dirty = true;
         for n in &mut nodes {
@@ -110,6 +114,7 @@ impl World {
         };
         for id in ids {
             self.objects.remove(&id);
+            self.table_index.remove(&id);
             self.on.remove(&id);
             if let Some((robot, _)) = self.held.remove(&id) {
                 if let Some(r) = self.robots.get_mut(&robot) {
