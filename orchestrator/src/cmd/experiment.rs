@@ -1,9 +1,12 @@
 //! `capmesh experiment efficiency`: the paper's comparison of working modes (Sec. VII-C,
 //! Fig. 16). Each `[[efficiency]]` entry of the scenario (a job given to an agent and asked
 //! to work in one mode) runs `--runs` times, each on a fresh fleet placed at random from its
-//! own seed, through the same simulation as `capmesh sim`. It writes a CSV of every run, a
+//! own seed (the scenario's robots, or `--robots N` drawn from them as `capmesh sim --robots
+//! N` does), through the same simulation as `capmesh sim`. It writes a CSV of every run, a
 //! markdown report (completion time per job and mode, and whether the paper's ordering
 //! holds) and an SVG chart of completion time per mode.
+//!
+//! `capmesh experiment throughput` ([`throughput`]): many jobs at once on a large floor.
 
 use crate::fleet::FleetOptions;
 use crate::placement::{self, Layout};
@@ -18,6 +21,8 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
+pub mod throughput;
+
 /// Arguments of `capmesh experiment efficiency`.
 #[derive(clap::Args)]
 pub struct EfficiencyArgs {
@@ -30,6 +35,10 @@ pub struct EfficiencyArgs {
     /// The first run's seed (run k uses seed + k).
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Fill the floor with this many robots drawn from the scenario's (default: the
+    /// scenario's robots); build with --release for large fleets.
+    #[arg(long)]
+    robots: Option<usize>,
     /// Where the CSV, the report and the chart go.
     #[arg(long, default_value = "docs/experiments")]
     out: PathBuf,
@@ -40,6 +49,9 @@ pub struct EfficiencyArgs {
 pub enum Experiment {
     /// Completion time of each job under each working mode that can do it (Fig. 16).
     Efficiency(EfficiencyArgs),
+    /// Many jobs at once on a large floor: jobs per simulated minute, completion time per
+    /// mode, jobs not done by reason.
+    Throughput(throughput::ThroughputArgs),
 }
 
 /// One run's outcome, a row of the CSV.
@@ -243,6 +255,7 @@ pub fn orderings(cells: &[(String, BTreeMap<String, Cell>)]) -> Vec<(String, boo
 pub async fn run(experiment: Experiment) -> Result<()> {
     match experiment {
         Experiment::Efficiency(args) => efficiency(args).await,
+        Experiment::Throughput(args) => throughput::run(args).await,
     }
 }
 
@@ -256,6 +269,20 @@ async fn efficiency(args: EfficiencyArgs) -> Result<()> {
     }
     if args.runs == 0 {
         anyhow::bail!("--runs: at least one run");
+    }
+    let robots = args.robots.unwrap_or(scenario.robots.len());
+    if robots == 0 {
+        anyhow::bail!("--robots: a fleet needs at least one robot");
+    }
+    let fleet = placement::fill(&scenario.robots, robots);
+    for entry in &scenario.efficiency {
+        if !fleet.iter().any(|r| r.id == entry.agent) {
+            anyhow::bail!(
+                "--robots {robots}: the agent `{}` of {} is not in a fleet that small",
+                entry.agent,
+                entry.job
+            );
+        }
     }
     let total = scenario.efficiency.len() as u64 * args.runs;
     let bar = ProgressBar::new(total);
@@ -273,7 +300,7 @@ async fn efficiency(args: EfficiencyArgs) -> Result<()> {
         for k in 0..args.runs {
             let seed = args.seed + k;
             bar.set_message(format!("{} {} #{k}", entry.job, mode_name(entry.mode)));
-            let record = run_once(&scenario, entry, seed).await?;
+            let record = run_once(&scenario, entry, seed, robots).await?;
             rows.push(Row::new(entry, seed, &record));
             bar.inc(1);
         }
@@ -289,10 +316,13 @@ async fn efficiency(args: EfficiencyArgs) -> Result<()> {
     chart(&svg_path, &grouped)?;
     let md_path = args.out.join("efficiency.md");
     let command = format!(
-        "cargo run --release -p capmesh-orchestrator --bin capmesh -- experiment efficiency --scenario {} --runs {} --seed {} --out {}",
+        "cargo run --release -p capmesh-orchestrator --bin capmesh -- experiment efficiency --scenario {} --runs {} --seed {}{} --out {}",
         args.scenario.display(),
         args.runs,
         args.seed,
+        args.robots
+            .map(|n| format!(" --robots {n}"))
+            .unwrap_or_default(),
         args.out.display()
     );
     let report = report(&grouped, &command, args.runs, wall_s);
@@ -309,19 +339,25 @@ async fn efficiency(args: EfficiencyArgs) -> Result<()> {
     Ok(())
 }
 
-/// One run of one entry on a fresh fleet placed from `seed`.
-pub async fn run_once(scenario: &Scenario, entry: &Injection, seed: u64) -> Result<JobRecord> {
+/// One run of one entry on a fresh fleet of `robots` (the scenario's, then copies cycling
+/// through them) placed from `seed`.
+pub async fn run_once(
+    scenario: &Scenario,
+    entry: &Injection,
+    seed: u64,
+    robots: usize,
+) -> Result<JobRecord> {
     let layout = Layout {
         seed,
         ..Layout::default()
     };
-    let members = placement::place(scenario.robots.clone(), &layout);
+    let members = placement::place(placement::fill(&scenario.robots, robots), &layout);
     let opts = SimOptions {
         fleet: FleetOptions {
             name: format!("{}-e{seed}", scenario.name),
             ..FleetOptions::default()
         },
-        floor_side_units: placement::floor_side_units(scenario.robots.len(), &layout),
+        floor_side_units: placement::floor_side_units(robots, &layout),
         seed,
         ..SimOptions::default()
     };
