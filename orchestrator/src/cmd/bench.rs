@@ -1,4 +1,5 @@
-//! `capmesh bench`: benchmarks on the mesh.
+//! `capmesh bench`: benchmarks on the mesh, and of the physics stub alone
+//! (`capmesh bench physics`, [`physics`]).
 //!
 //! `capmesh bench phase1 --robots N` starts a fleet of N in this process (an embedded zenoh
 //! router on loopback, one client session per robot, placed on a floor that grows with N so
@@ -42,12 +43,17 @@ use std::time::{Duration, Instant};
 use zenoh::query::{ConsolidationMode, QueryTarget, Queryable};
 use zenoh::{Session, Wait};
 
+pub mod physics;
+
 /// Benchmarks on the mesh.
 #[derive(clap::Subcommand)]
 pub enum Command {
     /// Phase 1 on a fleet of N in one process, beside a raw zenoh round over the same
     /// neighbours: p50/p99 in ms and the process's peak RSS.
     Phase1(Phase1Args),
+    /// The physics stub alone: wall time per step with many robots driving at once on a
+    /// large floor.
+    Physics(physics::PhysicsArgs),
 }
 
 /// Arguments of `capmesh bench phase1`.
@@ -103,6 +109,7 @@ pub struct Phase1Args {
 pub async fn run(command: Command) -> Result<()> {
     match command {
         Command::Phase1(args) => phase1(args).await,
+        Command::Physics(args) => physics::run(args),
     }
 }
 

@@ -449,9 +449,9 @@ pub fn report(
          (M2 carrying O2's level-2 gripper, O2 cannot move) pays for the gathering and the \
          assembly, which the paper's simulation seems to count as small: there the three \
          modes are similar, here the assembly is slower. Runs that did not end done are \
-         listed with their first reason; a robot that cannot reach its goal with the \
-         force-based planner within three times the straight-line time is stuck, and the \
-         job fails."
+         listed with their first reason; a robot that finds no way to its goal around \
+         the standing robots and tables (walled in), or does not arrive within three \
+         times its planned way's time (stuck), fails its job."
     );
     out
 }

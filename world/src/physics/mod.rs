@@ -6,8 +6,10 @@
 //! seeded [`StdRng`].
 //!
 //! This module holds the world itself (config, bodies, towers, submitting and stepping
-//! actions); `motion` drives robots (force-based), `actions` checks and applies the timed
-//! actions, `site` lays out job sites, `snapshot` publishes the world to observers.
+//! actions); [`nav`] plans a driving robot's way and holds the yield rule, `motion` drives
+//! robots along it (force-based), `index` is the spatial index of the floor, `actions`
+//! checks and applies the timed actions, `site` lays out job sites, `snapshot` publishes the
+//! world to observers.
 //!
 //! # Frame
 //!
@@ -34,27 +36,47 @@
 //!   with an empty battery (0%) does nothing. A battery below 30% is only reported.
 //! - **MoveTo** (only the bottom of a tower drives; a carried robot's MoveTo fails naming its
 //!   carrier; speed is the bottom robot's `model.speed_units_per_s`, and a robot with speed 0
-//!   or no locomotion component cannot drive). The planner is force-based, after Semmani et
+//!   or no locomotion component cannot drive). When the move is submitted the robot plans
+//!   its *way* ([`nav`]): A* over a grid of the floor around it and its goal, around tables,
+//!   towers standing on the floor (idle, or doing a timed action) and platform edges it
+//!   cannot cross, string-pulled into straight segments. It drives along the way, re-plans
+//!   when it stalls (with the moving robots near it on the map), and fails when there is no
+//!   way for [`nav::WALLED_IN_S`] (10 s; it tries again every second, as standing robots may
+//!   leave): "walled in", naming the robots, tables and edges that enclose it, or "no way"
+//!   to a goal that is walled in or cut off. Moving towers give way to each other by id
+//!   ([`nav`], yield rule: the lower id of the bottom robots has the right of way; the other
+//!   waits while it is ahead within [`nav::YIELD_RANGE_UNITS`], or steps out of its lane when
+//!   it is heading at it), so who passes first is a rule, not the perturbation's luck.
+//!   Each step is force-based, after Semmani et
 //!   al., "Force-based algorithm for motion planning of large agent": a unit attraction
-//!   toward the goal plus, for every obstacle whose surface is within
+//!   toward the next point of the way (for the last [`nav::FINAL_APPROACH_UNITS`] of the
+//!   last segment, toward the goal itself) plus, for every obstacle whose surface is within
 //!   `repulsion_range_units` (1.5) of the robot's, a repulsion of weight
 //!   `w = (range - d) / range` (clamped to [0, 2]) directed away from the obstacle's nearest
 //!   point, with a tangential part `w * max(0, -away . attraction)` that turns the robot
 //!   around an obstacle in its way toward the side of the goal (a robot straight ahead: keep
 //!   right, so two robots meeting head-on pass each other), plus a seeded tangential
-//!   perturbation of at most `perturbation` (0.05) to escape local minima. Obstacles: tables
-//!   (discs of radius `table_radius_units`, 1), other towers (discs of `robot_radius_units`,
-//!   0.4; robots of the driving tower are not obstacles to it) and platform edges the robot
-//!   cannot cross (a step up or down higher than `max_step_units`, 0.3). On top of the forces,
+//!   perturbation of at most `perturbation` (0.05) to escape local minima. Obstacles of the
+//!   field: tables (discs of radius `table_radius_units`, 1), other towers (discs of
+//!   `robot_radius_units`, 0.4; robots of the driving tower are not obstacles to it) and
+//!   platform edges the robot cannot cross (a step up or down higher than `max_step_units`,
+//!   0.3); along the way, where the standing obstacles are the plan's business, only moving
+//!   towers with the right of way repel. On top of the forces,
 //!   a hard constraint: a step that would bring a robot closer than `2 * radius` to another
 //!   tower or `table radius + radius` to a table, or across an edge higher than
-//!   `max_step_units`, is not taken (the robot tries to slide along x or z alone, else stays).
+//!   `max_step_units`, is not taken (the robot turns the step by 30 degrees at a time, up
+//!   to 120 either way, then tries straight out of what it stands too close to, else stays).
 //!   The step is `speed * dt_s` (never past the goal). The whole tower moves as one: robots
 //!   standing on it, and the boxes they hold, keep its x, z. It ends ok within
 //!   `within_units` of the goal and fails ("stuck") when it has not arrived after
-//!   `3 x straight-line time + 20 s`. Driving drains the bottom robot's battery by
+//!   `3 x the way's length / speed + 20 s` (steps spent giving way do not count). Driving
+//!   drains the bottom robot's battery by
 //!   `drain_pct_per_unit` (0.1) per unit, times the number of robots carried + 1; a battery
 //!   that reaches 0 stops the tower (the move fails).
+//! - **Obstacle checks** (the forces, the hard limits, a detach spot, the way's map) look
+//!   only at the bodies near the robot, through a uniform grid of the floor (`index`, cells
+//!   `repulsion_range + 2 * radius` wide) that holds every robot and table; it returns them
+//!   in id order, so the results are those of a pass over every body, bit for bit.
 //! - **Detect{component}** (a perception component), `detect_s` (0.5 s): a [`Seen`] for every
 //!   object whose footprint is within `sense_range_units` (6) of the robot's centre, and for
 //!   the supports they rest on. `hot_known` only when the sensor has level >= 3 or type 3, and
@@ -123,8 +145,9 @@ use std::collections::{BTreeMap, BTreeSet};
 /// under the wire's 64 KiB limit.
 pub const SNAPSHOT_BUDGET_BYTES: usize = 48 * 1024;
 
-/// Simulated seconds without getting 0.05 nearer to the goal after which a driving robot
-/// follows the obstacle's boundary instead of the field.
+/// Simulated seconds without getting 0.05 units further along its way after which a driving
+/// robot plans its way again (in the last metres: first follows the obstacle's boundary
+/// instead of the field for as long again).
 pub const STALL_S: f64 = 2.0;
 
 /// A raised (or sunken) rectangle of the floor.

@@ -30,7 +30,7 @@
 //! - **Yield rule.** A moving tower gives way to every moving tower whose bottom's id comes
 //!   before its own bottom's id (the lower id has the right of way). When such a robot is
 //!   within [`YIELD_RANGE_UNITS`] (centre to centre) and ahead of it (within 60 degrees of
-//!   the way it wants to go), it waits; if that robot is also heading at it, within its
+//!   the direction to its next waypoint), it waits; if that robot is also heading at it, within its
 //!   lane (less than `2 * robot radius` + 0.2 from the line it drives along), it steps aside
 //!   out of that lane instead. Steps spent giving way do not count toward the move's
 //!   deadline. Waiting only ever waits for a lower id, so no robots wait for each other in a

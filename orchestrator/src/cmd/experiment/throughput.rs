@@ -8,8 +8,9 @@
 //! jobs spread over the floor: the first job goes to the injection's own agent, every next
 //! one to the robot of its model farthest from the agents already picked (ties by id). A job
 //! whose agent is not idle when it arrives (it was just recruited by another job) goes to the
-//! next robot of its model, the nearest to the first pick first, up to
-//! [`MAX_REASSIGNMENTS`] times.
+//! next robot of its model, the nearest to the first pick first, among
+//! [`MAX_REASSIGNMENTS`] of them; when none of those is idle, the job waits
+//! ([`QUEUE_POLL`]) until one is, within `--job-timeout-s`.
 //!
 //! Per run: jobs per simulated minute (jobs done over the simulated time from the offers to
 //! the last job's end), completion time per job and mode (as Fig. 16, but with every job
@@ -31,8 +32,11 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-/// How many other robots a job is offered to when its agent is not idle.
-pub const MAX_REASSIGNMENTS: usize = 5;
+/// How many other robots a job may be offered to when its agent is not idle.
+pub const MAX_REASSIGNMENTS: usize = 10;
+/// While none of a job's candidates is idle, it waits this long (wall time) and tries
+/// them again.
+pub const QUEUE_POLL: Duration = Duration::from_millis(100);
 
 /// Arguments of `capmesh experiment throughput`.
 #[derive(clap::Args)]
@@ -74,6 +78,8 @@ pub struct Row {
     pub agent: String,
     /// Robots offered it before, which were not idle.
     pub reassigned: usize,
+    /// Wall ms it waited for an idle robot of its model (0: one was idle at once).
+    pub queued_ms: f64,
     /// The method.
     pub method: String,
     /// The mode asked for (`any`: Fig. 3 decides).
@@ -312,47 +318,62 @@ async fn run_once(
             .with_context(|| format!("injection of unknown job `{}`", inj.job))?
             .clone();
         let sim = sim.clone();
+        let patience = Duration::from_secs(args.job_timeout_s.max(1));
         tasks.push(tokio::spawn(async move {
             let mut reassigned = 0;
             let mut last = None;
-            for agent in &candidates {
-                let idle = sim
-                    .fleet()
-                    .robot(agent)
-                    .is_some_and(|r| r.state() == RobotState::Idle);
-                if !idle {
+            let offered = Instant::now();
+            let give_up = offered + patience;
+            let mut pass = 0;
+            // Offer it to the first idle candidate; while none is, wait (the job queues).
+            'offer: while Instant::now() < give_up {
+                for agent in &candidates {
+                    let idle = sim
+                        .fleet()
+                        .robot(agent)
+                        .is_some_and(|r| r.state() == RobotState::Idle);
+                    if !idle {
+                        reassigned += usize::from(pass == 0);
+                        continue;
+                    }
+                    let record = sim
+                        .run_job(JobRun {
+                            job: &job,
+                            agent,
+                            method: inj.method,
+                            mode: inj.mode,
+                        })
+                        .await;
+                    let busy = matches!(&record, Ok(r) if r.status == JobStatus::Failed
+                        && r.reason.as_deref().is_some_and(|e| e.contains("is not idle")));
+                    last = Some((agent.clone(), record));
+                    if !busy {
+                        break 'offer;
+                    }
                     reassigned += 1;
-                    continue;
                 }
-                let record = sim
-                    .run_job(JobRun {
-                        job: &job,
-                        agent,
-                        method: inj.method,
-                        mode: inj.mode,
-                    })
-                    .await;
-                let busy = matches!(&record, Ok(r) if r.status == JobStatus::Failed
-                    && r.reason.as_deref().is_some_and(|e| e.contains("is not idle")));
-                last = Some((agent.clone(), record));
-                if !busy {
-                    break;
-                }
-                reassigned += 1;
+                pass += 1;
+                tokio::time::sleep(QUEUE_POLL).await;
             }
+            let queued_ms = if pass > 0 {
+                offered.elapsed().as_secs_f64() * 1e3
+            } else {
+                0.0
+            };
             let ended_s = sim.world().now_s();
-            (k, inj, reassigned, last, ended_s)
+            (k, inj, reassigned, queued_ms, last, ended_s)
         }));
     }
     let mut rows = Vec::new();
     for t in tasks {
-        let (k, inj, reassigned, last, ended_s) = t.await.context("a job's task")?;
+        let (k, inj, reassigned, queued_ms, last, ended_s) = t.await.context("a job's task")?;
         let mut row = Row {
             seed,
             k,
             job: inj.job.clone(),
             agent: String::new(),
             reassigned,
+            queued_ms: queued_ms.round(),
             method: inj.method.to_string(),
             asked: inj
                 .mode
@@ -368,7 +389,12 @@ async fn run_once(
             reason: String::new(),
         };
         match last {
-            None => row.reason = "no robot of the agent's model was idle".into(),
+            None => {
+                row.reason = format!(
+                    "no robot of the agent's model was idle within {} s",
+                    args.job_timeout_s
+                )
+            }
             Some((agent, Err(e))) => {
                 row.agent = agent;
                 row.reason = format!("{e:#}");
@@ -576,10 +602,12 @@ pub fn report(rows: &[Row], runs: &[RunSummary], command: &str, wall_s: f64) -> 
         }
     }
     let reassigned: usize = rows.iter().map(|r| r.reassigned).sum();
+    let queued = rows.iter().filter(|r| r.queued_ms > 0.0).count();
     let _ = writeln!(
         out,
-        "\n{reassigned} offer(s) went to another robot of the same model because the first \
-         was not idle (recruited by another job a moment before)."
+        "\n{reassigned} time(s) a job's robot was not idle when the job came to it (another \
+         job had recruited it) and the job went to the next robot of the same model; \
+         {queued} job(s) found none of theirs idle and waited for one (`queued_ms`)."
     );
     out
 }
@@ -630,6 +658,7 @@ mod tests {
             job: "job2".into(),
             agent: "S2".into(),
             reassigned: 0,
+            queued_ms: 0.0,
             method: "passive".into(),
             asked: "any".into(),
             mode: "partnership".into(),
