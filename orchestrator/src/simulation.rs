@@ -126,6 +126,12 @@ impl Simulation {
         else {
             return Ok(None);
         };
+        self.attach_recording(rec).await.map(Some)
+    }
+
+    /// Attaches the viewer bridge logging to `rec` (an open [`capmesh_viz::target::Sink`]'s
+    /// stream, e.g. one served to the web viewer), as [`Simulation::attach_bridge`] does.
+    pub async fn attach_recording(&self, rec: capmesh_viz::RecordingStream) -> Result<Bridge> {
         let logger = Logger::new(rec).context("rerun recording")?;
         let session = self
             .fleet
@@ -139,7 +145,7 @@ impl Simulation {
         // bridge's hello gets their state (robots' status, the whole world); let its
         // subscriptions reach the router before the first job.
         tokio::time::sleep(Duration::from_millis(100)).await;
-        Ok(Some(bridge))
+        Ok(bridge)
     }
 
     /// The fleet.

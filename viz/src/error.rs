@@ -13,7 +13,7 @@ pub enum VizError {
     #[error("flushing the recording failed: {0}")]
     Flush(String),
     /// A `--rerun` target that does not parse.
-    #[error("bad rerun target `{input}`: {reason} (expected one of: save=PATH, connect, connect=URL, spawn, off)")]
+    #[error("bad rerun target `{input}`: {reason} (expected one of: save=PATH, connect, connect=URL, spawn, web[=[HOST:]PORT], off)")]
     Target {
         /// What was given.
         input: String,
@@ -36,6 +36,10 @@ pub enum VizError {
         /// Zenoh's error.
         reason: String,
     },
+    /// The web viewer could not be served (a port taken, a build without the `web`
+    /// feature).
+    #[error("web viewer: {0}")]
+    Web(String),
     /// The bridge's logger thread could not be started.
     #[error("cannot start the logger thread: {0}")]
     Thread(#[from] std::io::Error),

@@ -8,23 +8,34 @@
 //! - the **rerun bridge**, one more mesh session beside the robots (so the robot binary
 //!   never links rerun):
 //!   - [`logger`]: [`Logger`], synchronous, owns a [`rerun::RecordingStream`] and turns
-//!     decoded messages into rerun entities (the fleet as one batch of boxes, job objects,
-//!     each team's two-layer knowledge graph, Phase 1 matrices and decisions, events,
-//!     metrics), on a `sim_time` timeline and the wall-clock `log_time`;
+//!     decoded messages into rerun entities (the fleet as one batch of boxes labelled with
+//!     id and state, the LED classes as an annotation context and a legend, job objects and
+//!     sites, each team's two-layer knowledge graph, Phase 1 matrices with their values,
+//!     decisions, events, metrics), on a `sim_time` timeline and the wall-clock `log_time`;
+//!   - [`blueprint`]: the layout sent with every recording and stream;
+//!   - [`layout`]: where graph nodes and matrix cells are drawn (labels never overlap);
 //!   - [`bridge`]: [`Bridge`], zenoh subscribers feeding one `Logger` on a thread of its
 //!     own, counting what does not decode;
 //!   - [`target`]: [`RerunTarget`], where the recording goes (`save=PATH`, `connect`,
-//!     `connect=URL`, `spawn`, `off`).
+//!     `connect=URL`, `spawn`, `web[=HOST:PORT]`, `off`), and [`target::Sink`], the open
+//!     recording with the web viewer it is served to.
 //! - [`rrd`]: reading a saved `.rrd` back ([`rrd::read`] into an [`rrd::Recording`]:
 //!   entity paths, rows and latest batches by component, each robot's pose updates, a
-//!   team's graph counts, text lines), for tests and tools that check a run without a viewer.
+//!   team's graph counts and node positions, text lines, the blueprint's views), for tests
+//!   and tools that check a run without a viewer; [`rrd::serve`] streams a saved recording to
+//!   a sink (the web viewer) again.
 //!
-//! Rerun is built without default features (`sdk` only): no analytics, no server, no
-//! importers. A saved `.rrd` opens in the viewer of the same version
+//! Rerun is built without default features (`sdk` only): no analytics, no importers. The
+//! cargo feature `web` adds rerun's `server` and `web_viewer` features: then
+//! [`RerunTarget::Web`] serves rerun's web viewer (its wasm ships in the crate
+//! `re_web_viewer_server`) and the recording from this process, and a browser is all one
+//! needs to watch. A saved `.rrd` also opens in the viewer of the same version
 //! (`pip install rerun-sdk==0.36.3`, then `rerun FILE.rrd`).
 
+pub mod blueprint;
 pub mod bridge;
 mod error;
+pub mod layout;
 pub mod logger;
 pub mod rrd;
 pub mod target;
@@ -32,7 +43,9 @@ pub mod target;
 pub use bridge::{Bridge, BridgeStats};
 pub use error::VizError;
 pub use logger::{Logger, LoggerStats};
-pub use target::RerunTarget;
+/// The recording stream a [`Logger`] writes to, and entity paths (rerun's).
+pub use rerun::{EntityPath, RecordingStream};
+pub use target::{RerunTarget, Sink, WebViewer};
 
 /// A row-major 8-bit greyscale image.
 #[derive(Debug, Clone, PartialEq, Eq)]

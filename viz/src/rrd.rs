@@ -16,7 +16,13 @@
 //!   [`Recording::robot_rows`], [`Recording::robot_track`], [`Recording::latest_centres`];
 //! - a team's graph layers (`teams/<agent>/robot_layer`, ...): [`Recording::graph_counts`],
 //!   [`Recording::graph_nodes`];
-//! - text logs (`decisions`, `events`, `bridge`): [`Recording::text_lines`].
+//! - text logs (`decisions`, `events`, `bridge`): [`Recording::text_lines`];
+//! - graph layouts: [`Recording::graph_layout`] (node ids, labels, positions);
+//! - the layout sent with it: [`Recording::blueprint_views`], [`Recording::blueprint_names`].
+//!
+//! [`first_store`] and [`replay`] send a saved recording on again, as it was (its own
+//! recording id and blueprint): `capmesh viz --open FILE --rerun web` serves a saved run to
+//! a browser that way.
 //!
 //! "Latest" is by row id (rerun's time-ordered ids of logged rows, so the last one logged).
 //! Nothing here panics on a bad file: a file that cannot be opened, is not an `.rrd`, is
@@ -53,6 +59,16 @@ pub mod component {
         rerun::GraphNodes::descriptor_node_ids().component
     }
 
+    /// The labels of a graph layer's nodes.
+    pub fn graph_labels() -> ComponentIdentifier {
+        rerun::GraphNodes::descriptor_labels().component
+    }
+
+    /// The positions of a graph layer's nodes.
+    pub fn graph_positions() -> ComponentIdentifier {
+        rerun::GraphNodes::descriptor_positions().component
+    }
+
     /// The edges of a graph layer.
     pub fn graph_edges() -> ComponentIdentifier {
         rerun::GraphEdges::descriptor_edges().component
@@ -68,7 +84,22 @@ pub mod component {
         rerun::Scalars::descriptor_scalars().component
     }
 
-    /// The pixels of an `Image` (the `decisions/<agent>/<matrix>` matrices).
+    /// The labels of a `Points2D` batch (a matrix's values, columns and rows).
+    pub fn point_labels() -> ComponentIdentifier {
+        rerun::Points2D::descriptor_labels().component
+    }
+
+    /// The class ids of a `Boxes3D` batch (the LED classes of `world/robots`).
+    pub fn box_class_ids() -> ComponentIdentifier {
+        rerun::Boxes3D::descriptor_class_ids().component
+    }
+
+    /// The marker of a `Clear` (what a cleared view logs).
+    pub fn clear() -> ComponentIdentifier {
+        rerun::Clear::descriptor_is_recursive().component
+    }
+
+    /// The pixels of an `Image` (the `matrices/<agent>/<matrix>` matrices).
     pub fn image_buffer() -> ComponentIdentifier {
         rerun::Image::descriptor_buffer().component
     }
@@ -84,11 +115,25 @@ pub struct RrdError {
     pub reason: String,
 }
 
-/// A saved recording, decoded: its data chunks.
+/// A saved recording, decoded: its data chunks and its blueprint's.
 #[derive(Debug, Clone)]
 pub struct Recording {
     path: PathBuf,
     chunks: Vec<Chunk>,
+    blueprint: Vec<Chunk>,
+}
+
+/// One view of a recording's blueprint, as the viewer reads it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct BlueprintView {
+    /// Its name.
+    pub name: String,
+    /// Rerun's view class (`3D`, `2D`, `Graph`, `TextLog`, `TimeSeries`, ...).
+    pub class: String,
+    /// Its space origin.
+    pub origin: String,
+    /// Its contents: query expressions (`$origin/**`, `/decisions`, ...).
+    pub contents: Vec<String>,
 }
 
 /// Reads the `.rrd` file at `path`. Fails, naming the file, when it cannot be opened, holds
@@ -107,15 +152,18 @@ pub fn read(path: &Path) -> Result<Recording, RrdError> {
         .len();
     let mut messages = DecoderApp::decode_lazy(std::io::BufReader::new(file));
     let mut chunks = Vec::new();
+    let mut blueprint = Vec::new();
     let mut decoded = 0usize;
     for msg in messages.by_ref() {
         let msg = msg.map_err(|e| fail(format!("not a rerun recording, or damaged: {e}")))?;
         decoded += 1;
         if let LogMsg::ArrowMsg(store, arrow) = msg {
+            let chunk = Chunk::from_arrow_msg(&arrow)
+                .map_err(|e| fail(format!("a chunk does not decode: {e}")))?;
             if store.is_recording() {
-                let chunk = Chunk::from_arrow_msg(&arrow)
-                    .map_err(|e| fail(format!("a chunk does not decode: {e}")))?;
                 chunks.push(chunk);
+            } else if store.is_blueprint() {
+                blueprint.push(chunk);
             }
         }
     }
@@ -135,7 +183,62 @@ pub fn read(path: &Path) -> Result<Recording, RrdError> {
     Ok(Recording {
         path: path.to_path_buf(),
         chunks,
+        blueprint,
     })
+}
+
+fn open_messages(path: &Path) -> Result<impl Iterator<Item = Result<LogMsg, RrdError>>, RrdError> {
+    let fail = |reason: String| RrdError {
+        path: path.to_path_buf(),
+        reason,
+    };
+    let file = std::fs::File::open(path).map_err(|e| fail(format!("cannot open: {e}")))?;
+    let p = path.to_path_buf();
+    Ok(
+        DecoderApp::decode_lazy(std::io::BufReader::new(file)).map(move |m| {
+            m.map_err(|e| RrdError {
+                path: p.clone(),
+                reason: format!("not a rerun recording, or damaged: {e}"),
+            })
+        }),
+    )
+}
+
+/// The application id and recording id of the first recording in the file at `path`.
+pub fn first_store(path: &Path) -> Result<(String, String), RrdError> {
+    for msg in open_messages(path)? {
+        if let LogMsg::SetStoreInfo(info) = msg? {
+            let id = &info.info.store_id;
+            if id.is_recording() {
+                return Ok((
+                    id.application_id().to_string(),
+                    id.recording_id().to_string(),
+                ));
+            }
+        }
+    }
+    Err(RrdError {
+        path: path.to_path_buf(),
+        reason: "no recording in it".into(),
+    })
+}
+
+/// Sends every message of the file at `path` to `stream`'s sink as it is (recordings and
+/// blueprints with their own ids; open `stream` with the ids of [`first_store`] so the
+/// viewer shows one recording). Returns how many were sent.
+pub fn replay(path: &Path, stream: &rerun::RecordingStream) -> Result<usize, RrdError> {
+    let mut sent = 0;
+    for msg in open_messages(path)? {
+        stream.record_msg(msg?);
+        sent += 1;
+    }
+    if sent == 0 {
+        return Err(RrdError {
+            path: path.to_path_buf(),
+            reason: "no rerun messages in it: not an .rrd recording".into(),
+        });
+    }
+    Ok(sent)
 }
 
 impl Recording {
@@ -239,12 +342,25 @@ impl Recording {
     }
 
     /// How many rows of `world/robots` (pose updates of the fleet's batch) contain the robot
-    /// `robot_id`, by the batch's labels (the robots' ids).
+    /// `robot_id`, by the batch's labels (`<id> · <state>`, see
+    /// [`crate::logger::robot_label`]).
     pub fn robot_rows(&self, robot_id: &str) -> usize {
         self.rows(crate::logger::paths::ROBOTS, component::box_labels())
             .iter()
-            .filter(|(_, labels)| strings(labels).iter().any(|l| l == robot_id))
+            .filter(|(_, labels)| {
+                strings(labels)
+                    .iter()
+                    .any(|l| crate::logger::robot_of_label(l) == robot_id)
+            })
             .count()
+    }
+
+    /// The labels of the latest `world/robots` batch, in order (`<id> · <state>`).
+    pub fn latest_robot_labels(&self) -> Vec<String> {
+        self.rows(crate::logger::paths::ROBOTS, component::box_labels())
+            .pop()
+            .map(|(_, l)| strings(&l))
+            .unwrap_or_default()
     }
 
     /// Where the robot `robot_id` was drawn in each `world/robots` row that contains it, in
@@ -265,7 +381,9 @@ impl Recording {
                 if i >= l.len() || i >= p.len() || !l.is_valid(i) || !p.is_valid(i) {
                     continue;
                 }
-                let at = strings(&l.value(i)).iter().position(|s| s == robot_id);
+                let at = strings(&l.value(i))
+                    .iter()
+                    .position(|s| crate::logger::robot_of_label(s) == robot_id);
                 if let Some(centre) = at.and_then(|j| vec3(&p.value(i), j)) {
                     out.push((row, centre));
                 }
@@ -293,6 +411,128 @@ impl Recording {
         let mut ids = strings(&ids);
         ids.sort();
         Some(ids)
+    }
+
+    /// The latest graph logged on `entity`, node by node: id, label and position (nodes
+    /// without a label or a position get an empty one or `[NaN, NaN]`); `None` if none was.
+    pub fn graph_layout(
+        &self,
+        entity: impl Into<EntityPath>,
+    ) -> Option<Vec<(String, String, [f32; 2])>> {
+        let entity = entity.into();
+        let (_, ids) = self.rows(entity.clone(), component::graph_nodes()).pop()?;
+        let ids = strings(&ids);
+        let labels = self
+            .rows(entity.clone(), component::graph_labels())
+            .pop()
+            .map(|(_, l)| strings(&l))
+            .unwrap_or_default();
+        let positions = self.rows(entity, component::graph_positions()).pop();
+        Some(
+            ids.into_iter()
+                .enumerate()
+                .map(|(i, id)| {
+                    let pos = positions
+                        .as_ref()
+                        .and_then(|(_, p)| vec2(p, i))
+                        .unwrap_or([f32::NAN; 2]);
+                    (id, labels.get(i).cloned().unwrap_or_default(), pos)
+                })
+                .collect(),
+        )
+    }
+
+    /// Whether the latest row logged on `entity` (any component) is a `Clear` (what the
+    /// viewer shows there at the end is nothing); `false` when nothing was logged there.
+    pub fn latest_is_clear(&self, entity: impl Into<EntityPath>) -> bool {
+        let entity = entity.into();
+        let clear = rerun::Clear::descriptor_is_recursive().component;
+        let mut latest: Option<(RowId, bool)> = None;
+        for c in self.chunks_of(entity) {
+            let cleared = c.components().get_array(clear);
+            for (i, row) in c.row_ids().enumerate() {
+                let is_clear = cleared.is_some_and(|a| i < a.len() && a.is_valid(i));
+                if latest.is_none_or(|(r, _)| row > r) {
+                    latest = Some((row, is_clear));
+                }
+            }
+        }
+        latest.is_some_and(|(_, c)| c)
+    }
+
+    /// Whether the file carries a blueprint (a layout for the viewer).
+    pub fn has_blueprint(&self) -> bool {
+        !self.blueprint.is_empty()
+    }
+
+    /// The views of the file's blueprint, sorted by name.
+    pub fn blueprint_views(&self) -> Vec<BlueprintView> {
+        use rerun::external::re_sdk_types::blueprint::archetypes::{ViewBlueprint, ViewContents};
+        let latest = |entity: &EntityPath, c: ComponentIdentifier| -> Vec<String> {
+            let mut rows: Vec<(RowId, ArrayRef)> = self
+                .blueprint
+                .iter()
+                .filter(|ch| ch.entity_path() == entity)
+                .filter_map(|ch| Some((ch, ch.components().get_array(c)?)))
+                .flat_map(|(ch, list)| valid_rows(ch, list))
+                .collect();
+            rows.sort_by_key(|(r, _)| *r);
+            rows.pop().map(|(_, a)| strings(&a)).unwrap_or_default()
+        };
+        let class = ViewBlueprint::descriptor_class_identifier().component;
+        let views: BTreeSet<EntityPath> = self
+            .blueprint
+            .iter()
+            .filter(|c| c.components().get_array(class).is_some())
+            .map(|c| c.entity_path().clone())
+            .collect();
+        let mut out: Vec<BlueprintView> = views
+            .iter()
+            .map(|v| {
+                let contents_path = v.join(&EntityPath::from_single_string("ViewContents"));
+                BlueprintView {
+                    name: latest(v, ViewBlueprint::descriptor_display_name().component)
+                        .pop()
+                        .unwrap_or_default(),
+                    class: latest(v, class).pop().unwrap_or_default(),
+                    origin: latest(v, ViewBlueprint::descriptor_space_origin().component)
+                        .pop()
+                        .unwrap_or_default(),
+                    contents: latest(&contents_path, ViewContents::descriptor_query().component),
+                }
+            })
+            .collect();
+        out.sort_by(|a, b| a.name.cmp(&b.name));
+        out
+    }
+
+    /// The names of the blueprint's containers (the tabs among them), sorted.
+    pub fn blueprint_names(&self) -> Vec<String> {
+        use rerun::external::re_sdk_types::blueprint::archetypes::ContainerBlueprint;
+        let name = ContainerBlueprint::descriptor_display_name().component;
+        let mut out: Vec<String> = self
+            .blueprint
+            .iter()
+            .filter_map(|c| Some((c, c.components().get_array(name)?)))
+            .flat_map(|(c, list)| valid_rows(c, list))
+            .flat_map(|(_, a)| strings(&a))
+            .collect();
+        out.sort();
+        out.dedup();
+        out
+    }
+
+    /// The strings (labels, ids, text) of the latest row of `entity` that carries
+    /// `component`, in order; empty if none does.
+    pub fn latest_strings(
+        &self,
+        entity: impl Into<EntityPath>,
+        component: ComponentIdentifier,
+    ) -> Vec<String> {
+        self.rows(entity, component)
+            .pop()
+            .map(|(_, a)| strings(&a))
+            .unwrap_or_default()
     }
 
     /// Every line of a `TextLog` entity (`decisions`, `events`, `bridge`), in row order.
@@ -329,6 +569,17 @@ fn strings(a: &ArrayRef) -> Vec<String> {
     } else {
         Vec::new()
     }
+}
+
+/// The `i`-th instance of one row of 2-vectors (graph node positions), if it is one.
+fn vec2(a: &ArrayRef, i: usize) -> Option<[f32; 2]> {
+    let list = a.as_any().downcast_ref::<FixedSizeListArray>()?;
+    if i >= list.len() || !list.is_valid(i) {
+        return None;
+    }
+    let v = list.value(i);
+    let v = v.as_any().downcast_ref::<Float32Array>()?;
+    (v.len() == 2).then(|| [v.value(0), v.value(1)])
 }
 
 /// The `i`-th instance of one row of 3-vectors (box centres), if it is one.

@@ -19,6 +19,7 @@ use capmesh_protocol::{
 };
 use capmesh_viz::logger::{paths, SIM_TIME};
 use capmesh_viz::rrd::{self, component};
+use capmesh_viz::EntityPath;
 use capmesh_viz::{Bridge, Logger, RerunTarget, VizError};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -296,9 +297,17 @@ fn a_run_reads_back_from_the_rrd() {
         "/teams/L1/robot_layer",
         "/teams/L1/job_layer",
         "/teams/L1/cross_layer",
-        "/decisions/L1/c_job",
-        "/decisions/L1/c_self",
-        "/decisions/L1/c_req",
+        "/matrices/L1/c_job",
+        "/matrices/L1/c_self",
+        "/matrices/L1/c_req",
+        "/matrices/L1/c_job/values",
+        "/matrices/L1/rows",
+        "/selected/matrices/c_job",
+        "/selected/robot_layer",
+        "/selected/job_layer",
+        "/world",
+        "/world/sites",
+        "/legend",
         "/decisions",
         "/events",
         "/metrics/phase1_ms",
@@ -388,6 +397,141 @@ fn a_run_reads_back_from_the_rrd() {
             );
         }
     }
+
+    readable_at_a_glance(&rec);
+    the_layout_has_data_in_every_view(&rec);
+}
+
+/// Robots say who they are and what they do; the LED classes name the colours; graph labels
+/// do not overlap; the matrices carry their values and names.
+fn readable_at_a_glance(rec: &rrd::Recording) {
+    use capmesh_viz::layout::first_overlap;
+    use capmesh_viz::logger::led;
+    // Robot labels: id and state (M1 ended as L1's helper, on top of L1).
+    let labels = rec.latest_robot_labels();
+    assert_eq!(
+        labels,
+        ["L1 · seeking help", "M1 · helper", "O4 · idle"],
+        "{labels:?}"
+    );
+    // One LED class per robot: L1 seeking help, M1 helper, O4 idle.
+    let classes = rec.rows_with(paths::ROBOTS, component::box_class_ids());
+    assert_eq!(classes, 4);
+    assert_eq!(
+        led::class_of(Some(RobotState::SeekingHelp.led())),
+        led::SEEKING_HELP
+    );
+    assert_eq!(led::CLASSES.len(), led::SHORT.len());
+
+    // The team's layers, placed: every node has a position and no two labels overlap.
+    for layer in [
+        paths::robot_layer("L1"),
+        paths::job_layer("L1"),
+        paths::cross_layer("L1"),
+        paths::SELECTED_ROBOT_LAYER.into(),
+        paths::SELECTED_JOB_LAYER.into(),
+        paths::LEGEND.into(),
+    ] {
+        let nodes = rec.graph_layout(layer.clone()).expect("a graph");
+        assert!(!nodes.is_empty(), "{layer}");
+        let placed: Vec<(String, [f32; 2])> = nodes
+            .iter()
+            .map(|(_, label, pos)| (label.clone(), *pos))
+            .collect();
+        assert!(
+            placed
+                .iter()
+                .all(|(l, p)| !l.is_empty() && p.iter().all(|v| v.is_finite())),
+            "{layer}: {nodes:?}"
+        );
+        assert_eq!(first_overlap(&placed), None, "{layer}: {nodes:?}");
+    }
+    // The robot layer: the agent said so, the tower bottom first, components under robots.
+    let robot = rec.graph_layout(paths::robot_layer("L1")).unwrap();
+    let at = |id: &str| robot.iter().find(|(n, _, _)| n == id).unwrap().clone();
+    assert_eq!(at("L1").1, "L1 (agent, L, tower 0)");
+    assert_eq!(at("M1").1, "M1 (M, tower 1)");
+    assert!(at("L1").2[0] < at("M1").2[0]);
+    assert_eq!(at("M1#1").1, "manipulation lv1 t1");
+    assert_eq!(at("M1#1").2[0], at("M1").2[0]);
+    assert!(at("M1#1").2[1] > at("M1#0").2[1]);
+    // The job layer, from the ground up: the hot box on the table, the safe one in M1's
+    // gripper (on nothing).
+    let job = rec.graph_layout(paths::job_layer("L1")).unwrap();
+    let at = |id: &str| job.iter().find(|(n, _, _)| n == id).unwrap().clone();
+    assert!(at("hot").2[1] < at("table").2[1] && at("table").2[1] < at("ground").2[1]);
+    assert_eq!(at("hot").1, "hot (hot)");
+    // The selected team is L1's: the same nodes as its own entity.
+    assert_eq!(
+        rec.graph_nodes(paths::SELECTED_ROBOT_LAYER),
+        rec.graph_nodes(paths::robot_layer("L1"))
+    );
+
+    // The matrices: values on the cells, columns and rows named, a title.
+    let labels = component::point_labels();
+    let values =
+        |m: &str| rec.latest_strings(paths::matrix("L1", m).join(&"values".into()), labels);
+    // C_job of the test record: perception (1, 1, [1 4 1]), manipulation (1, 1, [1 8 1]).
+    assert_eq!(
+        values("c_job"),
+        ["1", "1", "1", "4", "1", "1", "1", "1", "8", "1"]
+    );
+    assert_eq!(values("c_req"), ["1", "1", "0", "4", "0"]);
+    let columns = rec.latest_strings(paths::matrix("L1", "c_job").join(&"columns".into()), labels);
+    assert_eq!(
+        columns,
+        ["s", "q", "Px", "Py", "Pz", "C_job: what job3b needs"]
+    );
+    let rows = rec.latest_strings(paths::matrices("L1").join(&"rows".into()), labels);
+    assert_eq!(rows, ["perception, s=1", "manipulation, s=1", ""]);
+    assert_eq!(
+        rec.latest_strings(
+            EntityPath::from(paths::SELECTED_MATRICES).join(&"rows".into()),
+            labels
+        ),
+        rows
+    );
+}
+
+/// The recording carries the layout, and each of its views has data to show.
+fn the_layout_has_data_in_every_view(rec: &rrd::Recording) {
+    use capmesh_viz::blueprint::{TABS, VIEWS};
+    assert!(rec.has_blueprint());
+    let views = rec.blueprint_views();
+    let mut want: Vec<&str> = VIEWS.iter().map(|v| v.name).collect();
+    want.sort();
+    assert_eq!(
+        views.iter().map(|v| v.name.as_str()).collect::<Vec<_>>(),
+        want
+    );
+    // The first tab is a container of views, the others one view each.
+    let names = rec.blueprint_names();
+    assert!(names.iter().any(|n| n == TABS[0]), "{names:?}");
+    assert!(TABS[1..].iter().all(|t| views.iter().any(|v| v.name == *t)));
+    let entities = rec.entity_paths();
+    for spec in VIEWS {
+        let v = views.iter().find(|v| v.name == spec.name).unwrap();
+        assert_eq!(v.class, spec.class, "{}", v.name);
+        assert_eq!(
+            v.origin,
+            EntityPath::from(spec.origin).to_string(),
+            "{}",
+            v.name
+        );
+        assert_eq!(v.contents, spec.contents, "{}", v.name);
+        for q in &v.contents {
+            let q = q.replace("$origin", v.origin.trim_end_matches('/'));
+            let (path, subtree) = match q.strip_suffix("/**") {
+                Some(p) => (EntityPath::from(p).to_string(), true),
+                None => (EntityPath::from(q.as_str()).to_string(), false),
+            };
+            let shown = entities.iter().any(|e| {
+                *e == path
+                    || (subtree && e.starts_with(&format!("{}/", path.trim_end_matches('/'))))
+            });
+            assert!(shown, "{}: nothing under {q} in {entities:?}", v.name);
+        }
+    }
 }
 
 #[test]
@@ -398,7 +542,7 @@ fn entity_paths_escape_odd_robot_ids() {
     );
     assert_eq!(
         paths::matrix("L-2_a", "c_req").to_string(),
-        "/decisions/L-2_a/c_req"
+        "/matrices/L-2_a/c_req"
     );
 }
 
@@ -551,4 +695,102 @@ async fn the_bridge_logs_what_the_mesh_publishes_and_counts_bad_bytes() {
     assert!((1..=2).contains(&batches), "{batches}");
     assert_eq!(rec.robot_rows("L1"), batches);
     assert_eq!(batches as u64, stats.logger.robot_batches);
+}
+
+fn record_of(agent: &str, job: &str, status: JobStatus) -> Message {
+    let Message::JobRecord(mut r) = record(status) else {
+        unreachable!()
+    };
+    r.agent = agent.into();
+    r.job = job.into();
+    if status == JobStatus::Infeasible {
+        r.mode = None;
+        r.helpers.clear();
+        r.stack.clear();
+    }
+    Message::JobRecord(r)
+}
+
+fn shared_of(agent: &str, job: &str, updates: Vec<Update>) -> Message {
+    Message::Shared(Shared {
+        agent: agent.into(),
+        job: job.into(),
+        updates,
+    })
+}
+
+#[test]
+fn the_latest_decision_is_selected_and_its_team_shown() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = temp_rrd(&dir, "selected.rrd");
+    let rec = RerunTarget::Save(path.clone())
+        .recording("capmesh_viz_selected_test")
+        .unwrap()
+        .unwrap();
+    let mut logger = Logger::new(rec).unwrap();
+    let (first, _) = shared_updates();
+    // L1 decides job3b and its team shares its graph: L1's team is shown.
+    logger
+        .log(&record_of("L1", "job3b", JobStatus::Committed))
+        .unwrap();
+    logger
+        .log(&shared_of("L1", "job3b", first.clone()))
+        .unwrap();
+    assert_eq!(logger.selected(), Some(("L1", "job3b")));
+    // M2 finds job2 infeasible: M2's decision is the latest, with no team to show.
+    logger
+        .log(&record_of("M2", "job2", JobStatus::Infeasible))
+        .unwrap();
+    assert_eq!(logger.selected(), Some(("M2", "job2")));
+    // L1's team shares more (anti-entropy at its end): still M2's decision on show.
+    logger
+        .log(&shared_of("L1", "job3b", first.clone()))
+        .unwrap();
+    logger
+        .log(&record_of("L1", "job3b", JobStatus::Done))
+        .unwrap();
+    assert_eq!(logger.selected(), Some(("M2", "job2")));
+    assert_eq!(logger.stats().selections, 2);
+    // S1's team's graph comes before S1's record of job4: S1's job is the latest.
+    logger.log(&shared_of("S1", "job4", first)).unwrap();
+    assert_eq!(logger.selected(), Some(("S1", "job4")));
+    logger
+        .log(&record_of("S1", "job4", JobStatus::Committed))
+        .unwrap();
+    assert_eq!(logger.selected(), Some(("S1", "job4")));
+    let stats = logger.finish().unwrap();
+    assert_eq!(stats.selections, 3, "L1, M2, S1");
+
+    let rec = rrd::read(&path).unwrap();
+    // S1's graph (the same updates as L1's) on show, and S1's matrices.
+    assert!(!rec.latest_is_clear(paths::SELECTED_ROBOT_LAYER));
+    assert_eq!(
+        rec.graph_nodes(paths::SELECTED_ROBOT_LAYER),
+        rec.graph_nodes(paths::robot_layer("S1"))
+    );
+    let title = rec.latest_strings(
+        EntityPath::from(paths::SELECTED_MATRICES)
+            .join(&"c_self".into())
+            .join(&"columns".into()),
+        component::point_labels(),
+    );
+    assert_eq!(
+        title.last().map(String::as_str),
+        Some("C_self: what S1 has")
+    );
+    // A switch to a decision without a team graph (yet) clears the team views: L1's record
+    // came before its graph, M2 had no team.
+    let clears = |e: &str| rec.rows_with(e, component::clear());
+    assert_eq!(clears(paths::SELECTED_ROBOT_LAYER), 2);
+    assert_eq!(clears(paths::SELECTED_JOB_LAYER), 2);
+    // L1's later updates went to its own entity, not to the selected views: the selected
+    // robot layer was logged for L1's first update and S1's, twice in all.
+    assert_eq!(
+        rec.rows_with(paths::SELECTED_ROBOT_LAYER, component::graph_nodes()),
+        2
+    );
+    assert_eq!(
+        rec.rows_with(paths::robot_layer("L1"), component::graph_nodes()),
+        2
+    );
 }

@@ -49,7 +49,9 @@ pub struct Args {
     #[arg(long, default_value = "capmesh-out")]
     out: PathBuf,
     /// The rerun recording: `save=PATH`, `connect[=URL]` (a running viewer), `spawn` (start
-    /// one) or `off` [default: save=<--out>/sim.rrd].
+    /// one), `web[=[HOST:]PORT]` (serve the web viewer from this process, print its URL, keep
+    /// serving after the run until Ctrl-C, and save a copy to <--out>/sim.rrd) or `off`
+    /// [default: save=<--out>/sim.rrd].
     #[arg(long)]
     rerun: Option<RerunTarget>,
 }
@@ -149,13 +151,32 @@ pub async fn run(args: Args) -> Result<()> {
         .rerun
         .clone()
         .unwrap_or_else(|| RerunTarget::Save(args.out.join("sim.rrd")));
-    let bridge = match sim.attach_bridge(&rerun).await {
-        Ok(b) => b,
+    // Served to the web viewer, the run is saved as well, where it is saved by default.
+    let web_copy = args.out.join("sim.rrd");
+    let sink = match rerun.open_recording("capmesh", None, Some(&web_copy)) {
+        Ok(sink) => sink,
         Err(e) => {
             sim.stop().await;
-            return Err(e);
+            return Err(anyhow::anyhow!("--rerun {rerun}: {e}"));
         }
     };
+    let (bridge, web) = match sink {
+        None => (None, None),
+        Some(sink) => match sim.attach_recording(sink.stream).await {
+            Ok(b) => (Some(b), sink.web),
+            Err(e) => {
+                sim.stop().await;
+                return Err(e);
+            }
+        },
+    };
+    if let Some(web) = &web {
+        eprintln!(
+            "rerun: web viewer at {} (a copy goes to {})",
+            web.url(),
+            web_copy.display()
+        );
+    }
 
     let progress = bar(scenario.injections.len() as u64, "jobs");
     let mut records = Vec::new();
@@ -199,8 +220,22 @@ pub async fn run(args: Args) -> Result<()> {
     if let Some(e) = failure {
         return Err(e);
     }
+    write_outputs(&args, &records)?;
+    if let Some(web) = web {
+        eprintln!(
+            "rerun: the run is over; its recording stays served at {} until Ctrl-C",
+            web.url()
+        );
+        tokio::signal::ctrl_c()
+            .await
+            .context("waiting for Ctrl-C")?;
+    }
+    Ok(())
+}
 
-    let table = summary(&records);
+/// Prints the summary and writes it, and the records, to `--out`.
+fn write_outputs(args: &Args, records: &[JobRecord]) -> Result<()> {
+    let table = summary(records);
     println!("{table}");
     let summary_path = args.out.join("summary.txt");
     std::fs::write(&summary_path, format!("{table}\n"))
@@ -209,7 +244,7 @@ pub async fn run(args: Args) -> Result<()> {
         .json
         .clone()
         .unwrap_or_else(|| args.out.join("records.json"));
-    let text = serde_json::to_string_pretty(&records)?;
+    let text = serde_json::to_string_pretty(records)?;
     std::fs::write(&json_path, text)
         .with_context(|| format!("{}: cannot write", json_path.display()))?;
     eprintln!(

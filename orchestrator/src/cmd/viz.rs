@@ -1,19 +1,27 @@
 //! `capmesh viz`: attaches the rerun bridge ([`capmesh_viz::Bridge`]) to a running mesh (a
-//! simulation in another process, or robots on Raspberry Pis) and streams it until Ctrl-C.
+//! simulation in another process, or robots on Raspberry Pis) and streams it until Ctrl-C;
+//! or, with `--open FILE`, sends a saved recording to a viewer (the browser, with
+//! `--rerun web`).
 //!
 //! ```text
-//! capmesh viz [--fleet NAME] [--rerun spawn|connect[=URL]|save=PATH]
+//! capmesh viz [--fleet NAME] [--rerun spawn|connect[=URL]|save=PATH|web[=[HOST:]PORT]]
 //!             [--zenoh-config FILE] [--mode peer|client] [--listen ENDPOINT]...
 //!             [--connect ENDPOINT]... [--multicast]
+//! capmesh viz --open FILE.rrd [--rerun web[=[HOST:]PORT]|spawn|connect[=URL]]
 //! ```
 //!
 //! The session is built by the same flags as `capmesh-agent`'s
-//! ([`capmesh_mesh::MeshArgs`]); the bridge is one more session that only listens.
+//! ([`capmesh_mesh::MeshArgs`]); the bridge is one more session that only listens. With
+//! `web`, the web viewer and the recording are served from this process and the URL to open
+//! is printed.
 
 use anyhow::{anyhow, bail, Context, Result};
 use capmesh_mesh::{tidy, MeshArgs, Mode};
 use capmesh_protocol::keys::Keys;
-use capmesh_viz::{Bridge, Logger, RerunTarget};
+use capmesh_viz::blueprint::{self, Tab};
+use capmesh_viz::{rrd, Bridge, Logger, RerunTarget};
+use std::path::PathBuf;
+use std::time::Duration;
 
 /// Arguments of `capmesh viz`.
 #[derive(clap::Args, Debug)]
@@ -21,10 +29,18 @@ pub struct Args {
     /// The fleet's name in key expressions (`capmesh-agent --fleet`).
     #[arg(long, value_name = "NAME", default_value = "capmesh")]
     pub fleet: String,
-    /// Where the recording goes: `spawn` a viewer, `connect[=URL]` to a running one, or
-    /// `save=PATH` to a file.
+    /// Where the recording goes: `spawn` a viewer, `connect[=URL]` to a running one,
+    /// `save=PATH` to a file, or `web[=[HOST:]PORT]`: serve the web viewer from this process
+    /// (on 127.0.0.1:9090 by default, the recording on the next port) and print its URL.
     #[arg(long, default_value = "spawn")]
     pub rerun: RerunTarget,
+    /// Send this saved recording (`capmesh sim`'s `sim.rrd`) to the viewer instead of
+    /// attaching to a mesh; then wait for Ctrl-C.
+    #[arg(long, value_name = "FILE.rrd", conflicts_with_all = ["connect", "listen", "multicast", "zenoh_config"])]
+    pub open: Option<PathBuf>,
+    /// The tab the viewer opens on: fleet, matrices or metrics.
+    #[arg(long, default_value = "fleet")]
+    pub tab: Tab,
     /// How to reach the mesh.
     #[command(flatten)]
     pub mesh: MeshArgs,
@@ -32,41 +48,110 @@ pub struct Args {
 
 /// Runs `capmesh viz` until Ctrl-C.
 pub async fn run(args: Args) -> Result<()> {
+    if let Some(file) = &args.open {
+        return open_saved(file, &args.rerun, args.tab).await;
+    }
     let keys = Keys::new(&args.fleet).map_err(|e| anyhow!("--fleet: {e}"))?;
     if args.mesh.reaches_nothing() {
         bail!(
             "nothing to attach to: give --connect ENDPOINT (a robot's or a router's), \
-             --listen ENDPOINT, --multicast or --zenoh-config FILE"
+             --listen ENDPOINT, --multicast or --zenoh-config FILE (or --open FILE.rrd)"
         );
     }
     let config = args.mesh.zenoh_config(Mode::Peer)?;
-    let Some(rec) = args
+    let Some(sink) = args
         .rerun
-        .recording("capmesh")
+        .open("capmesh")
         .map_err(|e| anyhow!("--rerun {}: {e}", args.rerun))?
     else {
         bail!("--rerun off: the viewer bridge has nothing to do");
     };
-    let logger = Logger::new(rec).context("rerun recording")?;
+    let logger = Logger::new(sink.stream.clone()).context("rerun recording")?;
+    send_tab(&sink.stream, args.tab)?;
     let session = zenoh::open(config)
         .await
         .map_err(|e| anyhow!("cannot open the zenoh session: {}", tidy(&e.to_string())))?;
     let bridge = Bridge::start(session.clone(), keys, logger)
         .await
         .context("viewer bridge")?;
-    eprintln!(
-        "capmesh viz: streaming fleet `{}` to {} (Ctrl-C to stop)",
-        args.fleet, args.rerun
-    );
+    match &sink.web {
+        Some(web) => eprintln!(
+            "capmesh viz: streaming fleet `{}` to the web viewer at {} (Ctrl-C to stop)",
+            args.fleet,
+            web.url()
+        ),
+        None => eprintln!(
+            "capmesh viz: streaming fleet `{}` to {} (Ctrl-C to stop)",
+            args.fleet, args.rerun
+        ),
+    }
     tokio::signal::ctrl_c()
         .await
         .context("waiting for Ctrl-C")?;
     let stats = bridge.stop().await;
     let _ = session.close().await;
+    drop(sink.web);
     eprintln!(
         "capmesh viz: {} message(s) logged, {} bad",
         stats.logged_total(),
         stats.bad
     );
+    Ok(())
+}
+
+/// Sends the layout again, opening on `tab`, unless that is the default one (the
+/// recording's own layout opens on the fleet).
+fn send_tab(stream: &capmesh_viz::RecordingStream, tab: Tab) -> Result<()> {
+    if tab != Tab::Fleet {
+        blueprint::send(stream, tab).context("--tab: sending the layout")?;
+    }
+    Ok(())
+}
+
+/// `--open FILE`: the saved recording, as it was (its recording id, its blueprint), to the
+/// viewer of `--rerun`; then serve it until Ctrl-C.
+async fn open_saved(file: &std::path::Path, target: &RerunTarget, tab: Tab) -> Result<()> {
+    if matches!(target, RerunTarget::Off | RerunTarget::Save(_)) {
+        bail!("--open needs a viewer: --rerun web[=[HOST:]PORT], spawn or connect[=URL]");
+    }
+    let (app, recording) = rrd::first_store(file).map_err(|e| anyhow!("--open {e}"))?;
+    let Some(sink) = target
+        .open_recording(&app, Some(&recording), None)
+        .map_err(|e| anyhow!("--rerun {target}: {e}"))?
+    else {
+        bail!("--rerun off: nothing to send the recording to");
+    };
+    let started = std::time::Instant::now();
+    let path = file.to_path_buf();
+    let stream = sink.stream.clone();
+    let sent = tokio::task::spawn_blocking(move || rrd::replay(&path, &stream))
+        .await
+        .context("replaying the recording")?
+        .map_err(|e| anyhow!("--open {e}"))?;
+    send_tab(&sink.stream, tab)?;
+    let flushed = {
+        let stream = sink.stream.clone();
+        tokio::task::spawn_blocking(move || stream.flush_with_timeout(Duration::from_secs(120)))
+            .await
+            .context("sending the recording")?
+    };
+    if let Err(e) = flushed {
+        bail!("--rerun {target}: the recording could not be sent: {e}");
+    }
+    let where_to = match &sink.web {
+        Some(web) => format!("the web viewer at {}", web.url()),
+        None => target.to_string(),
+    };
+    eprintln!(
+        "capmesh viz: {} ({sent} message(s), {:.1} MB) sent to {where_to} in {:.2} s; \
+         Ctrl-C to stop",
+        file.display(),
+        std::fs::metadata(file).map(|m| m.len()).unwrap_or(0) as f64 / 1e6,
+        started.elapsed().as_secs_f64()
+    );
+    tokio::signal::ctrl_c()
+        .await
+        .context("waiting for Ctrl-C")?;
+    drop(sink);
     Ok(())
 }

@@ -1,0 +1,105 @@
+#!/usr/bin/env bash
+# Checked by looking: serves a `capmesh sim` run to rerun's web viewer in headless Chromium
+# and takes screenshots of the default layout mid-job, at the end, and of the Matrices tab;
+# fails when a page shows no recording (scripts/viewer_shot.py drives Chromium over its
+# DevTools protocol and scripts/png_check.py looks for capmesh's colours).
+#
+#   scripts/viewer-screenshots.sh [OUT_DIR]        (default: docs/screenshots)
+#
+# Needs Debian's `chromium` (apt-get install -y chromium) and python3 (standard library). Builds the capmesh
+# binary with the web viewer (`--features web`) unless CAPMESH names one. Environment:
+#   CAPMESH=PATH       the capmesh binary (built with --features web)
+#   CHROMIUM=NAME      the browser (default: chromium)
+#   TIME_SCALE=X       simulated seconds per wall second of the run (default 2)
+#   MID_AFTER_S=S      when the mid-job screenshot starts, after the viewer is up (default 5)
+#   ROBOTS=N           fleet size (default: the scenario's 12)
+#   PAGE_TIMEOUT_S=S   how long a page may take to show the recording (default 240)
+# Every step is bounded (timeout); the run, the viewers and the browser are stopped and the
+# temporary directory removed on exit, also on failure.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+OUT=${1:-docs/screenshots}
+CHROMIUM=${CHROMIUM:-chromium}
+TIME_SCALE=${TIME_SCALE:-2}
+MID_AFTER_S=${MID_AFTER_S:-5}
+PAGE_TIMEOUT_S=${PAGE_TIMEOUT_S:-240}
+ROBOTS_ARGS=()
+if [ -n "${ROBOTS:-}" ]; then ROBOTS_ARGS=(--robots "$ROBOTS"); fi
+
+command -v "$CHROMIUM" >/dev/null || { echo "error: $CHROMIUM not found (apt-get install -y chromium)" >&2; exit 2; }
+command -v python3 >/dev/null || { echo "error: python3 not found" >&2; exit 2; }
+if [ -z "${CAPMESH:-}" ]; then
+  timeout 3600 cargo build -p capmesh-orchestrator --features web --bin capmesh
+  CAPMESH=${CARGO_TARGET_DIR:-target}/debug/capmesh
+fi
+
+work=$(mktemp -d)
+pids=()
+cleanup() {
+  for p in "${pids[@]}"; do kill -INT "$p" 2>/dev/null || true; done
+  for p in "${pids[@]}"; do
+    for _ in $(seq 50); do kill -0 "$p" 2>/dev/null || break; sleep 0.1; done
+    kill -KILL "$p" 2>/dev/null || true
+  done
+  rm -rf "$work"
+}
+trap cleanup EXIT
+mkdir -p "$OUT"
+
+# wait_for FILE PATTERN SECONDS: until a line of FILE matches, or fail.
+wait_for() {
+  local file=$1 pattern=$2 secs=$3
+  for _ in $(seq $((secs * 10))); do
+    if grep -q -- "$pattern" "$file" 2>/dev/null; then return 0; fi
+    sleep 0.1
+  done
+  echo "error: no \`$pattern\` in $file after ${secs} s:" >&2
+  cat "$file" >&2
+  return 1
+}
+
+# url_in FILE: the web viewer's URL printed there.
+url_in() { grep -o 'http://[^ ]*proxy' "$1" | head -1; }
+
+# shot URL PNG KIND [viewer_shot.py options]: the page once it shows the recording.
+shot() {
+  local url=$1 png=$2 kind=$3
+  shift 3
+  timeout $((PAGE_TIMEOUT_S + 120)) python3 scripts/viewer_shot.py "$url" "$png" --kind "$kind" \
+    --timeout "$PAGE_TIMEOUT_S" --chromium "$CHROMIUM" "$@"
+}
+
+echo "== capmesh sim, served to the web viewer (time scale $TIME_SCALE)"
+"$CAPMESH" sim "${ROBOTS_ARGS[@]}" --out "$work/out" --time-scale "$TIME_SCALE" \
+  --rerun web=127.0.0.1:0 >"$work/sim.out" 2>"$work/sim.err" &
+pids+=($!)
+wait_for "$work/sim.err" "web viewer at" 600
+url=$(url_in "$work/sim.err")
+echo "viewer: $url"
+
+sleep "$MID_AFTER_S"
+echo "== mid-job"
+shot "$url" "$OUT/viewer-mid-job.png" fleet --after 8
+grep -q "the run is over" "$work/sim.err" && {
+  echo "error: the run ended before the mid-job screenshot; lower MID_AFTER_S or TIME_SCALE" >&2
+  exit 1
+}
+
+echo "== the end"
+wait_for "$work/sim.err" "the run is over" 1800
+shot "$url" "$OUT/viewer-end.png" fleet --settle 5
+cat "$work/sim.out"
+
+echo "== the Matrices tab, the saved run served again"
+"$CAPMESH" viz --open "$work/out/sim.rrd" --rerun web=127.0.0.1:0 --tab matrices \
+  >"$work/viz.out" 2>"$work/viz.err" &
+pids+=($!)
+wait_for "$work/viz.err" "Ctrl-C to stop" 300
+shot "$(url_in "$work/viz.err")" "$OUT/viewer-matrices.png" matrices --settle 5
+
+echo "== do they show the recording (every pixel counted)?"
+python3 scripts/png_check.py fleet "$OUT/viewer-mid-job.png" "$OUT/viewer-end.png"
+python3 scripts/png_check.py matrices "$OUT/viewer-matrices.png"
+python3 scripts/png_check.py differ "$OUT/viewer-mid-job.png" "$OUT/viewer-end.png"
+echo "ok: screenshots in $OUT"
