@@ -86,17 +86,22 @@ grep -q "the run is over" "$work/sim.err" && {
   exit 1
 }
 
-echo "== the end"
+echo "== the end: the run's saved copy served again, on the fleet and on the matrices"
 wait_for "$work/sim.err" "the run is over" 1800
-shot "$url" "$OUT/viewer-end.png" fleet --settle 5
 cat "$work/sim.out"
-
-echo "== the Matrices tab, the saved run served again"
-"$CAPMESH" viz --open "$work/out/sim.rrd" --rerun web=127.0.0.1:0 --tab matrices \
-  >"$work/viz.out" 2>"$work/viz.err" &
-pids+=($!)
-wait_for "$work/viz.err" "Ctrl-C to stop" 300
-shot "$(url_in "$work/viz.err")" "$OUT/viewer-matrices.png" matrices --settle 5
+kill -INT "${pids[0]}" 2>/dev/null || true
+# serve_saved TAB: `capmesh viz --open` of the run's recording, opening on TAB; sets url.
+serve_saved() {
+  "$CAPMESH" viz --open "$work/out/sim.rrd" --rerun web=127.0.0.1:0 --tab "$1" \
+    >"$work/viz-$1.out" 2>"$work/viz-$1.err" &
+  pids+=($!)
+  wait_for "$work/viz-$1.err" "Ctrl-C to stop" 300
+  url=$(url_in "$work/viz-$1.err")
+}
+serve_saved fleet
+shot "$url" "$OUT/viewer-end.png" fleet --settle 5
+serve_saved matrices
+shot "$url" "$OUT/viewer-matrices.png" matrices --settle 5
 
 echo "== do they show the recording (every pixel counted)?"
 python3 scripts/png_check.py fleet "$OUT/viewer-mid-job.png" "$OUT/viewer-end.png"

@@ -794,3 +794,58 @@ fn the_latest_decision_is_selected_and_its_team_shown() {
         2
     );
 }
+
+/// `web`: the viewer's page and the recording's gRPC port are served from this process,
+/// and stop with the sink. Only with the crate's `web` feature.
+#[cfg(feature = "web")]
+#[test]
+fn web_serves_the_viewer_and_the_recording() {
+    use std::io::{Read, Write};
+    use std::net::TcpStream;
+    let target: RerunTarget = "web=127.0.0.1:0".parse().unwrap();
+    let sink = target.open("capmesh_viz_web_test").unwrap().unwrap();
+    let web = sink.web.as_ref().expect("web has a viewer");
+    let url = web.url().to_string();
+    assert!(url.starts_with("http://127.0.0.1:"), "{url}");
+    assert!(
+        url.contains("?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A"),
+        "{url}"
+    );
+    let host_port = |u: &str| {
+        let rest = u.split("://").nth(1).unwrap();
+        rest.split(['/', '?']).next().unwrap().to_string()
+    };
+    let page = host_port(&url);
+    let grpc = host_port(web.grpc_url());
+    assert_ne!(page, grpc);
+    // The recording takes the layout and data.
+    let mut logger = Logger::new(sink.stream.clone()).unwrap();
+    logger
+        .log(&status("L1", RobotState::Idle, [0.0, 0.0, 0.0]))
+        .unwrap();
+    logger.finish().unwrap();
+    // The page: rerun's index.html.
+    let get = |addr: &str, path: &str| -> String {
+        let mut s = TcpStream::connect(addr).unwrap();
+        s.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
+        write!(
+            s,
+            "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+        )
+        .unwrap();
+        let mut out = Vec::new();
+        let _ = s.read_to_end(&mut out);
+        String::from_utf8_lossy(&out[..out.len().min(4096)]).into_owned()
+    };
+    let index = get(&page, "/");
+    assert!(index.starts_with("HTTP/1.1 200"), "{index}");
+    assert!(index.to_lowercase().contains("<html"), "{index}");
+    // The gRPC server listens.
+    TcpStream::connect(&grpc).expect("the gRPC port listens");
+    drop(sink);
+    std::thread::sleep(Duration::from_millis(500));
+    assert!(
+        TcpStream::connect(&page).is_err(),
+        "the page is no longer served once the sink is gone"
+    );
+}
