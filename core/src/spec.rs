@@ -304,10 +304,22 @@ pub(crate) mod tests {
     }
 
     #[test]
-    fn robot_file_matches_the_scenario_robot() {
-        let robot = load_robot(&workspace("deploy/robots/M1.toml")).unwrap();
+    fn robot_files_match_the_scenario_robots() {
+        // deploy/robots/ holds one file per robot of the paper's fleet, each equal to it.
         let s = load_scenario(&workspace("orchestrator/scenarios/paper.toml")).unwrap();
-        assert_eq!(&robot, s.robot("M1").unwrap());
+        for r in &s.robots {
+            let path = workspace(&format!("deploy/robots/{}.toml", r.id));
+            let robot = load_robot(&path).unwrap_or_else(|e| panic!("{e}"));
+            assert_eq!(&robot, r, "{}", path.display());
+        }
+        let files = std::fs::read_dir(workspace("deploy/robots"))
+            .unwrap()
+            .count();
+        assert_eq!(
+            files,
+            s.robots.len(),
+            "deploy/robots/ has a file of no paper robot"
+        );
     }
 
     #[test]

@@ -18,12 +18,10 @@ use capmesh_protocol::{JobSpec, Message, Method, WorkingMode};
 use capmesh_viz::{Bridge, Logger, RerunTarget};
 use capmesh_world::physics::{World, WorldConfig};
 use capmesh_world::service::{Clock, WorldService};
-use rand::rngs::StdRng;
-use rand::{Rng, SeedableRng};
+use capmesh_world::sites::SiteRules;
 use std::time::Duration;
 
-/// The nearest a job's place is to its table.
-pub const MIN_TABLE_TO_PLACE_UNITS: f64 = 6.0;
+pub use capmesh_world::sites::MIN_TABLE_TO_PLACE_UNITS;
 
 /// How a simulation runs.
 #[derive(Debug, Clone)]
@@ -209,53 +207,15 @@ impl Simulation {
         last
     }
 
-    /// Where job `n`'s table and place stand: the table within
-    /// [`SimOptions::site_from_agent_units`] of the agent (a job arrives at the robot where
-    /// the work is), the place [`MIN_TABLE_TO_PLACE_UNITS`] to twice that from the table,
-    /// both on the floor; drawn from the simulation's seed and `n`.
+    /// Where job `n`'s table and place stand ([`SiteRules::draw`] with the simulation's
+    /// seed, floor and [`SimOptions::site_from_agent_units`]).
     fn site_for(&self, n: u64, agent_at: Option<[f64; 2]>) -> ([f64; 2], [f64; 2]) {
-        let mut rng = StdRng::seed_from_u64(self.opts.seed ^ n.wrapping_mul(0x9e37_79b9));
-        let side = self
-            .opts
-            .floor_side_units
-            .max(MIN_TABLE_TO_PLACE_UNITS * 2.0);
-        let margin = 2.0;
-        let clamp = |v: f64| v.clamp(margin, side - margin);
-        let mut around = |at: [f64; 2], near: f64, far: f64| {
-            let angle = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
-            let d = rng.random_range(near..far);
-            [at[0] + d * angle.cos(), at[1] + d * angle.sin()]
-        };
-        let on_floor = |c: [f64; 2]| c == [clamp(c[0]), clamp(c[1])];
-        let centre = [side / 2.0, side / 2.0];
-        // The table: 2 units (so it does not stand on the agent) to `site_from_agent_units`
-        // from the agent; anywhere when there is no agent to be near.
-        let (at, near, far) = match (agent_at, self.opts.site_from_agent_units) {
-            (Some(at), Some(r)) => (at, 2.0, r.max(2.5)),
-            _ => (centre, 0.0, side / 2.0 - margin),
-        };
-        let mut table = [clamp(at[0]), clamp(at[1])];
-        for _ in 0..256 {
-            let c = around(at, near, far);
-            if on_floor(c) {
-                table = c;
-                break;
-            }
+        SiteRules {
+            floor_side_units: self.opts.floor_side_units,
+            seed: self.opts.seed,
+            from_agent_units: self.opts.site_from_agent_units,
         }
-        // The place: 6 to 12 units from the table, on the floor.
-        let mut place = [clamp(table[0] + MIN_TABLE_TO_PLACE_UNITS), clamp(table[1])];
-        for _ in 0..256 {
-            let c = around(
-                table,
-                MIN_TABLE_TO_PLACE_UNITS,
-                2.0 * MIN_TABLE_TO_PLACE_UNITS,
-            );
-            if on_floor(c) {
-                place = c;
-                break;
-            }
-        }
-        (table, place)
+        .draw(n, agent_at)
     }
 
     /// A finished job's site leaves the floor (unless [`SimOptions::keep_sites`]), so that a

@@ -7,6 +7,10 @@
 //! | `capmesh/<fleet>/robot/<id>/status` | publication of robot `<id>` | state, LED, pose, battery |
 //! | `capmesh/<fleet>/robot/<id>/decision` | publication of robot `<id>` | each Phase 1 outcome it reached as an agent |
 //! | `capmesh/<fleet>/alive/<id>` | liveliness token of robot `<id>` | presence |
+//! | `capmesh/<fleet>/robot/<id>/act` | queryable of robot `<id>`'s body (physics stub or driver) | actions, answered with their outcome |
+//! | `capmesh/<fleet>/robot/<id>/body` | publication of robot `<id>`'s body | pose, battery, tower, what it holds |
+//! | `capmesh/<fleet>/world/snapshot` | publication and queryable of the physics stub | the world, for observers |
+//! | `capmesh/<fleet>/world/site` | queryable of the physics stub (`capmesh world`) | job sites laid out and cleared |
 //!
 //! *Scopes* are how a favor request reaches only the agent's neighbourhood: a robot answers
 //! requests on the scopes it listens to, and an agent asks on its own scope only. In a
@@ -137,6 +141,12 @@ impl Keys {
         format!("{ROOT}/{}/world/snapshot", self.fleet)
     }
 
+    /// Where the world (`capmesh world`) lays out and clears job sites
+    /// ([`crate::messages::to_world`]).
+    pub fn world_site(&self) -> String {
+        format!("{ROOT}/{}/world/site", self.fleet)
+    }
+
     /// Where the members of `agent`'s team share their ODKG updates.
     pub fn team_odkg(&self, agent: &str) -> String {
         format!("{ROOT}/{}/team/{agent}/odkg", self.fleet)
@@ -201,6 +211,7 @@ mod tests {
         let k = Keys::new("paper").unwrap();
         assert_eq!(k.favor("c3_4"), "capmesh/paper/scope/c3_4/favor");
         assert_eq!(k.rpc("M1"), "capmesh/paper/robot/M1/rpc");
+        assert_eq!(k.world_site(), "capmesh/paper/world/site");
         assert_eq!(k.robot_of("capmesh/paper/robot/M1/status"), Some("M1"));
         assert_eq!(k.robot_of("capmesh/paper/alive/O4"), Some("O4"));
         assert_eq!(k.robot_of("capmesh/other/alive/O4"), None);

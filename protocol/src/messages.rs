@@ -50,6 +50,44 @@ pub mod to_robot {
     }
 }
 
+/// From whoever injects work (`capmesh inject --site`) to the world that holds the robots'
+/// bodies (`capmesh world`, the physics stub on its own mesh session): job sites.
+pub mod to_world {
+    use super::*;
+
+    /// Lay out a site for `job`'s task in the world. Asked on the world's `site` key
+    /// ([`crate::keys::Keys::world_site`]); the reply is a [`SiteLaid`].
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+    pub struct LaySite {
+        /// The job (it must have a task: boxes, table height).
+        pub job: JobSpec,
+        /// The robot the job goes to (its agent): the table stands near its body, as a job
+        /// arrives where the work is. `None`, or a robot the world does not hold: anywhere
+        /// on the floor.
+        pub near: Option<String>,
+    }
+
+    /// The world's answer to a [`LaySite`].
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+    pub struct SiteLaid {
+        /// The site's name in the world (`<job>#<n>`, the prefix of its objects' ids): what a
+        /// [`ClearSite`] names.
+        pub prefix: String,
+        /// The site, `G^job_initial`, for the offer's `site`; `None` when the world refused.
+        pub site: Option<super::to_robot::Site>,
+        /// Why the world refused (a job without a task, a bad job); `None` when laid out.
+        pub error: Option<String>,
+    }
+
+    /// Clear a site from the floor (its job ended). Asked on the world's `site` key; the reply
+    /// is a [`crate::wire::Message::Ack`], whether or not the site was there.
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+    pub struct ClearSite {
+        /// The site's name, as [`SiteLaid::prefix`] gave it.
+        pub prefix: String,
+    }
+}
+
 /// From a robot's control software to its body: the physics stub in a simulation, a driver
 /// on a real robot. Asked on the robot's `act` key; the reply, once the action is over, is a
 /// [`driver_to_robot::Outcome`].

@@ -12,6 +12,7 @@
 //! run on files at load and on robots and jobs that arrive in messages, so a forged message
 //! is refused like a bad file.
 
+use crate::messages::to_world::LaySite;
 use crate::model::{Component, Domain, JobSpec, RobotModel, RobotSpec};
 use std::collections::BTreeSet;
 
@@ -279,6 +280,24 @@ impl JobSpec {
                     format!("must be a finite height within 0..={MAX_HEIGHT_UNITS}"),
                 ));
             }
+        }
+        Ok(())
+    }
+}
+
+impl LaySite {
+    /// Checks the job (as a job offer's is checked) and that it has a task to lay out, and
+    /// the robot it stands near.
+    pub fn validate(&self) -> Result<(), SpecError> {
+        self.job.validate().map_err(|e| e.within("job"))?;
+        if self.job.task.is_none() {
+            return Err(SpecError::new(
+                "job.task",
+                "a site is laid out for a job with a task (boxes, table height)",
+            ));
+        }
+        if let Some(near) = &self.near {
+            check_id("near", near)?;
         }
         Ok(())
     }

@@ -6,7 +6,7 @@
 
 use crate::messages::{
     agent_to_neighbour, driver_to_robot, neighbour_to_agent, robot_to_driver, robot_to_observer,
-    team, to_robot,
+    team, to_robot, to_world,
 };
 use serde::{Deserialize, Serialize};
 
@@ -64,6 +64,14 @@ pub enum Message {
     /// `rpc` key and on the world's `snapshot` key): a robot answers with its
     /// [`Message::Status`], the physics stub with [`Message::Snapshot`]s of the whole world.
     Hello,
+    // Appended after version 4's variants, which keep their encodings: a peer without them
+    // drops these as malformed and reads everything else as before.
+    /// Lay out a job's site in the world (`capmesh world`).
+    LaySite(to_world::LaySite),
+    /// The world's answer to a [`Message::LaySite`].
+    SiteLaid(to_world::SiteLaid),
+    /// Clear a job's site from the world.
+    ClearSite(to_world::ClearSite),
 }
 
 impl Message {
@@ -89,6 +97,9 @@ impl Message {
             Message::Shared(_) => "shared",
             Message::Event(_) => "event",
             Message::Hello => "hello",
+            Message::LaySite(_) => "lay_site",
+            Message::SiteLaid(_) => "site_laid",
+            Message::ClearSite(_) => "clear_site",
         }
     }
 }
@@ -232,6 +243,58 @@ mod tests {
         let mut trailing = encode(&ask()).unwrap();
         trailing.push(0);
         assert_eq!(decode(&trailing).unwrap_err().kind(), "malformed");
+    }
+
+    #[test]
+    fn site_messages_round_trip_and_keep_version_4_encodings() {
+        use crate::messages::to_world::{ClearSite, LaySite, SiteLaid};
+        use crate::model::{Component, Domain, JobSpec, TaskSpec};
+        // Appended variants: the ones before them encode as they did (`Hello` is the 19th).
+        assert_eq!(encode(&Message::Hello).unwrap()[4..], [18]);
+        let job = JobSpec {
+            id: "job2".into(),
+            description: String::new(),
+            requirements: vec![Component {
+                domain: Domain::Manipulation,
+                level: 1,
+                kind: 1,
+                count: 1,
+                position: [1, 1, 1],
+            }],
+            levels: Default::default(),
+            task: Some(TaskSpec {
+                boxes: 2,
+                hot_boxes: 0,
+                table_height_units: 1.0,
+            }),
+        };
+        let lay = LaySite {
+            job: job.clone(),
+            near: Some("S2".into()),
+        };
+        lay.validate().unwrap();
+        let mut no_task = lay.clone();
+        no_task.job.task = None;
+        assert_eq!(no_task.validate().unwrap_err().field, "job.task");
+        let mut bad_near = lay.clone();
+        bad_near.near = Some(String::new());
+        assert_eq!(bad_near.validate().unwrap_err().field, "near");
+        let mut bad_job = lay.clone();
+        bad_job.job.requirements.clear();
+        assert_eq!(bad_job.validate().unwrap_err().field, "job.requirements");
+        for m in [
+            Message::LaySite(lay),
+            Message::SiteLaid(SiteLaid {
+                prefix: "job2#1".into(),
+                site: None,
+                error: Some("no task".into()),
+            }),
+            Message::ClearSite(ClearSite {
+                prefix: "job2#1".into(),
+            }),
+        ] {
+            assert_eq!(decode(&encode(&m).unwrap()).unwrap(), m, "{}", m.kind());
+        }
     }
 
     #[test]

@@ -9,7 +9,10 @@
 //! - [`service`]: [`WorldService`], the world on the mesh: one queryable on every robot's
 //!   `act` key that replies with each action's `Outcome` when it ends, a simulated clock that
 //!   runs only while some robot acts, and `Body`/`Snapshot` publications for robots and
-//!   observers.
+//!   observers; on request (`capmesh world`, [`WorldService::serve_sites`]) it also lays
+//!   out and clears job sites for injectors in other processes;
+//! - [`sites`]: where a job's site stands ([`SiteRules`]: near its agent, drawn from a
+//!   seed).
 //!
 //! Its unit tests also run the Phase 2 planner (`capmesh_core::plan`) against this world
 //! (`planner_tests`), so the planner is tested by the rules it will meet.
@@ -22,8 +25,10 @@ pub mod physics;
 #[cfg(test)]
 mod planner_tests;
 pub mod service;
+pub mod sites;
 #[cfg(test)]
 mod testing;
 
 pub use physics::{Platform, SetupError, World, WorldConfig, SNAPSHOT_BUDGET_BYTES};
 pub use service::{Clock, ServiceStats, WorldError, WorldService, BODIES_PER_SNAPSHOT};
+pub use sites::SiteRules;

@@ -22,13 +22,19 @@
 //!   simulated time while anything changes, and whenever the clock stops with changes not yet
 //!   shown (at most [`BODIES_PER_SNAPSHOT`] bodies per message).
 //!
+//! - **Job sites**, when asked ([`WorldService::serve_sites`], as `capmesh world` does): a
+//!   queryable on [`Keys::world_site`] lays out a job's site for an injector in another
+//!   process and clears it when the job is over.
+//!
 //! Every await on the network is under [`NET_TIMEOUT`].
 
 use super::physics::World;
+use super::sites::SiteRules;
 use capmesh_protocol::keys::Keys;
 use capmesh_protocol::messages::driver_to_robot::{Body, Outcome};
 use capmesh_protocol::messages::robot_to_driver::{Act, Command};
 use capmesh_protocol::messages::to_robot::Site;
+use capmesh_protocol::messages::to_world::SiteLaid;
 use capmesh_protocol::wire::{self, Message};
 use capmesh_protocol::TaskSpec;
 use std::collections::{BTreeMap, BTreeSet};
@@ -111,6 +117,12 @@ pub struct ServiceStats {
     pub bodies_published: u64,
     /// Snapshot messages published.
     pub snapshots_published: u64,
+    /// Job sites laid out on request ([`WorldService::serve_sites`]).
+    pub sites_laid: u64,
+    /// Site requests refused (a job without a task, a bad job; answered with the reason).
+    pub sites_refused: u64,
+    /// Job sites cleared on request.
+    pub sites_cleared: u64,
 }
 
 struct State {
@@ -320,6 +332,30 @@ impl WorldService {
         site
     }
 
+    /// Serves job sites for injectors in other processes (`capmesh inject --site` against
+    /// `capmesh world`): a queryable on [`Keys::world_site`] that takes a
+    /// [`Message::LaySite`] (validated: a job with a task), lays the site out where `rules`
+    /// draw it for the `n`-th site laid (near the body of the robot the job goes to, when the
+    /// world holds it) under the name `<job>#<n>`, and replies a [`Message::SiteLaid`]; and a
+    /// [`Message::ClearSite`], which clears that site and replies [`Message::Ack`]. What
+    /// does not decode is logged, counted ([`ServiceStats::dropped`]) and not answered.
+    pub async fn serve_sites(&mut self, rules: SiteRules) -> Result<(), WorldError> {
+        let key = self.inner.keys.world_site();
+        let queryable = within(
+            format!("queryable {key}"),
+            self.inner.session.declare_queryable(key.clone()),
+        )
+        .await?;
+        let inner = self.inner.clone();
+        self.tasks.push(tokio::spawn(async move {
+            let mut laid = 0u64;
+            while let Ok(query) = queryable.recv_async().await {
+                handle_site(&inner, &rules, &mut laid, query).await;
+            }
+        }));
+        Ok(())
+    }
+
     /// Runs `f` on the world, under the service's lock (keep it short).
     pub fn with_world<R>(&self, f: impl FnOnce(&mut World) -> R) -> R {
         let r = f(&mut self.inner.state().world);
@@ -393,6 +429,77 @@ pub async fn run(
     let stats = service.stats();
     service.stop().await;
     Ok(stats)
+}
+
+/// One request on the world's `site` key (see [`WorldService::serve_sites`]).
+async fn handle_site(inner: &Inner, rules: &SiteRules, laid: &mut u64, query: Query) {
+    let key = query.key_expr().as_str().to_string();
+    let bytes = query
+        .payload()
+        .map(|p| p.to_bytes().into_owned())
+        .unwrap_or_default();
+    let answer = match wire::decode(&bytes) {
+        Ok(Message::LaySite(lay)) => {
+            *laid += 1;
+            let n = *laid;
+            let prefix = format!("{}#{n}", lay.job.id);
+            let laid_out = match (lay.validate(), &lay.job.task) {
+                (Ok(()), Some(task)) => {
+                    let site = {
+                        let mut st = inner.state();
+                        let agent_at = lay
+                            .near
+                            .as_deref()
+                            .and_then(|id| st.world.body(id))
+                            .map(|b| [b.pose[0], b.pose[1]]);
+                        let (table, place) = rules.draw(n, agent_at);
+                        let site = st.world.add_site(&prefix, task, table, place);
+                        st.stats.sites_laid += 1;
+                        site
+                    };
+                    tracing::info!(site = %prefix, near = ?lay.near, "world: site laid out");
+                    SiteLaid {
+                        prefix,
+                        site: Some(site),
+                        error: None,
+                    }
+                }
+                (Err(e), _) => refused(inner, prefix, format!("LaySite: {e}")),
+                (Ok(()), None) => refused(inner, prefix, "LaySite: no task".to_string()),
+            };
+            Message::SiteLaid(laid_out)
+        }
+        Ok(Message::ClearSite(clear)) => {
+            let cleared = inner.state().world.remove_site(&clear.prefix);
+            if cleared {
+                inner.state().stats.sites_cleared += 1;
+                tracing::info!(site = %clear.prefix, "world: site cleared");
+            }
+            Message::Ack
+        }
+        Ok(other) => {
+            tracing::warn!(key = %key, kind = other.kind(), "world: not a site request, dropped");
+            inner.state().stats.dropped += 1;
+            return;
+        }
+        Err(e) => {
+            tracing::warn!(key = %key, error = %e, "world: undecodable site request, dropped");
+            inner.state().stats.dropped += 1;
+            return;
+        }
+    };
+    inner.wake.notify_one();
+    reply(query, &answer).await;
+}
+
+fn refused(inner: &Inner, prefix: String, error: String) -> SiteLaid {
+    tracing::warn!(site = %prefix, %error, "world: site refused");
+    inner.state().stats.sites_refused += 1;
+    SiteLaid {
+        prefix,
+        site: None,
+        error: Some(error),
+    }
 }
 
 async fn handle_query(inner: &Inner, query: Query) {
@@ -798,6 +905,127 @@ mod tests {
         tokio::time::timeout(DEADLINE, test)
             .await
             .expect("the world service test did not finish in time");
+    }
+
+    /// One isolated session: sites are laid out near the agent's body, named `<job>#<n>`,
+    /// refused with a reason when the job has no task, and cleared.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn sites_are_laid_out_near_the_agent_and_cleared_on_request() {
+        use capmesh_protocol::messages::to_world::{ClearSite, LaySite};
+        let test = async {
+            let session = open(&Topology::Peer {
+                listen: Vec::new(),
+                connect: Vec::new(),
+                multicast: false,
+            })
+            .await;
+            let keys = Keys::new("sites").unwrap();
+            let mut world = World::new(WorldConfig::default());
+            world.add_robot(&spec("R1"), [5.0, 5.0, 0.0]).unwrap();
+            let mut service =
+                WorldService::start(session.clone(), keys.clone(), world, Clock::default())
+                    .await
+                    .unwrap();
+            let rules = SiteRules::default();
+            service.serve_sites(rules.clone()).await.unwrap();
+            let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../orchestrator/scenarios/paper.toml");
+            let text = std::fs::read_to_string(&path).unwrap();
+            let scenario = capmesh_core::spec::parse_scenario(&path, &text).unwrap();
+            let job = scenario
+                .jobs
+                .iter()
+                .find(|j| j.id == "job2")
+                .unwrap()
+                .clone();
+            let ask_site = |m: Message| {
+                let session = session.clone();
+                let key = keys.world_site();
+                async move {
+                    ask(
+                        &session,
+                        &key,
+                        wire::encode(&m).unwrap(),
+                        Duration::from_secs(5),
+                    )
+                    .await
+                }
+            };
+            let lay = Message::LaySite(LaySite {
+                job: job.clone(),
+                near: Some("R1".into()),
+            });
+            let laid = match ask_site(lay).await.as_slice() {
+                [Message::SiteLaid(l)] => l.clone(),
+                other => panic!("not one SiteLaid: {other:?}"),
+            };
+            assert_eq!(
+                (laid.prefix.as_str(), laid.error.as_deref()),
+                ("job2#1", None)
+            );
+            let site = laid.site.unwrap();
+            let table = site
+                .objects
+                .iter()
+                .find(|o| o.id == "job2#1.table")
+                .expect("the site's table");
+            let at = [table.attributes.location[0], table.attributes.location[2]];
+            assert_eq!(at, rules.draw(1, Some([5.0, 5.0])).0);
+            let boxes = site
+                .objects
+                .iter()
+                .filter(|o| o.id.starts_with("job2#1.box"))
+                .count();
+            assert_eq!(boxes, 4);
+            assert!(service.with_world(|w| w.object("job2#1.box1").is_some()));
+
+            // A job without a task: refused, with the reason; the count goes on.
+            let mut no_task = job.clone();
+            no_task.task = None;
+            match ask_site(Message::LaySite(LaySite {
+                job: no_task,
+                near: None,
+            }))
+            .await
+            .as_slice()
+            {
+                [Message::SiteLaid(l)] => {
+                    assert_eq!(l.prefix, "job2#2");
+                    assert!(l.site.is_none());
+                    assert!(l.error.as_deref().unwrap().contains("job.task"), "{l:?}");
+                }
+                other => panic!("not one SiteLaid: {other:?}"),
+            }
+            // Garbage: not answered.
+            let none = ask(
+                &session,
+                &keys.world_site(),
+                b"garbage".to_vec(),
+                Duration::from_secs(2),
+            )
+            .await;
+            assert!(none.is_empty(), "{none:?}");
+
+            let clear = Message::ClearSite(ClearSite {
+                prefix: "job2#1".into(),
+            });
+            assert_eq!(ask_site(clear).await, vec![Message::Ack]);
+            assert!(service.with_world(|w| w.object("job2#1.box1").is_none()));
+            let stats = service.stats();
+            assert_eq!(
+                (
+                    stats.sites_laid,
+                    stats.sites_refused,
+                    stats.sites_cleared,
+                    stats.dropped
+                ),
+                (1, 1, 1, 1)
+            );
+            service.stop().await;
+        };
+        tokio::time::timeout(DEADLINE, test)
+            .await
+            .expect("the site test did not finish in time");
     }
 
     /// One isolated session (the queryable answers its own session's gets): the clock paces

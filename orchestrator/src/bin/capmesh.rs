@@ -4,7 +4,10 @@
 //! - `capmesh cases`: every reference case of the paper, the paper's outcome beside capmesh's;
 //! - `capmesh sim`: a whole fleet on an embedded zenoh mesh and the physics stub, the
 //!   scenario's jobs run to done, recorded for rerun;
-//! - `capmesh inject`: one job into a running mesh;
+//! - `capmesh world`: the physics stub as its own process, holding the bodies of robots that
+//!   run elsewhere (`capmesh-agent` processes, on this host or others);
+//! - `capmesh inject`: one job into a running mesh (with `--site`, laid out in that world and
+//!   run to done);
 //! - `capmesh viz`: a running mesh streamed to rerun;
 //! - `capmesh experiment efficiency`: completion time per working mode (Fig. 16);
 //! - `capmesh bench phase1`: Phase 1 on the mesh against a raw zenoh round.
@@ -14,7 +17,8 @@
 //!   `infeasible` or `failed` outcome in `capmesh inject`);
 //! - **1** when `capmesh inject` gets no outcome from the mesh: the session cannot open, the
 //!   robot is not seen within `--timeout-ms`, or it does not answer the offer
-//!   ([`inject::InjectError::Mesh`]);
+//!   ([`inject::InjectError::Mesh`]); and when `capmesh world`'s mesh fails
+//!   ([`world::WorldCmdError::Mesh`]);
 //! - **2** on bad input (unreadable or invalid files, unknown ids, bad arguments, a zenoh
 //!   configuration or endpoint zenoh refuses), with a message naming the file or flag and the
 //!   field, and on every other error.
@@ -22,7 +26,7 @@
 use anyhow::{Context, Result};
 use capmesh_agent::spec::{self, Scenario};
 use capmesh_core::{decide, passive, DecideOptions, Method};
-use capmesh_orchestrator::cmd::{bench, experiment, inject, sim, viz};
+use capmesh_orchestrator::cmd::{bench, experiment, inject, sim, viz, world};
 use capmesh_orchestrator::{cases, report, select_neighbours};
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -47,6 +51,8 @@ enum Command {
     Cases(CasesArgs),
     /// Simulate a fleet on an embedded zenoh mesh and inject the scenario's jobs.
     Sim(sim::Args),
+    /// Run the physics stub as its own process: the bodies of robots that run elsewhere.
+    World(world::Args),
     /// Send a job into a running mesh and report its outcome.
     Inject(inject::Args),
     /// Stream a running mesh (a simulation elsewhere, or robots on Pis) to rerun.
@@ -253,6 +259,7 @@ fn main() -> ExitCode {
         Command::Match(args) => run_match(args),
         Command::Cases(args) => run_cases(args),
         Command::Sim(args) => on_runtime(sim::run(args)),
+        Command::World(args) => on_runtime(world::run(args)),
         Command::Inject(args) => on_runtime(inject::run(args)),
         Command::Viz(args) => on_runtime(viz::run(args)),
         Command::Experiment(e) => on_runtime(experiment::run(e)),
@@ -262,9 +269,14 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
-            let code = e
-                .downcast_ref::<inject::InjectError>()
-                .map_or(inject::EXIT_BAD_INPUT, inject::InjectError::exit_code);
+            let code = match (
+                e.downcast_ref::<inject::InjectError>(),
+                e.downcast_ref::<world::WorldCmdError>(),
+            ) {
+                (Some(e), _) => e.exit_code(),
+                (None, Some(e)) => e.exit_code(),
+                (None, None) => inject::EXIT_BAD_INPUT,
+            };
             ExitCode::from(code)
         }
     }

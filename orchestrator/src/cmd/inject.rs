@@ -5,6 +5,7 @@
 //! capmesh inject --job ID --to ROBOT [--scenario FILE] [--method passive|active] [--fleet NAME]
 //!                [--zenoh-config FILE] [--mode peer|client] [--listen ENDPOINT]...
 //!                [--connect ENDPOINT]... [--multicast] [--timeout-ms MS] [--json]
+//!                [--site [--done-timeout-ms MS]]
 //! ```
 //!
 //! The job's definition comes from the scenario file (default
@@ -20,6 +21,14 @@
 //! prints the outcome: `mode`, `members`, `stack`, `phase1_ms`, `status` and `reason`, or with
 //! `--json` the whole `JobRecord` as one JSON object.
 //!
+//! With `--site`, the job is executed in the world on this mesh (`capmesh world`,
+//! [`crate::cmd::world`]): the world lays out the job's site near the robot (a
+//! [`capmesh_protocol::messages::to_world::LaySite`] on its `site` key), the offer carries it,
+//! and once the team is committed `inject` waits (`--done-timeout-ms`, default 300000) for
+//! the job's final record on the robot's `decision` key (`done` or `failed`, with
+//! `completion_s` and `actions`), prints that, and has the world clear the site. No world
+//! answering, or no final record in time, is exit code 1; a job without a task is 2.
+//!
 //! Exit codes: **0** when the robot answered with an outcome, whatever its `status`
 //! (`committed`, `infeasible`, or `failed` when it refused the job, e.g. not idle); **2** on
 //! bad input (unreadable or invalid scenario, unknown job, bad fleet or robot name, a zenoh
@@ -33,7 +42,7 @@ use anyhow::{anyhow, Result};
 use capmesh_agent::spec;
 use capmesh_mesh::{tidy, MeshArgs, Mode};
 use capmesh_protocol::keys::{check_chunk, Keys};
-use capmesh_protocol::messages::robot_to_observer::JobRecord;
+use capmesh_protocol::messages::robot_to_observer::{JobRecord, JobStatus};
 use capmesh_protocol::messages::to_robot::JobOffer;
 use capmesh_protocol::{JobSpec, Method};
 use std::path::PathBuf;
@@ -82,6 +91,14 @@ pub struct Args {
     /// Print the JobRecord as one JSON object.
     #[arg(long)]
     pub json: bool,
+    /// Lay out the job's site in the world on this mesh (`capmesh world`), near the robot,
+    /// offer the job with it, wait until the job is done or failed and clear the site; the
+    /// outcome printed is then the job's final record.
+    #[arg(long)]
+    pub site: bool,
+    /// With --site: how long to wait for the job to end once its team is committed.
+    #[arg(long, value_name = "MS", default_value_t = 300_000)]
+    pub done_timeout_ms: u64,
 }
 
 /// Why an injection did not produce an outcome.
@@ -145,6 +162,13 @@ pub async fn inject(args: &Args) -> Result<JobRecord, InjectError> {
     if args.timeout_ms == 0 {
         return Err(input(anyhow!("--timeout-ms: must be at least 1")));
     }
+    if args.site && job.task.is_none() {
+        return Err(input(anyhow!(
+            "--site: job `{}` in {} has no task (boxes, table height) to lay out",
+            job.id,
+            args.scenario.display()
+        )));
+    }
     if args.mesh.reaches_nothing() {
         return Err(input(anyhow!(
             "nothing to reach the robot through: give --connect ENDPOINT (the robot's \
@@ -187,6 +211,74 @@ async fn offer(
             keys.fleet()
         )));
     }
+    // --site: the world lays the site out near the robot; the job's final record comes on
+    // the robot's `decision` key (subscribed before the offer, so it cannot slip by).
+    let site = if args.site {
+        let left = deadline.saturating_duration_since(Instant::now());
+        let laid = crate::cmd::world::lay_site(session, keys, job, &args.to, left)
+            .await
+            .map_err(mesh)?;
+        match (laid.site, laid.error) {
+            (Some(site), _) => Some((laid.prefix, site)),
+            (None, error) => {
+                return Err(input(anyhow!(
+                    "the world refused the site of `{}`: {}",
+                    job.id,
+                    error.unwrap_or_default()
+                )))
+            }
+        }
+    } else {
+        None
+    };
+    let finals = match &site {
+        Some(_) => Some(
+            session
+                .declare_subscriber(keys.decision(&args.to))
+                .await
+                .map_err(|e| mesh(anyhow!("decision subscriber: {e}")))?,
+        ),
+        None => None,
+    };
+    let record = offer_job(
+        session,
+        keys,
+        args,
+        job,
+        site.as_ref().map(|s| s.1.clone()),
+        deadline,
+    )
+    .await;
+    let (Some((prefix, _)), Some(finals)) = (&site, &finals) else {
+        return record;
+    };
+    let record = match record {
+        Ok(r) if r.status == JobStatus::Committed => {
+            let timeout = Duration::from_millis(args.done_timeout_ms);
+            crate::cmd::world::final_record(finals, &job.id, timeout)
+                .await
+                .map_err(|e| {
+                    mesh(e.context(format!(
+                        "robot `{}` committed a team for `{}` but did not finish it",
+                        args.to, job.id
+                    )))
+                })
+        }
+        other => other,
+    };
+    crate::cmd::world::clear_site(session, keys, prefix, Duration::from_secs(2)).await;
+    record
+}
+
+/// Offers the job (with its site, if any) and waits for the Phase 1 outcome.
+async fn offer_job(
+    session: &Session,
+    keys: &Keys,
+    args: &Args,
+    job: &JobSpec,
+    site: Option<capmesh_protocol::messages::to_robot::Site>,
+    deadline: Instant,
+) -> Result<JobRecord, InjectError> {
     let left = deadline.saturating_duration_since(Instant::now());
     let offer_id = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
@@ -205,7 +297,7 @@ async fn offer(
                 method: args.method,
                 chain: args.chain,
                 mode: None,
-                site: None,
+                site,
                 handed_over_by: None,
             },
             left,
@@ -277,5 +369,11 @@ pub fn outcome(r: &JobRecord) -> String {
     out.push_str(&format!("phase1_ms: {:.1}\n", r.phase1_ms));
     out.push_str(&format!("status:    {status}\n"));
     out.push_str(&format!("reason:    {reason}\n"));
+    if let Some(completion_s) = r.completion_s {
+        out.push_str(&format!(
+            "completion_s: {completion_s:.1} (simulated), {} action(s)\n",
+            r.actions
+        ));
+    }
     out
 }

@@ -1,9 +1,11 @@
 //! The subcommands of `capmesh` that run on the mesh, one module each, each with its clap
-//! arguments and an async `run`.
+//! arguments and an async `run` (and `signals`, the stop signals of the long-running ones).
 
 pub mod bench;
 pub mod chain;
 pub mod experiment;
 pub mod inject;
+pub mod signals;
 pub mod sim;
 pub mod viz;
+pub mod world;
