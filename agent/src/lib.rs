@@ -8,9 +8,14 @@
 //!   the agent's Phase 1 (one recruiting routine), supervising a team, and Phases 2 and 3
 //!   (the team's shared ODKG and the execution of the plan through the members' bodies).
 //!
+//! - [`driver`]: the robot's body on real hardware: the [`driver::Driver`] trait a robot's
+//!   hardware implements, [`driver::serve`] that puts it on the mesh, and the example
+//!   [`driver::DryRun`].
+//!
 //! The `capmesh-agent` binary (what a Raspberry Pi runs) is one [`robot::Robot`] on one
-//! session.
+//! session (and, with `--driver dry-run`, the example driver as its body).
 
+pub mod driver;
 pub mod robot;
 pub mod spec;
 

@@ -275,6 +275,98 @@ async fn two_robot_processes_form_the_job2_partnership() {
     }
 }
 
+/// `capmesh-agent --driver dry-run`: the robot serves its own body with the example driver,
+/// so its `act` key answers in the process (a report, a move that changes the pose), and
+/// the robot leaves the mesh cleanly on SIGTERM.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_robot_with_the_dry_run_driver_serves_its_own_body() {
+    let dir = tempfile::tempdir().unwrap();
+    let fleet = format!("dryrun{}", std::process::id());
+    let keys = Keys::new(&fleet).unwrap();
+    let port = free_local_port().unwrap();
+    let robot = workspace("deploy/robots/S1.toml");
+    let mut agents = Agents::new(dir.path());
+    let listen = endpoint(port);
+    agents.spawn(
+        "S1",
+        &robot,
+        &[
+            "--fleet", &fleet, "--listen", &listen, "--driver", "dry-run",
+        ],
+    );
+    let config = Topology::Peer {
+        listen: Vec::new(),
+        connect: vec![listen.clone()],
+        multicast: false,
+    }
+    .config()
+    .unwrap();
+    let session = tokio::time::timeout(DEADLINE, zenoh::open(config))
+        .await
+        .expect("session opens in time")
+        .expect("session opens");
+    wait_alive(&session, &keys, &["S1"], &agents).await;
+    let act = |action_id, command| {
+        Message::Act(capmesh_protocol::messages::robot_to_driver::Act {
+            robot: "S1".into(),
+            action_id,
+            command,
+        })
+    };
+    use capmesh_protocol::messages::robot_to_driver::Command as Do;
+    let mut outcomes = Vec::new();
+    for (id, command) in [
+        (1, Do::Report),
+        (
+            2,
+            Do::MoveTo {
+                goal_units: [1.2, 0.0],
+                within_units: 0.2,
+            },
+        ),
+    ] {
+        let mut replies =
+            capmesh_mesh::call(&session, &keys.act("S1"), &act(id, command), DEADLINE)
+                .await
+                .unwrap();
+        let drops = capmesh_mesh::DropCounter::default();
+        let outcome = replies
+            .first(&drops, |m| match m {
+                Message::Outcome(o) => Some(o),
+                _ => None,
+            })
+            .await
+            .unwrap_or_else(|| panic!("no outcome for action {id}\n{}", agents.logs()));
+        outcomes.push(outcome);
+    }
+    assert_eq!(outcomes[0].error, None, "{:?}", outcomes[0]);
+    assert_eq!(outcomes[0].body.pose, [0.0, 0.0, 0.0]);
+    assert_eq!(outcomes[1].error, None, "{:?}", outcomes[1]);
+    assert!(
+        (outcomes[1].body.pose[0] - 1.0).abs() < 1e-9,
+        "{:?}",
+        outcomes[1]
+    );
+    // One unit at S1's 1.2 units/s, in real time.
+    assert!(outcomes[1].sim_time_s >= 0.8, "{:?}", outcomes[1]);
+    let _ = tokio::time::timeout(Duration::from_secs(5), session.close()).await;
+    if let Some(statuses) = agents.terminate() {
+        for (id, status) in statuses {
+            assert!(
+                status.is_some_and(|s| s.success()),
+                "{id}: {status:?}\n{}",
+                agents.logs()
+            );
+        }
+    }
+    let (code, err) = run_agent(
+        dir.path(),
+        &["--robot", robot.to_str().unwrap(), "--driver", "motors"],
+    );
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("--driver"), "{err}");
+}
+
 /// Runs `capmesh-agent` with `args` to completion (killed after the deadline): exit code and
 /// stderr.
 fn run_agent(dir: &Path, args: &[&str]) -> (Option<i32>, String) {

@@ -3,11 +3,15 @@
 //! ```text
 //! capmesh-agent --robot FILE [--zenoh-config FILE] [--fleet NAME] [--scope NAME]
 //!               [--mode peer|client] [--listen ENDPOINT]... [--connect ENDPOINT]... [--multicast]
+//!               [--driver none|dry-run]
 //! ```
 //!
 //! It loads the robot file ([`capmesh_agent::spec::load_robot`]), opens its own zenoh session
 //! and runs [`capmesh_agent::robot::run`] until SIGINT (Ctrl-C) or SIGTERM, then closes the
 //! session (its liveliness token vanishes with it). It links no rerun and no orchestrator.
+//! With `--driver dry-run` it also serves its own body with the example driver
+//! ([`capmesh_agent::driver::DryRun`]); by default (`--driver none`) another process serves
+//! it (`capmesh world`, or the robot's driver).
 //!
 //! The zenoh configuration, as in zenoh's own examples (the flags are
 //! [`capmesh_mesh::MeshArgs`], shared with `capmesh inject`):
@@ -28,6 +32,7 @@
 //! cannot open, e.g. a listen port in use; a declaration fails; the session does not close).
 
 use anyhow::anyhow;
+use capmesh_agent::driver::{self, DriverOptions, DryRun};
 use capmesh_agent::robot::{self, RobotConfig, Scopes, Timing};
 use capmesh_agent::{spec, DecideOptions};
 use capmesh_mesh::{tidy, MeshArgs, Mode};
@@ -60,9 +65,23 @@ struct Cli {
     /// The neighbourhood scope this robot asks on and listens to.
     #[arg(long, value_name = "NAME", default_value = "lab")]
     scope: String,
+    /// The robot's body: `none` (served by another process: `capmesh world`, or the
+    /// robot's own driver) or `dry-run` (the example driver, in this process: a body without
+    /// motors or sensors, for a bench test).
+    #[arg(long, value_enum, default_value_t = DriverKind::None)]
+    driver: DriverKind,
     /// The zenoh session: --zenoh-config, --mode, --listen, --connect, --multicast.
     #[command(flatten)]
     mesh: MeshArgs,
+}
+
+/// Which body `--driver` starts in this process.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum DriverKind {
+    /// None: another process serves the robot's `act` key.
+    None,
+    /// capmesh_agent::driver::DryRun.
+    DryRun,
 }
 
 /// Without `--mode` and `--zenoh-config`, a robot is a peer.
@@ -88,6 +107,7 @@ fn mesh(e: impl Into<anyhow::Error>) -> Failure {
 struct Prepared {
     config: zenoh::Config,
     robot: RobotConfig,
+    driver: DriverKind,
 }
 
 fn prepare(cli: &Cli) -> Result<Prepared, Failure> {
@@ -103,6 +123,7 @@ fn prepare(cli: &Cli) -> Result<Prepared, Failure> {
     }
     Ok(Prepared {
         config,
+        driver: cli.driver,
         robot: RobotConfig {
             keys,
             spec,
@@ -158,7 +179,11 @@ impl Signals {
 
 /// Opens the session and runs the robot until a signal.
 async fn serve(prepared: Prepared, mut signals: Signals) -> Result<(), Failure> {
-    let Prepared { config, robot: cfg } = prepared;
+    let Prepared {
+        config,
+        robot: cfg,
+        driver,
+    } = prepared;
     let id = cfg.spec.id.clone();
     tracing::info!(
         robot = %id,
@@ -178,6 +203,31 @@ async fn serve(prepared: Prepared, mut signals: Signals) -> Result<(), Failure> 
         }
     };
     tracing::info!(robot = %id, zid = %session.zid(), "zenoh session open");
+    let body = match driver {
+        DriverKind::None => None,
+        DriverKind::DryRun => {
+            let dry_run = DryRun::new(&cfg.spec, cfg.pose);
+            let served = driver::serve(&session, &cfg.keys, &id, dry_run, DriverOptions::default())
+                .await
+                .map_err(mesh)?;
+            tracing::info!(robot = %id, "dry-run driver serves the body");
+            Some(served)
+        }
+    };
+    let result = run_robot(session, cfg, &id, &mut signals).await;
+    if let Some(body) = body {
+        body.stop().await;
+    }
+    result
+}
+
+/// Runs the robot on its open session until a signal.
+async fn run_robot(
+    session: zenoh::Session,
+    cfg: RobotConfig,
+    id: &str,
+    signals: &mut Signals,
+) -> Result<(), Failure> {
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
     let mut run = std::pin::pin!(robot::run(session, cfg, async move {
         let _ = stopped.await;
