@@ -66,7 +66,7 @@ impl Default for FollowOptions {
 }
 
 /// What the caller knows about re-offering a lost job.
-pub trait Reoffer {
+pub trait Reoffer: Sync {
     /// The robots to re-offer the job to, best first, among the `live` ones (never one in
     /// `lost`).
     fn candidates(&self, live: &BTreeSet<String>, lost: &BTreeSet<String>) -> Vec<String>;

@@ -341,6 +341,7 @@ async fn run_once(
                             job: &job,
                             agent,
                             method: inj.method,
+                            chain: inj.chain,
                             mode: inj.mode,
                         })
                         .await;
@@ -622,6 +623,7 @@ mod tests {
             job: job.into(),
             agent: agent.into(),
             method: Method::Passive,
+            chain: false,
             mode: None,
         }
     }
