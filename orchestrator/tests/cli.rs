@@ -639,6 +639,60 @@ fn start_robot(
     );
 }
 
+/// Waits (up to 90 s: robots under qemu start slowly) until every robot of `ids` has its
+/// liveliness token on the mesh, seen from a session linked to the world; panics with the
+/// processes' logs otherwise. A job offered before its helpers are up is infeasible.
+fn wait_robots_alive(procs: &Processes, fleet: &str, world: &str, ids: &[&str]) {
+    let keys = capmesh_protocol::keys::Keys::new(fleet).unwrap();
+    let want: std::collections::BTreeSet<String> = ids.iter().map(|s| s.to_string()).collect();
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    let seen = runtime.block_on(async {
+        let config = capmesh_mesh::Topology::Peer {
+            listen: Vec::new(),
+            connect: vec![world.to_string()],
+            multicast: false,
+        }
+        .config()
+        .unwrap();
+        let step = std::time::Duration::from_secs(2);
+        let session = tokio::time::timeout(std::time::Duration::from_secs(10), zenoh::open(config))
+            .await
+            .expect("the watching session opens in time")
+            .unwrap();
+        let deadline = tokio::time::Instant::now() + std::time::Duration::from_secs(90);
+        let mut seen = std::collections::BTreeSet::new();
+        while tokio::time::Instant::now() < deadline && !want.is_subset(&seen) {
+            seen.clear();
+            if let Ok(replies) = session
+                .liveliness()
+                .get(keys.all_alive())
+                .timeout(step)
+                .await
+            {
+                while let Ok(Ok(reply)) = tokio::time::timeout(step, replies.recv_async()).await {
+                    if let Ok(sample) = reply.result() {
+                        if let Some(id) = keys.robot_of(sample.key_expr().as_str()) {
+                            seen.insert(id.to_string());
+                        }
+                    }
+                }
+            }
+            tokio::time::sleep(std::time::Duration::from_millis(200)).await;
+        }
+        let _ = tokio::time::timeout(step, session.close()).await;
+        seen
+    });
+    assert!(
+        want.is_subset(&seen),
+        "robots {want:?} not all on the mesh within 90 s (seen {seen:?})\n{}",
+        procs.logs()
+    );
+}
+
 /// `capmesh inject --site --json` of one job: the final record.
 fn inject_with_site(
     fleet: &str,
@@ -686,6 +740,8 @@ fn world_and_robot_processes_run_the_paper_jobs_to_done() {
     for r in &scenario.robots {
         start_robot(&mut procs, &agent, &[], &r.id, &fleet, &world);
     }
+    let ids: Vec<&str> = scenario.robots.iter().map(|r| r.id.as_str()).collect();
+    wait_robots_alive(&procs, &fleet, &world, &ids);
     for inj in &scenario.injections {
         let (code, v, err) = inject_with_site(
             &fleet,
@@ -858,6 +914,7 @@ fn pi_binary_under_qemu_helps_x86_robots_with_a_body() {
     start_robot(&mut procs, &pi, &qemu, "S1", &fleet, &world);
     start_robot(&mut procs, &x86, &[], "M1", &fleet, &world);
     start_robot(&mut procs, &x86, &[], "S2", &fleet, &world);
+    wait_robots_alive(&procs, &fleet, &world, &["O1", "S1", "M1", "S2"]);
 
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
