@@ -19,7 +19,7 @@
 #
 # The cache (--cache, default $CAPMESH_CACHE or ~/.cache/capmesh) keeps between runs:
 #   pi-root/    the trixie root (about 1.3 GB), its cargo registry included
-#   pi-target/  the cargo target directory of the aarch64 build
+#   pi-target/  the cargo target directories of the aarch64 build, one per clone
 # so a second run with unchanged sources rebuilds nothing. Delete pi-root to make it anew.
 #
 # Exit codes: 0 built; 2 bad arguments; 1 the build failed (the message says which step).
@@ -58,7 +58,9 @@ fi
 mkdir -p "$cache"
 cache=$(cd "$cache" && pwd)
 root="$cache/pi-root"
-pi_target="$cache/pi-target"
+# One cargo target per clone: inside the root every clone is /src, so two clones sharing a
+# target could be taken for each other (cargo's fingerprints see the same paths).
+pi_target="$cache/pi-target/$(basename "$repo")-$(printf %s "$repo" | sha256sum | cut -c1-8)"
 
 host_has_target() {
   command -v rustup >/dev/null 2>&1 &&
