@@ -1,6 +1,6 @@
 //! The wire decoder, fed anything: it must never panic nor allocate what a forged length
 //! claims, whatever decodes must re-encode to the same bytes, and every robot or job a
-//! message carries must survive validation (the receiver's first step).
+//! message carries (and a site request) must survive validation (the receiver's first step).
 #![no_main]
 
 use capmesh_protocol::messages::neighbour_to_agent::Answer;
@@ -27,6 +27,9 @@ fuzz_target!(|data: &[u8]| {
         }
         Message::Answer(Answer::Configuration(c)) => {
             let _ = c.robot.validate();
+        }
+        Message::LaySite(lay) => {
+            let _ = lay.validate();
         }
         _ => {}
     }

@@ -1,5 +1,6 @@
 //! Writes the seed corpus of `wire_decode`: one well-formed encoding of the messages a robot
-//! receives most (job offers, Phase 1 requests and answers, acceptances, releases, statuses),
+//! receives most (job offers, Phase 1 requests and answers, acceptances, releases, statuses)
+//! and the world's site requests,
 //! so the fuzzer starts from real structure. Run from `fuzz/`:
 //! `cargo +nightly run --bin seed_corpus -- corpus/wire_decode`.
 
@@ -7,10 +8,12 @@ use capmesh_protocol::messages::agent_to_neighbour::{Accept, Ask, Release, Route
 use capmesh_protocol::messages::neighbour_to_agent::{AcceptAck, Answer, DeclineReason, Leave};
 use capmesh_protocol::messages::robot_to_observer::{Led, RobotState, Status};
 use capmesh_protocol::messages::to_robot::JobOffer;
+use capmesh_protocol::messages::to_world::{ClearSite, LaySite};
 use capmesh_protocol::wire::{encode, Message};
 use capmesh_protocol::{
     AssemblyOffer, CapabilityRequest, CapabilityRow, CapabilityRows, Component, ConfigurationReply,
-    Domain, FavorGrant, FavorRequest, JobSpec, Method, RobotModel, RobotSpec, WorkingMode,
+    Domain, FavorGrant, FavorRequest, JobSpec, Method, RobotModel, RobotSpec, TaskSpec,
+    WorkingMode,
 };
 
 fn robot() -> RobotSpec {
@@ -68,7 +71,7 @@ fn main() -> std::io::Result<()> {
     let messages = [
         Message::JobOffer(JobOffer {
             offer_id: 1,
-            job,
+            job: job.clone(),
             method: Method::Passive,
             chain: false,
             mode: Some(WorkingMode::Solo),
@@ -140,6 +143,20 @@ fn main() -> std::io::Result<()> {
         }),
         Message::Ack,
         Message::Hello,
+        Message::LaySite(LaySite {
+            job: JobSpec {
+                task: Some(TaskSpec {
+                    boxes: 2,
+                    hot_boxes: 1,
+                    table_height_units: 1.0,
+                }),
+                ..job.clone()
+            },
+            near: Some("M1".into()),
+        }),
+        Message::ClearSite(ClearSite {
+            prefix: "job1#1".into(),
+        }),
     ];
     for (i, m) in messages.iter().enumerate() {
         let bytes = encode(m).expect("a seed encodes");
