@@ -4,8 +4,9 @@
 #
 #   deploy/build-pi.sh [--out PATH] [--cache DIR] [--root-only] [--toolchain host|root]
 #
-# Output: target/aarch64-unknown-linux-gnu/release/capmesh-agent (under the repository,
-# or $CARGO_TARGET_DIR/... when that is set; --out PATH puts it elsewhere).
+# Output: target/aarch64-unknown-linux-gnu/release/capmesh-agent under the repository
+# (whatever CARGO_TARGET_DIR says: the build's own target is cached apart); --out PATH puts
+# it elsewhere.
 #
 # Two ways, the first that works:
 #   host: rustup has the aarch64-unknown-linux-gnu target installed and aarch64-linux-gnu-gcc
@@ -53,7 +54,7 @@ while [ $# -gt 0 ]; do
 done
 
 if [ -z "$out" ]; then
-  out="${CARGO_TARGET_DIR:-$repo/target}/$target/release/capmesh-agent"
+  out="$repo/target/$target/release/capmesh-agent"
 fi
 mkdir -p "$cache"
 cache=$(cd "$cache" && pwd)
