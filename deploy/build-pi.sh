@@ -4,8 +4,9 @@
 #
 #   deploy/build-pi.sh [--out PATH] [--cache DIR] [--root-only] [--toolchain host|root]
 #
-# Output: target/aarch64-unknown-linux-gnu/release/capmesh-agent (under the repository,
-# or $CARGO_TARGET_DIR/... when that is set; --out PATH puts it elsewhere).
+# Output: target/aarch64-unknown-linux-gnu/release/capmesh-agent under the repository
+# (whatever CARGO_TARGET_DIR says: the build's own target is cached apart); --out PATH puts
+# it elsewhere.
 #
 # Two ways, the first that works:
 #   host: rustup has the aarch64-unknown-linux-gnu target installed and aarch64-linux-gnu-gcc
@@ -19,7 +20,7 @@
 #
 # The cache (--cache, default $CAPMESH_CACHE or ~/.cache/capmesh) keeps between runs:
 #   pi-root/    the trixie root (about 1.3 GB), its cargo registry included
-#   pi-target/  the cargo target directory of the aarch64 build
+#   pi-target/  the cargo target directories of the aarch64 build, one per clone
 # so a second run with unchanged sources rebuilds nothing. Delete pi-root to make it anew.
 #
 # Exit codes: 0 built; 2 bad arguments; 1 the build failed (the message says which step).
@@ -53,12 +54,14 @@ while [ $# -gt 0 ]; do
 done
 
 if [ -z "$out" ]; then
-  out="${CARGO_TARGET_DIR:-$repo/target}/$target/release/capmesh-agent"
+  out="$repo/target/$target/release/capmesh-agent"
 fi
 mkdir -p "$cache"
 cache=$(cd "$cache" && pwd)
 root="$cache/pi-root"
-pi_target="$cache/pi-target"
+# One cargo target per clone: inside the root every clone is /src, so two clones sharing a
+# target could be taken for each other (cargo's fingerprints see the same paths).
+pi_target="$cache/pi-target/$(basename "$repo")-$(printf %s "$repo" | sha256sum | cut -c1-8)"
 
 host_has_target() {
   command -v rustup >/dev/null 2>&1 &&
