@@ -495,7 +495,8 @@ pub fn reason_kind(reason: &str) -> String {
         in_number = false;
         out.push(ch);
     }
-    out
+    // A copy's id (`B1-18`) reads as its model's (`B1`).
+    out.replace("N-N", "N")
 }
 
 /// The markdown report.
@@ -651,6 +652,10 @@ mod tests {
         assert_eq!(
             reason_kind("robot `S2-4` is stuck at [132.12, 135.39], 6.05 units from the goal"),
             reason_kind("robot `M1` is stuck at [1.0, 2.5], 0.5 units from the goal")
+        );
+        assert_eq!(
+            reason_kind("B1-18 cannot do job1 alone (perception level >= 2: needs 1)"),
+            reason_kind("B1 cannot do job1 alone (perception level >= 2: needs 1)")
         );
         let row = |status: &str, c: Option<f64>, reason: &str| Row {
             seed: 1,
