@@ -299,6 +299,10 @@ impl Simulation {
     }
 }
 
+/// How long [`Simulation::start`] waits for the physics stub to answer: a 1000-robot fleet
+/// on a loaded 2-core machine has taken more than 10 s.
+pub const WORLD_READY_TIMEOUT: Duration = Duration::from_secs(30);
+
 /// Waits until the physics stub's `act` queryable answers (its declaration reaches the
 /// router asynchronously; an action asked before that finds nobody serving it).
 async fn wait_for_bodies(fleet: &Fleet, robot: &str) -> Result<()> {
@@ -308,7 +312,7 @@ async fn wait_for_bodies(fleet: &Fleet, robot: &str) -> Result<()> {
         action_id: 0,
         command: Command::Report,
     });
-    let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
+    let deadline = tokio::time::Instant::now() + WORLD_READY_TIMEOUT;
     while tokio::time::Instant::now() < deadline {
         if let Ok(mut replies) =
             capmesh_mesh::call(fleet.client(), &key, &probe, Duration::from_secs(1)).await
