@@ -7,7 +7,9 @@
 //! - `capmesh inject`: one job into a running mesh;
 //! - `capmesh viz`: a running mesh streamed to rerun;
 //! - `capmesh experiment efficiency`: completion time per working mode (Fig. 16);
-//! - `capmesh bench phase1`: Phase 1 on the mesh against a raw zenoh round.
+//! - `capmesh experiment throughput`: many jobs at once on a large floor;
+//! - `capmesh bench phase1`: Phase 1 on the mesh against a raw zenoh round;
+//! - `capmesh bench physics`: the physics stub's cost per step with many robots driving.
 //!
 //! Exit codes, each error printed to stderr as `error: ...`:
 //! - **0** on success (an infeasible job is a decision, not an error; so is a robot's
