@@ -787,6 +787,8 @@ fn world_and_inject_site_reject_bad_input() {
         "--robots: no robot `Z9`",
     );
     fails_with(&["world"], "nothing can reach the world");
+    fails_with(&["soak", "--loss-pct", "90"], "--loss-pct: 90");
+    fails_with(&["soak", "--duration-s", "0"], "--duration-s");
     fails_with(
         &["world", "--listen", "tcp/127.0.0.1:1", "--time-scale=-1"],
         "--time-scale",

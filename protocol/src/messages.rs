@@ -39,6 +39,22 @@ pub mod to_robot {
         pub history: Vec<String>,
     }
 
+    impl JobOffer {
+        /// A first offer of `job`: Fig. 3 decides the mode, no chain, no site, no history.
+        pub fn new(offer_id: u64, job: JobSpec, method: Method) -> JobOffer {
+            JobOffer {
+                offer_id,
+                job,
+                method,
+                chain: false,
+                mode: None,
+                site: None,
+                handed_over_by: None,
+                history: Vec::new(),
+            }
+        }
+    }
+
     /// `G^job_initial` of a job as the world holds it: the objects (every box's `hot` is
     /// `false`: nobody knows until a heat sensor looks) and their `on` relations.
     #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -622,6 +638,32 @@ pub mod robot_to_observer {
         /// What happened to the job on the way, one line each: `taken over by S1 after M2
         /// was lost`, `re-offered to L1 after M2 was lost with its team`.
         pub history: Vec<String>,
+    }
+
+    impl JobRecord {
+        /// `agent`'s record of `offer` before anything happened: failed, no team, no reason
+        /// yet (the caller says why), the offer's history.
+        pub fn failed_offer(offer: &super::to_robot::JobOffer, agent: &str) -> JobRecord {
+            JobRecord {
+                offer_id: offer.offer_id,
+                job: offer.job.id.clone(),
+                agent: agent.to_string(),
+                method: offer.method,
+                mode: None,
+                helpers: Vec::new(),
+                stack: Vec::new(),
+                phase1_ms: 0.0,
+                status: JobStatus::Failed,
+                reason: None,
+                responsive: 0,
+                rounds: 0,
+                completion_s: None,
+                actions: 0,
+                why: String::new(),
+                matrices: None,
+                history: offer.history.clone(),
+            }
+        }
     }
 
     /// `C_job`, `C_self` and `C_req` of one decision.

@@ -204,6 +204,20 @@ pub(super) async fn execute(
         }
         known.insert(member.id.clone(), outcome.body);
     }
+    // The planner starts from robots on the floor: a member still standing on another (a
+    // tower whose team was lost before it could take it apart, or one a successor finds
+    // half built) gets off first, top first.
+    let mut carried: Vec<&Body> = known.values().filter(|b| b.carried_by.is_some()).collect();
+    carried.sort_by(|a, b| b.base_height_units.total_cmp(&a.base_height_units));
+    let carried: Vec<String> = carried.iter().map(|b| b.robot.clone()).collect();
+    for id in carried {
+        let outcome = dispatch(inner, &tokens, &job, &id, Command::Detach).await;
+        if let Some(e) = outcome.error {
+            return Err(format!("{id} cannot leave the tower it stands on: {e}"));
+        }
+        tracing::info!(robot = %id, job = %job, "left a tower from before the job");
+        known.insert(id, outcome.body);
+    }
     let site_objects: Arc<BTreeSet<String>> =
         Arc::new(site.objects.iter().map(|o| o.id.clone()).collect());
     // What the bodies hold that the graph does not know: a grasp whose outcome never

@@ -63,25 +63,7 @@ pub(super) fn refusal(inner: &Inner, offer: &JobOffer) -> JobRecord {
 
 /// The record of `offer` before anything happened: failed, no team.
 fn first_record(inner: &Inner, offer: &JobOffer) -> JobRecord {
-    JobRecord {
-        offer_id: offer.offer_id,
-        job: offer.job.id.clone(),
-        agent: inner.id().to_string(),
-        method: offer.method,
-        mode: None,
-        helpers: Vec::new(),
-        stack: Vec::new(),
-        phase1_ms: 0.0,
-        status: JobStatus::Failed,
-        reason: None,
-        responsive: 0,
-        rounds: 0,
-        completion_s: None,
-        actions: 0,
-        why: String::new(),
-        matrices: None,
-        history: offer.history.clone(),
-    }
+    JobRecord::failed_offer(offer, inner.id())
 }
 
 /// This robot is the agent of `offer`: recruits (unless told to work solo), publishes the

@@ -214,6 +214,9 @@ pub(super) async fn hand_over(
     let finals = inner.session().declare_subscriber(&key).await;
     let (tx, mut lost_rx) = tokio::sync::mpsc::unbounded_channel();
     let watchers = watch_helpers(&inner, std::slice::from_ref(&helper), &tx).await;
+    // An offer id of its own: the offer's records stay this robot's (its final record relays
+    // the helper's). So a follower that sees this robot lost after the hand-over re-offers
+    // the job while the helper still does it (docs/reliability.md, Limits that remain).
     let handover = JobOffer {
         offer_id: inner.next_request_id(),
         job: offer.job.clone(),

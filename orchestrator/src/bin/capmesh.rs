@@ -28,7 +28,7 @@
 use anyhow::{Context, Result};
 use capmesh_agent::spec::{self, Scenario};
 use capmesh_core::{decide, passive, DecideOptions, Method};
-use capmesh_orchestrator::cmd::{bench, experiment, inject, sim, viz, world};
+use capmesh_orchestrator::cmd::{bench, experiment, inject, sim, soak, viz, world};
 use capmesh_orchestrator::{cases, report, select_neighbours};
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -57,6 +57,9 @@ enum Command {
     World(world::Args),
     /// Send a job into a running mesh and report its outcome.
     Inject(inject::Args),
+    /// The fleet under faults (kills, packet loss, a partition, a router restart) for a
+    /// bounded time, and the invariants checked from what the robots publish.
+    Soak(soak::Args),
     /// Stream a running mesh (a simulation elsewhere, or robots on Pis) to rerun.
     Viz(viz::Args),
     /// Experiments over many simulations.
@@ -240,7 +243,7 @@ fn run_cases(args: CasesArgs) -> Result<()> {
 }
 
 /// The mesh commands run on a multi-threaded tokio runtime.
-fn on_runtime<F: std::future::Future<Output = Result<()>>>(f: F) -> Result<()> {
+fn on_runtime<T, F: std::future::Future<Output = Result<T>>>(f: F) -> Result<T> {
     tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
@@ -264,6 +267,11 @@ fn main() -> ExitCode {
         Command::World(args) => on_runtime(world::run(args)),
         Command::Inject(args) => on_runtime(inject::run(args)),
         Command::Viz(args) => on_runtime(viz::run(args)),
+        Command::Soak(args) => match on_runtime(soak::run(args)) {
+            Ok(0) => Ok(()),
+            Ok(code) => return ExitCode::from(code),
+            Err(e) => Err(e),
+        },
         Command::Experiment(e) => on_runtime(experiment::run(e)),
         Command::Bench(command) => on_runtime(bench::run(command)),
     };

@@ -7,5 +7,6 @@ pub mod experiment;
 pub mod inject;
 pub mod signals;
 pub mod sim;
+pub mod soak;
 pub mod viz;
 pub mod world;

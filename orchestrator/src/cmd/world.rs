@@ -255,7 +255,7 @@ pub async fn lay_site(
     // world's queryable is known to this session.
     if !wait_for_queryable(session, &key, deadline).await {
         anyhow::bail!(
-            "no world serves {key}: nothing answered within {} ms (is `capmesh world --fleet              {}` on this mesh?)",
+            "no world serves {key}: nothing answered within {} ms (is `capmesh world --fleet {}` on this mesh?)",
             timeout.as_millis(),
             keys.fleet()
         );
