@@ -1,5 +1,6 @@
 //! `capmesh bench`: benchmarks on the mesh, and of the physics stub alone
-//! (`capmesh bench physics`, [`physics`]).
+//! (`capmesh bench physics`, [`physics`]); bursts of offers and memory (`capmesh bench
+//! burst`, [`burst`]).
 //!
 //! `capmesh bench phase1 --robots N` starts a fleet of N in this process (an embedded zenoh
 //! router on loopback, one client session per robot, placed on a floor that grows with N so
@@ -43,6 +44,7 @@ use std::time::{Duration, Instant};
 use zenoh::query::{ConsolidationMode, QueryTarget, Queryable};
 use zenoh::{Session, Wait};
 
+pub mod burst;
 pub mod physics;
 
 /// Benchmarks on the mesh.
@@ -54,6 +56,9 @@ pub enum Command {
     /// The physics stub alone: wall time per step with many robots driving at once on a
     /// large floor.
     Physics(physics::PhysicsArgs),
+    /// Bursts of job offers on one fleet, again and again: every offer answered, no robot in
+    /// two teams, and whether memory stays bounded.
+    Burst(burst::BurstArgs),
 }
 
 /// Arguments of `capmesh bench phase1`.
@@ -113,6 +118,7 @@ pub async fn run(command: Command) -> Result<()> {
     match command {
         Command::Phase1(args) => phase1(args).await,
         Command::Physics(args) => physics::run(args),
+        Command::Burst(args) => burst::run(args).await,
     }
 }
 
