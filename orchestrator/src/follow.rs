@@ -15,6 +15,11 @@
 //!   its records say so in their `history` (`re-offered to L1 after M2 was lost and no
 //!   member took the job over`).
 //!
+//! - when the lost robot had handed the job over (a subcontract), the helper it handed it
+//!   to is doing it: its final record of the job is the job's (`finished by S1, to whom S2
+//!   had handed it over, after S2 was lost`); only when that helper is gone too is the job
+//!   re-offered.
+//!
 //! The first record of the offer that is not `committed` (done, failed, infeasible) is the
 //! final one. When no robot takes a re-offer, [`follow`] makes the final record itself:
 //! failed, with the reason.
@@ -194,6 +199,17 @@ pub async fn follow(
                 Err(_) => break,
             }
         }
+        // A subcontracting agent is free once it has handed the job over: the helper does
+        // the job as its own agent (under an offer id of its own) and the agent only relays
+        // its final record. With the agent lost, that helper's record is the job's.
+        if let Some(r) = handed_over_outcome(session, keys, records, &latest, deadline).await {
+            return Ok(Followed {
+                record: r,
+                reoffers,
+                lost,
+                refusals: Vec::new(),
+            });
+        }
         let lost_set: BTreeSet<String> = lost.iter().cloned().collect();
         let mut refusals = Vec::new();
         let mut infeasible = None;
@@ -268,6 +284,55 @@ pub async fn follow(
             refusals,
         });
     }
+}
+
+/// When `latest` is a subcontract whose helper is alive, that helper's final record of the
+/// job (within `deadline`), as a record of `latest`'s offer; `None` otherwise (the helper is
+/// gone too, or says nothing in time: the job is re-offered).
+async fn handed_over_outcome(
+    session: &Session,
+    keys: &Keys,
+    records: &Records,
+    latest: &JobRecord,
+    deadline: tokio::time::Instant,
+) -> Option<JobRecord> {
+    if latest.mode != Some(capmesh_protocol::WorkingMode::Subcontract) {
+        return None;
+    }
+    let helper = latest.helpers.first()?;
+    let watch = watch(session, keys, helper).await;
+    if !watch.present {
+        return None;
+    }
+    let outcome = tokio::time::timeout_at(deadline, async {
+        loop {
+            tokio::select! {
+                sample = records.recv_async() => {
+                    let sample = sample.ok()?;
+                    if let Ok(Message::JobRecord(r)) =
+                        capmesh_protocol::wire::decode(&sample.payload().to_bytes())
+                    {
+                        if &r.agent == helper && r.job == latest.job && r.status != JobStatus::Committed {
+                            return Some(r);
+                        }
+                    }
+                }
+                gone = lost_token(&watch) => if gone { return None; },
+            }
+        }
+    })
+    .await
+    .ok()??;
+    let mut record = latest.clone();
+    record.status = outcome.status;
+    record.completion_s = outcome.completion_s;
+    record.actions = outcome.actions;
+    record.reason = outcome.reason;
+    record.history.push(format!(
+        "finished by {helper}, to whom {} had handed it over, after {} was lost",
+        latest.agent, latest.agent
+    ));
+    Some(record)
 }
 
 enum Event {

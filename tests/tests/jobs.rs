@@ -947,6 +947,65 @@ async fn an_agent_lost_with_its_team_is_re_offered_and_done_by_others() {
     assert_eq!(finals.len(), 1, "one final record: {finals:?}");
 }
 
+/// A subcontracting agent lost *after* it handed the job over: the helper does the job as
+/// its own agent, so whoever follows the job takes the helper's final record as the job's
+/// (`finished by S1, ...`) instead of re-offering it: the job is done once, by S1.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_subcontracting_agent_lost_after_the_hand_over_does_not_have_the_job_done_twice() {
+    let (s, sim, decisions) = slow_sim_watching("jobssubcontractlost", "S2").await;
+    let records = all_records(&sim).await;
+    let lose_the_agent = async {
+        let r = committed(&decisions).await;
+        assert_eq!(r.mode, Some(WorkingMode::Subcontract), "{r:?}");
+        // S1 works the job as its own agent.
+        loop {
+            let s1 = sim.fleet().robot("S1").unwrap().state();
+            if matches!(s1, RobotState::Agent | RobotState::Busy) {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        sim.fleet()
+            .robot("S2")
+            .unwrap()
+            .session()
+            .close()
+            .await
+            .unwrap();
+    };
+    let job = s.job("job2").unwrap();
+    let (followed, ()) = within("job2 subcontracted, its agent lost", async {
+        tokio::join!(
+            sim.run_job_followed(JobRun {
+                job,
+                agent: "S2",
+                method: Method::Active,
+                chain: false,
+                mode: None,
+            }),
+            lose_the_agent
+        )
+    })
+    .await;
+    let followed = followed.unwrap();
+    let record = &followed.record;
+    assert_eq!(record.status, JobStatus::Done, "{record:?}");
+    assert_eq!(followed.reoffers, 0, "not re-offered: {followed:?}");
+    assert_eq!(
+        record.history,
+        strings(&["finished by S1, to whom S2 had handed it over, after S2 was lost"]),
+        "{record:?}"
+    );
+    // Nobody else did it: no other robot's record of this offer says done.
+    let finals = finals_of(&records, record.offer_id).await;
+    assert!(
+        finals
+            .iter()
+            .all(|r| r.status != JobStatus::Done || r.agent == "S2"),
+        "{finals:?}"
+    );
+}
+
 /// The worker threads of the hostile test's own runtime (its robots' tasks run there).
 const HOSTILE_THREADS: &str = "hostile-worker";
 
