@@ -988,3 +988,190 @@ fn pi_binary_under_qemu_helps_x86_robots_with_a_body() {
         );
     }
 }
+
+/// `capmesh alive`: bad input is exit code 2 naming the flag; robots that are not there are
+/// exit code 1 naming them; a robot on the mesh is listed (and `--robots` waits for it).
+#[test]
+fn alive_lists_the_robots_on_the_mesh() {
+    fails_with(
+        &["alive", "--robots", "a/b", "--connect", "tcp/127.0.0.1:1"],
+        "--robots",
+    );
+    fails_with(&["alive"], "nothing to reach the fleet through");
+    let port = capmesh_mesh::free_local_port().unwrap();
+    let nobody = format!("tcp/127.0.0.1:{port}");
+    let out = capmesh(&[
+        "alive",
+        "--robots",
+        "M1",
+        "--connect",
+        &nobody,
+        "--timeout-ms",
+        "1500",
+    ]);
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    assert!(stderr(&out).contains("M1"), "{}", stderr(&out));
+
+    let agent = agent_binary();
+    let fleet = format!("alive{}", std::process::id());
+    let mut procs = Processes::new();
+    let world = start_world(&mut procs, &fleet, Some("M1"));
+    start_robot(&mut procs, &agent, &[], "M1", &fleet, &world);
+    let out = capmesh(&[
+        "alive",
+        "--robots",
+        "M1",
+        "--fleet",
+        &fleet,
+        "--connect",
+        &world,
+        "--timeout-ms",
+        "30000",
+        "--json",
+    ]);
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}\n{}",
+        stderr(&out),
+        procs.logs()
+    );
+    let v: Value = serde_json::from_str(&stdout(&out)).unwrap();
+    assert_eq!(strings(&v["alive"]), vec!["M1".to_string()], "{v}");
+    assert_eq!(v["missing"].as_array().map(Vec::len), Some(0), "{v}");
+    for (name, code) in procs.terminate() {
+        assert_eq!(code, Some(0), "{name}\n{}", procs.logs());
+    }
+}
+
+/// Runs `deploy/lab.sh --scenario NAME --json` (network namespaces as hosts, the robots from
+/// the deploy files, some of them aarch64 under qemu) and returns its summary, after checking
+/// it exited 0. Needs root, iproute2, iptables, tc, zenohd (router scenarios), the Pi binary
+/// (`deploy/build-pi.sh`, or `CAPMESH_PI_AGENT` and `CAPMESH_PI_SYSROOT`) and qemu; the
+/// script exits 2 naming what is missing, which fails the test rather than passing it.
+fn lab(scenario: &str, extra: &[&str]) -> Value {
+    let bin_dir = Path::new(env!("CARGO_BIN_EXE_capmesh"))
+        .parent()
+        .unwrap()
+        .to_path_buf();
+    agent_binary();
+    let mut cmd = Command::new(root().join("deploy/lab.sh"));
+    cmd.args(["--scenario", scenario, "--json", "--bin-dir"])
+        .arg(&bin_dir)
+        .args(extra);
+    if let Some(pi) = std::env::var_os("CAPMESH_PI_AGENT") {
+        cmd.arg("--pi-agent").arg(pi);
+    }
+    if let Some(sysroot) = std::env::var_os("CAPMESH_PI_SYSROOT") {
+        cmd.arg("--pi-sysroot").arg(sysroot);
+    }
+    if let Some(zenohd) = std::env::var_os("CAPMESH_ZENOHD") {
+        cmd.arg("--zenohd").arg(zenohd);
+    }
+    let out = cmd.output().expect("deploy/lab.sh runs");
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "lab.sh --scenario {scenario}: {}",
+        stderr(&out)
+    );
+    let v: Value = serde_json::from_str(stdout(&out).trim()).unwrap_or(Value::Null);
+    assert_eq!(v["scenario"], scenario, "{v}\n{}", stderr(&out));
+    assert_eq!(v["ok"], true, "{v}\n{}", stderr(&out));
+    assert_eq!(v["robots"], 12, "{v}");
+    assert!(
+        v["jobs_done"].as_u64() >= v["jobs_expected_done"].as_u64()
+            && v["jobs_done"].as_u64() > Some(0),
+        "{v}"
+    );
+    v
+}
+
+/// Checks a lab summary of the paper's jobs: every level ran the nine injections, eight
+/// done (Job 1 to B1 is infeasible), with Phase 1 figures, and an aarch64 robot helped.
+fn lab_ran_the_paper_jobs(v: &Value, levels: usize) {
+    let got = v["levels"].as_array().cloned().unwrap_or_default();
+    assert_eq!(got.len(), levels, "{v}");
+    for level in &got {
+        assert_eq!(level["jobs"], 9, "{level}");
+        assert_eq!(level["done"], 8, "{level}");
+        assert!(level["p50_ms"].as_f64().is_some_and(|p| p > 0.0), "{level}");
+        assert!(
+            level["p99_ms"].as_f64() >= level["p50_ms"].as_f64(),
+            "{level}"
+        );
+    }
+    assert!(
+        v["aarch64_helped"]
+            .as_array()
+            .is_some_and(|h| h.iter().any(|s| s
+                .as_str()
+                .is_some_and(|s| s.starts_with("job1 to M1, helped by O1")))),
+        "{v}"
+    );
+}
+
+/// The lab's default: robots as clients of zenohd, 4 hosts, loss 0, 2 and 5%.
+#[test]
+#[ignore = "needs root, netns, zenohd and the Pi binary; .ci/run runs it"]
+fn lab_router_clients_of_zenohd_at_three_loss_levels() {
+    let v = lab("router", &["--hosts", "4"]);
+    assert_eq!(v["hosts"], 4, "{v}");
+    assert_eq!(v["aarch64_robots"], 2, "{v}");
+    lab_ran_the_paper_jobs(&v, 3);
+    let loss: Vec<u64> = v["levels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|l| l["loss_pct"].as_u64())
+        .collect();
+    assert_eq!(loss, vec![0, 2, 5], "{v}");
+}
+
+/// Peers with the shipped seeds, multicast dropped on every host: gossip builds the mesh.
+#[test]
+#[ignore = "needs root, netns and the Pi binary; run by hand (deploy/README.md)"]
+fn lab_peers_with_seeds_and_no_multicast() {
+    let v = lab("seeds", &["--loss", "0"]);
+    lab_ran_the_paper_jobs(&v, 1);
+}
+
+/// Peers whose seeds are all down: multicast scouting over the bridge builds the mesh. All
+/// robots x86: under qemu-user the emulated robots answer no multicast scout (seen here; a
+/// real Pi is not affected by qemu), so they would never be found.
+#[test]
+#[ignore = "needs root and netns; run by hand (deploy/README.md)"]
+fn lab_peers_by_multicast_scouting() {
+    let v = lab("multicast", &["--loss", "0", "--aarch64", "none"]);
+    let level = &v["levels"][0];
+    assert_eq!(level["jobs"], 9, "{v}");
+    assert_eq!(level["done"], 8, "{v}");
+}
+
+/// The Pi with the aarch64 robots boots after the others are on the mesh.
+#[test]
+#[ignore = "needs root, netns and the Pi binary; run by hand (deploy/README.md)"]
+fn lab_a_pi_that_boots_last() {
+    let v = lab("boot-last", &["--loss", "0"]);
+    lab_ran_the_paper_jobs(&v, 1);
+    assert!(v["checks"].to_string().contains("booted last"), "{v}");
+}
+
+/// A Pi's link goes down for 20 s mid-job: its robot's part is taken over by another, the
+/// job ends done, and the robot, back, is idle (it does a job of its own).
+#[test]
+#[ignore = "needs root, netns, zenohd and the Pi binary; run by hand (deploy/README.md)"]
+fn lab_a_pi_link_down_for_20_s_mid_job() {
+    let v = lab("link-down", &[]);
+    let checks = v["checks"].to_string();
+    assert!(checks.contains("S1 lost and replaced"), "{v}");
+    assert!(checks.contains("S1 rejoined idle"), "{v}");
+}
+
+/// zenohd stops and starts again: its clients reconnect, and the paper's jobs run again.
+#[test]
+#[ignore = "needs root, netns, zenohd and the Pi binary; run by hand (deploy/README.md)"]
+fn lab_a_router_restart() {
+    let v = lab("router-restart", &[]);
+    lab_ran_the_paper_jobs(&v, 2);
+}

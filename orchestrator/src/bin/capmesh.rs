@@ -8,6 +8,7 @@
 //!   run elsewhere (`capmesh-agent` processes, on this host or others);
 //! - `capmesh inject`: one job into a running mesh (with `--site`, laid out in that world and
 //!   run to done);
+//! - `capmesh alive`: which robots are on a mesh, waiting until the ones named are;
 //! - `capmesh viz`: a running mesh streamed to rerun;
 //! - `capmesh experiment efficiency`: completion time per working mode (Fig. 16);
 //! - `capmesh experiment throughput`: many jobs at once on a large floor;
@@ -19,8 +20,8 @@
 //!   `infeasible` or `failed` outcome in `capmesh inject`);
 //! - **1** when `capmesh inject` gets no outcome from the mesh: the session cannot open, the
 //!   robot is not seen within `--timeout-ms`, or it does not answer the offer
-//!   ([`inject::InjectError::Mesh`]); and when `capmesh world`'s mesh fails
-//!   ([`world::WorldCmdError::Mesh`]);
+//!   ([`inject::InjectError::Mesh`]); when `capmesh alive` does not see every robot named;
+//!   and when `capmesh world`'s mesh fails ([`world::WorldCmdError::Mesh`]);
 //! - **2** on bad input (unreadable or invalid files, unknown ids, bad arguments, a zenoh
 //!   configuration or endpoint zenoh refuses), with a message naming the file or flag and the
 //!   field, and on every other error.
@@ -28,7 +29,7 @@
 use anyhow::{Context, Result};
 use capmesh_agent::spec::{self, Scenario};
 use capmesh_core::{decide, passive, DecideOptions, Method};
-use capmesh_orchestrator::cmd::{bench, experiment, inject, sim, viz, world};
+use capmesh_orchestrator::cmd::{alive, bench, experiment, inject, sim, viz, world};
 use capmesh_orchestrator::{cases, report, select_neighbours};
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -57,6 +58,8 @@ enum Command {
     World(world::Args),
     /// Send a job into a running mesh and report its outcome.
     Inject(inject::Args),
+    /// List the robots on a mesh, or wait until the ones named are all there.
+    Alive(alive::Args),
     /// Stream a running mesh (a simulation elsewhere, or robots on Pis) to rerun.
     Viz(viz::Args),
     /// Experiments over many simulations.
@@ -263,6 +266,7 @@ fn main() -> ExitCode {
         Command::Sim(args) => on_runtime(sim::run(args)),
         Command::World(args) => on_runtime(world::run(args)),
         Command::Inject(args) => on_runtime(inject::run(args)),
+        Command::Alive(args) => on_runtime(alive::run(args)),
         Command::Viz(args) => on_runtime(viz::run(args)),
         Command::Experiment(e) => on_runtime(experiment::run(e)),
         Command::Bench(command) => on_runtime(bench::run(command)),

@@ -1,6 +1,7 @@
 //! The subcommands of `capmesh` that run on the mesh, one module each, each with its clap
 //! arguments and an async `run` (and `signals`, the stop signals of the long-running ones).
 
+pub mod alive;
 pub mod bench;
 pub mod chain;
 pub mod experiment;
