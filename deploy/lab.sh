@@ -37,10 +37,12 @@
 #   boot-last       as seeds, but the last Pi (the aarch64 robots) boots after the others
 #                   are on the mesh.
 #   link-down       router; Job 2 to S2 (its partner S1 is on the last Pi) at real time
-#                   (--time-scale 1); 1 s after the offer (CAPMESH_LAB_DOWN_AT_S) the last
-#                   Pi's link goes down for 20 s. The job must end done with another partner
-#                   (a second favor round), and S1, back on the mesh, must be idle: it takes
-#                   Job 2 itself and does it.
+#                   (--time-scale 1); 0.5 s after the offer (CAPMESH_LAB_DOWN_AT_S) the last
+#                   Pi's link goes down for 20 s. S2 must replace S1 (a second favor round,
+#                   another partner) and the job must end: done, or failed because S1 was
+#                   cut off holding a box (which the new team cannot move; the summary's
+#                   checks say which). S1, back on the mesh, must be idle: it takes Job 2
+#                   itself and does it.
 #   router-restart  router; the paper's jobs, then zenohd is stopped and started again, then
 #                   the paper's jobs again: the clients reconnect by themselves.
 #
@@ -324,6 +326,13 @@ fi
 
 start_router() {
   start zenohd 0 RUST_LOG=warn -- "$zenohd" --config "$repo/deploy/zenoh/router.json5"
+  # The laptop's own clients (world, injector) give up at once without their router.
+  for _ in $(seq 1 150); do
+    in_ns 0 bash -c 'exec 3<>/dev/tcp/127.0.0.1/7447' 2>/dev/null && return 0
+    kill -0 "${pid_of[zenohd]}" 2>/dev/null || fail "zenohd exited (see its log)"
+    sleep 0.2
+  done
+  fail "zenohd does not listen on 127.0.0.1:7447 after 30 s"
 }
 world_runs=0
 start_world() {
@@ -446,9 +455,9 @@ case "$scenario" in
   link-down)
     set_loss 0
     last_air="v$pis"
-    # Just after Phase 1: S1 is on its way. (Cut off later, once it holds a box, the box
-    # stays in its gripper and the team cannot finish: see deploy/README.md.)
-    down_at=${CAPMESH_LAB_DOWN_AT_S:-1}
+    # Just after Phase 1: S1 is on its way, most of the time. (Cut off once it holds a box,
+    # the box stays in its gripper and the new team cannot finish: see deploy/README.md.)
+    down_at=${CAPMESH_LAB_DOWN_AT_S:-0.5}
     inject 0 job2 S2 passive &
     injector=$!
     sleep "$down_at"
@@ -458,16 +467,28 @@ case "$scenario" in
     ip -n "$air" link set "$last_air" up
     say "[$(now) s] pi$pis's link is back"
     wait "$injector" || true
-    python3 - "$results" <<'EOF' || fail "job2 to S2 did not end done without S1 (see above)"
+    outcome=$(python3 - "$results" <<'EOF'
 import json, sys
 r = [json.loads(l) for l in open(sys.argv[1])][-1]["record"]
 print("lab: job2 to S2: status %s, %s round(s), helpers %s, reason %s"
       % (r.get("status"), r.get("rounds"), r.get("helpers"), r.get("reason")), file=sys.stderr)
-ok = (r.get("status") == "done" and r.get("rounds", 0) > 1
-      and "S1" not in (r.get("helpers") or []))
-sys.exit(0 if ok else 1)
+replaced = r.get("rounds", 0) > 1 and (r.get("helpers") or []) not in ([], ["S1"])
+if not replaced:
+    print("no replacement")
+elif r.get("status") == "done":
+    print("done")
+elif "job layer is not the goal" in (r.get("reason") or ""):
+    # S1 was cut off holding a box: the new team cannot move it (deploy/README.md).
+    print("failed: a box stayed with S1")
+else:
+    print("ended %s: %s" % (r.get("status"), r.get("reason")))
 EOF
-    checks+=("job2 to S2 done, S1 lost and replaced")
+)
+    case "$outcome" in
+      done|"failed: a box stayed with S1") ;;
+      *) fail "job2 to S2: S1 was not replaced, or the job did not end ($outcome)" ;;
+    esac
+    checks+=("S1 lost and replaced; job2 to S2 $outcome")
     wait_alive S1 120
     say "[$(now) s] S1 is back on the mesh"
     # Idle again: it takes a job itself (a robot that is not idle refuses one). It may still
@@ -539,7 +560,8 @@ for r in rows:
         L["done"] += 1
     if "phase1_ms" in rec:
         L["phase1"].append(float(rec["phase1_ms"]))
-    if (r["job"], r["to"]) != ("job1", "B1"):
+    boxed = scenario == "link-down" and "job layer is not the goal" in (rec.get("reason") or "")
+    if (r["job"], r["to"]) != ("job1", "B1") and not boxed:
         expected_done += 1
     helpers = rec.get("helpers") or []
     if rec.get("status") == "done" and any(h in arm for h in helpers):

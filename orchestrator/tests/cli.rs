@@ -1157,14 +1157,18 @@ fn lab_a_pi_that_boots_last() {
     assert!(v["checks"].to_string().contains("booted last"), "{v}");
 }
 
-/// A Pi's link goes down for 20 s mid-job: its robot's part is taken over by another, the
-/// job ends done, and the robot, back, is idle (it does a job of its own).
+/// A Pi's link goes down for 20 s mid-job: its robot is replaced by another (a second favor
+/// round), the job ends (done; or failed when the robot was cut off holding a box, which
+/// the new team cannot move: deploy/README.md), and the robot, back, is idle (it does a job
+/// of its own).
 #[test]
 #[ignore = "needs root, netns, zenohd and the Pi binary; run by hand (deploy/README.md)"]
 fn lab_a_pi_link_down_for_20_s_mid_job() {
     let v = lab("link-down", &[]);
     let checks = v["checks"].to_string();
     assert!(checks.contains("S1 lost and replaced"), "{v}");
+    // Done, or failed with a box left in S1's gripper (lab.sh fails on anything else).
+    assert_eq!(v["levels"][0]["jobs"], 1, "{v}");
     assert!(checks.contains("S1 rejoined idle"), "{v}");
 }
 
@@ -1174,4 +1178,52 @@ fn lab_a_pi_link_down_for_20_s_mid_job() {
 fn lab_a_router_restart() {
     let v = lab("router-restart", &[]);
     lab_ran_the_paper_jobs(&v, 2);
+}
+
+/// The shipped zenoh files (deploy/zenoh) load as capmesh-agent and zenohd load them, and
+/// agree on what must match on both sides of a link: the lease and the keep-alive count
+/// (ros2/rmw_zenoh#734), and the open timeout below capmesh-agent's 10 s close limit. Each
+/// binds its listeners to the Wi-Fi interface, not to every interface.
+#[test]
+fn the_shipped_zenoh_files_agree_on_lease_and_keep_alive() {
+    let mut leases = Vec::new();
+    for (file, mode) in [
+        ("wifi-peer.json5", "peer"),
+        ("wifi-client.json5", "client"),
+        ("router.json5", "router"),
+    ] {
+        let path = root().join("deploy/zenoh").join(file);
+        let args = capmesh_mesh::MeshArgs {
+            zenoh_config: Some(path.clone()),
+            ..Default::default()
+        };
+        let config = args
+            .zenoh_config(capmesh_mesh::Mode::Peer)
+            .unwrap_or_else(|e| panic!("{file}: {e}"));
+        let get = |key: &str| {
+            config
+                .get_json(key)
+                .unwrap_or_else(|e| panic!("{file}: {key}: {e}"))
+        };
+        assert_eq!(get("mode"), format!("\"{mode}\""), "{file}");
+        leases.push((
+            get("transport/link/tx/lease"),
+            get("transport/link/tx/keep_alive"),
+        ));
+        let open_ms: u64 = get("transport/unicast/open_timeout").parse().unwrap();
+        assert!(open_ms < 10_000, "{file}: open_timeout {open_ms} ms");
+        let listen = get("listen/endpoints");
+        if mode != "client" {
+            assert!(listen.contains("#iface=wlan0"), "{file}: {listen}");
+            assert!(
+                !listen.contains("0.0.0.0:7447\""),
+                "{file}: a listener on every interface: {listen}"
+            );
+        }
+    }
+    assert!(
+        leases.windows(2).all(|w| w[0] == w[1]),
+        "lease and keep_alive differ between the files: {leases:?}"
+    );
+    assert_eq!(leases[0], ("10000".to_string(), "4".to_string()));
 }
