@@ -5,7 +5,7 @@
 #   deploy/lab.sh [--hosts N] [--scenario NAME] [--loss PCT,PCT,...] [--rate RATE]
 #                 [--aarch64 ID,...|none] [--time-scale X] [--timeout S] [--json]
 #                 [--keep-logs DIR] [--bin-dir DIR] [--pi-agent PATH] [--pi-sysroot DIR]
-#                 [--zenohd PATH]
+#                 [--zenohd PATH] [--robots N] [--fleet-rounds R]
 #
 # The hosts (N in all, default 4, at least 2), each a network namespace whose only link,
 # named wlan0 as on a Pi, is a veth on one bridge (the Wi-Fi; the bridge lives in a namespace
@@ -45,6 +45,12 @@
 #                   itself and does it.
 #   router-restart  router; the paper's jobs, then zenohd is stopped and started again, then
 #                   the paper's jobs again: the clients reconnect by themselves.
+#   fleet           at scale (issue 10 item 6): every host runs zenohd (router.json5, linked
+#                   to the routers of the hosts before it) and `capmesh fleet` with its share
+#                   of a floor of --robots N (default 1000) robots; then the paper's
+#                   injections, Phase 1 only (no world), --fleet-rounds times (default 3).
+#                   Prints per host the fleet's sessions-open time and RSS and zenohd's RSS,
+#                   and Phase 1 p50/p99 over the offers. No link shaping.
 #
 # Output: a summary per loss level on stderr; with --json, one JSON object on stdout:
 # scenario, hosts, pi_hosts, robots, aarch64_robots, aarch64, jobs_total, jobs_done,
@@ -74,6 +80,8 @@ bin_dir="${CARGO_TARGET_DIR:-$repo/target}/debug"
 pi_agent="$repo/target/aarch64-unknown-linux-gnu/release/capmesh-agent"
 pi_sysroot="${CAPMESH_CACHE:-$HOME/.cache/capmesh}/pi-root/usr/aarch64-linux-gnu"
 zenohd=""
+fleet_robots=1000
+fleet_rounds=3
 
 usage() { sed -n '2,/^set -euo/p' "$0" | sed '$d; s/^# \{0,1\}//'; }
 bad() { echo "lab: $*" >&2; exit 2; }
@@ -94,6 +102,8 @@ while [ $# -gt 0 ]; do
     --pi-agent) need_value "$1" $#; pi_agent=$2; shift 2 ;;
     --pi-sysroot) need_value "$1" $#; pi_sysroot=$2; shift 2 ;;
     --zenohd) need_value "$1" $#; zenohd=$2; shift 2 ;;
+    --robots) need_value "$1" $#; fleet_robots=$2; shift 2 ;;
+    --fleet-rounds) need_value "$1" $#; fleet_rounds=$2; shift 2 ;;
     -h|--help) usage; exit 0 ;;
     *) bad "unknown argument '$1' (see --help)" ;;
   esac
@@ -102,13 +112,14 @@ done
 case "$hosts" in ''|*[!0-9]*) bad "--hosts: expected a whole number, got '$hosts'" ;; esac
 [ "$hosts" -ge 2 ] && [ "$hosts" -le 60 ] || bad "--hosts: expected 2 to 60, got $hosts"
 case "$scenario" in
-  router|seeds|multicast|boot-last|link-down|router-restart) ;;
-  *) bad "--scenario: expected router, seeds, multicast, boot-last, link-down or router-restart, got '$scenario'" ;;
+  router|seeds|multicast|boot-last|link-down|router-restart|fleet) ;;
+  *) bad "--scenario: expected router, seeds, multicast, boot-last, link-down, router-restart or fleet, got '$scenario'" ;;
 esac
 for level in ${loss_levels//,/ }; do
   case "$level" in ''|*[!0-9]*) bad "--loss: expected whole percentages like 0,2,5, got '$loss_levels'" ;; esac
   [ "$level" -le 50 ] || bad "--loss: $level% is more than 50%"
 done
+case "$fleet_robots$fleet_rounds" in ''|*[!0-9]*) bad "--robots, --fleet-rounds: expected whole numbers" ;; esac
 case "$timeout_s" in ''|*[!0-9]*) bad "--timeout: expected seconds, got '$timeout_s'" ;; esac
 [[ "$rate" =~ ^[0-9]+(bit|kbit|mbit|gbit)$ ]] || bad "--rate: expected a tc rate like 20mbit, got '$rate'"
 if [ -z "$time_scale" ]; then
@@ -131,7 +142,8 @@ agent="$bin_dir/capmesh-agent"
 [ -x "$capmesh" ] || bad "$capmesh is missing: cargo build -p capmesh-orchestrator -p capmesh-agent (or --bin-dir DIR)"
 [ -x "$agent" ] || bad "$agent is missing: cargo build -p capmesh-agent (or --bin-dir DIR)"
 router_scenario=0
-case "$scenario" in router|link-down|router-restart) router_scenario=1 ;; esac
+case "$scenario" in router|link-down|router-restart|fleet) router_scenario=1 ;; esac
+[ "$scenario" = fleet ] && aarch64=none
 if [ "$router_scenario" = 1 ]; then
   if [ -z "$zenohd" ]; then
     zenohd=$(command -v zenohd || true)
@@ -270,7 +282,7 @@ for h in $(seq 0 "$pis"); do
     in_ns "$h" iptables -N LABLOSS
     in_ns "$h" iptables -A INPUT -i wlan0 -j LABLOSS
     in_ns "$h" iptables -A OUTPUT -o wlan0 -j LABLOSS
-    in_ns "$h" tc qdisc add dev wlan0 root tbf rate "$rate" burst 32kbit latency 400ms
+    [ "$scenario" = fleet ] || in_ns "$h" tc qdisc add dev wlan0 root tbf rate "$rate" burst 32kbit latency 400ms
   fi
   case "$scenario" in
     seeds|boot-last)
@@ -424,6 +436,91 @@ run_paper_jobs() {
     inject "$level" "$job" "$to" "$method"
   done <<<"$injections"
 }
+
+# --- The fleet scenario: one router and one `capmesh fleet` per host, routers linked --------
+if [ "$scenario" = fleet ]; then
+  say "scenario fleet: $hosts hosts, each zenohd (linked to the others) and capmesh fleet with $((fleet_robots / hosts)) of $fleet_robots robots"
+  for h in $(seq 0 "$pis"); do
+    links=()
+    for o in $(seq 0 $((h - 1))); do links+=(-e "tcp/$(ip_of "$o"):7447"); done
+    # router.json5 admits 1000 sessions; a host's share of a large floor needs more.
+    start "zenohd-h$h" "$h" RUST_LOG=warn -- "$zenohd" --config "$repo/deploy/zenoh/router.json5" \
+      --cfg "transport/unicast/max_sessions:$((fleet_robots / hosts + 100))" "${links[@]}"
+  done
+  for h in $(seq 0 "$pis"); do
+    for _ in $(seq 1 150); do
+      in_ns "$h" bash -c 'exec 3<>/dev/tcp/127.0.0.1/7447' 2>/dev/null && break
+      sleep 0.2
+    done
+  done
+  for h in $(seq 0 "$pis"); do
+    ip netns exec "$(ns_of "$h")" env RUST_LOG=warn "$capmesh" fleet --robots "$fleet_robots" \
+      --hosts "$hosts" --host "$h" --connect tcp/127.0.0.1:7447 --json \
+      >"$work/fleet-h$h.json" 2>>"$logs/fleet-h$h.log" &
+    pids+=($!)
+    pid_of[fleet-h$h]=$!
+  done
+  fleet_started=$(date +%s)
+  for h in $(seq 0 "$pis"); do
+    until [ -s "$work/fleet-h$h.json" ]; do
+      kill -0 "${pid_of[fleet-h$h]}" 2>/dev/null || fail "capmesh fleet on host $h exited (see its log)"
+      sleep 1
+    done
+  done
+  say "[$(now) s] every fleet on the mesh ($(( $(date +%s) - fleet_started )) s after they started)"
+  laptop_mesh=(--mode client --connect tcp/127.0.0.1:7447)
+  # Phase 1 only (no world): the paper's injections, to the scenario's own robots (spread
+  # over the hosts by their index), --fleet-rounds times.
+  for round in $(seq 1 "$fleet_rounds"); do
+    while read -r job to method; do
+      out="$work/inject.json"
+      code=0
+      capmesh_laptop "$out" inject --scenario "$repo/orchestrator/scenarios/paper.toml" --job "$job" \
+        --to "$to" --method "$method" --json --timeout-ms 60000 "${laptop_mesh[@]}" || code=$?
+      python3 - "$round" "$job" "$to" "$method" "$code" "$out" >>"$results" <<'EOF'
+import json, sys
+level, job, to, method, code, out = sys.argv[1:7]
+try:
+    record = json.load(open(out))
+except ValueError:
+    record = {}
+print(json.dumps({"level": level, "job": job, "to": to, "method": method,
+                  "code": int(code), "record": record}))
+EOF
+    done <<<"$injections"
+    # A committed job fails at its first action (no world): let the teams dissolve.
+    sleep 3
+  done
+  rss_of() { ps -o rss= -p "$1" 2>/dev/null | awk '{printf "%d", $1 / 1024}'; }
+  hosts_json="["
+  for h in $(seq 0 "$pis"); do
+    [ "$h" = 0 ] || hosts_json+=","
+    hosts_json+="{\"host\":$h,\"fleet\":$(cat "$work/fleet-h$h.json"),\"zenohd_rss_mb\":$(rss_of "${pid_of[zenohd-h$h]}"),\"fleet_rss_mb_end\":$(rss_of "${pid_of[fleet-h$h]}")}"
+  done
+  hosts_json+="]"
+  summary=$(python3 - "$results" "$hosts" "$fleet_robots" "$hosts_json" "$(now)" <<'EOF'
+import json, math, sys
+path, hosts, robots, per_host, elapsed = sys.argv[1:6]
+rows = [json.loads(l) for l in open(path)]
+def rank(v, q):
+    v = sorted(v)
+    return round(v[max(0, math.ceil(q * len(v)) - 1)], 1) if v else None
+ph = [float(r["record"]["phase1_ms"]) for r in rows
+      if r["record"].get("status") in ("committed", "infeasible")]
+statuses = {}
+for r in rows:
+    s = r["record"].get("status", "no answer")
+    statuses[s] = statuses.get(s, 0) + 1
+print(json.dumps({"scenario": "fleet", "hosts": int(hosts), "robots": int(robots),
+                  "per_host": json.loads(per_host), "offers": len(rows), "statuses": statuses,
+                  "phase1_samples": len(ph), "p50_ms": rank(ph, 0.5), "p99_ms": rank(ph, 0.99),
+                  "elapsed_s": int(elapsed), "ok": len(ph) > 0}))
+EOF
+)
+  say "$summary"
+  [ "$json" = 1 ] && echo "$summary"
+  exit 0
+fi
 
 # --- Run ----------------------------------------------------------------------------------------
 say "scenario $scenario: $hosts hosts (laptop + $pis Pis), ${#robots[@]} robots, aarch64: ${aarch64:-none}; rate $rate; loss ${loss_levels}%"

@@ -27,10 +27,13 @@ pub struct Member {
 }
 
 /// How the sessions connect.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Mesh {
     /// Every robot a client of a router embedded in this process (large fleets).
     EmbeddedRouter,
+    /// Every robot a client of a router elsewhere (`zenohd`), at these endpoints: `capmesh
+    /// fleet`, a fleet spread over processes and hosts.
+    Router(Vec<String>),
     /// Every robot a peer, each connected to every other by explicit endpoints (small
     /// fleets; zenoh peers do not route for each other).
     Peers,
@@ -96,7 +99,21 @@ impl Fleet {
         opened: impl Fn(usize),
     ) -> Result<Fleet> {
         let keys = Keys::new(&opts.name).map_err(|e| anyhow!("fleet name: {e}"))?;
-        let (router, topologies, client_topology, observer) = match opts.mesh {
+        let (router, topologies, client_topology, observer) = match &opts.mesh {
+            Mesh::Router(endpoints) => {
+                if endpoints.is_empty() {
+                    return Err(anyhow!("a fleet of a router needs the router's endpoint"));
+                }
+                let client = Topology::Client {
+                    connect: endpoints.clone(),
+                };
+                (
+                    None,
+                    vec![client.clone(); members.len()],
+                    client.clone(),
+                    client,
+                )
+            }
             Mesh::EmbeddedRouter => {
                 let port = mesh::free_local_port()?;
                 let endpoint = format!("tcp/127.0.0.1:{port}");

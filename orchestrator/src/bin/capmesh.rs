@@ -9,6 +9,7 @@
 //! - `capmesh inject`: one job into a running mesh (with `--site`, laid out in that world and
 //!   run to done);
 //! - `capmesh alive`: which robots are on a mesh, waiting until the ones named are;
+//! - `capmesh fleet`: many robots in one process, clients of a router elsewhere;
 //! - `capmesh viz`: a running mesh streamed to rerun;
 //! - `capmesh experiment efficiency`: completion time per working mode (Fig. 16);
 //! - `capmesh experiment throughput`: many jobs at once on a large floor;
@@ -29,7 +30,7 @@
 use anyhow::{Context, Result};
 use capmesh_agent::spec::{self, Scenario};
 use capmesh_core::{decide, passive, DecideOptions, Method};
-use capmesh_orchestrator::cmd::{alive, bench, experiment, inject, sim, viz, world};
+use capmesh_orchestrator::cmd::{alive, bench, experiment, fleet, inject, sim, viz, world};
 use capmesh_orchestrator::{cases, report, select_neighbours};
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -60,6 +61,8 @@ enum Command {
     Inject(inject::Args),
     /// List the robots on a mesh, or wait until the ones named are all there.
     Alive(alive::Args),
+    /// Run many robots in this process as clients of a router (zenohd) elsewhere.
+    Fleet(fleet::Args),
     /// Stream a running mesh (a simulation elsewhere, or robots on Pis) to rerun.
     Viz(viz::Args),
     /// Experiments over many simulations.
@@ -267,6 +270,7 @@ fn main() -> ExitCode {
         Command::World(args) => on_runtime(world::run(args)),
         Command::Inject(args) => on_runtime(inject::run(args)),
         Command::Alive(args) => on_runtime(alive::run(args)),
+        Command::Fleet(args) => on_runtime(fleet::run(args)),
         Command::Viz(args) => on_runtime(viz::run(args)),
         Command::Experiment(e) => on_runtime(experiment::run(e)),
         Command::Bench(command) => on_runtime(bench::run(command)),

@@ -5,6 +5,7 @@ pub mod alive;
 pub mod bench;
 pub mod chain;
 pub mod experiment;
+pub mod fleet;
 pub mod inject;
 pub mod signals;
 pub mod sim;

@@ -1,0 +1,141 @@
+//! `capmesh fleet`: many robots in one process, every one a client of a router elsewhere
+//! (`zenohd`), for a fleet larger than one robot per process allows, spread over hosts.
+//!
+//! ```text
+//! capmesh fleet --robots N --connect ENDPOINT... [--hosts H --host I] [--scenario FILE]
+//!               [--seed N] [--fleet NAME] [--open-concurrency K] [--json]
+//! ```
+//!
+//! The floor of N robots is the one `capmesh experiment throughput` and `capmesh sim
+//! --robots N` make (the scenario's robots, then more of the same models, `<id>-<k>`, placed
+//! at random from `--seed`, each with its neighbourhood scope); this process runs the robots
+//! whose index is I modulo H (`--hosts H --host I`, default 1 and 0: all of them), so H
+//! processes on H hosts, each with the same N, seed and scenario, run one floor between them,
+//! with neighbourhoods that cross hosts. No bodies: a job with a task is matched and
+//! committed (Phase 1), then fails at its first action (nothing serves `act`).
+//!
+//! Once every robot is on the mesh it prints one line (with `--json`, one object): `robots`,
+//! `sessions_open_s` (from the first session opening to the last robot declared) and
+//! `rss_mb` (this process's resident memory then). It runs until SIGINT or SIGTERM, then
+//! stops every robot. Exit codes: 0 after a signal; 2 bad input; 1 the mesh failed.
+
+use crate::cmd::inject::InjectError;
+use crate::cmd::signals::Signals;
+use crate::fleet::{Fleet, FleetOptions, Mesh};
+use crate::placement::{self, Layout};
+use anyhow::anyhow;
+use capmesh_agent::spec::load_scenario;
+use capmesh_protocol::keys::Keys;
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// Arguments of `capmesh fleet`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Robots on the whole floor (all hosts together).
+    #[arg(long, value_name = "N")]
+    pub robots: usize,
+    /// The router (repeatable): every robot is its client.
+    #[arg(long, value_name = "ENDPOINT", required = true)]
+    pub connect: Vec<String>,
+    /// How many processes share the floor.
+    #[arg(long, value_name = "H", default_value_t = 1)]
+    pub hosts: usize,
+    /// Which of them this is (0 to H-1): it runs the robots whose index is I modulo H.
+    #[arg(long, value_name = "I", default_value_t = 0)]
+    pub host: usize,
+    /// Scenario file: the robots' models.
+    #[arg(long, default_value = "orchestrator/scenarios/paper.toml")]
+    pub scenario: PathBuf,
+    /// Seed of the placement (the same on every host).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// The fleet: `capmesh/<fleet>/...` in every key expression.
+    #[arg(long, value_name = "NAME", default_value = "capmesh")]
+    pub fleet: String,
+    /// How many sessions open at once.
+    #[arg(long, value_name = "K", default_value_t = 32)]
+    pub open_concurrency: usize,
+    /// Print the start-up figures as one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// This process's resident set size in MB (Linux; 0 elsewhere).
+pub fn rss_mb() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmRSS:"))
+                .and_then(|l| l.split_whitespace().nth(1))
+                .and_then(|kb| kb.parse::<f64>().ok())
+        })
+        .map_or(0.0, |kb| kb / 1024.0)
+}
+
+/// Runs it until a signal.
+pub async fn run(args: Args) -> anyhow::Result<()> {
+    let input = |e: anyhow::Error| anyhow::Error::from(InjectError::Input(e));
+    if args.robots == 0 {
+        return Err(input(anyhow!("--robots: must be at least 1")));
+    }
+    if args.hosts == 0 || args.host >= args.hosts {
+        return Err(input(anyhow!(
+            "--host {} of --hosts {}: expected 0 <= host < hosts",
+            args.host,
+            args.hosts
+        )));
+    }
+    Keys::new(&args.fleet).map_err(|e| input(anyhow!("--fleet: {e}")))?;
+    let scenario = load_scenario(&args.scenario).map_err(|e| input(e.into()))?;
+    let layout = Layout {
+        seed: args.seed,
+        ..Layout::default()
+    };
+    let members: Vec<_> = placement::place(placement::fill(&scenario.robots, args.robots), &layout)
+        .into_iter()
+        .enumerate()
+        .filter(|(i, _)| i % args.hosts == args.host)
+        .map(|(_, m)| m)
+        .collect();
+    let count = members.len();
+    let opts = FleetOptions {
+        name: args.fleet.clone(),
+        mesh: Mesh::Router(args.connect.clone()),
+        open_concurrency: args.open_concurrency.max(1),
+        ..FleetOptions::default()
+    };
+    let mut signals = Signals::new().map_err(|e| anyhow!("cannot install signal handlers: {e}"))?;
+    let started = Instant::now();
+    let fleet = tokio::select! {
+        fleet = Fleet::start(members, &opts) => fleet
+            .map_err(|e| anyhow::Error::from(InjectError::Mesh(e)))?,
+        signal = signals.recv() => {
+            eprintln!("capmesh fleet: {signal} before every robot was on the mesh");
+            return Ok(());
+        }
+    };
+    let open_s = started.elapsed().as_secs_f64();
+    let rss = rss_mb();
+    if args.json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "robots": count,
+                "sessions_open_s": (open_s * 100.0).round() / 100.0,
+                "rss_mb": rss.round(),
+                "host": args.host,
+                "hosts": args.hosts,
+            })
+        );
+    } else {
+        println!(
+            "capmesh fleet: {count} robots on the mesh in {open_s:.2} s, {rss:.0} MB resident"
+        );
+    }
+    let signal = signals.recv().await;
+    eprintln!("capmesh fleet: {signal}: stopping {count} robots");
+    fleet.stop().await;
+    Ok(())
+}
