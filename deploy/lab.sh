@@ -455,6 +455,7 @@ if [ "$scenario" = fleet ]; then
   done
   for h in $(seq 0 "$pis"); do
     ip netns exec "$(ns_of "$h")" env RUST_LOG=warn "$capmesh" fleet --robots "$fleet_robots" \
+      --scenario "$repo/orchestrator/scenarios/paper.toml" \
       --hosts "$hosts" --host "$h" --connect tcp/127.0.0.1:7447 --json \
       >"$work/fleet-h$h.json" 2>>"$logs/fleet-h$h.log" &
     pids+=($!)

@@ -1227,3 +1227,160 @@ fn the_shipped_zenoh_files_agree_on_lease_and_keep_alive() {
     );
     assert_eq!(leases[0], ("10000".to_string(), "4".to_string()));
 }
+
+/// `capmesh fleet`: bad input is exit code 2 naming the flag; a small floor split over two
+/// processes, both clients of one router, is on the mesh as one fleet (every robot of the
+/// floor seen through the router), prints its start-up figures and exits 0 on SIGTERM.
+#[test]
+fn fleet_runs_a_share_of_a_floor_as_clients_of_a_router() {
+    fails_with(
+        &["fleet", "--robots", "0", "--connect", "tcp/127.0.0.1:1"],
+        "--robots",
+    );
+    fails_with(
+        &[
+            "fleet",
+            "--robots",
+            "8",
+            "--hosts",
+            "2",
+            "--host",
+            "2",
+            "--connect",
+            "tcp/127.0.0.1:1",
+        ],
+        "--host 2 of --hosts 2",
+    );
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    let endpoint = format!("tcp/127.0.0.1:{}", capmesh_mesh::free_local_port().unwrap());
+    let router = runtime.block_on(async {
+        let config = capmesh_mesh::Topology::Router {
+            listen: vec![endpoint.clone()],
+        }
+        .config()
+        .unwrap();
+        tokio::time::timeout(std::time::Duration::from_secs(10), zenoh::open(config))
+            .await
+            .expect("the router opens in time")
+            .unwrap()
+    });
+    let fleet = format!("fleet{}", std::process::id());
+    let mut procs = Processes::new();
+    for host in ["0", "1"] {
+        procs.spawn(
+            &format!("fleet-{host}"),
+            Path::new(env!("CARGO_BIN_EXE_capmesh")),
+            &[],
+            &strings_of(&[
+                "fleet",
+                "--robots",
+                "30",
+                "--hosts",
+                "2",
+                "--host",
+                host,
+                "--fleet",
+                &fleet,
+                "--connect",
+                &endpoint,
+                "--json",
+            ]),
+        );
+    }
+    // The floor's 30 robots: the paper's twelve, then M1-1, ... (placement::fill).
+    let scenario =
+        capmesh_agent::spec::load_scenario(&root().join("orchestrator/scenarios/paper.toml"))
+            .unwrap();
+    let ids: Vec<String> = capmesh_orchestrator::placement::fill(&scenario.robots, 30)
+        .into_iter()
+        .map(|r| r.id)
+        .collect();
+    let out = capmesh(&[
+        "alive",
+        "--robots",
+        &ids.join(","),
+        "--fleet",
+        &fleet,
+        "--mode",
+        "client",
+        "--connect",
+        &endpoint,
+        "--timeout-ms",
+        "60000",
+        "--json",
+    ]);
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}\n{}",
+        stderr(&out),
+        procs.logs()
+    );
+    let v: Value = serde_json::from_str(&stdout(&out)).unwrap();
+    assert_eq!(v["alive"].as_array().map(Vec::len), Some(30), "{v}");
+    for (name, code) in procs.terminate() {
+        assert_eq!(code, Some(0), "{name}\n{}", procs.logs());
+    }
+    for host in ["0", "1"] {
+        let log = std::fs::read_to_string(procs.dir.path().join(format!("fleet-{host}.log")))
+            .unwrap_or_default();
+        let figures: Value = log
+            .lines()
+            .find_map(|l| serde_json::from_str(l).ok())
+            .unwrap_or(Value::Null);
+        assert_eq!(figures["robots"], 15, "fleet-{host}: {log}");
+        assert!(
+            figures["sessions_open_s"].as_f64().is_some_and(|s| s > 0.0),
+            "{figures}"
+        );
+        assert!(
+            figures["rss_mb"].as_f64().is_some_and(|m| m > 0.0),
+            "{figures}"
+        );
+    }
+    runtime.block_on(async {
+        let _ = tokio::time::timeout(std::time::Duration::from_secs(5), router.close()).await;
+    });
+}
+
+/// `lab.sh --scenario fleet`: four hosts, one zenohd each, linked; a floor of 2000 robots
+/// shared by four `capmesh fleet` processes; the paper's injections answered across hosts.
+#[test]
+#[ignore = "needs root, netns and zenohd; run by hand (docs/benchmarks.md)"]
+fn lab_fleet_over_four_linked_routers() {
+    let bin_dir = Path::new(env!("CARGO_BIN_EXE_capmesh"))
+        .parent()
+        .unwrap()
+        .to_path_buf();
+    let mut cmd = Command::new(root().join("deploy/lab.sh"));
+    cmd.args([
+        "--scenario",
+        "fleet",
+        "--hosts",
+        "4",
+        "--robots",
+        "2000",
+        "--fleet-rounds",
+        "1",
+        "--json",
+        "--bin-dir",
+    ])
+    .arg(&bin_dir);
+    if let Some(zenohd) = std::env::var_os("CAPMESH_ZENOHD") {
+        cmd.arg("--zenohd").arg(zenohd);
+    }
+    let out = cmd.output().expect("deploy/lab.sh runs");
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let v: Value = serde_json::from_str(stdout(&out).trim()).unwrap_or(Value::Null);
+    assert_eq!(v["robots"], 2000, "{v}");
+    assert_eq!(v["per_host"].as_array().map(Vec::len), Some(4), "{v}");
+    for host in v["per_host"].as_array().unwrap() {
+        assert_eq!(host["fleet"]["robots"], 500, "{v}");
+    }
+    assert_eq!(v["statuses"]["committed"], 8, "{v}");
+    assert_eq!(v["statuses"]["infeasible"], 1, "{v}");
+}
