@@ -61,7 +61,9 @@ cache=$(cd "$cache" && pwd)
 root="$cache/pi-root"
 # One cargo target per clone: inside the root every clone is /src, so two clones sharing a
 # target could be taken for each other (cargo's fingerprints see the same paths).
-pi_target="$cache/pi-target/$(basename "$repo")-$(printf %s "$repo" | sha256sum | cut -c1-8)"
+# CAPMESH_PI_TARGET overrides it: CI, whose clean clones are each newer than the last
+# build, keeps one target for all of them (only the workspace's crates rebuild).
+pi_target="${CAPMESH_PI_TARGET:-$cache/pi-target/$(basename "$repo")-$(printf %s "$repo" | sha256sum | cut -c1-8)}"
 
 host_has_target() {
   command -v rustup >/dev/null 2>&1 &&
