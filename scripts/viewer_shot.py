@@ -2,7 +2,8 @@
 """Opens a page in headless Chromium and screenshots it once it shows a capmesh recording.
 
     viewer_shot.py URL OUT.png [--kind fleet|matrices] [--timeout S] [--settle S]
-                   [--after S] [--fps-seconds S] [--chromium NAME] [--size W,H]
+                   [--after S] [--fps-seconds S] [--click-matrices X Y]
+                   [--chromium NAME] [--size W,H]
 
 Drives Chromium over its DevTools protocol (a minimal WebSocket client, standard library
 only) in real time, not virtual time: navigates to URL, then takes a screenshot every second
@@ -10,8 +11,10 @@ until one shows the recording (scripts/png_check.py's colours for --kind); then,
 --settle S, takes one every S seconds until two in a row are alike (the data has stopped
 arriving; for a saved recording), or with --after S waits S seconds (a live run keeps
 changing), and saves the last one to OUT.png.
-With --fps-seconds, it then counts the page's animation frames for that long (how
-responsive the viewer stays). Prints one JSON line: the time until the recording showed,
+With --fps-seconds, it then counts the page's animation frames for that long (whether the
+page's thread is free). With --click-matrices X Y, it clicks there (the Matrices tab's
+name: 150 40 in the default layout at 1600x1000) and times how long until the matrices
+show (saved as OUT-matrices.png): how fast the viewer answers a user. Prints one JSON line: the time until the recording showed,
 the frames per second, the screenshot. Exit 1 when no screenshot showed the recording
 within --timeout seconds (the last one is saved anyway, to look at), 2 on bad arguments or
 when Chromium does not start.
@@ -185,6 +188,7 @@ def main():
     ap.add_argument("--settle", type=float, default=0)
     ap.add_argument("--after", type=float, default=0)
     ap.add_argument("--fps-seconds", type=float, default=0)
+    ap.add_argument("--click-matrices", nargs=2, type=int, metavar=("X", "Y"), default=None)
     ap.add_argument("--chromium", default=os.environ.get("CHROMIUM", "chromium"))
     ap.add_argument("--size", default="1600,1000")
     args = ap.parse_args()
@@ -235,6 +239,23 @@ def main():
             r = ws.call("Runtime.evaluate", expression=FPS_JS % int(args.fps_seconds * 1000),
                         awaitPromise=True, returnByValue=True)
             fps = r.get("result", {}).get("value")
+        click_s = None
+        if shown_after is not None and args.click_matrices:
+            # The second tab's name in the viewer's tab bar (at this window size).
+            x, y = args.click_matrices
+            t0 = time.monotonic()
+            for kind in ("mousePressed", "mouseReleased"):
+                ws.call("Input.dispatchMouseEvent", type=kind, x=x, y=y, button="left",
+                        clickCount=1)
+            tab_png = args.out.replace(".png", "-matrices.png")
+            while time.monotonic() - t0 < 120:
+                time.sleep(0.25)
+                now = base64.b64decode(ws.call("Page.captureScreenshot", format="png")["data"])
+                with open(tab_png, "wb") as f:
+                    f.write(now)
+                if png_check.shows_recording("matrices", tab_png):
+                    click_s = time.monotonic() - t0
+                    break
         print(json.dumps({
             "url": args.url,
             "screenshot": args.out,
@@ -243,6 +264,7 @@ def main():
             "recording_shown_after_s": None if shown_after is None else round(shown_after, 1),
             "settled_after_s": None if settled_after is None else round(settled_after, 1),
             "frames_per_s": None if fps is None else round(fps, 1),
+            "matrices_tab_shown_after_click_s": None if click_s is None else round(click_s, 2),
         }))
         if shown_after is None:
             print(f"error: {args.url} showed no recording within {args.timeout:.0f} s "

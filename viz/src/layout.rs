@@ -207,10 +207,10 @@ pub mod matrices {
     pub const COLUMNS: [&str; 5] = ["s", "q", "Px", "Py", "Pz"];
     /// Space between two matrices, in entries.
     pub const GAP: f32 = 2.0;
-    /// The x of the centre of the row labels, left of the first matrix.
-    pub const ROW_LABEL_X: f32 = -1.8;
-    /// The x of an invisible point that keeps the row labels inside the view.
-    pub const MARGIN_X: f32 = -3.8;
+    /// Where the strip of row names starts, left of the first matrix, in entries.
+    pub const ROW_STRIP_X: f32 = -3.5;
+    /// How wide the strip of row names is, in entries.
+    pub const ROW_STRIP_WIDTH: f32 = 3.0;
     /// The y of the column headers.
     pub const HEADER_Y: f32 = -0.45;
     /// The y of each matrix's title.

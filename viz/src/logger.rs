@@ -16,7 +16,7 @@
 //! | `teams/<agent>/job_layer` | `GraphNodes` + directed `GraphEdges`: objects, `on`/`in`/`in-contact` | `Shared` |
 //! | `teams/<agent>/cross_layer` | `GraphNodes` + directed `GraphEdges`: component -> object `observe`/`in-contact` | `Shared` |
 //! | `selected/robot_layer`, `selected/job_layer` | the same, of the latest decision's team (cleared when it has none) | `JobRecord`, `Shared` |
-//! | `matrices/<agent>/c_job`, `c_self`, `c_req` | `Image` (L8, one pixel per entry, Fig. 14, one scale per decision) with `Points2D` labels: values, column and row names | `JobRecord` |
+//! | `matrices/<agent>/c_job`, `c_self`, `c_req` | `Image` (L8, one pixel per entry, Fig. 14, one scale per decision) with `Points2D` labels: values, column names, title; `matrices/<agent>/rows`: a strip tinted by domain with the rows' names | `JobRecord` |
 //! | `selected/matrices/...` | the same, of the latest decision | `JobRecord` |
 //! | `decisions` | `TextLog`, one line per Phase 1 record | `JobRecord` |
 //! | `events` | `TextLog`, one line per event, level by kind | `Event` |
@@ -732,7 +732,9 @@ impl Logger {
         job: &str,
         agent: &str,
     ) -> Result<(), VizError> {
-        use layout::matrices::{cell_centre, origin_x, COLUMNS, HEADER_Y, ROW_LABEL_X, TITLE_Y};
+        use layout::matrices::{
+            cell_centre, origin_x, COLUMNS, HEADER_Y, ROW_STRIP_WIDTH, ROW_STRIP_X, TITLE_Y,
+        };
         let (c_job, c_self, c_req) = (rows(&m.c_job), rows(&m.c_self), rows(&m.c_req));
         let scale = shared_scale([&c_job[..], &c_self[..], &c_req[..]]);
         let titles = [
@@ -798,29 +800,48 @@ impl Logger {
             .iter()
             .map(|r| format!("{}, s={}", r.domain, r.level))
             .collect();
-        // One more point, invisible, further left: the view fits its points, and the row
-        // labels are centred on theirs.
-        let mut at: Vec<[f32; 2]> = (0..row_names.len())
-            .map(|r| [ROW_LABEL_X, r as f32 + 0.5])
-            .collect();
-        let mut colors: Vec<[u8; 4]> = m
+        // The row names on a strip left of C_job, each row tinted by its domain: the view
+        // fits its images, so the names are drawn on one.
+        let tints: Vec<[u8; 4]> = m
             .c_job
             .rows
             .iter()
-            .map(|r| domain_color(r.domain))
+            .map(|r| lighten(domain_color(r.domain)))
             .collect();
-        let mut names = row_names;
-        at.push([layout::matrices::MARGIN_X, 0.0]);
-        colors.push([0, 0, 0, 0]);
-        names.push(String::new());
-        self.log_at(
-            base.join(&EntityPath::from_single_string("rows")),
-            &Points2D::new(at)
-                .with_labels(names)
-                .with_colors(colors)
+        let width = ROW_STRIP_WIDTH as usize;
+        let strip: Vec<u8> = tints
+            .iter()
+            .flat_map(|t| std::iter::repeat_n([t[0], t[1], t[2]], width).flatten())
+            .collect();
+        let rows_path = base.join(&EntityPath::from_single_string("rows"));
+        if row_names.is_empty() {
+            self.log_at(rows_path, &rerun::Clear::recursive())?;
+        } else {
+            self.log_at(
+                rows_path.clone(),
+                &[
+                    &rerun::Transform3D::from_translation([ROW_STRIP_X, 0.0, 0.0])
+                        as &dyn AsComponents,
+                    &Image::from_rgb24(strip, [width as u32, row_names.len() as u32]),
+                ],
+            )?;
+            self.log_at(
+                rows_path.join(&EntityPath::from_single_string("names")),
+                &Points2D::new(
+                    (0..row_names.len()).map(|r| [ROW_STRIP_WIDTH / 2.0, r as f32 + 0.5]),
+                )
+                .with_labels(row_names)
+                .with_colors(
+                    m.c_job
+                        .rows
+                        .iter()
+                        .map(|r| domain_color(r.domain))
+                        .collect::<Vec<_>>(),
+                )
                 .with_radii([0.02])
                 .with_show_labels(true),
-        )?;
+            )?;
+        }
         Ok(())
     }
 
@@ -1272,6 +1293,12 @@ fn object_color(kind: &ObjectKind, hot: bool) -> [u8; 4] {
         ObjectKind::Ground => [100, 100, 100, 255],
         ObjectKind::Other(_) => [180, 180, 200, 255],
     }
+}
+
+/// A colour halfway to white (a background that dark or coloured text reads on).
+fn lighten(c: [u8; 4]) -> [u8; 4] {
+    let half = |v: u8| ((v as u16 + 255) / 2) as u8;
+    [half(c[0]), half(c[1]), half(c[2]), 255]
 }
 
 fn domain_color(d: Domain) -> [u8; 4] {

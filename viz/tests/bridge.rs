@@ -302,6 +302,7 @@ fn a_run_reads_back_from_the_rrd() {
         "/matrices/L1/c_req",
         "/matrices/L1/c_job/values",
         "/matrices/L1/rows",
+        "/matrices/L1/rows/names",
         "/selected/matrices/c_job",
         "/selected/robot_layer",
         "/selected/job_layer",
@@ -482,14 +483,24 @@ fn readable_at_a_glance(rec: &rrd::Recording) {
         columns,
         ["s", "q", "Px", "Py", "Pz", "C_job: what job3b needs"]
     );
-    let rows = rec.latest_strings(paths::matrices("L1").join(&"rows".into()), labels);
-    assert_eq!(rows, ["perception, s=1", "manipulation, s=1", ""]);
+    let rows = rec.latest_strings(
+        paths::matrices("L1").join(&"rows".into()).join(&"names".into()),
+        labels,
+    );
+    assert_eq!(rows, ["perception, s=1", "manipulation, s=1"]);
     assert_eq!(
         rec.latest_strings(
-            EntityPath::from(paths::SELECTED_MATRICES).join(&"rows".into()),
+            EntityPath::from(paths::SELECTED_MATRICES)
+                .join(&"rows".into())
+                .join(&"names".into()),
             labels
         ),
         rows
+    );
+    // The strip under the names: one pixel row per matrix row, three wide.
+    assert_eq!(
+        rec.rows_with(paths::matrices("L1").join(&"rows".into()), component::image_buffer()),
+        2
     );
 }
 

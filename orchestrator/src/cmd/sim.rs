@@ -222,13 +222,13 @@ pub async fn run(args: Args) -> Result<()> {
     }
     write_outputs(&args, &records)?;
     if let Some(web) = web {
+        // Registered before saying so, so that a signal sent on reading it is not missed.
+        let mut stop = super::StopSignals::new().context("registering Ctrl-C")?;
         eprintln!(
             "rerun: the run is over; its recording stays served at {} until Ctrl-C",
             web.url()
         );
-        tokio::signal::ctrl_c()
-            .await
-            .context("waiting for Ctrl-C")?;
+        stop.wait().await;
     }
     Ok(())
 }

@@ -46,10 +46,11 @@ pub struct Args {
     pub mesh: MeshArgs,
 }
 
-/// Runs `capmesh viz` until Ctrl-C.
+/// Runs `capmesh viz` until Ctrl-C (or SIGTERM).
 pub async fn run(args: Args) -> Result<()> {
+    let mut stop = super::StopSignals::new().context("registering Ctrl-C")?;
     if let Some(file) = &args.open {
-        return open_saved(file, &args.rerun, args.tab).await;
+        return open_saved(file, &args.rerun, args.tab, &mut stop).await;
     }
     let keys = Keys::new(&args.fleet).map_err(|e| anyhow!("--fleet: {e}"))?;
     if args.mesh.reaches_nothing() {
@@ -85,9 +86,7 @@ pub async fn run(args: Args) -> Result<()> {
             args.fleet, args.rerun
         ),
     }
-    tokio::signal::ctrl_c()
-        .await
-        .context("waiting for Ctrl-C")?;
+    stop.wait().await;
     let stats = bridge.stop().await;
     let _ = session.close().await;
     drop(sink.web);
@@ -110,7 +109,12 @@ fn send_tab(stream: &capmesh_viz::RecordingStream, tab: Tab) -> Result<()> {
 
 /// `--open FILE`: the saved recording, as it was (its recording id, its blueprint), to the
 /// viewer of `--rerun`; then serve it until Ctrl-C.
-async fn open_saved(file: &std::path::Path, target: &RerunTarget, tab: Tab) -> Result<()> {
+async fn open_saved(
+    file: &std::path::Path,
+    target: &RerunTarget,
+    tab: Tab,
+    stop: &mut super::StopSignals,
+) -> Result<()> {
     if matches!(target, RerunTarget::Off | RerunTarget::Save(_)) {
         bail!("--open needs a viewer: --rerun web[=[HOST:]PORT], spawn or connect[=URL]");
     }
@@ -149,9 +153,7 @@ async fn open_saved(file: &std::path::Path, target: &RerunTarget, tab: Tab) -> R
         std::fs::metadata(file).map(|m| m.len()).unwrap_or(0) as f64 / 1e6,
         started.elapsed().as_secs_f64()
     );
-    tokio::signal::ctrl_c()
-        .await
-        .context("waiting for Ctrl-C")?;
+    stop.wait().await;
     drop(sink);
     Ok(())
 }
