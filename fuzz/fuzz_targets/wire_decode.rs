@@ -1,9 +1,9 @@
 //! The wire decoder, fed anything: it must never panic nor allocate what a forged length
 //! claims, whatever decodes must re-encode to the same bytes, and every robot or job a
-//! message carries must survive validation (the receiver's first step).
+//! message carries (and a site request) must survive validation (the receiver's first step).
 #![no_main]
 
-use capmesh_protocol::messages::neighbour_to_agent::Answer;
+use capmesh_protocol::messages::neighbour_to_agent::{Answer, Response};
 use capmesh_protocol::wire::{decode, encode, Message};
 use libfuzzer_sys::fuzz_target;
 
@@ -22,11 +22,23 @@ fuzz_target!(|data: &[u8]| {
         Message::JobOffer(offer) => {
             let _ = offer.job.validate();
         }
-        Message::Answer(Answer::Grant(g)) => {
+        Message::Accept(accept) => {
+            let _ = accept.offer.job.validate();
+        }
+        Message::Answer(Response {
+            answer: Answer::Grant(g),
+            ..
+        }) => {
             let _ = g.helper.validate();
         }
-        Message::Answer(Answer::Configuration(c)) => {
+        Message::Answer(Response {
+            answer: Answer::Configuration(c),
+            ..
+        }) => {
             let _ = c.robot.validate();
+        }
+        Message::LaySite(lay) => {
+            let _ = lay.validate();
         }
         _ => {}
     }

@@ -1,16 +1,21 @@
 //! Writes the seed corpus of `wire_decode`: one well-formed encoding of the messages a robot
-//! receives most (job offers, Phase 1 requests and answers, acceptances, releases, statuses),
+//! receives most (job offers, Phase 1 requests and answers, acceptances, releases, statuses)
+//! and the world's site requests,
 //! so the fuzzer starts from real structure. Run from `fuzz/`:
 //! `cargo +nightly run --bin seed_corpus -- corpus/wire_decode`.
 
-use capmesh_protocol::messages::agent_to_neighbour::{Accept, Ask, Release, Routed};
-use capmesh_protocol::messages::neighbour_to_agent::{AcceptAck, Answer, DeclineReason, Leave};
+use capmesh_protocol::messages::agent_to_neighbour::{Accept, Ask, Release, Renew, Routed};
+use capmesh_protocol::messages::neighbour_to_agent::{
+    AcceptAck, Answer, DeclineReason, Leave, Response,
+};
 use capmesh_protocol::messages::robot_to_observer::{Led, RobotState, Status};
 use capmesh_protocol::messages::to_robot::JobOffer;
+use capmesh_protocol::messages::to_world::{ClearSite, LaySite};
 use capmesh_protocol::wire::{encode, Message};
 use capmesh_protocol::{
     AssemblyOffer, CapabilityRequest, CapabilityRow, CapabilityRows, Component, ConfigurationReply,
-    Domain, FavorGrant, FavorRequest, JobSpec, Method, RobotModel, RobotSpec, WorkingMode,
+    Domain, FavorGrant, FavorRequest, JobSpec, Method, RobotModel, RobotSpec, TaskSpec,
+    WorkingMode,
 };
 
 fn robot() -> RobotSpec {
@@ -65,15 +70,18 @@ fn main() -> std::io::Result<()> {
         path: vec!["M1".into()],
         asked: vec!["lab".into()],
     };
+    let offer = JobOffer {
+        offer_id: 1,
+        job: job.clone(),
+        method: Method::Passive,
+        chain: false,
+        mode: Some(WorkingMode::Solo),
+        site: None,
+        handed_over_by: None,
+        history: vec!["taken over by S1 after M2 was lost".into()],
+    };
     let messages = [
-        Message::JobOffer(JobOffer {
-            offer_id: 1,
-            job,
-            method: Method::Passive,
-            mode: Some(WorkingMode::Solo),
-            site: None,
-            handed_over_by: None,
-        }),
+        Message::JobOffer(offer.clone()),
         Message::Ask(routed(Ask::Favor(FavorRequest {
             request_id: 7,
             agent: "M1".into(),
@@ -84,31 +92,43 @@ fn main() -> std::io::Result<()> {
                 collaborability_level: 1,
                 collaborability_types: vec![1],
             }),
+            chain: true,
         }))),
         Message::Ask(routed(Ask::Capability(CapabilityRequest {
             request_id: 8,
             agent: "M1".into(),
         }))),
-        Message::Answer(Answer::Grant(FavorGrant {
-            request_id: 7,
-            c_fav: rows(),
-            covers_job: false,
-            covers_req: true,
-            helper: robot(),
-        })),
-        Message::Answer(Answer::Configuration(ConfigurationReply {
-            request_id: 8,
-            robot: robot(),
-        })),
-        Message::Answer(Answer::Decline {
-            request_id: 8,
-            robot: "S1".into(),
-            reason: DeclineReason::Held { agent: "M2".into() },
+        Message::Answer(Response {
+            answer: Answer::Grant(FavorGrant {
+                request_id: 7,
+                c_fav: rows(),
+                covers_job: false,
+                covers_req: true,
+                covers_part: false,
+                helper: robot(),
+            }),
+            token: 0x1234_5678_9abc_def0,
+        }),
+        Message::Answer(Response {
+            answer: Answer::Configuration(ConfigurationReply {
+                request_id: 8,
+                robot: robot(),
+            }),
+            token: 99,
+        }),
+        Message::Answer(Response {
+            answer: Answer::Decline {
+                request_id: 8,
+                robot: "S1".into(),
+                reason: DeclineReason::Held { agent: "M2".into() },
+            },
+            token: 0,
         }),
         Message::Accept(Accept {
             request_id: 7,
             agent: "M1".into(),
-            job: "job1".into(),
+            token: 0x1234_5678_9abc_def0,
+            offer,
             mode: WorkingMode::Assembly,
             stack: vec!["M1".into(), "O1".into()],
             executes: true,
@@ -121,10 +141,16 @@ fn main() -> std::io::Result<()> {
         Message::Release(Release {
             request_id: 7,
             agent: "M1".into(),
+            token: 0x1234_5678_9abc_def0,
+        }),
+        Message::Renew(Renew {
+            agent: "M1".into(),
+            token: 0x1234_5678_9abc_def0,
         }),
         Message::Leave(Leave {
             robot: "O1".into(),
             agent: "M1".into(),
+            token: 0x1234_5678_9abc_def0,
             reason: "battery at 20%".into(),
         }),
         Message::Status(Status {
@@ -137,6 +163,20 @@ fn main() -> std::io::Result<()> {
         }),
         Message::Ack,
         Message::Hello,
+        Message::LaySite(LaySite {
+            job: JobSpec {
+                task: Some(TaskSpec {
+                    boxes: 2,
+                    hot_boxes: 1,
+                    table_height_units: 1.0,
+                }),
+                ..job.clone()
+            },
+            near: Some("M1".into()),
+        }),
+        Message::ClearSite(ClearSite {
+            prefix: "job1#1".into(),
+        }),
     ];
     for (i, m) in messages.iter().enumerate() {
         let bytes = encode(m).expect("a seed encodes");

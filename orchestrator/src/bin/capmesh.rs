@@ -4,17 +4,23 @@
 //! - `capmesh cases`: every reference case of the paper, the paper's outcome beside capmesh's;
 //! - `capmesh sim`: a whole fleet on an embedded zenoh mesh and the physics stub, the
 //!   scenario's jobs run to done, recorded for rerun;
-//! - `capmesh inject`: one job into a running mesh;
+//! - `capmesh world`: the physics stub as its own process, holding the bodies of robots that
+//!   run elsewhere (`capmesh-agent` processes, on this host or others);
+//! - `capmesh inject`: one job into a running mesh (with `--site`, laid out in that world and
+//!   run to done);
 //! - `capmesh viz`: a running mesh streamed to rerun;
 //! - `capmesh experiment efficiency`: completion time per working mode (Fig. 16);
-//! - `capmesh bench phase1`: Phase 1 on the mesh against a raw zenoh round.
+//! - `capmesh experiment throughput`: many jobs at once on a large floor;
+//! - `capmesh bench phase1`: Phase 1 on the mesh against a raw zenoh round;
+//! - `capmesh bench physics`: the physics stub's cost per step with many robots driving.
 //!
 //! Exit codes, each error printed to stderr as `error: ...`:
 //! - **0** on success (an infeasible job is a decision, not an error; so is a robot's
 //!   `infeasible` or `failed` outcome in `capmesh inject`);
 //! - **1** when `capmesh inject` gets no outcome from the mesh: the session cannot open, the
 //!   robot is not seen within `--timeout-ms`, or it does not answer the offer
-//!   ([`inject::InjectError::Mesh`]);
+//!   ([`inject::InjectError::Mesh`]); and when `capmesh world`'s mesh fails
+//!   ([`world::WorldCmdError::Mesh`]);
 //! - **2** on bad input (unreadable or invalid files, unknown ids, bad arguments, a zenoh
 //!   configuration or endpoint zenoh refuses), with a message naming the file or flag and the
 //!   field, and on every other error.
@@ -22,7 +28,7 @@
 use anyhow::{Context, Result};
 use capmesh_agent::spec::{self, Scenario};
 use capmesh_core::{decide, passive, DecideOptions, Method};
-use capmesh_orchestrator::cmd::{bench, experiment, inject, sim, viz};
+use capmesh_orchestrator::cmd::{bench, experiment, inject, sim, viz, world};
 use capmesh_orchestrator::{cases, report, select_neighbours};
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -47,6 +53,8 @@ enum Command {
     Cases(CasesArgs),
     /// Simulate a fleet on an embedded zenoh mesh and inject the scenario's jobs.
     Sim(sim::Args),
+    /// Run the physics stub as its own process: the bodies of robots that run elsewhere.
+    World(world::Args),
     /// Send a job into a running mesh and report its outcome.
     Inject(inject::Args),
     /// Stream a running mesh (a simulation elsewhere, or robots on Pis) to rerun.
@@ -79,9 +87,15 @@ struct MatchArgs {
     /// Override a robot's battery, `ID=PCT` (repeatable); below 30% a robot is not idle.
     #[arg(long, value_parser = parse_battery)]
     battery: Vec<(String, f64)>,
-    /// Largest team Method 2's assembly search builds, agent included.
+    /// Largest team Method 2's assembly search (and Method 1's chained favor) builds, agent
+    /// included.
     #[arg(long, default_value_t = DecideOptions::default().max_team_size)]
     max_team_size: usize,
+    /// Method 1 with capmesh's chained favor (its own extension, off by default): a
+    /// neighbour that covers part of C_req grants it and asks for the rest, so teams of three
+    /// or more form.
+    #[arg(long)]
+    chain: bool,
     /// Print one JSON object instead of a table.
     #[arg(long)]
     json: bool,
@@ -147,6 +161,7 @@ fn run_match(args: MatchArgs) -> Result<()> {
         .map_err(|e| anyhow::anyhow!("--{e}"))?;
     let options = DecideOptions {
         max_team_size: args.max_team_size.max(1),
+        chain: args.chain,
         ..DecideOptions::default()
     };
     let decision = decide(args.method, agent, &neighbours, job, &options);
@@ -198,7 +213,11 @@ fn run_cases(args: CasesArgs) -> Result<()> {
             "{:<8} {:<22} {:<7} paper: {}\n{:<39} capmesh: {}",
             status,
             case.id,
-            case.method.to_string(),
+            if case.chain {
+                format!("{}+chain", case.method)
+            } else {
+                case.method.to_string()
+            },
             case.paper,
             "",
             cases::summary(d)
@@ -242,6 +261,7 @@ fn main() -> ExitCode {
         Command::Match(args) => run_match(args),
         Command::Cases(args) => run_cases(args),
         Command::Sim(args) => on_runtime(sim::run(args)),
+        Command::World(args) => on_runtime(world::run(args)),
         Command::Inject(args) => on_runtime(inject::run(args)),
         Command::Viz(args) => on_runtime(viz::run(args)),
         Command::Experiment(e) => on_runtime(experiment::run(e)),
@@ -251,9 +271,14 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
-            let code = e
-                .downcast_ref::<inject::InjectError>()
-                .map_or(inject::EXIT_BAD_INPUT, inject::InjectError::exit_code);
+            let code = match (
+                e.downcast_ref::<inject::InjectError>(),
+                e.downcast_ref::<world::WorldCmdError>(),
+            ) {
+                (Some(e), _) => e.exit_code(),
+                (None, Some(e)) => e.exit_code(),
+                (None, None) => inject::EXIT_BAD_INPUT,
+            };
             ExitCode::from(code)
         }
     }

@@ -1,4 +1,5 @@
-//! `capmesh bench`: benchmarks on the mesh.
+//! `capmesh bench`: benchmarks on the mesh, and of the physics stub alone
+//! (`capmesh bench physics`, [`physics`]).
 //!
 //! `capmesh bench phase1 --robots N` starts a fleet of N in this process (an embedded zenoh
 //! router on loopback, one client session per robot, placed on a floor that grows with N so
@@ -42,12 +43,17 @@ use std::time::{Duration, Instant};
 use zenoh::query::{ConsolidationMode, QueryTarget, Queryable};
 use zenoh::{Session, Wait};
 
+pub mod physics;
+
 /// Benchmarks on the mesh.
 #[derive(clap::Subcommand)]
 pub enum Command {
     /// Phase 1 on a fleet of N in one process, beside a raw zenoh round over the same
     /// neighbours: p50/p99 in ms and the process's peak RSS.
     Phase1(Phase1Args),
+    /// The physics stub alone: wall time per step with many robots driving at once on a
+    /// large floor.
+    Physics(physics::PhysicsArgs),
 }
 
 /// Arguments of `capmesh bench phase1`.
@@ -62,6 +68,9 @@ pub struct Phase1Args {
     /// passive (Method 1, strength levels) or active (Method 2, types).
     #[arg(long, default_value = "passive")]
     pub method: Method,
+    /// Method 1 with capmesh's chained favor (its own extension, off by default).
+    #[arg(long)]
+    pub chain: bool,
     /// The job offered in every sample.
     #[arg(long, default_value = "job2")]
     pub job: String,
@@ -103,6 +112,7 @@ pub struct Phase1Args {
 pub async fn run(command: Command) -> Result<()> {
     match command {
         Command::Phase1(args) => phase1(args).await,
+        Command::Physics(args) => physics::run(args),
     }
 }
 
@@ -196,8 +206,17 @@ fn listeners(members: &[Member], scope: &str, asking: &str) -> usize {
 /// thing as ever). When none could (assembly and subcontract jobs: job1, job3c, job5), every
 /// idle robot whose neighbourhood (the robots listening on its scope) makes the job
 /// feasible offline, so Phase 1 includes recruiting and accepting every helper of the team.
-fn agents(members: &[Member], job: &JobSpec, method: Method, seed: u64) -> Vec<String> {
-    let options = DecideOptions::default();
+fn agents(
+    members: &[Member],
+    job: &JobSpec,
+    method: Method,
+    chain: bool,
+    seed: u64,
+) -> Vec<String> {
+    let options = DecideOptions {
+        chain,
+        ..DecideOptions::default()
+    };
     let idle: Vec<&Member> = members
         .iter()
         .filter(|m| m.spec.has_idle_battery())
@@ -399,7 +418,7 @@ async fn rounds(
 
         s.unsettled += usize::from(!settle(fleet, gap).await);
         let sent = Instant::now();
-        let outcome = fleet.offer(job, agent, args.method).await;
+        let outcome = fleet.offer_with(job, agent, args.method, args.chain).await;
         let offer_ms = sent.elapsed().as_secs_f64() * 1e3;
 
         s.unsettled += usize::from(!settle(fleet, gap).await);
@@ -605,7 +624,7 @@ async fn phase1(args: Phase1Args) -> Result<()> {
         ..Layout::default()
     };
     let members = placement::place(robots, &layout);
-    let agents = agents(&members, &job, args.method, args.seed);
+    let agents = agents(&members, &job, args.method, args.chain, args.seed);
     if agents.is_empty() {
         bail!(
             "no robot of the fleet can take {}, alone or with its neighbourhood; pick another \
@@ -729,6 +748,7 @@ async fn phase1(args: Phase1Args) -> Result<()> {
         let out = json!({
             "robots": args.robots,
             "method": args.method.to_string(),
+            "chain": args.chain,
             "job": job.id,
             "scenario": args.scenario.display().to_string(),
             "seed": args.seed,

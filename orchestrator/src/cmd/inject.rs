@@ -5,6 +5,8 @@
 //! capmesh inject --job ID --to ROBOT [--scenario FILE] [--method passive|active] [--fleet NAME]
 //!                [--zenoh-config FILE] [--mode peer|client] [--listen ENDPOINT]...
 //!                [--connect ENDPOINT]... [--multicast] [--timeout-ms MS] [--json]
+//!                [--follow [--job-timeout-ms MS]]
+//!                [--site [--done-timeout-ms MS]]
 //! ```
 //!
 //! The job's definition comes from the scenario file (default
@@ -18,7 +20,21 @@
 //! It waits (within `--timeout-ms`) until the robot's liveliness token is visible, offers the
 //! job on the robot's `rpc` key ([`crate::fleet::offer`]) with the time that is left, and
 //! prints the outcome: `mode`, `members`, `stack`, `phase1_ms`, `status` and `reason`, or with
-//! `--json` the whole `JobRecord` as one JSON object.
+//! `--json` the whole `JobRecord` as one JSON object. A reply that does not decode, of another
+//! kind, or that is not the robot's record of this offer is skipped, not taken for the answer.
+//!
+//! With `--follow` it then follows a committed job to its final record
+//! ([`crate::follow`]), within `--job-timeout-ms`: when the agent is lost and no member of
+//! its team takes the job over, it re-offers the job (same offer id) to another live robot,
+//! lowest id first, and prints the final record (its `history` says what happened).
+//!
+//! With `--site`, the job is executed in the world on this mesh (`capmesh world`,
+//! [`crate::cmd::world`]): the world lays out the job's site near the robot (a
+//! [`capmesh_protocol::messages::to_world::LaySite`] on its `site` key), the offer carries it,
+//! and once the team is committed `inject` waits (`--done-timeout-ms`, default 300000) for
+//! the job's final record on the robot's `decision` key (`done` or `failed`, with
+//! `completion_s` and `actions`), prints that, and has the world clear the site. No world
+//! answering, or no final record in time, is exit code 1; a job without a task is 2.
 //!
 //! Exit codes: **0** when the robot answered with an outcome, whatever its `status`
 //! (`committed`, `infeasible`, or `failed` when it refused the job, e.g. not idle); **2** on
@@ -29,11 +45,12 @@
 //! into the exit code with [`InjectError::exit_code`].
 
 use crate::fleet;
+use crate::follow::{self, FollowOptions};
 use anyhow::{anyhow, Result};
 use capmesh_agent::spec;
 use capmesh_mesh::{tidy, MeshArgs, Mode};
 use capmesh_protocol::keys::{check_chunk, Keys};
-use capmesh_protocol::messages::robot_to_observer::JobRecord;
+use capmesh_protocol::messages::robot_to_observer::{JobRecord, JobStatus};
 use capmesh_protocol::messages::to_robot::JobOffer;
 use capmesh_protocol::{JobSpec, Method};
 use std::path::PathBuf;
@@ -65,6 +82,11 @@ pub struct Args {
     /// passive (Method 1, strength levels) or active (Method 2, types).
     #[arg(long, default_value = "passive")]
     pub method: Method,
+    /// Method 1 with capmesh's chained favor (its own extension, off by default): a
+    /// neighbour that covers part of C_req grants it and asks for the rest, so teams of three
+    /// or more form.
+    #[arg(long)]
+    pub chain: bool,
     /// The fleet: `capmesh/<fleet>/...` in every key expression.
     #[arg(long, value_name = "NAME", default_value = "capmesh")]
     pub fleet: String,
@@ -77,6 +99,21 @@ pub struct Args {
     /// Print the JobRecord as one JSON object.
     #[arg(long)]
     pub json: bool,
+    /// Follow a committed job to its final record, re-offering it to another live robot
+    /// when its agent is lost with no successor.
+    #[arg(long)]
+    pub follow: bool,
+    /// With --follow: the longest the job may take to its final record.
+    #[arg(long, value_name = "MS", default_value_t = 300_000)]
+    pub job_timeout_ms: u64,
+    /// Lay out the job's site in the world on this mesh (`capmesh world`), near the robot,
+    /// offer the job with it, wait until the job is done or failed and clear the site; the
+    /// outcome printed is then the job's final record.
+    #[arg(long)]
+    pub site: bool,
+    /// With --site: how long to wait for the job to end once its team is committed.
+    #[arg(long, value_name = "MS", default_value_t = 300_000)]
+    pub done_timeout_ms: u64,
 }
 
 /// Why an injection did not produce an outcome.
@@ -140,6 +177,13 @@ pub async fn inject(args: &Args) -> Result<JobRecord, InjectError> {
     if args.timeout_ms == 0 {
         return Err(input(anyhow!("--timeout-ms: must be at least 1")));
     }
+    if args.site && job.task.is_none() {
+        return Err(input(anyhow!(
+            "--site: job `{}` in {} has no task (boxes, table height) to lay out",
+            job.id,
+            args.scenario.display()
+        )));
+    }
     if args.mesh.reaches_nothing() {
         return Err(input(anyhow!(
             "nothing to reach the robot through: give --connect ENDPOINT (the robot's \
@@ -182,31 +226,128 @@ async fn offer(
             keys.fleet()
         )));
     }
+    // --site: the world lays the site out near the robot; the job's final record comes on
+    // the robot's `decision` key (subscribed before the offer, so it cannot slip by).
+    let site = if args.site {
+        let left = deadline.saturating_duration_since(Instant::now());
+        let laid = crate::cmd::world::lay_site(session, keys, job, &args.to, left)
+            .await
+            .map_err(mesh)?;
+        match (laid.site, laid.error) {
+            (Some(site), _) => Some((laid.prefix, site)),
+            (None, error) => {
+                return Err(input(anyhow!(
+                    "the world refused the site of `{}`: {}",
+                    job.id,
+                    error.unwrap_or_default()
+                )))
+            }
+        }
+    } else {
+        None
+    };
+    let finals = match &site {
+        Some(_) => Some(
+            session
+                .declare_subscriber(keys.decision(&args.to))
+                .await
+                .map_err(|e| mesh(anyhow!("decision subscriber: {e}")))?,
+        ),
+        None => None,
+    };
+    let record = offer_job(
+        session,
+        keys,
+        args,
+        job,
+        site.as_ref().map(|s| s.1.clone()),
+        deadline,
+    )
+    .await;
+    let (Some((prefix, _)), Some(finals)) = (&site, &finals) else {
+        return record;
+    };
+    let record = match record {
+        Ok(r) if r.status == JobStatus::Committed => {
+            let timeout = Duration::from_millis(args.done_timeout_ms);
+            crate::cmd::world::final_record(finals, &job.id, timeout)
+                .await
+                .map_err(|e| {
+                    mesh(e.context(format!(
+                        "robot `{}` committed a team for `{}` but did not finish it",
+                        args.to, job.id
+                    )))
+                })
+        }
+        other => other,
+    };
+    crate::cmd::world::clear_site(session, keys, prefix, Duration::from_secs(2)).await;
+    record
+}
+
+/// Offers the job (with its site, if any) and waits for the Phase 1 outcome.
+async fn offer_job(
+    session: &Session,
+    keys: &Keys,
+    args: &Args,
+    job: &JobSpec,
+    site: Option<capmesh_protocol::messages::to_robot::Site>,
+    deadline: Instant,
+) -> Result<JobRecord, InjectError> {
     let left = deadline.saturating_duration_since(Instant::now());
     let offer_id = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_nanos() as u64)
         .unwrap_or(1);
+    let job_offer = JobOffer {
+        offer_id,
+        job: job.clone(),
+        method: args.method,
+        chain: args.chain,
+        mode: None,
+        site,
+        handed_over_by: None,
+        history: Vec::new(),
+    };
+    // Declared before the offer, so that no record of it slips by.
+    let records = if args.follow {
+        let sub = tokio::time::timeout(
+            Duration::from_secs(5),
+            session.declare_subscriber(keys.all_decisions()),
+        )
+        .await
+        .map_err(|_| mesh(anyhow!("the records subscriber was not declared in time")))?
+        .map_err(|e| mesh(anyhow!("records subscriber: {}", tidy(&e.to_string()))))?;
+        Some(sub)
+    } else {
+        None
+    };
     // `fleet::offer` is bounded by its own timeout; the outer one is a backstop.
     let answer = tokio::time::timeout(
         left + Duration::from_millis(500),
-        fleet::offer(
-            session,
-            keys,
-            &args.to,
-            &JobOffer {
-                offer_id,
-                job: job.clone(),
-                method: args.method,
-                mode: None,
-                site: None,
-                handed_over_by: None,
-            },
-            left,
-        ),
+        fleet::offer(session, keys, &args.to, &job_offer, left),
     )
     .await;
     match answer {
+        Ok(Ok(record)) if record.status == JobStatus::Committed && records.is_some() => {
+            let opts = FollowOptions {
+                job_timeout: Duration::from_millis(args.job_timeout_ms),
+                ..FollowOptions::default()
+            };
+            let records = records.as_ref().expect("declared with --follow");
+            follow::follow(
+                session,
+                keys,
+                records,
+                &job_offer,
+                record,
+                &opts,
+                &follow::AnyLiveRobot,
+            )
+            .await
+            .map(|f| f.record)
+            .map_err(mesh)
+        }
         Ok(Ok(record)) => Ok(record),
         Ok(Err(e)) => Err(mesh(e.context(format!(
             "robot `{}` is on the mesh but gave no Phase 1 outcome within {} ms",
@@ -271,5 +412,14 @@ pub fn outcome(r: &JobRecord) -> String {
     out.push_str(&format!("phase1_ms: {:.1}\n", r.phase1_ms));
     out.push_str(&format!("status:    {status}\n"));
     out.push_str(&format!("reason:    {reason}\n"));
+    for line in &r.history {
+        out.push_str(&format!("history:   {line}\n"));
+    }
+    if let Some(completion_s) = r.completion_s {
+        out.push_str(&format!(
+            "completion_s: {completion_s:.1} (simulated), {} action(s)\n",
+            r.actions
+        ));
+    }
     out
 }

@@ -36,6 +36,10 @@ pub struct Args {
     /// Peers connected directly instead of clients of an embedded router (small fleets).
     #[arg(long)]
     peers: bool,
+    /// Every Method 1 job with capmesh's chained favor (its own extension, off by default;
+    /// an injection can also say `chain = true`).
+    #[arg(long)]
+    chain: bool,
     /// The longest an agent gathers answers in one round.
     #[arg(long, default_value_t = Timing::default().round_timeout_ms)]
     round_timeout_ms: u64,
@@ -190,6 +194,7 @@ pub async fn run(args: Args) -> Result<()> {
             job,
             agent: &inj.agent,
             method: inj.method,
+            chain: inj.chain || args.chain,
             mode: inj.mode,
         };
         match sim.run_job(run).await {
@@ -223,12 +228,12 @@ pub async fn run(args: Args) -> Result<()> {
     write_outputs(&args, &records)?;
     if let Some(web) = web {
         // Registered before saying so, so that a signal sent on reading it is not missed.
-        let mut stop = super::StopSignals::new().context("registering Ctrl-C")?;
+        let mut stop = super::signals::Signals::new().context("registering Ctrl-C")?;
         eprintln!(
             "rerun: the run is over; its recording stays served at {} until Ctrl-C",
             web.url()
         );
-        stop.wait().await;
+        stop.recv().await;
     }
     Ok(())
 }
@@ -287,7 +292,12 @@ pub fn summary(records: &[JobRecord]) -> String {
                 .map(|c| format!("{c:.1}"))
                 .unwrap_or_else(|| "-".into()),
             r.status.to_string(),
-            r.reason.as_deref().unwrap_or("")
+            r.reason
+                .iter()
+                .chain(&r.history)
+                .cloned()
+                .collect::<Vec<_>>()
+                .join("; ")
         );
     }
     let count = |status| records.iter().filter(|r| r.status == status).count();

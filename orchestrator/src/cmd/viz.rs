@@ -48,7 +48,7 @@ pub struct Args {
 
 /// Runs `capmesh viz` until Ctrl-C (or SIGTERM).
 pub async fn run(args: Args) -> Result<()> {
-    let mut stop = super::StopSignals::new().context("registering Ctrl-C")?;
+    let mut stop = super::signals::Signals::new().context("registering Ctrl-C")?;
     if let Some(file) = &args.open {
         return open_saved(file, &args.rerun, args.tab, &mut stop).await;
     }
@@ -86,7 +86,7 @@ pub async fn run(args: Args) -> Result<()> {
             args.fleet, args.rerun
         ),
     }
-    stop.wait().await;
+    stop.recv().await;
     let stats = bridge.stop().await;
     let _ = session.close().await;
     drop(sink.web);
@@ -113,7 +113,7 @@ async fn open_saved(
     file: &std::path::Path,
     target: &RerunTarget,
     tab: Tab,
-    stop: &mut super::StopSignals,
+    stop: &mut super::signals::Signals,
 ) -> Result<()> {
     if matches!(target, RerunTarget::Off | RerunTarget::Save(_)) {
         bail!("--open needs a viewer: --rerun web[=[HOST:]PORT], spawn or connect[=URL]");
@@ -153,7 +153,7 @@ async fn open_saved(
         std::fs::metadata(file).map(|m| m.len()).unwrap_or(0) as f64 / 1e6,
         started.elapsed().as_secs_f64()
     );
-    stop.wait().await;
+    stop.recv().await;
     drop(sink);
     Ok(())
 }
