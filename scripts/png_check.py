@@ -7,7 +7,7 @@
 
 A page without the recording (the viewer's welcome screen, "loading", a connection that
 failed) has none of the colours capmesh draws: LED green/blue/purple, table brown, box
-orange (fleet); the row labels' domain colours and the matrices' greys (matrices). Each kind
+orange (fleet); the row names' strip, tinted by domain (matrices). Each kind
 needs enough pixels close to enough of its colours. Exit 1 with what is missing, 0 when all
 pass. Standard library only (PNG decoded with zlib).
 """
@@ -25,10 +25,11 @@ FLEET = {
     "box orange": (220, 160, 60),
     "perception yellow (graph)": (250, 200, 40),
 }
+# The row names' strip: each domain's colour halfway to white (logger.rs's `lighten`).
 MATRICES = {
-    "perception yellow (row label)": (250, 200, 40),
-    "manipulation orange (row label)": (240, 110, 40),
-    "locomotion green (row label)": (90, 180, 90),
+    "perception yellow (row strip)": (252, 227, 147),
+    "manipulation orange (row strip)": (247, 182, 147),
+    "locomotion green (row strip)": (172, 217, 172),
 }
 # How close a pixel must be (largest channel difference), how many pixels a colour needs,
 # and how many of the colours must be there.

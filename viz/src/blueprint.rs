@@ -158,7 +158,20 @@ impl std::str::FromStr for Tab {
     }
 }
 
-fn graph(spec: &ViewSpec) -> ContainerLike {
+/// Visual bounds of a 2D or graph view, from `([min_x, min_y], [max_x, max_y])`.
+fn bounds(
+    (lo, hi): ([f32; 2], [f32; 2]),
+) -> rerun::external::re_sdk_types::blueprint::archetypes::VisualBounds2D {
+    use rerun::external::re_sdk_types::blueprint::archetypes::VisualBounds2D;
+    VisualBounds2D::new(rerun::datatypes::Range2D {
+        x_range: [lo[0] as f64, hi[0] as f64].into(),
+        y_range: [lo[1] as f64, hi[1] as f64].into(),
+    })
+}
+
+/// A team's graph layer, its nodes where the logger placed them, in fixed `view_bounds`
+/// (`layout`'s module doc says why).
+fn graph(spec: &ViewSpec, view_bounds: ([f32; 2], [f32; 2])) -> ContainerLike {
     use rerun::blueprint::components::Enabled;
     use rerun::external::re_sdk_types::blueprint::archetypes::{
         ForceCenter, ForceCollisionRadius, ForceLink, ForceManyBody, ForcePosition,
@@ -174,21 +187,18 @@ fn graph(spec: &ViewSpec) -> ContainerLike {
         .with_force_position(&ForcePosition::new().with_enabled(off()))
         .with_force_collision_radius(&ForceCollisionRadius::new().with_enabled(off()))
         .with_force_center(&ForceCenter::new().with_enabled(off()))
+        .with_visual_bounds(&bounds(view_bounds))
         .into()
 }
 
 /// The legend: a graph of unconnected nodes, one label per LED class (placed by the logger,
 /// naming the colour and what it means, in that colour).
 fn legend_view() -> ContainerLike {
-    use rerun::external::re_sdk_types::blueprint::archetypes::VisualBounds2D;
     let [w, h] = crate::layout::legend_bounds();
     GraphView::new(LEGEND.name)
         .with_origin(LEGEND.origin)
         .with_contents(LEGEND.contents.iter().copied())
-        .with_visual_bounds(&VisualBounds2D::new(rerun::datatypes::Range2D {
-            x_range: [-w as f64 / 2.0, w as f64 / 2.0].into(),
-            y_range: [-h as f64 / 2.0, h as f64 / 2.0].into(),
-        }))
+        .with_visual_bounds(&bounds(([-w / 2.0, -h / 2.0], [w / 2.0, h / 2.0])))
         .into()
 }
 
@@ -203,8 +213,8 @@ fn series(spec: &ViewSpec) -> ContainerLike {
 /// default one of the application; the [`crate::Logger`] does, when it is created.
 ///
 /// Rerun's Rust blueprint API has no setter for some view properties (the time axis of a
-/// plot, the columns of a text log): the layout is built with that API, captured, and sent
-/// with those properties logged into the same blueprint.
+/// plot, the columns of a text log, the bounds of a 2D view): the layout is built with that
+/// API, captured, and sent with those properties logged into the same blueprint.
 pub fn send(rec: &rerun::RecordingStream, tab: Tab) -> Result<(), crate::VizError> {
     use rerun::external::re_log_types::LogMsg;
     let (blueprint, properties) = build(tab);
@@ -320,27 +330,37 @@ fn build(tab: Tab) -> (Blueprint, Vec<Property>) {
         .into();
     let (phase1, done, placed) = (series(&PHASE1), series(&JOBS_DONE), series(&BOXES_PLACED));
     let metrics = series(&METRICS);
+    let matrices: ContainerLike = Spatial2DView::new(MATRICES.name)
+        .with_origin(MATRICES.origin)
+        .with_contents(MATRICES.contents.iter().copied())
+        .into();
     let properties = vec![
         log_columns(&log),
+        property(
+            &matrices,
+            "VisualBounds2D",
+            &bounds(crate::layout::matrices::bounds()),
+        ),
         whole_time_axis(&phase1),
         whole_time_axis(&done),
         whole_time_axis(&placed),
         whole_time_axis(&metrics),
     ];
     let side = Vertical::new([
-        Horizontal::new([graph(&ROBOT_LAYER), graph(&JOB_LAYER)]).into(),
+        Horizontal::new([
+            graph(&ROBOT_LAYER, crate::layout::robot_layer_bounds()),
+            graph(&JOB_LAYER, crate::layout::job_layer_bounds()),
+        ])
+        .with_column_shares([0.58, 0.42])
+        .into(),
         log,
         Horizontal::new([phase1, done, placed]).into(),
     ])
     .with_row_shares([0.5, 0.27, 0.23]);
     let left = Vertical::new([floor.into(), legend]).with_row_shares([0.9, 0.1]);
     let fleet = Horizontal::new([left.into(), side.into()])
-        .with_column_shares([0.5, 0.5])
+        .with_column_shares([0.45, 0.55])
         .with_name(TABS[0]);
-    let matrices: ContainerLike = Spatial2DView::new(MATRICES.name)
-        .with_origin(MATRICES.origin)
-        .with_contents(MATRICES.contents.iter().copied())
-        .into();
     let active = match (tab, &matrices, &metrics) {
         (Tab::Matrices, ContainerLike::View(v), _) | (Tab::Metrics, _, ContainerLike::View(v)) => {
             Some(v.blueprint_path().to_string())

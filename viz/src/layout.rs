@@ -7,13 +7,20 @@
 //! apart on screen. A label's size is estimated generously ([`label_size`]); columns are as
 //! wide as the widest label of the layer plus a gap, rows as tall as a label plus a gap.
 //!
-//! - The robot layer: one column per robot (tower members bottom first, then by id), the
-//!   robot on top, its components below it, in their order.
+//! - The robot layer: one block per robot (tower members bottom first, then by id), the
+//!   robot on top, its components below it, in their order; two blocks to a row, centred.
 //! - The job layer: a tree by `on` / `in` (what rests on or in what): the ground at the
 //!   bottom, tables and places above it, boxes above what they rest on; an object on
-//!   nothing (a box in a gripper) stands beside the tree, one level up.
+//!   nothing (a box in a gripper) stands beside the tree, one level up; centred on `x = 0`.
 //! - The cross layer (components and the objects they touch or see): components in a column
 //!   on the left, objects on the right.
+//!
+//! The team views do not fit themselves to their data: rerun's graph view keeps the visual
+//! bounds of what it first drew, so a later, larger team would be cut off. The blueprint
+//! gives them fixed bounds instead ([`robot_layer_bounds`], [`job_layer_bounds`]): room for
+//! the paper's largest team (three robots of three components) and job (four objects side
+//! by side, three levels), so every team of the scenario shows whole. A larger one is cut
+//! at the edges (scroll over the view to zoom out).
 
 use std::collections::{BTreeMap, BTreeSet};
 
@@ -74,9 +81,14 @@ fn row_step() -> f32 {
     LABEL_HEIGHT + GAP_Y
 }
 
+/// Robots side by side in the robot layer; more go on further rows (a team of three is two
+/// robots over one, which fits a half-width view better than three in a row).
+pub const ROBOTS_PER_ROW: usize = 2;
+
 /// The robot layer: `robots` in column order, each with the labels of its components in
 /// order; `robot_labels` and `component_labels` the labels drawn. Returns the position of
-/// every robot and of every component (`[robot][component]`).
+/// every robot and of every component (`[robot][component]`): [`ROBOTS_PER_ROW`] robots to a
+/// row of blocks, each robot over its components, the whole centred on `(0, 0)`.
 pub fn robot_layer(
     robot_labels: &[String],
     component_labels: &[Vec<String>],
@@ -87,19 +99,75 @@ pub fn robot_layer(
             .chain(component_labels.iter().flatten())
             .map(String::as_str),
     ) + GAP_X;
-    let robots = (0..robot_labels.len())
-        .map(|i| [i as f32 * column, 0.0])
-        .collect();
+    let n = robot_labels.len().max(component_labels.len());
+    let per_row = n.clamp(1, ROBOTS_PER_ROW);
+    let block_rows = 1 + component_labels.iter().map(Vec::len).max().unwrap_or(0);
+    let blocks = n.div_ceil(per_row).max(1);
+    // A block is a robot and its components, then half a row of space.
+    let block = (block_rows as f32 + 0.5) * row_step();
+    let height = (blocks - 1) as f32 * block + (block_rows - 1) as f32 * row_step();
+    let at = |i: usize, k: usize| {
+        let (col, blk) = (i % per_row, i / per_row);
+        [
+            (col as f32 - (per_row as f32 - 1.0) / 2.0) * column,
+            blk as f32 * block + k as f32 * row_step() - height / 2.0,
+        ]
+    };
+    let robots = (0..robot_labels.len()).map(|i| at(i, 0)).collect();
     let components = component_labels
         .iter()
         .enumerate()
-        .map(|(i, comps)| {
-            (0..comps.len())
-                .map(|k| [i as f32 * column, (k + 1) as f32 * row_step()])
-                .collect()
-        })
+        .map(|(i, comps)| (0..comps.len()).map(|k| at(i, k + 1)).collect())
         .collect();
     (robots, components)
+}
+
+/// The widest label the team views are sized for, in characters (a component's, as
+/// `locomotion lv2 t1 (unusable)`).
+pub const TEAM_LABEL_CHARS: usize = 28;
+/// Robots side by side the robot layer's view has room for.
+pub const TEAM_ROBOTS_SHOWN: usize = 3;
+/// Components under a robot the robot layer's view has room for.
+pub const TEAM_COMPONENTS_SHOWN: usize = 3;
+/// Objects side by side the job layer's view has room for.
+pub const JOB_SLOTS_SHOWN: usize = 4;
+/// Levels of objects (ground, tables, boxes) the job layer's view has room for.
+pub const JOB_LEVELS_SHOWN: usize = 3;
+/// The widest object label the job layer's view is sized for, in characters (`box1 (hot)`).
+pub const JOB_LABEL_CHARS: usize = 10;
+/// Free space around the team views' content, in scene units.
+pub const TEAM_MARGIN: f32 = 12.0;
+
+fn chars_width(chars: usize) -> f32 {
+    label_size(&"m".repeat(chars))[0]
+}
+
+/// The robot layer view's visual bounds, `([min_x, min_y], [max_x, max_y])`:
+/// [`TEAM_ROBOTS_SHOWN`] robots with labels of [`TEAM_LABEL_CHARS`] characters, each over
+/// [`TEAM_COMPONENTS_SHOWN`] components, as [`robot_layer`] places them.
+pub fn robot_layer_bounds() -> ([f32; 2], [f32; 2]) {
+    let label = chars_width(TEAM_LABEL_CHARS);
+    let column = label + GAP_X;
+    let per_row = TEAM_ROBOTS_SHOWN.clamp(1, ROBOTS_PER_ROW);
+    let blocks = TEAM_ROBOTS_SHOWN.div_ceil(per_row);
+    let block_rows = 1 + TEAM_COMPONENTS_SHOWN;
+    let height = (blocks - 1) as f32 * (block_rows as f32 + 0.5) * row_step()
+        + (block_rows - 1) as f32 * row_step();
+    let half_w = (per_row as f32 - 1.0) / 2.0 * column + label / 2.0 + TEAM_MARGIN;
+    let half_h = height / 2.0 + LABEL_HEIGHT / 2.0 + TEAM_MARGIN;
+    ([-half_w, -half_h], [half_w, half_h])
+}
+
+/// The job layer view's visual bounds, `([min_x, min_y], [max_x, max_y])`:
+/// [`JOB_SLOTS_SHOWN`] labels of [`JOB_LABEL_CHARS`] characters side by side as
+/// [`job_layer`] places them, on [`JOB_LEVELS_SHOWN`] levels from the ground up.
+pub fn job_layer_bounds() -> ([f32; 2], [f32; 2]) {
+    let label = chars_width(JOB_LABEL_CHARS);
+    let slot = label + GAP_X;
+    let half_w = (JOB_SLOTS_SHOWN as f32 - 1.0) / 2.0 * slot + label / 2.0 + TEAM_MARGIN;
+    let top = -((JOB_LEVELS_SHOWN as f32 - 1.0) * row_step()) - LABEL_HEIGHT / 2.0 - TEAM_MARGIN;
+    let bottom = LABEL_HEIGHT / 2.0 + TEAM_MARGIN;
+    ([-half_w, top], [half_w, bottom])
 }
 
 /// The job layer: `labels` of the objects (by id) and `rests_on` (object id -> the object it
@@ -143,7 +211,14 @@ pub fn job_layer(
             next_slot += 1.0;
         }
     }
-    pos.into_iter().map(|(k, v)| (k.to_string(), v)).collect()
+    // Centred on x = 0.
+    let (lo, hi) = pos.values().fold((f32::MAX, f32::MIN), |(lo, hi), p| {
+        (lo.min(p[0]), hi.max(p[0]))
+    });
+    let shift = if pos.is_empty() { 0.0 } else { (lo + hi) / 2.0 };
+    pos.into_iter()
+        .map(|(k, v)| (k.to_string(), [v[0] - shift, v[1]]))
+        .collect()
 }
 
 fn place_subtree<'a>(
@@ -215,6 +290,22 @@ pub mod matrices {
     pub const HEADER_Y: f32 = -0.45;
     /// The y of each matrix's title.
     pub const TITLE_Y: f32 = -1.3;
+    /// Rows the view has room for: every domain at the default levels (1, 2, 3).
+    pub const ROWS_SHOWN: usize = 9;
+
+    /// The view's visual bounds, `([min_x, min_y], [max_x, max_y])`: the row names, the
+    /// three matrices of [`ROWS_SHOWN`] rows, their headers and titles. Fixed, because
+    /// rerun's 2D view keeps the bounds of what it showed first (a view that first drew
+    /// without the row names would leave them out).
+    pub fn bounds() -> ([f32; 2], [f32; 2]) {
+        (
+            [ROW_STRIP_X - 0.3, TITLE_Y - 0.6],
+            [
+                origin_x(2) + COLUMNS.len() as f32 + 0.3,
+                ROWS_SHOWN as f32 + 0.3,
+            ],
+        )
+    }
 
     /// The x where matrix `i` (0 = C_job, 1 = C_self, 2 = C_req) starts.
     pub fn origin_x(i: usize) -> f32 {
@@ -255,9 +346,9 @@ mod tests {
         }
         assert_eq!(all.len(), 5);
         assert_eq!(first_overlap(&all), None, "{all:?}");
-        // Components under their robot.
+        // Components under their robot (y grows downwards).
         assert_eq!(c[1][0][0], all[1].1[0]);
-        assert!(c[1][0][1] > 0.0);
+        assert!(c[1][0][1] > all[1].1[1]);
     }
 
     #[test]
@@ -303,6 +394,79 @@ mod tests {
         let p2 = job_layer(&l2, &cyc);
         assert_eq!(p2.len(), 2);
         assert_eq!(first_overlap(&labels(&p2, &l2)), None);
+    }
+
+    fn all_labels(l: &str, r: &[[f32; 2]], c: &[Vec<[f32; 2]>]) -> Vec<(String, [f32; 2])> {
+        r.iter()
+            .chain(c.iter().flatten())
+            .map(|p| (l.to_string(), *p))
+            .collect()
+    }
+
+    fn inside(b: ([f32; 2], [f32; 2]), label: &str, p: [f32; 2]) -> bool {
+        let (lo, hi) = label_box(label, p);
+        lo[0] >= b.0[0] && lo[1] >= b.0[1] && hi[0] <= b.1[0] && hi[1] <= b.1[1]
+    }
+
+    #[test]
+    fn the_largest_team_and_job_fit_their_views() {
+        // Three robots of three components, with the widest labels sized for.
+        let wide = "m".repeat(TEAM_LABEL_CHARS);
+        let robots = vec![wide.clone(); TEAM_ROBOTS_SHOWN];
+        let comps = vec![vec![wide.clone(); TEAM_COMPONENTS_SHOWN]; TEAM_ROBOTS_SHOWN];
+        let (r, c) = robot_layer(&robots, &comps);
+        let b = robot_layer_bounds();
+        assert!(r
+            .iter()
+            .chain(c.iter().flatten())
+            .all(|p| inside(b, &wide, *p)));
+        // Two robots over one, with their components.
+        assert_eq!(r[0][1], r[1][1]);
+        assert_eq!(r[2][0], r[0][0]);
+        assert!(r[2][1] > c[0][TEAM_COMPONENTS_SHOWN - 1][1]);
+        assert_eq!(first_overlap(&all_labels(&wide, &r, &c)), None);
+        // A fifth robot does not fit: the bounds are not needlessly large.
+        let five = vec![wide.clone(); 5];
+        let (r5, c5) = robot_layer(&five, &vec![vec![wide.clone(); 3]; 5]);
+        assert!(!r5
+            .iter()
+            .chain(c5.iter().flatten())
+            .all(|p| inside(b, &wide, *p)));
+        // A smaller team is centred.
+        let (r2, c2) = robot_layer(&robots[..2], &comps[..2]);
+        assert_eq!(r2[0][0], -r2[1][0]);
+        assert_eq!(r2[0][1], -c2[0][TEAM_COMPONENTS_SHOWN - 1][1]);
+
+        // Four boxes on a table and a place, on the ground.
+        let w = "m".repeat(JOB_LABEL_CHARS);
+        let ids = ["g", "t", "p", "b1", "b2", "b3", "b4"];
+        let l: BTreeMap<String, String> = ids.iter().map(|i| (i.to_string(), w.clone())).collect();
+        let on: BTreeMap<String, String> = [
+            ("t", "g"),
+            ("p", "g"),
+            ("b1", "t"),
+            ("b2", "t"),
+            ("b3", "p"),
+            ("b4", "p"),
+        ]
+        .iter()
+        .map(|(a, b)| (a.to_string(), b.to_string()))
+        .collect();
+        let p = job_layer(&l, &on);
+        let b = job_layer_bounds();
+        assert!(p.values().all(|q| inside(b, &w, *q)), "{p:?} in {b:?}");
+        let xs = p.values().map(|q| q[0]);
+        let (lo, hi) = xs.fold((f32::MAX, f32::MIN), |(a, b), x| (a.min(x), b.max(x)));
+        assert_eq!(lo, -hi, "centred");
+    }
+
+    #[test]
+    fn the_matrices_view_holds_names_and_all_three_matrices() {
+        use matrices::*;
+        let (lo, hi) = bounds();
+        assert!(lo[0] <= ROW_STRIP_X && lo[1] < TITLE_Y);
+        assert!(hi[0] >= origin_x(2) + COLUMNS.len() as f32);
+        assert!(hi[1] >= ROWS_SHOWN as f32);
     }
 
     #[test]

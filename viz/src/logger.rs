@@ -800,8 +800,8 @@ impl Logger {
             .iter()
             .map(|r| format!("{}, s={}", r.domain, r.level))
             .collect();
-        // The row names on a strip left of C_job, each row tinted by its domain: the view
-        // fits its images, so the names are drawn on one.
+        // The row names on a strip left of C_job, each row tinted by its domain, the names
+        // in a dark shade of it.
         let tints: Vec<[u8; 4]> = m
             .c_job
             .rows
@@ -835,7 +835,7 @@ impl Logger {
                     m.c_job
                         .rows
                         .iter()
-                        .map(|r| domain_color(r.domain))
+                        .map(|r| darken(domain_color(r.domain)))
                         .collect::<Vec<_>>(),
                 )
                 .with_radii([0.02])
@@ -1299,6 +1299,12 @@ fn object_color(kind: &ObjectKind, hot: bool) -> [u8; 4] {
 fn lighten(c: [u8; 4]) -> [u8; 4] {
     let half = |v: u8| ((v as u16 + 255) / 2) as u8;
     [half(c[0]), half(c[1]), half(c[2]), 255]
+}
+
+/// A colour at 45 % of its brightness (text that reads on its own [`lighten`]ed tint).
+fn darken(c: [u8; 4]) -> [u8; 4] {
+    let dim = |v: u8| (v as u16 * 45 / 100) as u8;
+    [dim(c[0]), dim(c[1]), dim(c[2]), 255]
 }
 
 fn domain_color(d: Domain) -> [u8; 4] {

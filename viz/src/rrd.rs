@@ -134,6 +134,9 @@ pub struct BlueprintView {
     pub origin: String,
     /// Its contents: query expressions (`$origin/**`, `/decisions`, ...).
     pub contents: Vec<String>,
+    /// The view properties the blueprint sets, by archetype (`TimeAxis`, `VisualBounds2D`,
+    /// ...), sorted.
+    pub properties: Vec<String>,
 }
 
 /// Reads the `.rrd` file at `path`. Fails, naming the file, when it cannot be opened, holds
@@ -499,6 +502,15 @@ impl Recording {
                         .pop()
                         .unwrap_or_default(),
                     contents: latest(&contents_path, ViewContents::descriptor_query().component),
+                    properties: self
+                        .blueprint
+                        .iter()
+                        .map(|c| c.entity_path())
+                        .filter(|p| p.parent().as_ref() == Some(v) && *p != &contents_path)
+                        .filter_map(|p| p.last().map(|part| part.unescaped_str().to_string()))
+                        .collect::<BTreeSet<_>>()
+                        .into_iter()
+                        .collect(),
                 }
             })
             .collect();

@@ -486,7 +486,9 @@ fn readable_at_a_glance(rec: &rrd::Recording) {
         ["s", "q", "Px", "Py", "Pz", "C_job: what job3b needs"]
     );
     let rows = rec.latest_strings(
-        paths::matrices("L1").join(&"rows".into()).join(&"names".into()),
+        paths::matrices("L1")
+            .join(&"rows".into())
+            .join(&"names".into()),
         labels,
     );
     assert_eq!(rows, ["perception, s=1", "manipulation, s=1"]);
@@ -501,7 +503,10 @@ fn readable_at_a_glance(rec: &rrd::Recording) {
     );
     // The strip under the names: one pixel row per matrix row, three wide.
     assert_eq!(
-        rec.rows_with(paths::matrices("L1").join(&"rows".into()), component::image_buffer()),
+        rec.rows_with(
+            paths::matrices("L1").join(&"rows".into()),
+            component::image_buffer()
+        ),
         2
     );
 }
@@ -532,6 +537,15 @@ fn the_layout_has_data_in_every_view(rec: &rrd::Recording) {
             v.name
         );
         assert_eq!(v.contents, spec.contents, "{}", v.name);
+        // Fixed bounds where rerun would keep those of the first data it drew (graphs, 2D).
+        if matches!(v.class.as_str(), "Graph" | "2D") {
+            assert!(
+                v.properties.iter().any(|p| p == "VisualBounds2D"),
+                "{}: {:?}",
+                v.name,
+                v.properties
+            );
+        }
         for q in &v.contents {
             let q = q.replace("$origin", v.origin.trim_end_matches('/'));
             let (path, subtree) = match q.strip_suffix("/**") {
