@@ -13,7 +13,9 @@
 #   TIME_SCALE=X       simulated seconds per wall second of the run (default 2)
 #   MID_AFTER_S=S      when the mid-job screenshot starts, after the viewer is up (default 5)
 #   ROBOTS=N           fleet size (default: the scenario's 12)
-#   PAGE_TIMEOUT_S=S   how long a page may take to show the recording (default 240)
+#   PAGE_TIMEOUT_S=S   how long a page may take to show the recording, and the saved one to
+#                      arrive whole (default 600; the viewer under a software renderer on
+#                      two busy cores took up to 150 s for the paper's run)
 # Every step is bounded (timeout); the run, the viewers and the browser are stopped and the
 # temporary directory removed on exit, also on failure.
 set -euo pipefail
@@ -23,7 +25,7 @@ OUT=${1:-docs/screenshots}
 CHROMIUM=${CHROMIUM:-chromium}
 TIME_SCALE=${TIME_SCALE:-2}
 MID_AFTER_S=${MID_AFTER_S:-5}
-PAGE_TIMEOUT_S=${PAGE_TIMEOUT_S:-240}
+PAGE_TIMEOUT_S=${PAGE_TIMEOUT_S:-600}
 ROBOTS_ARGS=()
 if [ -n "${ROBOTS:-}" ]; then ROBOTS_ARGS=(--robots "$ROBOTS"); fi
 
@@ -86,7 +88,7 @@ grep -q "the run is over" "$work/sim.err" && {
   exit 1
 }
 
-echo "== the end: the run's saved copy served again, on the fleet and on the matrices"
+echo "== the end: the run's saved copy served again; once it is all in, the fleet, then a click on the Matrices tab"
 wait_for "$work/sim.err" "the run is over" 1800
 cat "$work/sim.out"
 kill -INT "${pids[0]}" 2>/dev/null || true
@@ -99,9 +101,10 @@ serve_saved() {
   url=$(url_in "$work/viz-$1.err")
 }
 serve_saved fleet
-shot "$url" "$OUT/viewer-end.png" fleet --settle 5
-serve_saved matrices
-shot "$url" "$OUT/viewer-matrices.png" matrices --settle 5
+# Settled: two screenshots 10 s apart alike (the log and the plots change with every
+# message, so the recording is all in). The Matrices tab's name is at (150, 40) at 1600x1000.
+shot "$url" "$OUT/viewer-end.png" fleet --settle 10 --click-matrices 150 40
+mv "$OUT/viewer-end-matrices.png" "$OUT/viewer-matrices.png"
 
 echo "== do they show the recording (every pixel counted)?"
 python3 scripts/png_check.py fleet "$OUT/viewer-mid-job.png" "$OUT/viewer-end.png"

@@ -9,15 +9,16 @@ Drives Chromium over its DevTools protocol (a minimal WebSocket client, standard
 only) in real time, not virtual time: navigates to URL, then takes a screenshot every second
 until one shows the recording (scripts/png_check.py's colours for --kind); then, with
 --settle S, takes one every S seconds until two in a row are alike (the data has stopped
-arriving; for a saved recording), or with --after S waits S seconds (a live run keeps
-changing), and saves the last one to OUT.png.
+arriving; for a saved recording; exit 1 if they never are within --timeout), or with
+--after S waits S seconds (a live run keeps changing), and saves the last one to OUT.png.
 With --fps-seconds, it then counts the page's animation frames for that long (whether the
 page's thread is free). With --click-matrices X Y, it clicks there (the Matrices tab's
 name: 150 40 in the default layout at 1600x1000) and times how long until the matrices
-show (saved as OUT-matrices.png): how fast the viewer answers a user. Prints one JSON line: the time until the recording showed,
-the frames per second, the screenshot. Exit 1 when no screenshot showed the recording
-within --timeout seconds (the last one is saved anyway, to look at), 2 on bad arguments or
-when Chromium does not start.
+show (saved as OUT-matrices.png; exit 1 if they do not within 120 s): how fast the viewer
+answers a user. Prints one JSON line: the time until the recording showed, until it
+settled, the frames per second, the click's answer, the screenshot. Exit 1 when no
+screenshot showed the recording within --timeout seconds (the last one is saved anyway, to
+look at), 2 on bad arguments or when Chromium does not start.
 """
 
 import argparse
@@ -166,6 +167,26 @@ def page_socket(port):
     raise RuntimeError("no page target in Chromium")
 
 
+class Page:
+    """The page's DevTools socket, attached again when Chromium swaps the page's target
+    ("Not attached to an active page", seen once right after navigating)."""
+
+    def __init__(self, port):
+        self.port = port
+        self.ws = page_socket(port)
+
+    def call(self, method, **params):
+        for attempt in range(5):
+            try:
+                return self.ws.call(method, **params)
+            except (RuntimeError, ConnectionError, OSError) as e:
+                detached = "Not attached" in str(e) or not isinstance(e, RuntimeError)
+                if attempt == 4 or not detached:
+                    raise
+                time.sleep(1)
+                self.ws = page_socket(self.port)
+
+
 FPS_JS = """
 new Promise(resolve => {
   let frames = 0; const t0 = performance.now();
@@ -199,7 +220,7 @@ def main():
     try:
         try:
             proc, port = start_chromium(args.chromium, args.size, profile)
-            ws = page_socket(port)
+            ws = Page(port)
         except (RuntimeError, OSError) as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
@@ -269,6 +290,14 @@ def main():
         if shown_after is None:
             print(f"error: {args.url} showed no recording within {args.timeout:.0f} s "
                   f"(last screenshot: {args.out})", file=sys.stderr)
+            return 1
+        if args.settle > 0 and settled_after is None:
+            print(f"error: {args.url}: the data was still arriving after {args.timeout:.0f} s "
+                  f"(last screenshot: {args.out})", file=sys.stderr)
+            return 1
+        if args.click_matrices and click_s is None:
+            print(f"error: {args.url}: no matrices 120 s after the click "
+                  f"(last screenshot: {tab_png})", file=sys.stderr)
             return 1
         return 0
     finally:

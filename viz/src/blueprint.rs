@@ -357,7 +357,7 @@ fn build(tab: Tab) -> (Blueprint, Vec<Property>) {
         Horizontal::new([phase1, done, placed]).into(),
     ])
     .with_row_shares([0.5, 0.27, 0.23]);
-    let left = Vertical::new([floor.into(), legend]).with_row_shares([0.9, 0.1]);
+    let left = Vertical::new([floor.into(), legend]).with_row_shares([0.86, 0.14]);
     let fleet = Horizontal::new([left.into(), side.into()])
         .with_column_shares([0.45, 0.55])
         .with_name(TABS[0]);

@@ -259,12 +259,23 @@ pub fn two_columns(left: &[String], right: &[String]) -> (Vec<[f32; 2]>, Vec<[f3
     (col(0.0, left.len()), col(column, right.len()))
 }
 
-/// The LED legend: `labels` side by side on one row, centred on 0, apart.
+/// Labels to a row of the LED legend (six classes: two rows, which fit the legend's short,
+/// wide view at full size).
+pub const LEGEND_PER_ROW: usize = 3;
+
+/// The LED legend: `labels` in rows of [`LEGEND_PER_ROW`], centred on 0, apart.
 pub fn legend_positions(labels: &[&str]) -> Vec<[f32; 2]> {
     let slot = widest(labels.iter().copied()) + GAP_X;
-    let n = labels.len() as f32;
+    let per_row = labels.len().clamp(1, LEGEND_PER_ROW);
+    let rows = labels.len().div_ceil(per_row);
     (0..labels.len())
-        .map(|i| [(i as f32 - (n - 1.0) / 2.0) * slot, 0.0])
+        .map(|i| {
+            let (col, row) = (i % per_row, i / per_row);
+            [
+                (col as f32 - (per_row as f32 - 1.0) / 2.0) * slot,
+                (row as f32 - (rows as f32 - 1.0) / 2.0) * row_step(),
+            ]
+        })
         .collect()
 }
 
@@ -272,7 +283,12 @@ pub fn legend_positions(labels: &[&str]) -> Vec<[f32; 2]> {
 pub fn legend_bounds() -> [f32; 2] {
     let labels = &crate::logger::led::SHORT;
     let slot = widest(labels.iter().copied()) + GAP_X;
-    [slot * labels.len() as f32, LABEL_HEIGHT * 2.5]
+    let per_row = labels.len().clamp(1, LEGEND_PER_ROW);
+    let rows = labels.len().div_ceil(per_row);
+    [
+        slot * per_row as f32,
+        (rows as f32 - 1.0) * row_step() + LABEL_HEIGHT * 2.0,
+    ]
 }
 
 /// The Fig. 14 scene of one decision, in image units (one unit per matrix entry, `y` down):
@@ -467,6 +483,24 @@ mod tests {
         assert!(lo[0] <= ROW_STRIP_X && lo[1] < TITLE_Y);
         assert!(hi[0] >= origin_x(2) + COLUMNS.len() as f32);
         assert!(hi[1] >= ROWS_SHOWN as f32);
+    }
+
+    #[test]
+    fn the_legend_fits_its_view_apart() {
+        let labels = crate::logger::led::SHORT;
+        let p = legend_positions(&labels);
+        let all: Vec<(String, [f32; 2])> = labels
+            .iter()
+            .map(|l| l.to_string())
+            .zip(p.clone())
+            .collect();
+        assert_eq!(first_overlap(&all), None, "{all:?}");
+        let [w, h] = legend_bounds();
+        let b = ([-w / 2.0, -h / 2.0], [w / 2.0, h / 2.0]);
+        assert!(
+            labels.iter().zip(&p).all(|(l, q)| inside(b, l, *q)),
+            "{p:?} in {b:?}"
+        );
     }
 
     #[test]

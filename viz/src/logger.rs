@@ -23,7 +23,7 @@
 //! | `metrics/phase1_ms`, `metrics/jobs_done`, `metrics/favor_events`, `metrics/completion_s` | `Scalars` | records, events |
 //! | `metrics/boxes_placed/<agent>` | `Scalars`: job progress | team graphs |
 //! | `bridge` | `TextLog` of the bridge's own trouble (bad bytes, once per key) | the bridge |
-//! | `legend` | `GraphNodes` (static): one label per LED class (its colour and meaning), in its colour, side by side | — |
+//! | `legend` | `GraphNodes` (static): one label per LED class (its colour and meaning), in its colour, in two rows | — |
 //!
 //! The *latest decision* is the Phase 1 record (or the first update of a new team's graph)
 //! of a job not seen before; it selects what `selected/` shows, so the layout always shows the
