@@ -9,14 +9,16 @@
 #   scripts/viewer-load.sh FILE.rrd [SCREENSHOT.png]
 #
 # Needs CAPMESH (a capmesh built with --features web; default target/debug/capmesh or
-# $CARGO_TARGET_DIR/debug/capmesh), Debian's chromium and python3. Bounded: 20 minutes.
+# $CARGO_TARGET_DIR/debug/capmesh), Debian's chromium and python3. VIZ_ARGS adds options to
+# `capmesh viz` (`--as-recorded`: the file's chunks unmerged). Bounded: 20 minutes.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 file=${1:?usage: scripts/viewer-load.sh FILE.rrd [SCREENSHOT.png]}
 png=${2:-$(mktemp -u --suffix=.png)}
 CAPMESH=${CAPMESH:-${CARGO_TARGET_DIR:-target}/debug/capmesh}
 log=$(mktemp)
-"$CAPMESH" viz --open "$file" --rerun web=127.0.0.1:0 >/dev/null 2>"$log" &
+# shellcheck disable=SC2086 # VIZ_ARGS is a list of options
+"$CAPMESH" viz --open "$file" --rerun web=127.0.0.1:0 ${VIZ_ARGS:-} >/dev/null 2>"$log" &
 pid=$!
 trap 'kill -TERM $pid 2>/dev/null || true; wait $pid 2>/dev/null || true; rm -f "$log"' EXIT
 for _ in $(seq 600); do grep -q "Ctrl-C to stop" "$log" && break; sleep 0.5; done

@@ -226,22 +226,99 @@ pub fn first_store(path: &Path) -> Result<(String, String), RrdError> {
     })
 }
 
-/// Sends every message of the file at `path` to `stream`'s sink as it is (recordings and
-/// blueprints with their own ids; open `stream` with the ids of [`first_store`] so the
-/// viewer shows one recording). Returns how many were sent.
-pub fn replay(path: &Path, stream: &rerun::RecordingStream) -> Result<usize, RrdError> {
-    let mut sent = 0;
+/// The most rows a chunk merged by [`replay`] holds (rerun's own store compacts to the same).
+pub const MERGED_MAX_ROWS: usize = 4096;
+/// The most bytes a chunk merged by [`replay`] holds (rerun's own store: 384 KiB).
+pub const MERGED_MAX_BYTES: u64 = 12 * 8 * 4096;
+
+/// What [`replay`] sent.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Replayed {
+    /// Messages read from the file.
+    pub read: usize,
+    /// Messages sent: the file's, with the data chunks of one entity merged.
+    pub sent: usize,
+}
+
+/// Sends the file at `path` to `stream`'s sink (recordings and blueprints with their own ids;
+/// open `stream` with the ids of [`first_store`] so the viewer shows one recording): every
+/// message as it is, except that successive data chunks of one entity are merged (up to
+/// [`MERGED_MAX_ROWS`] rows and [`MERGED_MAX_BYTES`]), as rerun's store compacts them. A
+/// recording logged live is many small chunks, and the web viewer takes in only a few
+/// messages per frame it draws (a few a second under a software renderer), so a saved run
+/// arrives in far fewer messages, and whole sooner, merged. `merge: false` sends every
+/// message as it is.
+pub fn replay(
+    path: &Path,
+    stream: &rerun::RecordingStream,
+    merge: bool,
+) -> Result<Replayed, RrdError> {
+    use rerun::SizeBytes as _;
+    use std::collections::HashMap;
+    let fail = |reason: String| RrdError {
+        path: path.to_path_buf(),
+        reason,
+    };
+    let mut out = Replayed { read: 0, sent: 0 };
+    // Per store and entity: the chunk being merged, in the order entities first appeared.
+    let mut pending: HashMap<(rerun::StoreId, EntityPath), Chunk> = HashMap::new();
+    let mut order: Vec<(rerun::StoreId, EntityPath)> = Vec::new();
+    let send = |store: rerun::StoreId, chunk: &Chunk, out: &mut Replayed| {
+        let arrow = chunk
+            .to_arrow_msg()
+            .map_err(|e| fail(format!("a chunk does not encode again: {e}")))?;
+        stream.record_msg(LogMsg::ArrowMsg(store, arrow));
+        out.sent += 1;
+        Ok::<(), RrdError>(())
+    };
     for msg in open_messages(path)? {
-        stream.record_msg(msg?);
-        sent += 1;
+        let msg = msg?;
+        out.read += 1;
+        let LogMsg::ArrowMsg(store, arrow) = &msg else {
+            stream.record_msg(msg);
+            out.sent += 1;
+            continue;
+        };
+        if !store.is_recording() || !merge {
+            stream.record_msg(msg);
+            out.sent += 1;
+            continue;
+        }
+        let chunk = Chunk::from_arrow_msg(arrow)
+            .map_err(|e| fail(format!("a chunk does not decode: {e}")))?;
+        let key = (store.clone(), chunk.entity_path().clone());
+        let next = match pending.remove(&key) {
+            None => {
+                order.push(key.clone());
+                chunk
+            }
+            Some(prev)
+                if prev.concatenable(&chunk)
+                    && prev.num_rows() + chunk.num_rows() <= MERGED_MAX_ROWS
+                    && prev.heap_size_bytes() + chunk.heap_size_bytes() <= MERGED_MAX_BYTES =>
+            {
+                Chunk::concat_and_sort(&prev, &chunk)
+                    .map_err(|e| fail(format!("chunks do not merge: {e}")))?
+            }
+            Some(prev) => {
+                send(key.0.clone(), &prev, &mut out)?;
+                chunk
+            }
+        };
+        pending.insert(key, next);
     }
-    if sent == 0 {
+    for key in order {
+        if let Some(chunk) = pending.remove(&key) {
+            send(key.0, &chunk, &mut out)?;
+        }
+    }
+    if out.read == 0 {
         return Err(RrdError {
             path: path.to_path_buf(),
             reason: "no rerun messages in it: not an .rrd recording".into(),
         });
     }
-    Ok(sent)
+    Ok(out)
 }
 
 impl Recording {
@@ -638,6 +715,48 @@ mod tests {
         logger.flush_pending().unwrap();
         logger.finish().unwrap();
         path
+    }
+
+    #[test]
+    fn replay_merges_each_entitys_chunks_and_keeps_every_row() {
+        let dir = tempfile::tempdir().unwrap();
+        // Many small chunks: a batcher that sends every row as its own chunk (a live run's
+        // sends one per entity every few milliseconds).
+        let path = dir.path().join("many.rrd");
+        let rec = rerun::RecordingStreamBuilder::new("capmesh_viz_rrd_test")
+            .batcher_config(rerun::log::ChunkBatcherConfig::ALWAYS_TEST_ONLY)
+            .save(&path)
+            .unwrap();
+        let mut logger = Logger::new(rec).unwrap();
+        for i in 0..40 {
+            logger.log(&status("A1", [i as f64, 0.0, 0.0])).unwrap();
+            logger.flush_pending().unwrap();
+        }
+        logger.finish().unwrap();
+        let before = read(&path).unwrap();
+
+        let (app, id) = first_store(&path).unwrap();
+        let (stream, storage) =
+            rerun::RecordingStreamBuilder::new(rerun::ApplicationId::try_new(&app).unwrap())
+                .recording_id(id)
+                .memory()
+                .unwrap();
+        let replayed = replay(&path, &stream, true).unwrap();
+        stream.flush_blocking().unwrap();
+        assert!(replayed.sent < replayed.read, "{replayed:?}");
+        // What arrived, written out and read back: the same rows, in fewer chunks.
+        let out = dir.path().join("replayed.rrd");
+        std::fs::write(&out, storage.drain_as_bytes().unwrap()).unwrap();
+        let after = read(&out).unwrap();
+        let robots = "world/robots";
+        assert_eq!(
+            after.robot_track("A1"),
+            before.robot_track("A1"),
+            "the track survives"
+        );
+        assert_eq!(before.robot_track("A1").len(), 40);
+        assert!(after.chunks_of(robots).count() < before.chunks_of(robots).count());
+        assert_eq!(after.entity_paths(), before.entity_paths());
     }
 
     #[test]

@@ -41,6 +41,10 @@ pub struct Args {
     /// The tab the viewer opens on: fleet, matrices or metrics.
     #[arg(long, default_value = "fleet")]
     pub tab: Tab,
+    /// With --open: send the file's chunks as they were recorded, without merging each
+    /// entity's (for comparing how fast the viewer takes them in).
+    #[arg(long, requires = "open")]
+    pub as_recorded: bool,
     /// How to reach the mesh.
     #[command(flatten)]
     pub mesh: MeshArgs,
@@ -50,7 +54,7 @@ pub struct Args {
 pub async fn run(args: Args) -> Result<()> {
     let mut stop = super::signals::Signals::new().context("registering Ctrl-C")?;
     if let Some(file) = &args.open {
-        return open_saved(file, &args.rerun, args.tab, &mut stop).await;
+        return open_saved(file, &args.rerun, args.tab, args.as_recorded, &mut stop).await;
     }
     let keys = Keys::new(&args.fleet).map_err(|e| anyhow!("--fleet: {e}"))?;
     if args.mesh.reaches_nothing() {
@@ -113,6 +117,7 @@ async fn open_saved(
     file: &std::path::Path,
     target: &RerunTarget,
     tab: Tab,
+    as_recorded: bool,
     stop: &mut super::signals::Signals,
 ) -> Result<()> {
     if matches!(target, RerunTarget::Off | RerunTarget::Save(_)) {
@@ -128,7 +133,7 @@ async fn open_saved(
     let started = std::time::Instant::now();
     let path = file.to_path_buf();
     let stream = sink.stream.clone();
-    let sent = tokio::task::spawn_blocking(move || rrd::replay(&path, &stream))
+    let sent = tokio::task::spawn_blocking(move || rrd::replay(&path, &stream, !as_recorded))
         .await
         .context("replaying the recording")?
         .map_err(|e| anyhow!("--open {e}"))?;
@@ -147,10 +152,17 @@ async fn open_saved(
         None => target.to_string(),
     };
     eprintln!(
-        "capmesh viz: {} ({sent} message(s), {:.1} MB) sent to {where_to} in {:.2} s; \
-         Ctrl-C to stop",
+        "capmesh viz: {} ({} message(s), {:.1} MB) sent as {} message(s){} to {where_to} in \
+         {:.2} s; Ctrl-C to stop",
         file.display(),
+        sent.read,
         std::fs::metadata(file).map(|m| m.len()).unwrap_or(0) as f64 / 1e6,
+        sent.sent,
+        if as_recorded {
+            ""
+        } else {
+            " (each entity's chunks merged)"
+        },
         started.elapsed().as_secs_f64()
     );
     stop.recv().await;
