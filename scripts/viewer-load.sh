@@ -26,5 +26,5 @@ grep -q "Ctrl-C to stop" "$log" || { cat "$log" >&2; exit 1; }
 cat "$log" >&2
 url=$(grep -o 'http://[^ ]*proxy' "$log" | head -1)
 echo "$file: $(stat -c %s "$file") bytes"
-timeout 1200 python3 scripts/viewer_shot.py "$url" "$png" --settle 5 --timeout 900 \
+timeout --foreground 1200 python3 scripts/viewer_shot.py "$url" "$png" --settle 5 --timeout 900 \
   --fps-seconds 10 --click-matrices 150 40

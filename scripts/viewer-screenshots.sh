@@ -16,8 +16,9 @@
 #   PAGE_TIMEOUT_S=S   how long a page may take to show the recording, and the saved one to
 #                      arrive whole (default 600; the viewer under a software renderer on
 #                      two busy cores took up to 150 s for the paper's run)
-# Every step is bounded (timeout); the run, the viewers and the browser are stopped and the
-# temporary directory removed on exit, also on failure.
+# Every step is bounded (timeout, in the foreground: a timeout around the whole script, as
+# in .ci/run, signals every process of it); the run, the viewers and the browser are stopped
+# and the temporary directory removed on exit, also on failure.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -32,7 +33,7 @@ if [ -n "${ROBOTS:-}" ]; then ROBOTS_ARGS=(--robots "$ROBOTS"); fi
 command -v "$CHROMIUM" >/dev/null || { echo "error: $CHROMIUM not found (apt-get install -y chromium)" >&2; exit 2; }
 command -v python3 >/dev/null || { echo "error: python3 not found" >&2; exit 2; }
 if [ -z "${CAPMESH:-}" ]; then
-  timeout 3600 cargo build -p capmesh-orchestrator --features web --bin capmesh
+  timeout --foreground --kill-after=60 1800 cargo build --locked -p capmesh-orchestrator --features web --bin capmesh
   CAPMESH=${CARGO_TARGET_DIR:-target}/debug/capmesh
 fi
 
@@ -68,7 +69,7 @@ url_in() { grep -o 'http://[^ ]*proxy' "$1" | head -1; }
 shot() {
   local url=$1 png=$2 kind=$3
   shift 3
-  timeout $((PAGE_TIMEOUT_S + 120)) python3 scripts/viewer_shot.py "$url" "$png" --kind "$kind" \
+  timeout --foreground --kill-after=30 $((PAGE_TIMEOUT_S + 180)) python3 scripts/viewer_shot.py "$url" "$png" --kind "$kind" \
     --timeout "$PAGE_TIMEOUT_S" --chromium "$CHROMIUM" "$@"
 }
 

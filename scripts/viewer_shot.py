@@ -26,6 +26,7 @@ import base64
 import json
 import os
 import shutil
+import signal
 import socket
 import struct
 import subprocess
@@ -215,6 +216,8 @@ def main():
     args = ap.parse_args()
     width, height = (int(v) for v in args.size.split(","))
 
+    # A timeout's SIGTERM ends the run through `finally`, which stops Chromium.
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     profile = tempfile.mkdtemp(prefix="viewer-shot-")
     proc = None
     try:
