@@ -304,6 +304,7 @@ fn a_run_reads_back_from_the_rrd() {
         "/matrices/L1/c_req",
         "/matrices/L1/c_job/values",
         "/matrices/L1/rows",
+        "/matrices/L1/rows/names",
         "/selected/matrices/c_job",
         "/selected/robot_layer",
         "/selected/job_layer",
@@ -484,14 +485,29 @@ fn readable_at_a_glance(rec: &rrd::Recording) {
         columns,
         ["s", "q", "Px", "Py", "Pz", "C_job: what job3b needs"]
     );
-    let rows = rec.latest_strings(paths::matrices("L1").join(&"rows".into()), labels);
-    assert_eq!(rows, ["perception, s=1", "manipulation, s=1", ""]);
+    let rows = rec.latest_strings(
+        paths::matrices("L1")
+            .join(&"rows".into())
+            .join(&"names".into()),
+        labels,
+    );
+    assert_eq!(rows, ["perception, s=1", "manipulation, s=1"]);
     assert_eq!(
         rec.latest_strings(
-            EntityPath::from(paths::SELECTED_MATRICES).join(&"rows".into()),
+            EntityPath::from(paths::SELECTED_MATRICES)
+                .join(&"rows".into())
+                .join(&"names".into()),
             labels
         ),
         rows
+    );
+    // The strip under the names: one pixel row per matrix row, three wide.
+    assert_eq!(
+        rec.rows_with(
+            paths::matrices("L1").join(&"rows".into()),
+            component::image_buffer()
+        ),
+        2
     );
 }
 
@@ -521,6 +537,15 @@ fn the_layout_has_data_in_every_view(rec: &rrd::Recording) {
             v.name
         );
         assert_eq!(v.contents, spec.contents, "{}", v.name);
+        // Fixed bounds where rerun would keep those of the first data it drew (graphs, 2D).
+        if matches!(v.class.as_str(), "Graph" | "2D") {
+            assert!(
+                v.properties.iter().any(|p| p == "VisualBounds2D"),
+                "{}: {:?}",
+                v.name,
+                v.properties
+            );
+        }
         for q in &v.contents {
             let q = q.replace("$origin", v.origin.trim_end_matches('/'));
             let (path, subtree) = match q.strip_suffix("/**") {

@@ -41,15 +41,20 @@ pub struct Args {
     /// The tab the viewer opens on: fleet, matrices or metrics.
     #[arg(long, default_value = "fleet")]
     pub tab: Tab,
+    /// With --open: send the file's chunks as they were recorded, without merging each
+    /// entity's (for comparing how fast the viewer takes them in).
+    #[arg(long, requires = "open")]
+    pub as_recorded: bool,
     /// How to reach the mesh.
     #[command(flatten)]
     pub mesh: MeshArgs,
 }
 
-/// Runs `capmesh viz` until Ctrl-C.
+/// Runs `capmesh viz` until Ctrl-C (or SIGTERM).
 pub async fn run(args: Args) -> Result<()> {
+    let mut stop = super::signals::Signals::new().context("registering Ctrl-C")?;
     if let Some(file) = &args.open {
-        return open_saved(file, &args.rerun, args.tab).await;
+        return open_saved(file, &args.rerun, args.tab, args.as_recorded, &mut stop).await;
     }
     let keys = Keys::new(&args.fleet).map_err(|e| anyhow!("--fleet: {e}"))?;
     if args.mesh.reaches_nothing() {
@@ -85,9 +90,7 @@ pub async fn run(args: Args) -> Result<()> {
             args.fleet, args.rerun
         ),
     }
-    tokio::signal::ctrl_c()
-        .await
-        .context("waiting for Ctrl-C")?;
+    stop.recv().await;
     let stats = bridge.stop().await;
     let _ = session.close().await;
     drop(sink.web);
@@ -110,7 +113,13 @@ fn send_tab(stream: &capmesh_viz::RecordingStream, tab: Tab) -> Result<()> {
 
 /// `--open FILE`: the saved recording, as it was (its recording id, its blueprint), to the
 /// viewer of `--rerun`; then serve it until Ctrl-C.
-async fn open_saved(file: &std::path::Path, target: &RerunTarget, tab: Tab) -> Result<()> {
+async fn open_saved(
+    file: &std::path::Path,
+    target: &RerunTarget,
+    tab: Tab,
+    as_recorded: bool,
+    stop: &mut super::signals::Signals,
+) -> Result<()> {
     if matches!(target, RerunTarget::Off | RerunTarget::Save(_)) {
         bail!("--open needs a viewer: --rerun web[=[HOST:]PORT], spawn or connect[=URL]");
     }
@@ -124,7 +133,7 @@ async fn open_saved(file: &std::path::Path, target: &RerunTarget, tab: Tab) -> R
     let started = std::time::Instant::now();
     let path = file.to_path_buf();
     let stream = sink.stream.clone();
-    let sent = tokio::task::spawn_blocking(move || rrd::replay(&path, &stream))
+    let sent = tokio::task::spawn_blocking(move || rrd::replay(&path, &stream, !as_recorded))
         .await
         .context("replaying the recording")?
         .map_err(|e| anyhow!("--open {e}"))?;
@@ -143,15 +152,20 @@ async fn open_saved(file: &std::path::Path, target: &RerunTarget, tab: Tab) -> R
         None => target.to_string(),
     };
     eprintln!(
-        "capmesh viz: {} ({sent} message(s), {:.1} MB) sent to {where_to} in {:.2} s; \
-         Ctrl-C to stop",
+        "capmesh viz: {} ({} message(s), {:.1} MB) sent as {} message(s){} to {where_to} in \
+         {:.2} s; Ctrl-C to stop",
         file.display(),
+        sent.read,
         std::fs::metadata(file).map(|m| m.len()).unwrap_or(0) as f64 / 1e6,
+        sent.sent,
+        if as_recorded {
+            ""
+        } else {
+            " (each entity's chunks merged)"
+        },
         started.elapsed().as_secs_f64()
     );
-    tokio::signal::ctrl_c()
-        .await
-        .context("waiting for Ctrl-C")?;
+    stop.recv().await;
     drop(sink);
     Ok(())
 }
