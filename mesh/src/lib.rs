@@ -20,6 +20,7 @@
 //! `zenoh::Config` by [`MeshArgs::zenoh_config`]. [`tidy`] drops the Rust source locations
 //! zenoh puts in its error text.
 
+pub mod secure;
 mod send;
 
 pub use send::{call, encode, publish, put, reply, Received, Replies, SendError, SEND_TIMEOUT};

@@ -3,6 +3,7 @@
 //! The `capmesh` command line and what it needs beside the robots themselves:
 //!
 //! - [`cases`]: the paper's reference cases as data, run through the robots' decision code;
+//! - [`certs`]: a fleet's CA, certificates and secure zenoh configurations (`capmesh certs`);
 //! - [`fleet`]: a whole fleet in one process, every robot its own zenoh session;
 //! - [`follow`]: an offered job followed to its one final record, re-offered when its agent
 //!   is lost with no successor;
@@ -17,6 +18,7 @@
 //! this crate only injects jobs, runs the world beside a fleet, and watches.
 
 pub mod cases;
+pub mod certs;
 pub mod cmd;
 pub mod fleet;
 pub mod follow;

@@ -12,7 +12,8 @@
 //! - `capmesh experiment efficiency`: completion time per working mode (Fig. 16);
 //! - `capmesh experiment throughput`: many jobs at once on a large floor;
 //! - `capmesh bench phase1`: Phase 1 on the mesh against a raw zenoh round;
-//! - `capmesh bench physics`: the physics stub's cost per step with many robots driving.
+//! - `capmesh bench physics`: the physics stub's cost per step with many robots driving;
+//! - `capmesh certs`: a fleet's CA, certificates and zenoh configurations (mTLS, ACL).
 //!
 //! Exit codes, each error printed to stderr as `error: ...`:
 //! - **0** on success (an infeasible job is a decision, not an error; so is a robot's
@@ -28,7 +29,7 @@
 use anyhow::{Context, Result};
 use capmesh_agent::spec::{self, Scenario};
 use capmesh_core::{decide, passive, DecideOptions, Method};
-use capmesh_orchestrator::cmd::{bench, experiment, inject, sim, viz, world};
+use capmesh_orchestrator::cmd::{bench, certs, experiment, inject, sim, viz, world};
 use capmesh_orchestrator::{cases, report, select_neighbours};
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -65,6 +66,8 @@ enum Command {
     /// Benchmarks on the mesh.
     #[command(subcommand)]
     Bench(bench::Command),
+    /// Write a fleet's CA, certificates and zenoh configurations (mutual TLS, access control).
+    Certs(certs::Args),
 }
 
 #[derive(clap::Args)]
@@ -266,6 +269,7 @@ fn main() -> ExitCode {
         Command::Viz(args) => on_runtime(viz::run(args)),
         Command::Experiment(e) => on_runtime(experiment::run(e)),
         Command::Bench(command) => on_runtime(bench::run(command)),
+        Command::Certs(args) => certs::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

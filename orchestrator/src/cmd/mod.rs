@@ -2,6 +2,7 @@
 //! arguments and an async `run` (and `signals`, the stop signals of the long-running ones).
 
 pub mod bench;
+pub mod certs;
 pub mod chain;
 pub mod experiment;
 pub mod inject;

@@ -1,0 +1,500 @@
+//! A fleet's mutual TLS and access control: who may say what on the mesh.
+//!
+//! Every session of a secure fleet holds a certificate of the fleet's CA whose common name
+//! is its identity (a robot's id, an operator's, a viewer's, the physics stub's `world`, a
+//! router's), links only over TLS with client certificates (`transport/link/protocols:
+//! ["tls"]`, so scouting cannot fall back to TCP) and enforces the fleet's
+//! `access_control` on every link: deny by default, and per identity (by
+//! `cert_common_names`) what it may send in. [`access_control`] writes those rules from the
+//! fleet's members; [`secure`] puts credentials and rules into a zenoh configuration;
+//! [`check_credentials`] says before a session opens why its certificate would be refused
+//! (expired, not yet valid, not signed by the fleet's CA).
+//!
+//! What the rules let each role send in (ingress; every role may receive what it
+//! subscribes to, `egress` is open to members of the fleet only, since nobody else links):
+//!
+//! | role | may |
+//! |---|---|
+//! | every member | declare subscribers and liveliness subscribers, ask liveliness, on the fleet's keys |
+//! | robot `X` | publish on `robot/X/**`; serve and answer `robot/X/{rpc,offer,act}` and `scope/*/favor/X`; the token `alive/X`; ask `robot/*/rpc`, `scope/*/favor/*` and its own `robot/X/act`; publish team graphs `team/*/odkg` |
+//! | operator | ask `robot/*/offer` (offer jobs), `robot/*/act`, `world/site`, `world/snapshot` |
+//! | viewer | nothing more: it watches |
+//! | world (physics stub) | serve and answer `robot/*/act`, `world/site`, `world/snapshot`; publish `robot/*/body`, `world/snapshot` |
+//! | router | anything on the fleet's keys (it forwards everyone's traffic and enforces these rules itself) |
+//!
+//! In a peer mesh every peer enforces the rules on its own links (scouted peers connect
+//! directly); behind a router the router enforces them, and its clients trust it.
+
+use crate::ConfigError;
+use serde_json::{json, Value};
+use std::path::{Path, PathBuf};
+
+/// What a member of the fleet is, and so what the rules let it say.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Role {
+    /// A robot: its own keys, favors on its scopes, the team rpc.
+    Robot,
+    /// May offer jobs (and lay job sites).
+    Operator,
+    /// May only watch.
+    Viewer,
+    /// The physics stub: serves every robot's body, the world's snapshot and sites.
+    World,
+    /// A zenoh router: forwards and enforces.
+    Router,
+}
+
+impl Role {
+    /// The role's name (in file names and the rules' ids).
+    pub fn name(self) -> &'static str {
+        match self {
+            Role::Robot => "robot",
+            Role::Operator => "operator",
+            Role::Viewer => "viewer",
+            Role::World => "world",
+            Role::Router => "router",
+        }
+    }
+}
+
+/// One identity of the fleet: its certificate's common name and its role.
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub struct Member {
+    /// The certificate's common name (a robot's id for a robot).
+    pub name: String,
+    /// What it may do.
+    pub role: Role,
+}
+
+impl Member {
+    /// A member named `name` in `role`.
+    pub fn new(name: &str, role: Role) -> Self {
+        Self {
+            name: name.to_string(),
+            role,
+        }
+    }
+}
+
+/// The files a session needs for mutual TLS: the fleet CA's certificate, its own
+/// certificate and its private key (PEM).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Credentials {
+    /// The fleet CA's certificate.
+    pub ca: PathBuf,
+    /// This session's certificate (common name = its identity).
+    pub cert: PathBuf,
+    /// This session's private key.
+    pub key: PathBuf,
+}
+
+impl Credentials {
+    /// The credentials of `name` in a fleet directory written by `capmesh certs`
+    /// (`DIR/ca.pem`, `DIR/<name>/cert.pem`, `DIR/<name>/key.pem`).
+    pub fn in_fleet_dir(dir: &Path, name: &str) -> Self {
+        Self {
+            ca: dir.join("ca.pem"),
+            cert: dir.join(name).join("cert.pem"),
+            key: dir.join(name).join("key.pem"),
+        }
+    }
+}
+
+fn rule(id: String, messages: &[&str], keys: Vec<String>) -> Value {
+    json!({
+        "id": id,
+        "messages": messages,
+        "flows": ["ingress"],
+        "permission": "allow",
+        "key_exprs": keys,
+    })
+}
+
+/// The fleet's `access_control` section (zenoh 1.10): deny by default; what each member may
+/// send in, by its certificate's common name (the table of this module). `fleet` is the
+/// fleet's name in key expressions; names are key expression chunks (checked by the caller:
+/// `keys::check_chunk`).
+pub fn access_control(fleet: &str, members: &[Member]) -> Value {
+    let p = format!("{}/{fleet}", capmesh_protocol::keys::ROOT);
+    let all = format!("{p}/**");
+    let mut rules = vec![
+        json!({
+            "id": "egress",
+            "messages": ["put", "delete", "declare_subscriber", "query", "reply",
+                         "declare_queryable", "liveliness_token",
+                         "declare_liveliness_subscriber", "liveliness_query"],
+            "flows": ["egress"],
+            "permission": "allow",
+            "key_exprs": [all.clone()],
+        }),
+        rule(
+            "watch".into(),
+            &[
+                "declare_subscriber",
+                "declare_liveliness_subscriber",
+                "liveliness_query",
+            ],
+            vec![all.clone()],
+        ),
+    ];
+    let mut subjects = Vec::new();
+    let mut policies = Vec::new();
+    let mut shared = vec![
+        ("robots", Role::Robot),
+        ("operators", Role::Operator),
+        ("world", Role::World),
+        ("routers", Role::Router),
+    ];
+    shared.retain(|(_, role)| members.iter().any(|m| m.role == *role));
+    for (id, role) in &shared {
+        let r = match role {
+            Role::Robot => vec![
+                rule(
+                    "robots-ask".into(),
+                    &["query"],
+                    vec![format!("{p}/robot/*/rpc"), format!("{p}/scope/*/favor/*")],
+                ),
+                rule(
+                    "robots-graph".into(),
+                    &["put"],
+                    vec![format!("{p}/team/*/odkg")],
+                ),
+            ],
+            Role::Operator => vec![rule(
+                "operators-ask".into(),
+                &["query"],
+                vec![
+                    format!("{p}/robot/*/offer"),
+                    format!("{p}/robot/*/act"),
+                    format!("{p}/world/site"),
+                    format!("{p}/world/snapshot"),
+                ],
+            )],
+            Role::World => vec![
+                rule(
+                    "world-serve".into(),
+                    &["declare_queryable", "reply"],
+                    vec![
+                        format!("{p}/robot/*/act"),
+                        format!("{p}/world/site"),
+                        format!("{p}/world/snapshot"),
+                    ],
+                ),
+                rule(
+                    "world-publish".into(),
+                    &["put"],
+                    vec![format!("{p}/robot/*/body"), format!("{p}/world/snapshot")],
+                ),
+            ],
+            Role::Router => vec![rule(
+                "routers-all".into(),
+                &[
+                    "put",
+                    "delete",
+                    "query",
+                    "reply",
+                    "declare_queryable",
+                    "liveliness_token",
+                ],
+                vec![all.clone()],
+            )],
+            Role::Viewer => Vec::new(),
+        };
+        let ids: Vec<Value> = r.iter().map(|r| r["id"].clone()).collect();
+        rules.extend(r);
+        let names: Vec<&str> = members
+            .iter()
+            .filter(|m| m.role == *role)
+            .map(|m| m.name.as_str())
+            .collect();
+        subjects.push(json!({ "id": format!("{id}"), "cert_common_names": names }));
+        policies.push(json!({ "id": format!("{id}"), "rules": ids, "subjects": [id] }));
+    }
+    for m in members.iter().filter(|m| m.role == Role::Robot) {
+        let x = &m.name;
+        let own = vec![
+            rule(
+                format!("robot-{x}-publish"),
+                &["put", "delete"],
+                vec![format!("{p}/robot/{x}/**")],
+            ),
+            rule(
+                format!("robot-{x}-serve"),
+                &["declare_queryable", "reply"],
+                vec![
+                    format!("{p}/robot/{x}/rpc"),
+                    format!("{p}/robot/{x}/offer"),
+                    format!("{p}/robot/{x}/act"),
+                    format!("{p}/scope/*/favor/{x}"),
+                ],
+            ),
+            rule(
+                format!("robot-{x}-alive"),
+                &["liveliness_token"],
+                vec![format!("{p}/alive/{x}")],
+            ),
+            rule(
+                format!("robot-{x}-body"),
+                &["query"],
+                vec![format!("{p}/robot/{x}/act")],
+            ),
+        ];
+        let ids: Vec<Value> = own.iter().map(|r| r["id"].clone()).collect();
+        rules.extend(own);
+        let subject = format!("robot-{x}");
+        subjects.push(json!({ "id": subject, "cert_common_names": [x] }));
+        policies.push(json!({ "id": subject, "rules": ids, "subjects": [subject] }));
+    }
+    let everyone: Vec<&str> = members.iter().map(|m| m.name.as_str()).collect();
+    if !everyone.is_empty() {
+        subjects.push(json!({ "id": "members", "cert_common_names": everyone }));
+        policies.push(
+            json!({ "id": "members", "rules": ["egress", "watch"], "subjects": ["members"] }),
+        );
+    }
+    json!({
+        "enabled": true,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    })
+}
+
+/// The `transport/link` settings of mutual TLS with `creds`: TLS only, client certificates
+/// required, links closed when a certificate expires. Names are not checked against
+/// addresses (robots are reached by IP; the fleet's CA and the rules by common name are
+/// what authenticate).
+pub fn tls_settings(creds: &Credentials) -> Vec<(&'static str, Value)> {
+    let path = |p: &Path| Value::String(p.display().to_string());
+    vec![
+        ("transport/link/protocols", json!(["tls"])),
+        ("transport/link/tls/root_ca_certificate", path(&creds.ca)),
+        ("transport/link/tls/listen_certificate", path(&creds.cert)),
+        ("transport/link/tls/listen_private_key", path(&creds.key)),
+        ("transport/link/tls/connect_certificate", path(&creds.cert)),
+        ("transport/link/tls/connect_private_key", path(&creds.key)),
+        ("transport/link/tls/enable_mtls", json!(true)),
+        ("transport/link/tls/verify_name_on_connect", json!(false)),
+        ("transport/link/tls/close_link_on_expiration", json!(true)),
+    ]
+}
+
+/// Makes `config` a secure session of the fleet: mutual TLS with `creds` and the fleet's
+/// `acl` ([`access_control`]). Endpoints stay as they are (they must be `tls/...`).
+pub fn secure(
+    config: &mut zenoh::Config,
+    creds: &Credentials,
+    acl: &Value,
+) -> Result<(), ConfigError> {
+    let mut insert = |key: &str, value: &Value| {
+        config
+            .insert_json5(key, &value.to_string())
+            .map_err(|e| ConfigError {
+                what: format!("zenoh configuration {key}"),
+                message: crate::tidy(&e.to_string()),
+            })
+    };
+    for (key, value) in tls_settings(creds) {
+        insert(key, &value)?;
+    }
+    insert("access_control", acl)
+}
+
+/// Why a session's certificate would be refused by the fleet.
+#[derive(Debug, thiserror::Error)]
+pub enum CredentialError {
+    /// A file cannot be read.
+    #[error("{path}: {source}")]
+    Read {
+        /// The file.
+        path: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// A file is not a PEM certificate.
+    #[error("{path}: not a PEM certificate: {reason}")]
+    NotACertificate {
+        /// The file.
+        path: String,
+        /// Why.
+        reason: String,
+    },
+    /// The certificate's validity is over, or has not begun.
+    #[error("{path}: certificate of `{name}` is valid from {not_before} to {not_after}, not now ({now}): peers will refuse it")]
+    OutOfDate {
+        /// The file.
+        path: String,
+        /// Its common name.
+        name: String,
+        /// Start of validity.
+        not_before: String,
+        /// End of validity.
+        not_after: String,
+        /// Now.
+        now: String,
+    },
+    /// The certificate is not signed by the fleet's CA.
+    #[error("{path}: certificate of `{name}` is not signed by the fleet's CA {ca}: peers will refuse it")]
+    OtherCa {
+        /// The file.
+        path: String,
+        /// Its common name.
+        name: String,
+        /// The CA file.
+        ca: String,
+    },
+}
+
+/// What [`check_credentials`] found: the certificate's common name and the end of its
+/// validity.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct CertInfo {
+    /// The common name (the session's identity).
+    pub name: String,
+    /// When it expires (RFC 2822 text).
+    pub not_after: String,
+    /// Seconds until then.
+    pub seconds_left: i64,
+}
+
+fn read_pem(path: &Path) -> Result<x509_parser::pem::Pem, CredentialError> {
+    let shown = path.display().to_string();
+    let bytes = std::fs::read(path).map_err(|source| CredentialError::Read {
+        path: shown.clone(),
+        source,
+    })?;
+    let (_, pem) =
+        x509_parser::pem::parse_x509_pem(&bytes).map_err(|e| CredentialError::NotACertificate {
+            path: shown,
+            reason: e.to_string(),
+        })?;
+    Ok(pem)
+}
+
+/// Checks a session's certificate before it joins: readable, valid now, signed by the
+/// fleet's CA. Peers check the same at the handshake and refuse the link; this says why in
+/// words (a refused handshake is a TLS alert on the other side).
+pub fn check_credentials(creds: &Credentials) -> Result<CertInfo, CredentialError> {
+    let shown = creds.cert.display().to_string();
+    let not_cert = |reason: String| CredentialError::NotACertificate {
+        path: shown.clone(),
+        reason,
+    };
+    let ca_pem = read_pem(&creds.ca)?;
+    let cert_pem = read_pem(&creds.cert)?;
+    let ca = ca_pem
+        .parse_x509()
+        .map_err(|e| CredentialError::NotACertificate {
+            path: creds.ca.display().to_string(),
+            reason: e.to_string(),
+        })?;
+    let cert = cert_pem.parse_x509().map_err(|e| not_cert(e.to_string()))?;
+    let name = cert
+        .subject()
+        .iter_common_name()
+        .next()
+        .and_then(|cn| cn.as_str().ok())
+        .unwrap_or("")
+        .to_string();
+    let validity = cert.validity();
+    let now = x509_parser::time::ASN1Time::now();
+    let text = |t: &x509_parser::time::ASN1Time| t.to_rfc2822().unwrap_or_else(|e| e);
+    if !validity.is_valid_at(now) {
+        return Err(CredentialError::OutOfDate {
+            path: shown,
+            name,
+            not_before: text(&validity.not_before),
+            not_after: text(&validity.not_after),
+            now: text(&now),
+        });
+    }
+    if cert.issuer() != ca.subject() || cert.verify_signature(Some(ca.public_key())).is_err() {
+        return Err(CredentialError::OtherCa {
+            path: shown,
+            name,
+            ca: creds.ca.display().to_string(),
+        });
+    }
+    Ok(CertInfo {
+        name,
+        not_after: text(&validity.not_after),
+        seconds_left: validity
+            .time_to_expiration()
+            .map_or(0, |d| d.whole_seconds()),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rules_deny_by_default_and_name_each_robot() {
+        let members = [
+            Member::new("M1", Role::Robot),
+            Member::new("S1", Role::Robot),
+            Member::new("operator", Role::Operator),
+            Member::new("viewer", Role::Viewer),
+        ];
+        let acl = access_control("lab", &members);
+        assert_eq!(acl["default_permission"], "deny");
+        assert_eq!(acl["enabled"], true);
+        let rule = |id: &str| {
+            acl["rules"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .find(|r| r["id"] == id)
+                .cloned()
+                .unwrap_or_else(|| panic!("no rule {id}"))
+        };
+        assert_eq!(
+            rule("robot-M1-alive")["key_exprs"],
+            json!(["capmesh/lab/alive/M1"])
+        );
+        assert!(rule("robot-S1-serve")["key_exprs"]
+            .as_array()
+            .unwrap()
+            .contains(&json!("capmesh/lab/scope/*/favor/S1")));
+        assert_eq!(
+            rule("operators-ask")["key_exprs"][0],
+            "capmesh/lab/robot/*/offer"
+        );
+        // No robot rule lets a robot ask an offer key; the viewer has only the shared ones.
+        for r in acl["rules"].as_array().unwrap() {
+            if r["id"].as_str().unwrap().starts_with("robot") {
+                assert!(
+                    !r["key_exprs"].to_string().contains("offer")
+                        || r["messages"] != json!(["query"]),
+                    "{r}"
+                );
+            }
+        }
+        let viewer_policies: Vec<&Value> = acl["policies"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|p| {
+                let subject = p["subjects"][0].as_str().unwrap();
+                acl["subjects"].as_array().unwrap().iter().any(|s| {
+                    s["id"] == subject
+                        && s["cert_common_names"]
+                            .as_array()
+                            .unwrap()
+                            .contains(&json!("viewer"))
+                })
+            })
+            .collect();
+        assert_eq!(viewer_policies.len(), 1);
+        assert_eq!(viewer_policies[0]["rules"], json!(["egress", "watch"]));
+        // zenoh takes it.
+        let creds = Credentials::in_fleet_dir(Path::new("/nonexistent"), "M1");
+        let mut config = zenoh::Config::default();
+        secure(&mut config, &creds, &acl).unwrap();
+        assert_eq!(
+            config.get_json("transport/link/protocols").unwrap(),
+            "[\"tls\"]"
+        );
+    }
+}
