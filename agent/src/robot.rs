@@ -4,16 +4,19 @@
 //! messages.
 //!
 //! What a robot declares (key expressions from [`capmesh_protocol::keys`]):
-//! - a queryable on `favor(scope)` for every scope it listens to: Phase 1 requests;
-//! - a queryable on `rpc(id)`: job offers, acceptances, renewals, releases, leaves, steps
-//!   to perform, an observer's hello;
+//! - a queryable on `favor_of(scope, id)` for every scope it listens to: Phase 1 requests
+//!   (asked on `favor(scope)`, every listener's key), answered on that key of its own;
+//! - a queryable on `offer(id)`: job offers (from operators);
+//! - a queryable on `rpc(id)`: what robots say to each other (acceptances, renewals,
+//!   releases, leaves, steps to perform, a subcontract handed over by its own agent), an
+//!   observer's hello;
 //! - a subscriber on `body(id)`: its body's pose and battery;
 //! - a liveliness token `alive(id)`, and publications on `status(id)`, `decision(id)` and
 //!   `event(id)`.
 //!
 //! # Following a job offer, room by room
-//! 1. **Here**: [`Robot::start`] declares the keys; `handle_rpc` takes a `JobOffer` on
-//!    `rpc(id)`.
+//! 1. **Here**: [`Robot::start`] declares the keys; `handle_offer` takes a `JobOffer` on
+//!    `offer(id)`.
 //! 2. **`recruit`** (the agent's Phase 1): the robot, if idle, becomes the agent
 //!    (`take_offer`) and recruits a team with the one recruiting routine (`recruit`: its
 //!    rules, rounds budget, contended retry with backoff, the expanding ring for Method 1,
@@ -67,7 +70,7 @@ impl Robot {
         let declare = |what: String| declare_error(inner.id(), what);
         let mut tasks = Vec::new();
         for scope in inner.cfg().scopes.listen.clone() {
-            let key = inner.keys().favor(&scope);
+            let key = inner.keys().favor_of(&scope, inner.id());
             let queryable = session
                 .declare_queryable(&key)
                 .await
@@ -80,6 +83,12 @@ impl Robot {
             .await
             .map_err(declare(rpc_key.clone()))?;
         tasks.push(serve(&inner, rpc, handle_rpc));
+        let offer_key = inner.keys().offer(inner.id());
+        let offers = session
+            .declare_queryable(&offer_key)
+            .await
+            .map_err(declare(offer_key.clone()))?;
+        tasks.push(serve(&inner, offers, handle_offer));
         let body_key = inner.keys().body(inner.id());
         let bodies = session
             .declare_subscriber(&body_key)
@@ -246,15 +255,55 @@ pub async fn run(
     Ok(stats)
 }
 
+/// True when `offer` is a subcontract handed over by the agent whose team this robot is in.
+fn handed_over_by_my_agent(
+    inner: &Inner,
+    offer: &capmesh_protocol::messages::to_robot::JobOffer,
+) -> bool {
+    let s = inner.state();
+    offer.handed_over_by.is_some()
+        && s.team.as_ref().map(|t| &t.agent) == offer.handed_over_by.as_ref()
+}
+
+/// A job offer on this robot's `offer` key (an operator's: `capmesh inject`, `capmesh sim`):
+/// the agent's Phase 1, then (in the background) its team's work. A hand-over is not taken
+/// here (it comes from the robot's own agent on `rpc`).
+async fn handle_offer(inner: Arc<Inner>, query: Query) {
+    let Some(message) = inner.decode(&query) else {
+        return;
+    };
+    match message {
+        Message::JobOffer(offer) if offer.handed_over_by.is_none() => {
+            let record = recruit::take_offer(&inner, offer).await;
+            inner.reply(&query, &Message::JobRecord(record)).await;
+        }
+        other => inner.drops().unexpected(query.key_expr().as_str(), &other),
+    }
+}
+
 /// Everything asked on this robot's `rpc` key, each to the room it belongs to.
 async fn handle_rpc(inner: Arc<Inner>, query: Query) {
     let Some(message) = inner.decode(&query) else {
         return;
     };
     match message {
-        // The agent's Phase 1, then (in the background) its team's work.
+        // A subcontract handed over by the agent whose team this robot is in (job offers
+        // from operators come on the `offer` key, which robots may not ask).
         Message::JobOffer(offer) => {
-            let record = recruit::take_offer(&inner, offer).await;
+            let record = if handed_over_by_my_agent(&inner, &offer) {
+                recruit::take_offer(&inner, offer).await
+            } else {
+                let mut record = recruit::refusal(&inner, &offer);
+                record.reason = Some(format!(
+                    "{} takes job offers on {}; on rpc only a subcontract from its own agent",
+                    inner.id(),
+                    inner.keys().offer(inner.id())
+                ));
+                inner
+                    .drops()
+                    .refused(query.key_expr().as_str(), "job_offer");
+                record
+            };
             inner.reply(&query, &Message::JobRecord(record)).await;
         }
         Message::Accept(accept) => neighbour::handle_accept(inner, query, accept).await,

@@ -153,7 +153,7 @@ async fn wait_alive(session: &Session, keys: &Keys, ids: &[&str], agents: &Agent
     }
 }
 
-/// Offers a job on the robot's `rpc` key and decodes the Phase 1 reply.
+/// Offers a job on the robot's `offer` key and decodes the Phase 1 reply.
 async fn offer(
     session: &Session,
     keys: &Keys,
@@ -162,7 +162,7 @@ async fn offer(
 ) -> Result<JobRecord, String> {
     let bytes = wire::encode(&Message::JobOffer(offer)).map_err(|e| e.to_string())?;
     let replies = session
-        .get(keys.rpc(robot))
+        .get(keys.offer(robot))
         .payload(bytes)
         .target(QueryTarget::All)
         .consolidation(ConsolidationMode::None)

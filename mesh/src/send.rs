@@ -102,6 +102,14 @@ pub async fn reply(query: &Query, message: &Message) -> Result<(), SendError> {
     sent(key.as_str(), query.reply(key.clone(), bytes)).await
 }
 
+/// Replies `message` to `query` on `key` (the replier's own key, which must intersect the
+/// query's: a robot answers a favor asked on `.../favor/*` on its own `.../favor/<id>`, so
+/// access control can tell who answers).
+pub async fn reply_on(query: &Query, key: &str, message: &Message) -> Result<(), SendError> {
+    let bytes = encode(message)?;
+    sent(key, query.reply(key.to_string(), bytes)).await
+}
+
 /// Publishes `message` on a declared publisher.
 pub async fn publish(publisher: &Publisher<'_>, message: &Message) -> Result<(), SendError> {
     let bytes = encode(message)?;

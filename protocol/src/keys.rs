@@ -2,8 +2,9 @@
 //!
 //! | key expression | kind | carries |
 //! |---|---|---|
-//! | `capmesh/<fleet>/scope/<scope>/favor` | queryable of each robot listening on `<scope>` | favor and capability requests (Phase 1 rounds) |
-//! | `capmesh/<fleet>/robot/<id>/rpc` | queryable of robot `<id>` | job offers, acceptances, renewals, releases, leaves, steps |
+//! | `capmesh/<fleet>/scope/<scope>/favor/<id>` | queryable of robot `<id>`, for each scope it listens to (asked as `.../favor/*`) | favor and capability requests (Phase 1 rounds); the answer comes back on the answerer's own key |
+//! | `capmesh/<fleet>/robot/<id>/offer` | queryable of robot `<id>` | job offers from operators (`capmesh inject`, `capmesh sim`) |
+//! | `capmesh/<fleet>/robot/<id>/rpc` | queryable of robot `<id>` | what robots say to each other: acceptances, renewals, releases, leaves, steps, a subcontract handed over |
 //! | `capmesh/<fleet>/robot/<id>/status` | publication of robot `<id>` | state, LED, pose, battery |
 //! | `capmesh/<fleet>/robot/<id>/decision` | publication of robot `<id>` | each Phase 1 outcome it reached as an agent |
 //! | `capmesh/<fleet>/alive/<id>` | liveliness token of robot `<id>` | presence |
@@ -18,6 +19,11 @@
 //! listens to the 3 x 3 cells around its own, so every robot within range hears the agent
 //! (the router routes the query to those queryables and no others). On a real network the
 //! scope is configured (`"lab"`, say), and whoever listens on it is a neighbour.
+//!
+//! Every key a robot serves or publishes on names the robot, and job offers have a key of
+//! their own: so a fleet's access control can say per robot what it may say (robot X only on
+//! X's keys, favors answered only as X, job offers only from operators;
+//! `capmesh_mesh::secure`).
 
 /// The first chunk of every capmesh key expression.
 pub const ROOT: &str = "capmesh";
@@ -60,9 +66,16 @@ impl Keys {
         &self.fleet
     }
 
-    /// Where favor and capability requests for a scope are asked.
+    /// Where favor and capability requests for a scope are asked: every listener's key on
+    /// that scope (`.../favor/*`).
     pub fn favor(&self, scope: &str) -> String {
-        format!("{ROOT}/{}/scope/{scope}/favor", self.fleet)
+        format!("{ROOT}/{}/scope/{scope}/favor/*", self.fleet)
+    }
+
+    /// Where `robot` answers favor and capability requests on `scope` (its queryable, and
+    /// the key of its answers).
+    pub fn favor_of(&self, scope: &str, robot: &str) -> String {
+        format!("{ROOT}/{}/scope/{scope}/favor/{robot}", self.fleet)
     }
 
     /// A benchmark's raw echo on a scope: the same routing as [`Keys::favor`], no capmesh
@@ -71,7 +84,13 @@ impl Keys {
         format!("{ROOT}/{}/scope/{scope}/raw", self.fleet)
     }
 
-    /// A robot's request/reply endpoint.
+    /// Where a robot takes job offers (from operators; robots hand a subcontract over on
+    /// [`Keys::rpc`]).
+    pub fn offer(&self, robot: &str) -> String {
+        format!("{ROOT}/{}/robot/{robot}/offer", self.fleet)
+    }
+
+    /// A robot's request/reply endpoint, for other robots.
     pub fn rpc(&self, robot: &str) -> String {
         format!("{ROOT}/{}/robot/{robot}/rpc", self.fleet)
     }
@@ -157,14 +176,18 @@ impl Keys {
         format!("{ROOT}/{}/team/*/odkg", self.fleet)
     }
 
-    /// The robot id in a key expression of this fleet (`.../robot/<id>/...` or
-    /// `.../alive/<id>`).
+    /// The robot id in a key expression of this fleet (`.../robot/<id>/...`,
+    /// `.../alive/<id>`, `.../team/<id>/...` or `.../scope/<scope>/favor/<id>`).
     pub fn robot_of<'k>(&self, key: &'k str) -> Option<&'k str> {
         let rest = key.strip_prefix(ROOT)?.strip_prefix('/')?;
         let rest = rest.strip_prefix(self.fleet.as_str())?.strip_prefix('/')?;
         let mut parts = rest.split('/');
         match parts.next()? {
             "robot" | "alive" | "team" => parts.next(),
+            "scope" => match (parts.next(), parts.next(), parts.next(), parts.next()) {
+                (Some(_), Some("favor"), Some(robot), None) => Some(robot),
+                _ => None,
+            },
             _ => None,
         }
     }
@@ -209,7 +232,14 @@ mod tests {
     #[test]
     fn keys_are_scoped_by_fleet_and_robot() {
         let k = Keys::new("paper").unwrap();
-        assert_eq!(k.favor("c3_4"), "capmesh/paper/scope/c3_4/favor");
+        assert_eq!(k.favor("c3_4"), "capmesh/paper/scope/c3_4/favor/*");
+        assert_eq!(
+            k.favor_of("c3_4", "M1"),
+            "capmesh/paper/scope/c3_4/favor/M1"
+        );
+        assert_eq!(k.robot_of(&k.favor_of("c3_4", "M1")), Some("M1"));
+        assert_eq!(k.robot_of("capmesh/paper/scope/c3_4/favor"), None);
+        assert_eq!(k.offer("M1"), "capmesh/paper/robot/M1/offer");
         assert_eq!(k.rpc("M1"), "capmesh/paper/robot/M1/rpc");
         assert_eq!(k.world_site(), "capmesh/paper/world/site");
         assert_eq!(k.robot_of("capmesh/paper/robot/M1/status"), Some("M1"));

@@ -436,6 +436,17 @@ pub mod neighbour_to_agent {
         },
     }
 
+    impl Answer {
+        /// The robot that answers (a grant's helper, a configuration's robot, who declines).
+        pub fn robot(&self) -> &str {
+            match self {
+                Answer::Grant(g) => &g.helper.id,
+                Answer::Configuration(c) => &c.robot.id,
+                Answer::Decline { robot, .. } => robot,
+            }
+        }
+    }
+
     /// An [`Answer`] as it travels back to the agent: a robot that answers with help is
     /// *held* for the agent, and the hold has a fresh random token that only the agent
     /// learns; its acceptance or release must echo it. 0 for a decline.

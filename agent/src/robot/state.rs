@@ -657,20 +657,55 @@ impl Inner {
         let Some(mut replies) = self.call(&key, &message, timeout).await else {
             return (Vec::new(), false);
         };
-        let answers = replies
-            .collect(&self.drops, |m| match m {
-                Message::Answer(r) => Some(r),
-                _ => None,
-            })
-            .await;
+        // An answer comes on its answerer's own key (`favor_of`), which access control lets
+        // only that robot answer on. One that names another robot is a relay, believed only
+        // when the request lets neighbours relay (hops left, or the chained favor); a relayed
+        // helper still has to acknowledge its acceptance on its own `rpc` key.
+        let relays = routed.hops_left > 0
+            || matches!(&routed.ask, capmesh_protocol::messages::agent_to_neighbour::Ask::Favor(f) if f.chain);
+        let mut answers = Vec::new();
+        while let Some(received) = replies.recv_raw().await {
+            match received.message {
+                Ok(Message::Answer(r)) => {
+                    let from = self.cfg.keys.robot_of(&received.key);
+                    if from == Some(r.answer.robot()) || (relays && from.is_some()) {
+                        answers.push(r);
+                    } else {
+                        self.drops.refused(&received.key, "answer");
+                    }
+                }
+                Ok(other) => self.drops.unexpected(&received.key, &other),
+                Err(e) => self.drops.dropped(&received.key, &e),
+            }
+        }
         (answers, replies.ran_out())
     }
 
     /// Replies `message` to `query` (logged when it cannot be sent).
     pub async fn reply(&self, query: &Query, message: &Message) {
-        if let Err(e) = mesh::reply(query, message).await {
+        let key = self.reply_key(query.key_expr());
+        if let Err(e) = mesh::reply_on(query, &key, message).await {
             tracing::debug!(robot = self.id(), error = %e, "reply not sent");
         }
+    }
+
+    /// The key this robot replies on to a query on `asked`: the one of its own keys the
+    /// query reaches (its `offer`, `rpc`, or `favor` key of the scope asked), never the
+    /// query's wildcard, so a reply always names who sent it (what access control checks).
+    fn reply_key(&self, asked: &zenoh::key_expr::KeyExpr<'_>) -> String {
+        let keys = &self.cfg.keys;
+        let id = self.id();
+        let own = [keys.offer(id), keys.rpc(id)]
+            .into_iter()
+            .chain(self.cfg.scopes.listen.iter().map(|s| keys.favor_of(s, id)));
+        for key in own {
+            if let Ok(k) = zenoh::key_expr::KeyExpr::try_from(key.as_str()) {
+                if k.intersects(asked) {
+                    return key;
+                }
+            }
+        }
+        asked.as_str().to_string()
     }
 
     /// Decodes a query's payload (counting and logging what does not decode).

@@ -18,7 +18,7 @@
 //! robot runs the favor round over its own session.
 //!
 //! It waits (within `--timeout-ms`) until the robot's liveliness token is visible, offers the
-//! job on the robot's `rpc` key ([`crate::fleet::offer`]) with the time that is left, and
+//! job on the robot's `offer` key ([`crate::fleet::offer`]) with the time that is left, and
 //! prints the outcome: `mode`, `members`, `stack`, `phase1_ms`, `status` and `reason`, or with
 //! `--json` the whole `JobRecord` as one JSON object. A reply that does not decode, of another
 //! kind, or that is not the robot's record of this offer is skipped, not taken for the answer.
