@@ -23,7 +23,9 @@
 pub mod secure;
 mod send;
 
-pub use send::{call, encode, publish, put, reply, Received, Replies, SendError, SEND_TIMEOUT};
+pub use send::{
+    call, encode, publish, put, reply, reply_on, Received, Replies, SendError, SEND_TIMEOUT,
+};
 
 use capmesh_protocol::wire::{self, Message, WireError};
 use std::collections::BTreeMap;
@@ -360,9 +362,14 @@ impl DropCounter {
 
     /// Counts a message of `kind` that decoded and was expected here, but is not believed:
     /// an acceptance, release or renewal whose token is not the one of the hold or
-    /// membership it names (replayed, stale or forged).
+    /// membership it names (replayed, stale or forged), an answer on another robot's key, a
+    /// job offer on `rpc` that is not its own agent's hand-over.
     pub fn refused(&self, key: &str, kind: &str) {
-        tracing::info!(key, kind, "refused a message (stale or forged token)");
+        tracing::info!(
+            key,
+            kind,
+            "refused a message (stale or forged token or sender)"
+        );
         self.bump("refused");
     }
 

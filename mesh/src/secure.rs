@@ -301,6 +301,53 @@ pub fn secure(
     insert("access_control", acl)
 }
 
+/// A fleet directory written by `capmesh certs`: opens any member's session securely.
+#[derive(Debug, Clone)]
+pub struct FleetDir {
+    dir: PathBuf,
+    acl: Value,
+}
+
+impl FleetDir {
+    /// Reads the fleet's rules (`DIR/access_control.json5`).
+    pub fn open(dir: &Path) -> Result<FleetDir, CredentialError> {
+        let path = dir.join("access_control.json5");
+        let shown = path.display().to_string();
+        let text = std::fs::read_to_string(&path).map_err(|source| CredentialError::Read {
+            path: shown.clone(),
+            source,
+        })?;
+        let acl = serde_json::from_str(&text).map_err(|e| CredentialError::BadRules {
+            path: shown,
+            reason: e.to_string(),
+        })?;
+        Ok(FleetDir {
+            dir: dir.to_path_buf(),
+            acl,
+        })
+    }
+
+    /// The directory.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// The fleet's `access_control`.
+    pub fn acl(&self) -> &Value {
+        &self.acl
+    }
+
+    /// `name`'s files.
+    pub fn credentials(&self, name: &str) -> Credentials {
+        Credentials::in_fleet_dir(&self.dir, name)
+    }
+
+    /// Makes `config` a secure session of `name` ([`secure`]).
+    pub fn apply(&self, config: &mut zenoh::Config, name: &str) -> Result<(), ConfigError> {
+        secure(config, &self.credentials(name), &self.acl)
+    }
+}
+
 /// Why a session's certificate would be refused by the fleet.
 #[derive(Debug, thiserror::Error)]
 pub enum CredentialError {
@@ -315,6 +362,14 @@ pub enum CredentialError {
     /// A file is not a PEM certificate.
     #[error("{path}: not a PEM certificate: {reason}")]
     NotACertificate {
+        /// The file.
+        path: String,
+        /// Why.
+        reason: String,
+    },
+    /// The fleet's rules do not parse.
+    #[error("{path}: not the fleet's access control (JSON): {reason}")]
+    BadRules {
         /// The file.
         path: String,
         /// Why.

@@ -329,6 +329,35 @@ pub fn write(dir: &Path, plan: &Plan) -> Result<Written> {
     Ok(written)
 }
 
+/// A temporary fleet directory for an in-process fleet (`capmesh sim --secure`, benches,
+/// tests): `robots`, and [`crate::fleet`]'s `operator`, `viewer`, `world` and `router`,
+/// valid for a day. Removed when the returned directory is dropped.
+pub fn temporary(fleet: &str, robots: &[String]) -> Result<tempfile::TempDir> {
+    let tmp = tempfile::Builder::new()
+        .prefix("capmesh-fleet-")
+        .tempdir()
+        .context("cannot make a temporary fleet directory")?;
+    let mut members: Vec<Member> = robots.iter().map(|r| Member::new(r, Role::Robot)).collect();
+    members.push(Member::new(crate::fleet::OPERATOR, Role::Operator));
+    members.push(Member::new(crate::fleet::VIEWER, Role::Viewer));
+    members.push(Member::new(crate::fleet::WORLD, Role::World));
+    members.push(Member::new(crate::fleet::ROUTER, Role::Router));
+    write(
+        tmp.path(),
+        &Plan {
+            fleet: fleet.to_string(),
+            members,
+            days: 1,
+            new_ca: false,
+            reissue: false,
+            installed_at: None,
+            listen: Vec::new(),
+            connect: Vec::new(),
+        },
+    )?;
+    Ok(tmp)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -5,6 +5,7 @@
 use anyhow::{anyhow, Context, Result};
 use capmesh_agent::robot::{Robot, RobotConfig, Scopes, Timing};
 use capmesh_agent::DecideOptions;
+use capmesh_mesh::secure::FleetDir;
 use capmesh_mesh::{self as mesh, Topology};
 use capmesh_protocol::keys::Keys;
 use capmesh_protocol::messages::robot_to_observer::JobRecord;
@@ -49,6 +50,11 @@ pub struct FleetOptions {
     pub mesh: Mesh,
     /// How many sessions open at once while the fleet starts.
     pub open_concurrency: usize,
+    /// Mutual TLS and access control with the certificates of this fleet directory
+    /// (`capmesh certs`; it must hold every robot, `operator`, `viewer`, `world` and, for
+    /// the embedded router, `router`): every endpoint is `tls/`, every session its own
+    /// identity. `None`: plain TCP, no rules.
+    pub secure: Option<std::path::PathBuf>,
 }
 
 impl Default for FleetOptions {
@@ -59,6 +65,7 @@ impl Default for FleetOptions {
             options: DecideOptions::default(),
             mesh: Mesh::EmbeddedRouter,
             open_concurrency: 32,
+            secure: None,
         }
     }
 }
@@ -73,13 +80,28 @@ pub struct Fleet {
     offer_timeout: Duration,
     /// How one more session (the physics stub, the viewer bridge) joins this mesh.
     observer: Topology,
+    /// The fleet directory of a secure fleet.
+    secure: Option<FleetDir>,
 }
 
-async fn open(topology: &Topology) -> Result<Session> {
-    let config = topology.config()?;
+/// The identity of the session that offers jobs in a secure fleet.
+pub const OPERATOR: &str = "operator";
+/// The identity of the viewer bridge in a secure fleet.
+pub const VIEWER: &str = "viewer";
+/// The identity of the physics stub in a secure fleet.
+pub const WORLD: &str = "world";
+/// The identity of the embedded router in a secure fleet.
+pub const ROUTER: &str = "router";
+
+/// Opens a session of `topology`; in a secure fleet as `name` (its certificate, the rules).
+async fn open(topology: &Topology, secure: Option<&FleetDir>, name: &str) -> Result<Session> {
+    let mut config = topology.config()?;
+    if let Some(fleet) = secure {
+        fleet.apply(&mut config, name)?;
+    }
     zenoh::open(config)
         .await
-        .map_err(|e| anyhow!("cannot open a zenoh session: {e}"))
+        .map_err(|e| anyhow!("cannot open a zenoh session as {name}: {e}"))
 }
 
 impl Fleet {
@@ -96,13 +118,22 @@ impl Fleet {
         opened: impl Fn(usize),
     ) -> Result<Fleet> {
         let keys = Keys::new(&opts.name).map_err(|e| anyhow!("fleet name: {e}"))?;
+        let secure = match &opts.secure {
+            Some(dir) => Some(FleetDir::open(dir)?),
+            None => None,
+        };
+        let proto = if secure.is_some() { "tls" } else { "tcp" };
         let (router, topologies, client_topology, observer) = match opts.mesh {
             Mesh::EmbeddedRouter => {
                 let port = mesh::free_local_port()?;
-                let endpoint = format!("tcp/127.0.0.1:{port}");
-                let router = open(&Topology::Router {
-                    listen: vec![endpoint.clone()],
-                })
+                let endpoint = format!("{proto}/127.0.0.1:{port}");
+                let router = open(
+                    &Topology::Router {
+                        listen: vec![endpoint.clone()],
+                    },
+                    secure.as_ref(),
+                    ROUTER,
+                )
                 .await
                 .context("embedded router")?;
                 let client = Topology::Client {
@@ -120,7 +151,7 @@ impl Fleet {
                 let ports = (0..=members.len())
                     .map(|_| mesh::free_local_port())
                     .collect::<std::io::Result<Vec<u16>>>()?;
-                let endpoint = |p: u16| format!("tcp/127.0.0.1:{p}");
+                let endpoint = |p: u16| format!("{proto}/127.0.0.1:{p}");
                 let peer = |i: usize| Topology::Peer {
                     listen: vec![endpoint(ports[i])],
                     connect: ports[..i].iter().map(|&p| endpoint(p)).collect(),
@@ -135,7 +166,9 @@ impl Fleet {
                 (None, topologies, peer(0), observer)
             }
         };
-        let client = open(&client_topology).await.context("fleet client")?;
+        let client = open(&client_topology, secure.as_ref(), OPERATOR)
+            .await
+            .context("fleet client")?;
         let mut robots = BTreeMap::new();
         let mut pending = members.into_iter().zip(topologies).collect::<Vec<_>>();
         pending.reverse();
@@ -153,9 +186,10 @@ impl Fleet {
                     timing: opts.timing.clone(),
                     options: opts.options.clone(),
                 };
+                let secure = secure.clone();
                 batch.spawn(async move {
                     let id = cfg.spec.id.clone();
-                    let session = open(&topology)
+                    let session = open(&topology, secure.as_ref(), &id)
                         .await
                         .with_context(|| format!("robot {id}"))?;
                     let robot = Robot::start(session, cfg).await?;
@@ -178,6 +212,7 @@ impl Fleet {
             next_offer: AtomicU64::new(1),
             offer_timeout: Duration::from_secs(30),
             observer,
+            secure,
         })
     }
 
@@ -263,10 +298,22 @@ impl Fleet {
         }
     }
 
-    /// Opens one more session on this fleet's mesh (not a robot): for the physics stub or
-    /// the viewer bridge.
+    /// Opens one more session on this fleet's mesh (not a robot), as an operator in a
+    /// secure fleet.
     pub async fn open_session(&self) -> Result<Session> {
-        open(&self.observer).await
+        self.open_session_as(OPERATOR).await
+    }
+
+    /// Opens one more session on this fleet's mesh (not a robot): in a secure fleet as
+    /// `name` of its fleet directory ([`WORLD`] for the physics stub, [`VIEWER`] for the
+    /// viewer bridge, a robot's id to speak as that robot).
+    pub async fn open_session_as(&self, name: &str) -> Result<Session> {
+        open(&self.observer, self.secure.as_ref(), name).await
+    }
+
+    /// The fleet directory of a secure fleet.
+    pub fn secure(&self) -> Option<&FleetDir> {
+        self.secure.as_ref()
     }
 
     /// Stops one robot: its session closes and its liveliness token vanishes.
@@ -304,7 +351,7 @@ pub async fn offer(
     timeout: Duration,
 ) -> Result<JobRecord> {
     let message = Message::JobOffer(job_offer.clone());
-    let mut replies = mesh::call(session, &keys.rpc(agent), &message, timeout)
+    let mut replies = mesh::call(session, &keys.offer(agent), &message, timeout)
         .await
         .map_err(|e| anyhow!("offer to {agent}: {e}"))?;
     let mut skipped = Vec::new();

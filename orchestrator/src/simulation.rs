@@ -113,7 +113,10 @@ impl Simulation {
                 .map_err(|e| anyhow!("physics stub: robot {}: {e}", m.spec.id))?;
         }
         let fleet = Fleet::start_with_progress(members, &opts.fleet, opened).await?;
-        let session = fleet.open_session().await.context("physics stub session")?;
+        let session = fleet
+            .open_session_as(crate::fleet::WORLD)
+            .await
+            .context("physics stub session")?;
         let world = WorldService::start(session, fleet.keys().clone(), world, opts.clock.clone())
             .await
             .map_err(|e| anyhow!("physics stub: {e}"))?;
@@ -146,7 +149,7 @@ impl Simulation {
         let logger = Logger::new(rec).context("rerun recording")?;
         let session = self
             .fleet
-            .open_session()
+            .open_session_as(crate::fleet::VIEWER)
             .await
             .context("viewer bridge session")?;
         let bridge = Bridge::start(session, self.fleet.keys().clone(), logger)

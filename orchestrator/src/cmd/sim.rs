@@ -58,6 +58,11 @@ pub struct Args {
     /// [default: save=<--out>/sim.rrd].
     #[arg(long)]
     rerun: Option<RerunTarget>,
+    /// Mutual TLS and access control: a fleet CA and a certificate for every robot, the
+    /// operator, the viewer, the world and the router in a temporary fleet directory
+    /// (`capmesh certs`), every link `tls/`, every session enforcing the fleet's rules.
+    #[arg(long)]
+    secure: bool,
 }
 
 fn bar(len: u64, what: &str) -> ProgressBar {
@@ -101,7 +106,14 @@ pub async fn run(args: Args) -> Result<()> {
         ..Layout::default()
     };
     let members = placement::place(placement::fill(&scenario.robots, n), &layout);
+    let fleet_dir = if args.secure {
+        let ids: Vec<String> = members.iter().map(|m| m.spec.id.clone()).collect();
+        Some(crate::certs::temporary(&scenario.name, &ids)?)
+    } else {
+        None
+    };
     let options = FleetOptions {
+        secure: fleet_dir.as_ref().map(|d| d.path().to_path_buf()),
         name: scenario.name.clone(),
         mesh: if args.peers {
             Mesh::Peers
@@ -117,12 +129,19 @@ pub async fn run(args: Args) -> Result<()> {
     let opening = Instant::now();
     let side = placement::floor_side_units(n, &layout);
     eprintln!(
-        "capmesh sim: {n} robot(s) on a {side:.0} x {side:.0} floor, comm range {} units, {}",
+        "capmesh sim: {n} robot(s) on a {side:.0} x {side:.0} floor, comm range {} units, {}{}",
         layout.comm_range_units,
         if args.peers {
             "peer mesh"
         } else {
             "embedded router"
+        },
+        match &fleet_dir {
+            Some(d) => format!(
+                ", mTLS + access control (certificates in {})",
+                d.path().display()
+            ),
+            None => String::new(),
         }
     );
     let opening_bar = bar(members.len() as u64, "sessions");
