@@ -1265,3 +1265,92 @@ fn keys_robot(key: &str) -> String {
     }
     String::new()
 }
+
+/// The paper's scenario (every injection run to its final record) on mutual TLS with the
+/// fleet's access control (`capmesh sim --secure`: a temporary fleet directory, the
+/// embedded router enforcing the rules on every robot's, the operator's and the physics
+/// stub's session) reaches the same decisions and outcomes as on plain TCP.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_paper_scenario_decides_the_same_over_mtls_and_access_control() {
+    let s = paper();
+    let ids: Vec<String> = s.robots.iter().map(|r| r.id.clone()).collect();
+    let dir = capmesh_orchestrator::certs::temporary("paper-secure", &ids).unwrap();
+    let mut outcomes = Vec::new();
+    for secure in [None, Some(dir.path().to_path_buf())] {
+        let (s, mut sim) = paper_sim_secure("paper-secure", secure.clone()).await;
+        assert_eq!(sim.fleet().secure().is_some(), secure.is_some());
+        assert!(
+            sim.fleet()
+                .endpoints()
+                .iter()
+                .all(|e| e.starts_with(if secure.is_some() { "tls/" } else { "tcp/" })),
+            "{:?}",
+            sim.fleet().endpoints()
+        );
+        let mut records = Vec::new();
+        for inj in &s.injections {
+            let r = run(&mut sim, &s, &inj.job, &inj.agent, inj.method).await;
+            records.push((
+                r.job.clone(),
+                r.agent.clone(),
+                r.method,
+                r.status,
+                r.mode,
+                r.helpers.clone(),
+                r.stack.clone(),
+            ));
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        within("stop", sim.stop()).await;
+        outcomes.push(records);
+    }
+    assert_eq!(outcomes[0].len(), s.injections.len());
+    assert!(
+        outcomes[0]
+            .iter()
+            .filter(|r| r.3 == JobStatus::Done)
+            .count()
+            >= 8,
+        "{:?}",
+        outcomes[0]
+    );
+    assert_eq!(
+        outcomes[0], outcomes[1],
+        "plain TCP, then mTLS + access control"
+    );
+}
+
+/// [`paper_sim`] with the certificates of `secure` (mutual TLS and access control).
+async fn paper_sim_secure(
+    name: &str,
+    secure: Option<std::path::PathBuf>,
+) -> (Scenario, Simulation) {
+    let scenario = paper();
+    let n = scenario.robots.len();
+    let layout = Layout {
+        seed: 1,
+        ..Layout::default()
+    };
+    let members = place(fill(&scenario.robots, n), &layout);
+    let opts = SimOptions {
+        fleet: FleetOptions {
+            name: name.to_string(),
+            timing: Timing {
+                round_timeout_ms: 2_000,
+                rpc_timeout_ms: 2_000,
+                hold_ms: 6_000,
+                ..Timing::default()
+            },
+            secure,
+            ..FleetOptions::default()
+        },
+        floor_side_units: floor_side_units(n, &layout),
+        seed: 1,
+        job_timeout: Duration::from_secs(150),
+        ..SimOptions::default()
+    };
+    let sim = within("start", Simulation::start(members, opts))
+        .await
+        .unwrap();
+    (scenario, sim)
+}
