@@ -16,7 +16,7 @@
 //! | role | may |
 //! |---|---|
 //! | every member | declare subscribers and liveliness subscribers, ask liveliness, on the fleet's keys |
-//! | robot `X` | publish on `robot/X/**`; serve and answer `robot/X/{rpc,offer,act}` and `scope/*/favor/X`; the token `alive/X`; ask `robot/*/rpc`, `scope/*/favor/*` and its own `robot/X/act`; publish team graphs `team/*/odkg` |
+//! | robot `X` | publish on `robot/X/**`; serve and answer `robot/X/{rpc,offer,act}`, `scope/*/favor/X` (and `scope/*/raw/X`, `capmesh bench`'s echo); the token `alive/X`; ask `robot/*/rpc`, `scope/*/favor/*`, `scope/*/raw/*` and its own `robot/X/act`; publish team graphs `team/*/odkg` |
 //! | operator | ask `robot/*/offer` (offer jobs), `robot/*/act`, `world/site`, `world/snapshot` |
 //! | viewer | nothing more: it watches |
 //! | world (physics stub) | serve and answer `robot/*/act`, `world/site`, `world/snapshot`; publish `robot/*/body`, `world/snapshot` |
@@ -152,7 +152,11 @@ pub fn access_control(fleet: &str, members: &[Member]) -> Value {
                 rule(
                     "robots-ask".into(),
                     &["query"],
-                    vec![format!("{p}/robot/*/rpc"), format!("{p}/scope/*/favor/*")],
+                    vec![
+                        format!("{p}/robot/*/rpc"),
+                        format!("{p}/scope/*/favor/*"),
+                        format!("{p}/scope/*/raw/*"),
+                    ],
                 ),
                 rule(
                     "robots-graph".into(),
@@ -226,6 +230,7 @@ pub fn access_control(fleet: &str, members: &[Member]) -> Value {
                     format!("{p}/robot/{x}/offer"),
                     format!("{p}/robot/{x}/act"),
                     format!("{p}/scope/*/favor/{x}"),
+                    format!("{p}/scope/*/raw/{x}"),
                 ],
             ),
             rule(
@@ -346,6 +351,24 @@ impl FleetDir {
     pub fn apply(&self, config: &mut zenoh::Config, name: &str) -> Result<(), ConfigError> {
         secure(config, &self.credentials(name), &self.acl)
     }
+}
+
+/// The credentials a zenoh configuration uses to connect over TLS, if it names a client
+/// certificate (`transport/link/tls/{root_ca_certificate, connect_certificate,
+/// connect_private_key}`).
+pub fn credentials_of(config: &zenoh::Config) -> Option<Credentials> {
+    let path = |key: &str| {
+        let json = config.get_json(&format!("transport/link/tls/{key}")).ok()?;
+        match serde_json::from_str::<Value>(&json).ok()? {
+            Value::String(p) => Some(PathBuf::from(p)),
+            _ => None,
+        }
+    };
+    Some(Credentials {
+        ca: path("root_ca_certificate")?,
+        cert: path("connect_certificate")?,
+        key: path("connect_private_key")?,
+    })
 }
 
 /// Why a session's certificate would be refused by the fleet.
@@ -543,10 +566,12 @@ mod tests {
             .collect();
         assert_eq!(viewer_policies.len(), 1);
         assert_eq!(viewer_policies[0]["rules"], json!(["egress", "watch"]));
-        // zenoh takes it.
+        // zenoh takes it, and the credentials can be read back from it.
         let creds = Credentials::in_fleet_dir(Path::new("/nonexistent"), "M1");
         let mut config = zenoh::Config::default();
+        assert_eq!(credentials_of(&config), None);
         secure(&mut config, &creds, &acl).unwrap();
+        assert_eq!(credentials_of(&config), Some(creds));
         assert_eq!(
             config.get_json("transport/link/protocols").unwrap(),
             "[\"tls\"]"

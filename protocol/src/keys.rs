@@ -78,10 +78,16 @@ impl Keys {
         format!("{ROOT}/{}/scope/{scope}/favor/{robot}", self.fleet)
     }
 
-    /// A benchmark's raw echo on a scope: the same routing as [`Keys::favor`], no capmesh
-    /// logic, so a round on it is the floor a favor round is measured against.
+    /// A benchmark's raw echo on a scope, asked on every echo's key (`.../raw/*`): the same
+    /// routing as [`Keys::favor`], no capmesh logic, so a round on it is the floor a favor
+    /// round is measured against.
     pub fn raw(&self, scope: &str) -> String {
-        format!("{ROOT}/{}/scope/{scope}/raw", self.fleet)
+        format!("{ROOT}/{}/scope/{scope}/raw/*", self.fleet)
+    }
+
+    /// Where `robot`'s raw echo on `scope` answers (as [`Keys::favor_of`]).
+    pub fn raw_of(&self, scope: &str, robot: &str) -> String {
+        format!("{ROOT}/{}/scope/{scope}/raw/{robot}", self.fleet)
     }
 
     /// Where a robot takes job offers (from operators; robots hand a subcontract over on

@@ -1446,7 +1446,7 @@ async fn a_robots_certificate_speaks_only_for_that_robot() {
     // The viewer listens, so that the forger links to it too (peers do not route for each
     // other): everything the forger sends could reach it, and M2.
     let viewer_at = format!("tls/127.0.0.1:{}", capmesh_mesh::free_local_port().unwrap());
-    let viewer = fleet_peer(&fleet, "viewer", &[viewer_at.clone()], &[]).await;
+    let viewer = fleet_peer(&fleet, "viewer", std::slice::from_ref(&viewer_at), &[]).await;
     let statuses = within("M2 follows statuses", async {
         fleet
             .robot("M2")

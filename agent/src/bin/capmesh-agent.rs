@@ -116,6 +116,22 @@ fn prepare(cli: &Cli) -> Result<Prepared, Failure> {
     let keys = Keys::new(&cli.fleet).map_err(|e| input(anyhow!("--fleet: {e}")))?;
     check_chunk(&cli.scope).map_err(|e| input(anyhow!("--scope: {e}")))?;
     let config = cli.mesh.zenoh_config(DEFAULT_MODE).map_err(input)?;
+    // A secure fleet: say now why peers would refuse this robot's certificate (they refuse
+    // the TLS handshake, which this side would only see as links that never come up).
+    if let Some(creds) = capmesh_mesh::secure::credentials_of(&config) {
+        let info = capmesh_mesh::secure::check_credentials(&creds).map_err(|e| {
+            tracing::error!(robot = %spec.id, reason = %e, "certificate refused");
+            input(anyhow!("{e}"))
+        })?;
+        if info.name != spec.id {
+            tracing::warn!(robot = %spec.id, certificate = %info.name,
+                "the certificate is another member's: the fleet's rules let this robot say nothing as {}", spec.id);
+        }
+        if info.seconds_left < 30 * 86_400 {
+            tracing::warn!(robot = %spec.id, expires = %info.not_after, "the certificate expires in less than 30 days (capmesh certs --reissue)");
+        }
+        tracing::info!(robot = %spec.id, certificate = %info.name, expires = %info.not_after, "mutual TLS");
+    }
     if cli.mesh.reaches_nothing() {
         tracing::warn!(
             "no --listen, --connect, --multicast or --zenoh-config: no other robot can reach this one"
@@ -278,10 +294,13 @@ fn run(cli: &Cli) -> Result<(), Failure> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    // A secure fleet checks certificates against the fleet's CA and its rules, not names
+    // against addresses (`verify_name_on_connect: false`), which zenoh warns of on every link.
     tracing_subscriber::fmt()
         .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn")),
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
+                tracing_subscriber::EnvFilter::new("info,zenoh=warn,zenoh_link_tls::utils=error")
+            }),
         )
         .with_writer(std::io::stderr)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))

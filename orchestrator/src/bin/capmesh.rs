@@ -253,10 +253,13 @@ fn on_runtime<F: std::future::Future<Output = Result<()>>>(f: F) -> Result<()> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    // A secure fleet checks certificates against the fleet's CA and its rules, not names
+    // against addresses (`verify_name_on_connect: false`), which zenoh warns of on every link.
     tracing_subscriber::fmt()
         .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
+                tracing_subscriber::EnvFilter::new("warn,zenoh_link_tls::utils=error")
+            }),
         )
         .with_writer(std::io::stderr)
         .init();

@@ -17,6 +17,10 @@
 //! its team once the zero-length work is done), then leaves the fleet a short gap.
 //! The process's peak RSS is `VmHWM` from `/proc/self/status`.
 //!
+//! With `--secure` the same fleet is then started again on mutual TLS with the fleet's
+//! access control (a temporary fleet directory, the embedded router enforcing the rules) and
+//! the same samples are taken: what security costs, beside plain TCP in one run.
+//!
 //! To see where Phase 1's time goes, `--echo task` and `--echo task-put` make the raw echo
 //! answer the way a robot answers a favor request (a tokio task per query; then a status-sized
 //! put before the query is dropped), and `--watch-status` subscribes to every robot's status
@@ -103,6 +107,11 @@ pub struct Phase1Args {
     /// removed at the end].
     #[arg(long, value_name = "PATH")]
     pub bridge_rrd: Option<PathBuf>,
+    /// Then start the same fleet again on mutual TLS with the fleet's access control
+    /// (certificates in a temporary fleet directory, as `capmesh sim --secure`) and take
+    /// the same samples: Phase 1 on plain TCP and on mTLS + ACL, in one run.
+    #[arg(long)]
+    pub secure: bool,
     /// Print one JSON object instead of a table (and no progress bar).
     #[arg(long)]
     pub json: bool,
@@ -286,8 +295,8 @@ impl Drop for Echoes {
     }
 }
 
-/// On every robot's session, one queryable on `Keys::raw(scope)` per scope it listens to,
-/// answering the robot's id.
+/// On every robot's session, one queryable on `Keys::raw_of(scope, id)` per scope it listens
+/// to (asked on `Keys::raw(scope)`), answering the robot's id on that key.
 async fn declare_echoes(fleet: &Fleet, echo: Echo) -> Result<Echoes> {
     let mut echoes = Echoes {
         callbacks: Vec::new(),
@@ -295,7 +304,9 @@ async fn declare_echoes(fleet: &Fleet, echo: Echo) -> Result<Echoes> {
     };
     for robot in fleet.robots().values() {
         for scope in &robot.scopes().listen {
-            let key = fleet.keys().raw(scope);
+            // Each echo declares and answers on its own key, as a robot's favor queryable.
+            let key = fleet.keys().raw_of(scope, robot.id());
+            let reply_key = key.clone();
             let id = robot.id().as_bytes().to_vec();
             let declared =
                 |e: zenoh::Error| anyhow!("robot {}: cannot declare {key}: {e}", robot.id());
@@ -304,7 +315,7 @@ async fn declare_echoes(fleet: &Fleet, echo: Echo) -> Result<Echoes> {
                     .session()
                     .declare_queryable(&key)
                     .callback(move |query| {
-                        if let Err(e) = query.reply(query.key_expr().clone(), id.clone()).wait() {
+                        if let Err(e) = query.reply(reply_key.clone(), id.clone()).wait() {
                             tracing::debug!(error = %e, "raw echo not sent");
                         }
                     })
@@ -324,8 +335,9 @@ async fn declare_echoes(fleet: &Fleet, echo: Echo) -> Result<Echoes> {
             echoes.tasks.push(tokio::spawn(async move {
                 while let Ok(query) = queryable.recv_async().await {
                     let (id, session, put_key) = (id.clone(), session.clone(), put_key.clone());
+                    let reply_key = reply_key.clone();
                     tokio::spawn(async move {
-                        if let Err(e) = query.reply(query.key_expr().clone(), id).await {
+                        if let Err(e) = query.reply(reply_key, id).await {
                             tracing::debug!(error = %e, "raw echo not sent");
                         }
                         if let Some(key) = put_key {
@@ -543,6 +555,68 @@ async fn with_bridge(
     })
 }
 
+/// The samples taken on a fleet with mutual TLS and access control.
+struct Secured {
+    samples: Samples,
+    open_s: f64,
+}
+
+impl Secured {
+    fn json(&self) -> serde_json::Value {
+        json!({
+            "phase1": summarize(&self.samples.phase1).json(),
+            "offer": summarize(&self.samples.offer).json(),
+            "raw": summarize(&self.samples.raw).json(),
+            "samples": self.samples.phase1.len(),
+            "failures": self.samples.failures.len(),
+            "failure_examples": self.samples.failures.iter().take(5).collect::<Vec<_>>(),
+            "raw_short_rounds": self.samples.raw_short,
+            "open_s": round3(self.open_s),
+        })
+    }
+}
+
+/// Starts `members` again on mTLS + ACL (a temporary fleet directory) and takes the samples
+/// (warm-up included) on it.
+async fn with_security(
+    members: &[Member],
+    agents: &[String],
+    neighbours: &BTreeMap<String, usize>,
+    job: &JobSpec,
+    args: &Phase1Args,
+    bar: &ProgressBar,
+) -> Result<Secured> {
+    let ids: Vec<String> = members.iter().map(|m| m.spec.id.clone()).collect();
+    let name = FleetOptions::default().name;
+    let dir = crate::certs::temporary(&name, &ids)?;
+    let opened = Instant::now();
+    let fleet = Fleet::start(
+        members.to_vec(),
+        &FleetOptions {
+            secure: Some(dir.path().to_path_buf()),
+            ..FleetOptions::default()
+        },
+    )
+    .await
+    .context("the secure fleet")?;
+    let open_s = opened.elapsed().as_secs_f64();
+    let echoes = declare_echoes(&fleet, args.echo).await?;
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let plan = RoundPlan {
+        agents,
+        neighbours,
+        job,
+        args,
+    };
+    let samples = rounds(&fleet, &plan, bar, || {}).await;
+    drop(echoes);
+    fleet.stop().await;
+    Ok(Secured {
+        samples: samples?,
+        open_s,
+    })
+}
+
 /// Counters summed over the fleet.
 fn fleet_counters(fleet: &Fleet) -> (u64, u64, u64, u64) {
     fleet.robots().values().fold((0, 0, 0, 0), |acc, r| {
@@ -722,6 +796,15 @@ async fn phase1(args: Phase1Args) -> Result<()> {
     let stopping = Instant::now();
     fleet.stop().await;
     let stop_s = stopping.elapsed().as_secs_f64();
+    let secured = if args.secure {
+        bar.set_position(0);
+        bar.set_prefix(format!("phase1 {} robots, mTLS + ACL", args.robots));
+        let s = with_security(&members, &agents, &neighbours, &job, &args, &bar).await?;
+        bar.finish_and_clear();
+        Some(s)
+    } else {
+        None
+    };
 
     let phase1 = summarize(&s.phase1);
     let offer = summarize(&s.offer);
@@ -787,6 +870,7 @@ async fn phase1(args: Phase1Args) -> Result<()> {
             "rss_end_mb": rss_end.map(round3),
             "peak_rss_mb": peak_rss.map(round3),
             "bridge": bridged.as_ref().map(Bridged::json),
+            "secure": secured.as_ref().map(Secured::json),
         });
         println!("{out}");
         return Ok(());
@@ -870,6 +954,39 @@ async fn phase1(args: Phase1Args) -> Result<()> {
             p.p99 / phase1.p99,
             b.samples.failures.len()
         );
+    }
+    if let Some(sec) = &secured {
+        let p = summarize(&sec.samples.phase1);
+        let o = summarize(&sec.samples.offer);
+        let r = summarize(&sec.samples.raw);
+        println!();
+        println!(
+            "the same fleet on mTLS + access control (opened in {:.2} s; {} samples):",
+            sec.open_s,
+            sec.samples.phase1.len()
+        );
+        println!(
+            "{:<8} {:>9} {:>9} {:>9} {:>9} {:>9}",
+            "ms", "p50", "p99", "mean", "min", "max"
+        );
+        for (name, sm) in [("phase1", p), ("offer", o), ("raw", r)] {
+            println!(
+                "{name:<8} {:>9.2} {:>9.2} {:>9.2} {:>9.2} {:>9.2}",
+                sm.p50, sm.p99, sm.mean, sm.min, sm.max
+            );
+        }
+        println!(
+            "phase1 p50 secure / plain: {:.2}x; p99: {:.2}x; raw p50: {:.2}x; failures {}; \
+             raw rounds short of a neighbour {}",
+            p.p50 / phase1.p50,
+            p.p99 / phase1.p99,
+            r.p50 / raw.p50,
+            sec.samples.failures.len(),
+            sec.samples.raw_short
+        );
+        for f in sec.samples.failures.iter().take(5) {
+            println!("  {f}");
+        }
     }
     let modes: Vec<String> = s
         .modes
