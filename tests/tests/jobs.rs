@@ -1290,6 +1290,12 @@ async fn the_paper_scenario_decides_the_same_over_mtls_and_access_control() {
         let mut records = Vec::new();
         for inj in &s.injections {
             let r = run(&mut sim, &s, &inj.job, &inj.agent, inj.method).await;
+            if r.status != JobStatus::Done {
+                eprintln!(
+                    "{} to {} ({}): {:?}, {:?}",
+                    r.job, r.agent, r.method, r.status, r.reason
+                );
+            }
             records.push((
                 r.job.clone(),
                 r.agent.clone(),
@@ -1314,9 +1320,16 @@ async fn the_paper_scenario_decides_the_same_over_mtls_and_access_control() {
         "{:?}",
         outcomes[0]
     );
-    assert_eq!(
-        outcomes[0], outcomes[1],
-        "plain TCP, then mTLS + access control"
+    let differ: Vec<String> = outcomes[0]
+        .iter()
+        .zip(&outcomes[1])
+        .filter(|(a, b)| a != b)
+        .map(|(a, b)| format!("plain {a:?}\n  secure {b:?}"))
+        .collect();
+    assert!(
+        differ.is_empty(),
+        "plain TCP vs mTLS + ACL:\n{}",
+        differ.join("\n")
     );
 }
 
