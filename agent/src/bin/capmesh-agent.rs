@@ -200,6 +200,7 @@ async fn serve(prepared: Prepared, mut signals: Signals) -> Result<(), Failure> 
         robot: cfg,
         driver,
     } = prepared;
+    let secure = capmesh_mesh::secure::credentials_of(&config).is_some();
     let id = cfg.spec.id.clone();
     tracing::info!(
         robot = %id,
@@ -219,6 +220,9 @@ async fn serve(prepared: Prepared, mut signals: Signals) -> Result<(), Failure> 
         }
     };
     tracing::info!(robot = %id, zid = %session.zid(), "zenoh session open");
+    if secure {
+        tokio::spawn(say_when_alone(session.clone(), id.clone()));
+    }
     let body = match driver {
         DriverKind::None => None,
         DriverKind::DryRun => {
@@ -235,6 +239,29 @@ async fn serve(prepared: Prepared, mut signals: Signals) -> Result<(), Failure> 
         body.stop().await;
     }
     result
+}
+
+/// How long a secure robot may go without a single link before it says why that may be.
+const ALONE_WARNING: std::time::Duration = std::time::Duration::from_secs(10);
+
+/// A secure robot with no link after [`ALONE_WARNING`]: peers refuse a certificate at the
+/// TLS handshake, which zenoh reports only at debug level on this side; say where to look.
+async fn say_when_alone(session: zenoh::Session, id: String) {
+    tokio::time::sleep(ALONE_WARNING).await;
+    let linked = tokio::time::timeout(std::time::Duration::from_secs(2), async {
+        session.info().peers_zid().await.count() + session.info().routers_zid().await.count()
+    })
+    .await
+    .unwrap_or(0);
+    if linked == 0 {
+        tracing::warn!(
+            robot = %id,
+            "no link to any peer or router after {} s: if they refuse this robot's certificate \
+             (another CA, expired), RUST_LOG=zenoh::net::runtime::orchestrator=debug shows each \
+             handshake's error (e.g. `invalid peer certificate: BadSignature`)",
+            ALONE_WARNING.as_secs()
+        );
+    }
 }
 
 /// Runs the robot on its open session until a signal.
