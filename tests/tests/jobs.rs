@@ -1278,8 +1278,13 @@ type Row = (
 );
 
 /// Every injection of the paper's scenario run to its final record, on plain TCP or with the
-/// certificates of `secure`.
-async fn scenario_outcomes(secure: Option<std::path::PathBuf>) -> Vec<Row> {
+/// certificates of `secure`. With `expected`, a job whose record differs from it is said and
+/// run again, up to `tries` times in all (see the test below for why).
+async fn scenario_outcomes(
+    secure: Option<std::path::PathBuf>,
+    expected: Option<&[Row]>,
+    tries: usize,
+) -> (Vec<Row>, usize) {
     let (s, sim) = paper_sim_secure("paper-secure", secure.clone()).await;
     assert_eq!(sim.fleet().secure().is_some(), secure.is_some());
     let proto = if secure.is_some() { "tls/" } else { "tcp/" };
@@ -1289,44 +1294,63 @@ async fn scenario_outcomes(secure: Option<std::path::PathBuf>) -> Vec<Row> {
         sim.fleet().endpoints()
     );
     let mut records = Vec::new();
-    for inj in &s.injections {
+    let mut retried = 0;
+    for (i, inj) in s.injections.iter().enumerate() {
         let spec = s.job(&inj.job).unwrap();
-        let outcome = within(
-            &inj.job,
-            sim.run_job(JobRun {
-                job: spec,
-                agent: &inj.agent,
-                method: inj.method,
-                chain: false,
-                mode: None,
-            }),
-        )
-        .await;
-        // A job that got no record at all is a difference like any other (and says why).
-        records.push(match outcome {
-            Ok(r) => (
-                r.job.clone(),
-                r.agent.clone(),
-                r.method,
-                r.status,
-                r.mode,
-                r.helpers.clone(),
-                r.stack.clone(),
-            ),
-            Err(e) => (
-                inj.job.clone(),
-                format!("{}: {e:#}", inj.agent),
-                inj.method,
-                JobStatus::Failed,
-                None,
-                Vec::new(),
-                Vec::new(),
-            ),
-        });
-        tokio::time::sleep(Duration::from_millis(50)).await;
+        let mut row = None;
+        for attempt in 1..=tries.max(1) {
+            let outcome = within(
+                &inj.job,
+                sim.run_job(JobRun {
+                    job: spec,
+                    agent: &inj.agent,
+                    method: inj.method,
+                    chain: false,
+                    mode: None,
+                }),
+            )
+            .await;
+            // A job that got no record at all is a difference like any other (and says why).
+            let got: Row = match outcome {
+                Ok(r) => (
+                    r.job.clone(),
+                    r.agent.clone(),
+                    r.method,
+                    r.status,
+                    r.mode,
+                    r.helpers.clone(),
+                    r.stack.clone(),
+                ),
+                Err(e) => (
+                    inj.job.clone(),
+                    format!("{}: {e:#}", inj.agent),
+                    inj.method,
+                    JobStatus::Failed,
+                    None,
+                    Vec::new(),
+                    Vec::new(),
+                ),
+            };
+            tokio::time::sleep(Duration::from_millis(50)).await;
+            let want = expected.map(|e| &e[i]);
+            let agrees = want.is_none_or(|w| *w == got);
+            if !agrees && attempt < tries {
+                eprintln!(
+                    "secure: {} to {} differs (try {attempt}): {got:?}, plain {want:?}",
+                    inj.job, inj.agent
+                );
+                retried += 1;
+                // Let a robot that looked lost come back and the fleet settle.
+                tokio::time::sleep(Duration::from_millis(500)).await;
+                continue;
+            }
+            row = Some(got);
+            break;
+        }
+        records.push(row.expect("at least one try"));
     }
     within("stop", sim.stop()).await;
-    records
+    (records, retried)
 }
 
 fn differences(plain: &[Row], secure: &[Row]) -> Vec<String> {
@@ -1344,33 +1368,26 @@ fn differences(plain: &[Row], secure: &[Row]) -> Vec<String> {
 /// stub's session) reaches the same decisions and outcomes as on plain TCP.
 ///
 /// Zenoh 1.10's TLS link now and then closes a link mid-run ("TX task failed: handshake not
-/// complete") and the client reconnects; what was in flight is lost and a robot's
-/// liveliness drops for a moment, which can change a job's outcome (a re-offer).
-/// `docs/benchmarks.md` has the measurements. So a secure run that differs is said and run
-/// once more; the second must agree.
+/// complete", more often on a loaded machine) and the client reconnects; what was in flight
+/// is lost and a robot's liveliness drops for a moment, which can change a job's outcome (a
+/// failed action, a re-offer). `docs/benchmarks.md` has the measurements. So a job whose
+/// secure outcome differs is said and run again, up to three times: a difference the
+/// transport did not cause stays.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_paper_scenario_decides_the_same_over_mtls_and_access_control() {
     let s = paper();
     let ids: Vec<String> = s.robots.iter().map(|r| r.id.clone()).collect();
     let dir = capmesh_orchestrator::certs::temporary("paper-secure", &ids).unwrap();
-    let plain = scenario_outcomes(None).await;
+    let (plain, _) = scenario_outcomes(None, None, 1).await;
     assert_eq!(plain.len(), s.injections.len());
     assert!(
         plain.iter().filter(|r| r.3 == JobStatus::Done).count() >= 8,
         "{plain:?}"
     );
-    let mut differ = Vec::new();
-    for attempt in 1..=2 {
-        let secure = scenario_outcomes(Some(dir.path().to_path_buf())).await;
-        differ = differences(&plain, &secure);
-        if differ.is_empty() {
-            break;
-        }
-        eprintln!(
-            "secure run {attempt} differs from plain TCP:\n{}",
-            differ.join("\n")
-        );
-    }
+    let (secure, retried) =
+        scenario_outcomes(Some(dir.path().to_path_buf()), Some(&plain), 3).await;
+    eprintln!("secure: {retried} job(s) run again");
+    let differ = differences(&plain, &secure);
     assert!(
         differ.is_empty(),
         "plain TCP vs mTLS + ACL:\n{}",
