@@ -14,7 +14,8 @@
 //! - `capmesh experiment efficiency`: completion time per working mode (Fig. 16);
 //! - `capmesh experiment throughput`: many jobs at once on a large floor;
 //! - `capmesh bench phase1`: Phase 1 on the mesh against a raw zenoh round;
-//! - `capmesh bench physics`: the physics stub's cost per step with many robots driving.
+//! - `capmesh bench physics`: the physics stub's cost per step with many robots driving;
+//! - `capmesh certs`: a fleet's CA, certificates and zenoh configurations (mTLS, ACL).
 //!
 //! Exit codes, each error printed to stderr as `error: ...`:
 //! - **0** on success (an infeasible job is a decision, not an error; so is a robot's
@@ -30,7 +31,9 @@
 use anyhow::{Context, Result};
 use capmesh_agent::spec::{self, Scenario};
 use capmesh_core::{decide, passive, DecideOptions, Method};
-use capmesh_orchestrator::cmd::{alive, bench, experiment, fleet, inject, sim, soak, viz, world};
+use capmesh_orchestrator::cmd::{
+    alive, bench, certs, experiment, fleet, inject, sim, soak, viz, world,
+};
 use capmesh_orchestrator::{cases, report, select_neighbours};
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -74,6 +77,8 @@ enum Command {
     /// Benchmarks on the mesh.
     #[command(subcommand)]
     Bench(bench::Command),
+    /// Write a fleet's CA, certificates and zenoh configurations (mutual TLS, access control).
+    Certs(certs::Args),
 }
 
 #[derive(clap::Args)]
@@ -259,10 +264,13 @@ fn on_runtime<T, F: std::future::Future<Output = Result<T>>>(f: F) -> Result<T> 
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    // A secure fleet checks certificates against the fleet's CA and its rules, not names
+    // against addresses (`verify_name_on_connect: false`), which zenoh warns of on every link.
     tracing_subscriber::fmt()
         .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
+                tracing_subscriber::EnvFilter::new("warn,zenoh_link_tls::utils=error")
+            }),
         )
         .with_writer(std::io::stderr)
         .init();
@@ -282,6 +290,7 @@ fn main() -> ExitCode {
         },
         Command::Experiment(e) => on_runtime(experiment::run(e)),
         Command::Bench(command) => on_runtime(bench::run(command)),
+        Command::Certs(args) => certs::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -3,6 +3,7 @@
 
 pub mod alive;
 pub mod bench;
+pub mod certs;
 pub mod chain;
 pub mod experiment;
 pub mod fleet;
