@@ -147,6 +147,12 @@ impl Robot {
         s.mode
     }
 
+    /// How many request ids its duplicate filter holds now (at most a fixed capacity): for
+    /// memory accounting (`capmesh bench burst`).
+    pub fn remembered_requests(&self) -> usize {
+        self.inner.state().remembered()
+    }
+
     /// The agent whose team it is in, if any.
     pub fn team_of(&self) -> Option<String> {
         self.inner.state().team_of.clone()

@@ -233,6 +233,11 @@ impl State {
         true
     }
 
+    /// How many request ids [`State::remember`] holds (at most `SEEN_CAPACITY`).
+    pub fn remembered(&self) -> usize {
+        self.seen_order.len()
+    }
+
     /// Frees an expired hold.
     pub fn expire(&mut self, now: Instant) {
         if self.hold.as_ref().is_some_and(|h| h.until <= now) {

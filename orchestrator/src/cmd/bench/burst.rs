@@ -149,6 +149,15 @@ pub async fn run(args: BurstArgs) -> Result<()> {
             tokio::time::sleep(Duration::from_millis(50)).await;
         }
         let (_, rss) = memory_mb();
+        // What could grow with the offers: tasks that never end, and the robots' duplicate
+        // filters (bounded, but they fill over a long run).
+        let alive_tasks = tokio::runtime::Handle::current()
+            .metrics()
+            .num_alive_tasks();
+        let remembered: usize = ids
+            .iter()
+            .filter_map(|id| fleet.robot(id).map(|r| r.remembered_requests()))
+            .sum();
         rows.push(serde_json::json!({
             "burst": burst + 1,
             "answered_s": (answered_s * 1000.0).round() / 1000.0,
@@ -156,6 +165,8 @@ pub async fn run(args: BurstArgs) -> Result<()> {
             "outcomes": by,
             "double_booked": double_booked,
             "rss_mb": rss.map(|m| (m * 10.0).round() / 10.0),
+            "alive_tasks": alive_tasks,
+            "remembered_requests": remembered,
         }));
         if !args.json {
             println!("{}", rows.last().expect("just pushed"));
