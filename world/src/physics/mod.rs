@@ -958,6 +958,25 @@ mod tests {
     }
 
     #[test]
+    fn a_robot_pressed_between_two_standing_robots_gets_out() {
+        // A touches two idle robots on opposite sides (centres 2 r + 0.001 away, as the
+        // world's hard limit leaves robots pushed together): two discs cannot enclose it,
+        // whatever the angle of the pair to the planner's grid.
+        for deg in [0.0f64, 30.0, 45.0, 70.0] {
+            let mut w = World::new(WorldConfig::default());
+            let d = 2.0 * w.cfg.robot_radius_units + 0.001;
+            let (c, s) = (deg.to_radians().cos(), deg.to_radians().sin());
+            w.add_robot(&robot("W0", "M1"), [d * c, d * s, 0.0]).unwrap();
+            w.add_robot(&robot("W1", "M1"), [-d * c, -d * s, 0.0]).unwrap();
+            w.add_robot(&robot("A", "M1"), [0.0, 0.0, 0.0]).unwrap();
+            let goal = [-8.0 * s, 8.0 * c];
+            let out = one(&mut w, move_to("A", goal, 0.3)).unwrap();
+            assert_eq!(out.error, None, "at {deg} degrees: {out:?}");
+            assert!(dist(xz_of(&w, "A"), goal) <= 0.3 + 1e-9, "at {deg} degrees");
+        }
+    }
+
+    #[test]
     fn a_walled_in_robot_fails_saying_so() {
         // A ring of idle robots 0.7 apart around A.
         let mut w = World::new(WorldConfig::default());

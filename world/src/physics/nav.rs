@@ -11,8 +11,9 @@
 //!   them), or than `table radius + robot radius` to a table. Cells within
 //!   [`CLEARANCE_UNITS`] of a blocked one cost more, so ways keep clear of obstacles where
 //!   they can. Two cells whose floors differ by more than the world's `max_step_units` are
-//!   not neighbours (platform edges). An obstacle the robot already stands too close to is
-//!   shrunk to leave it room (the hard limit lets a robot move away).
+//!   not neighbours (platform edges). An obstacle the robot already stands too close to, or
+//!   within a cell of, is shrunk to leave it a cell of room (the hard limit lets a robot
+//!   move away; two robots it is pressed between would otherwise wall it in).
 //! - **The way.** A* (the `pathfinding` crate) over the 8-neighbour grid, without cutting
 //!   corners, from the robot's cell to any free cell within `within` (plus three quarters
 //!   of a cell) of the goal; its last point is pulled toward the goal to `within` - 0.05
@@ -484,9 +485,11 @@ impl World {
             }
         }
         for (q, hard, name) in obstacles {
-            // One the robot already stands too close to leaves it room.
+            // One the robot already stands too close to, or touches (the world's hard limit
+            // leaves robots pushed together exactly `hard` apart), leaves it a cell of room:
+            // two discs that touch where the robot stands would leave it no free cell.
             let here = dist(p, q);
-            let hard = if here < hard {
+            let hard = if here < hard + cell {
                 (here - cell).max(0.0)
             } else {
                 hard
