@@ -966,8 +966,10 @@ mod tests {
             let mut w = World::new(WorldConfig::default());
             let d = 2.0 * w.cfg.robot_radius_units + 0.001;
             let (c, s) = (deg.to_radians().cos(), deg.to_radians().sin());
-            w.add_robot(&robot("W0", "M1"), [d * c, d * s, 0.0]).unwrap();
-            w.add_robot(&robot("W1", "M1"), [-d * c, -d * s, 0.0]).unwrap();
+            w.add_robot(&robot("W0", "M1"), [d * c, d * s, 0.0])
+                .unwrap();
+            w.add_robot(&robot("W1", "M1"), [-d * c, -d * s, 0.0])
+                .unwrap();
             w.add_robot(&robot("A", "M1"), [0.0, 0.0, 0.0]).unwrap();
             let goal = [-8.0 * s, 8.0 * c];
             let out = one(&mut w, move_to("A", goal, 0.3)).unwrap();
