@@ -35,9 +35,14 @@ use std::time::Duration;
 use zenoh::sample::SampleKind;
 use zenoh::Session;
 
-/// A subscriber to the fleet's records (`robot/*/decision`).
-pub type Records =
-    zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+/// A subscriber to the fleet's records (`robot/*/decision`), declared
+/// `.with(flume::unbounded())`. Unbounded on purpose: zenoh's default FIFO (256 samples)
+/// blocks the session's receiving thread while it is full, and a task that follows one job
+/// among many (50 jobs at once in `experiment throughput`, each with its own subscriber to
+/// every robot's records) is not draining it while it awaits that job's offer, whose reply
+/// needs that very thread: the session deadlocked (seen in a 1000-robot throughput run).
+/// A subscriber lives as long as its job is followed, so what it holds stays bounded.
+pub type Records = zenoh::pubsub::Subscriber<flume::Receiver<zenoh::sample::Sample>>;
 
 /// Passes over the live robots when re-offering a lost job.
 const REOFFER_PASSES: usize = 3;
@@ -375,7 +380,11 @@ async fn watch(session: &Session, keys: &Keys, robot: &str) -> Watch {
     let key = keys.alive(robot);
     let sub = tokio::time::timeout(
         Duration::from_secs(5),
-        session.liveliness().declare_subscriber(&key).history(true),
+        session
+            .liveliness()
+            .declare_subscriber(&key)
+            .history(true)
+            .with(flume::unbounded()),
     )
     .await
     .ok()

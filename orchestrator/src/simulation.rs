@@ -207,6 +207,7 @@ impl Simulation {
             .fleet
             .client()
             .declare_subscriber(keys.all_decisions())
+            .with(flume::unbounded())
             .await
             .map_err(|e| anyhow!("decision subscriber: {e}"))?;
         let has_site = site.is_some();

@@ -313,7 +313,9 @@ async fn offer_job(
     let records = if args.follow {
         let sub = tokio::time::timeout(
             Duration::from_secs(5),
-            session.declare_subscriber(keys.all_decisions()),
+            session
+                .declare_subscriber(keys.all_decisions())
+                .with(flume::unbounded()),
         )
         .await
         .map_err(|_| mesh(anyhow!("the records subscriber was not declared in time")))?

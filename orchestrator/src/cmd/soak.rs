@@ -497,6 +497,7 @@ async fn one_job(
     })?;
     let records = session
         .declare_subscriber(keys.all_decisions())
+        .with(flume::unbounded())
         .await
         .map_err(|e| anyhow!("records subscriber: {e}"))?;
     let offer = JobOffer {
