@@ -259,6 +259,20 @@ fail() { say "FAILED: $*"; exit 1; }
 watchdog=$!
 
 # --- The network ------------------------------------------------------------------------------
+# One line of the results file, as JSON: LEVEL JOB TO METHOD EXIT_CODE RECORD_FILE (the
+# record is {} when the injector wrote none).
+result_line() {
+  python3 - "$@" <<'EOF'
+import json, sys
+level, job, to, method, code, out = sys.argv[1:7]
+try:
+    record = json.load(open(out))
+except ValueError:
+    record = {}
+print(json.dumps({"level": level, "job": job, "to": to, "method": method,
+                  "code": int(code), "record": record}))
+EOF
+}
 ns_of() { echo "$tag-h$1"; }
 in_ns() { local h=$1; shift; ip netns exec "$(ns_of "$h")" "$@"; }
 
@@ -416,16 +430,7 @@ inject() {
   capmesh_laptop "$out" inject --scenario "$repo/orchestrator/scenarios/paper.toml" --job "$job" \
     --to "$to" --method "$method" --site --json --timeout-ms 60000 --done-timeout-ms 240000 \
     "${laptop_mesh[@]}" || code=$?
-  python3 - "$level" "$job" "$to" "$method" "$code" "$out" >>"$results" <<'EOF'
-import json, sys
-level, job, to, method, code, out = sys.argv[1:7]
-try:
-    record = json.load(open(out))
-except ValueError:
-    record = {}
-print(json.dumps({"level": level, "job": job, "to": to, "method": method,
-                  "code": int(code), "record": record}))
-EOF
+  result_line "$level" "$job" "$to" "$method" "$code" "$out" >>"$results"
   local status
   status=$(tail -n 1 "$results" | python3 -c 'import json,sys; r=json.load(sys.stdin); print(r["record"].get("status","no answer (exit %d)" % r["code"]))')
   say "[$(now) s] level $level: $job to $to ($method): $status"
@@ -478,16 +483,7 @@ if [ "$scenario" = fleet ]; then
       code=0
       capmesh_laptop "$out" inject --scenario "$repo/orchestrator/scenarios/paper.toml" --job "$job" \
         --to "$to" --method "$method" --json --timeout-ms 60000 "${laptop_mesh[@]}" || code=$?
-      python3 - "$round" "$job" "$to" "$method" "$code" "$out" >>"$results" <<'EOF'
-import json, sys
-level, job, to, method, code, out = sys.argv[1:7]
-try:
-    record = json.load(open(out))
-except ValueError:
-    record = {}
-print(json.dumps({"level": level, "job": job, "to": to, "method": method,
-                  "code": int(code), "record": record}))
-EOF
+      result_line "$round" "$job" "$to" "$method" "$code" "$out" >>"$results"
     done <<<"$injections"
     # A committed job fails at its first action (no world): let the teams dissolve.
     sleep 3
