@@ -407,6 +407,12 @@ pub fn free_local_port() -> std::io::Result<u16> {
     Ok(listener.local_addr()?.port())
 }
 
+/// A UDP port on 127.0.0.1 that was free a moment ago (for `quic/` endpoints).
+pub fn free_local_udp_port() -> std::io::Result<u16> {
+    let socket = std::net::UdpSocket::bind("127.0.0.1:0")?;
+    Ok(socket.local_addr()?.port())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

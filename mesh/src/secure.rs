@@ -2,8 +2,9 @@
 //!
 //! Every session of a secure fleet holds a certificate of the fleet's CA whose common name
 //! is its identity (a robot's id, an operator's, a viewer's, the physics stub's `world`, a
-//! router's), links only over TLS with client certificates (`transport/link/protocols:
-//! ["tls"]`, so scouting cannot fall back to TCP) and enforces the fleet's
+//! router's), links only with TLS 1.3 and client certificates, over QUIC by default
+//! ([`SecureLink`]; `transport/link/protocols: ["quic"]`, so scouting cannot fall back to
+//! TCP) and enforces the fleet's
 //! `access_control` on every link: deny by default, and per identity (by
 //! `cert_common_names`) what it may send in. [`access_control`] writes those rules from the
 //! fleet's members; [`secure`] puts credentials and rules into a zenoh configuration;
@@ -28,6 +29,16 @@
 use crate::ConfigError;
 use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
+
+/// Log directives (`tracing_subscriber::EnvFilter` syntax) that silence zenoh's warnings
+/// on every link of a secure fleet, which say nothing wrong about it:
+/// - `verify_name_on_connect: false` (the TLS and QUIC links warn that they skip name
+///   checks: a fleet authenticates by its CA and the rules by common name, not by address);
+/// - "Transport returned multiple network interfaces" (the access control, for each QUIC
+///   link, whose client socket is bound to every interface): the fleet's rules name no
+///   interfaces, and the tests check on QUIC links that they still deny.
+pub const QUIET_LINK_WARNINGS: &str = "zenoh_link_tls::utils=error,\
+zenoh_link_commons::quic::utils=error,zenoh::net::routing::interceptor::access_control=error";
 
 /// What a member of the fleet is, and so what the rules let it say.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
@@ -266,14 +277,72 @@ pub fn access_control(fleet: &str, members: &[Member]) -> Value {
     })
 }
 
-/// The `transport/link` settings of mutual TLS with `creds`: TLS only, client certificates
-/// required, links closed when a certificate expires. Names are not checked against
-/// addresses (robots are reached by IP; the fleet's CA and the rules by common name are
-/// what authenticate).
-pub fn tls_settings(creds: &Credentials) -> Vec<(&'static str, Value)> {
+/// The link protocol a secure fleet uses. Both carry TLS 1.3 with client certificates of
+/// the fleet's CA, read from the same `transport/link/tls` settings, and both give the
+/// access control the peer certificate's common name.
+///
+/// QUIC is the default because zenoh 1.10.2's TLS link is unsound under concurrent traffic:
+/// it reads and writes one rustls stream from two tasks at once (upstream
+/// eclipse-zenoh/zenoh#2557, open). A write that meets a read mid-record fails with
+/// "handshake not complete", the link is closed and what was in flight is lost (about one
+/// job offer in 100-200 on a loaded machine, docs/security.md). QUIC's streams have their
+/// own send and receive halves. TLS stays for networks that block UDP.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum SecureLink {
+    /// `quic/HOST:PORT` (UDP).
+    #[default]
+    Quic,
+    /// `tls/HOST:PORT` (TCP).
+    Tls,
+}
+
+impl SecureLink {
+    /// The endpoint scheme (`quic`, `tls`), also the `transport/link/protocols` entry.
+    pub fn scheme(self) -> &'static str {
+        match self {
+            SecureLink::Quic => "quic",
+            SecureLink::Tls => "tls",
+        }
+    }
+
+    /// The one secure link all of `endpoints` use (the default when there are none), or
+    /// why there is none: an endpoint that is neither `quic/` nor `tls/`, or a mix.
+    pub fn of_endpoints<'a>(
+        endpoints: impl IntoIterator<Item = &'a String>,
+    ) -> Result<SecureLink, String> {
+        let mut link: Option<SecureLink> = None;
+        for e in endpoints {
+            let this = if e.starts_with("quic/") {
+                SecureLink::Quic
+            } else if e.starts_with("tls/") {
+                SecureLink::Tls
+            } else {
+                return Err(format!(
+                    "`{e}`: a secure fleet links over QUIC or TLS only (quic/HOST:PORT or tls/HOST:PORT)"
+                ));
+            };
+            match link {
+                Some(l) if l != this => {
+                    return Err(format!(
+                    "`{e}`: every endpoint of a secure fleet uses one link, and another one is {}/",
+                    l.scheme()
+                ))
+                }
+                _ => link = Some(this),
+            }
+        }
+        Ok(link.unwrap_or_default())
+    }
+}
+
+/// The `transport/link` settings of mutual TLS with `creds` over `link`: that protocol
+/// only, client certificates required, links closed when a certificate expires. Names are
+/// not checked against addresses (robots are reached by IP; the fleet's CA and the rules by
+/// common name are what authenticate).
+pub fn tls_settings(creds: &Credentials, link: SecureLink) -> Vec<(&'static str, Value)> {
     let path = |p: &Path| Value::String(p.display().to_string());
     vec![
-        ("transport/link/protocols", json!(["tls"])),
+        ("transport/link/protocols", json!([link.scheme()])),
         ("transport/link/tls/root_ca_certificate", path(&creds.ca)),
         ("transport/link/tls/listen_certificate", path(&creds.cert)),
         ("transport/link/tls/listen_private_key", path(&creds.key)),
@@ -285,12 +354,14 @@ pub fn tls_settings(creds: &Credentials) -> Vec<(&'static str, Value)> {
     ]
 }
 
-/// Makes `config` a secure session of the fleet: mutual TLS with `creds` and the fleet's
-/// `acl` ([`access_control`]). Endpoints stay as they are (they must be `tls/...`).
+/// Makes `config` a secure session of the fleet: mutual TLS with `creds` over `link` and
+/// the fleet's `acl` ([`access_control`]). Endpoints stay as they are (they must be of
+/// `link`'s scheme).
 pub fn secure(
     config: &mut zenoh::Config,
     creds: &Credentials,
     acl: &Value,
+    link: SecureLink,
 ) -> Result<(), ConfigError> {
     let mut insert = |key: &str, value: &Value| {
         config
@@ -300,7 +371,7 @@ pub fn secure(
                 message: crate::tidy(&e.to_string()),
             })
     };
-    for (key, value) in tls_settings(creds) {
+    for (key, value) in tls_settings(creds, link) {
         insert(key, &value)?;
     }
     insert("access_control", acl)
@@ -347,9 +418,14 @@ impl FleetDir {
         Credentials::in_fleet_dir(&self.dir, name)
     }
 
-    /// Makes `config` a secure session of `name` ([`secure`]).
-    pub fn apply(&self, config: &mut zenoh::Config, name: &str) -> Result<(), ConfigError> {
-        secure(config, &self.credentials(name), &self.acl)
+    /// Makes `config` a secure session of `name` over `link` ([`secure`]).
+    pub fn apply(
+        &self,
+        config: &mut zenoh::Config,
+        name: &str,
+        link: SecureLink,
+    ) -> Result<(), ConfigError> {
+        secure(config, &self.credentials(name), &self.acl, link)
     }
 }
 
@@ -570,11 +646,38 @@ mod tests {
         let creds = Credentials::in_fleet_dir(Path::new("/nonexistent"), "M1");
         let mut config = zenoh::Config::default();
         assert_eq!(credentials_of(&config), None);
-        secure(&mut config, &creds, &acl).unwrap();
-        assert_eq!(credentials_of(&config), Some(creds));
+        secure(&mut config, &creds, &acl, SecureLink::default()).unwrap();
+        assert_eq!(credentials_of(&config), Some(creds.clone()));
+        assert_eq!(
+            config.get_json("transport/link/protocols").unwrap(),
+            "[\"quic\"]"
+        );
+        secure(&mut config, &creds, &acl, SecureLink::Tls).unwrap();
         assert_eq!(
             config.get_json("transport/link/protocols").unwrap(),
             "[\"tls\"]"
+        );
+    }
+
+    #[test]
+    fn a_fleet_uses_one_secure_link() {
+        let e = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        assert_eq!(SecureLink::of_endpoints(&e(&[])), Ok(SecureLink::Quic));
+        assert_eq!(
+            SecureLink::of_endpoints(&e(&["quic/0.0.0.0:7447", "quic/10.0.0.2:7447"])),
+            Ok(SecureLink::Quic)
+        );
+        assert_eq!(
+            SecureLink::of_endpoints(&e(&["tls/0.0.0.0:7447"])),
+            Ok(SecureLink::Tls)
+        );
+        let plain = SecureLink::of_endpoints(&e(&["tcp/0.0.0.0:7447"])).unwrap_err();
+        assert!(plain.contains("`tcp/0.0.0.0:7447`"), "{plain}");
+        let mixed =
+            SecureLink::of_endpoints(&e(&["quic/0.0.0.0:7447", "tls/10.0.0.2:7447"])).unwrap_err();
+        assert!(
+            mixed.contains("`tls/10.0.0.2:7447`") && mixed.contains("quic/"),
+            "{mixed}"
         );
     }
 }

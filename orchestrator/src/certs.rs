@@ -44,9 +44,10 @@ pub struct Plan {
     /// Where the files will be on the machines that use them (paths inside each
     /// zenoh.json5); the directory itself (absolute) when `None`.
     pub installed_at: Option<PathBuf>,
-    /// Endpoints robots (and the world) listen on, e.g. `tls/0.0.0.0:7447`.
+    /// Endpoints robots (and the world) listen on, e.g. `quic/0.0.0.0:7447`; all of them and
+    /// of `connect` use one secure link ([`secure::SecureLink`], QUIC when there are none).
     pub listen: Vec<String>,
-    /// Endpoints every member connects to (peers' or a router's `tls/...`).
+    /// Endpoints every member connects to (peers' or a router's `quic/...` or `tls/...`).
     pub connect: Vec<String>,
 }
 
@@ -206,6 +207,7 @@ pub fn zenoh_config(
     acl: &Value,
     listen: &[String],
     connect: &[String],
+    link: secure::SecureLink,
 ) -> Value {
     let mode = if member.role == Role::Router {
         "router"
@@ -222,13 +224,13 @@ pub fn zenoh_config(
         "listen": { "endpoints": listen },
         "connect": { "endpoints": connect },
         // Multicast scouting is off: peers are reached at explicit endpoints (Wi-Fi often
-        // blocks multicast) and TLS is the only link protocol anyway.
+        // blocks multicast) and the secure link is the only link protocol anyway.
         "scouting": { "multicast": { "enabled": false } },
         "adminspace": { "enabled": false },
         "transport": { "link": { "tls": {} } },
         "access_control": acl,
     });
-    for (key, value) in secure::tls_settings(creds) {
+    for (key, value) in secure::tls_settings(creds, link) {
         let mut at = &mut config;
         let parts: Vec<&str> = key.split('/').collect();
         for part in &parts[..parts.len() - 1] {
@@ -244,6 +246,8 @@ pub fn zenoh_config(
 /// `members.json`, `access_control.json5` and every member's `zenoh.json5`.
 pub fn write(dir: &Path, plan: &Plan) -> Result<Written> {
     check_chunk(&plan.fleet).map_err(|e| anyhow!("--fleet: {e}"))?;
+    let link = secure::SecureLink::of_endpoints(plan.listen.iter().chain(&plan.connect))
+        .map_err(|e| anyhow!(e))?;
     if plan.days < 1 {
         bail!("--days must be at least 1");
     }
@@ -318,7 +322,7 @@ pub fn write(dir: &Path, plan: &Plan) -> Result<Written> {
     let installed = plan.installed_at.clone().unwrap_or_else(|| dir.clone());
     for m in &list {
         let creds = Credentials::in_fleet_dir(&installed, &m.name);
-        let config = zenoh_config(m, &creds, &acl, &plan.listen, &plan.connect);
+        let config = zenoh_config(m, &creds, &acl, &plan.listen, &plan.connect, link);
         write_file(
             &dir.join(&m.name).join("zenoh.json5"),
             serde_json::to_string_pretty(&config)?.as_bytes(),
@@ -370,8 +374,8 @@ mod tests {
             new_ca: false,
             reissue: false,
             installed_at: None,
-            listen: vec!["tls/0.0.0.0:7447".into()],
-            connect: vec!["tls/192.168.1.20:7447".into()],
+            listen: vec!["quic/0.0.0.0:7447".into()],
+            connect: vec!["quic/192.168.1.20:7447".into()],
         }
     }
 
@@ -407,7 +411,7 @@ mod tests {
             let config = zenoh::Config::from_file(dir.join(name).join("zenoh.json5")).unwrap();
             assert_eq!(
                 config.get_json("transport/link/protocols").unwrap(),
-                "[\"tls\"]"
+                "[\"quic\"]"
             );
             assert_eq!(
                 config

@@ -5,7 +5,7 @@
 use anyhow::{anyhow, Context, Result};
 use capmesh_agent::robot::{Robot, RobotConfig, Scopes, Timing};
 use capmesh_agent::DecideOptions;
-use capmesh_mesh::secure::FleetDir;
+use capmesh_mesh::secure::{FleetDir, SecureLink};
 use capmesh_mesh::{self as mesh, Topology};
 use capmesh_protocol::keys::Keys;
 use capmesh_protocol::messages::robot_to_observer::JobRecord;
@@ -100,7 +100,7 @@ pub const ROUTER: &str = "router";
 async fn open(topology: &Topology, secure: Option<&FleetDir>, name: &str) -> Result<Session> {
     let mut config = topology.config()?;
     if let Some(fleet) = secure {
-        fleet.apply(&mut config, name)?;
+        fleet.apply(&mut config, name, SecureLink::default())?;
     }
     zenoh::open(config)
         .await
@@ -125,7 +125,20 @@ impl Fleet {
             Some(dir) => Some(FleetDir::open(dir)?),
             None => None,
         };
-        let proto = if secure.is_some() { "tls" } else { "tcp" };
+        // A secure fleet links over QUIC (see `SecureLink` for why not TLS over TCP).
+        let link = SecureLink::default();
+        let proto = if secure.is_some() {
+            link.scheme()
+        } else {
+            "tcp"
+        };
+        let free_port = || {
+            if secure.is_some() {
+                mesh::free_local_udp_port()
+            } else {
+                mesh::free_local_port()
+            }
+        };
         let (router, topologies, client_topology, observer) = match &opts.mesh {
             Mesh::Router(endpoints) => {
                 if endpoints.is_empty() {
@@ -142,7 +155,7 @@ impl Fleet {
                 )
             }
             Mesh::EmbeddedRouter => {
-                let port = mesh::free_local_port()?;
+                let port = free_port()?;
                 let endpoint = format!("{proto}/127.0.0.1:{port}");
                 let router = open(
                     &Topology::Router {
@@ -166,7 +179,7 @@ impl Fleet {
             }
             Mesh::Peers => {
                 let ports = (0..=members.len())
-                    .map(|_| mesh::free_local_port())
+                    .map(|_| free_port())
                     .collect::<std::io::Result<Vec<u16>>>()?;
                 let endpoint = |p: u16| format!("{proto}/127.0.0.1:{p}");
                 let peer = |i: usize| Topology::Peer {

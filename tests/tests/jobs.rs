@@ -1336,42 +1336,35 @@ type Row = (
     Vec<String>,
 );
 
-/// Every injection of the paper's scenario run to its final record, on plain TCP or with the
-/// certificates of `secure`. With `expected`, a job whose record differs from it is said and
-/// run again, up to `tries` times in all (see the test below for why).
-async fn scenario_outcomes(
-    secure: Option<std::path::PathBuf>,
-    expected: Option<&[Row]>,
-    tries: usize,
-) -> (Vec<Row>, usize) {
+/// Every injection of the paper's scenario run once to its final record, on a fleet with
+/// the certificates of `secure`, with each record's reason (for the failure message).
+async fn scenario_outcomes(secure: Option<std::path::PathBuf>) -> Vec<(Row, Option<String>)> {
     let (s, sim) = paper_sim_secure("paper-secure", secure.clone()).await;
     assert_eq!(sim.fleet().secure().is_some(), secure.is_some());
-    let proto = if secure.is_some() { "tls/" } else { "tcp/" };
+    let proto = if secure.is_some() { "quic/" } else { "tcp/" };
     assert!(
         sim.fleet().endpoints().iter().all(|e| e.starts_with(proto)),
         "{:?}",
         sim.fleet().endpoints()
     );
     let mut records = Vec::new();
-    let mut retried = 0;
-    for (i, inj) in s.injections.iter().enumerate() {
+    for inj in &s.injections {
         let spec = s.job(&inj.job).unwrap();
-        let mut row = None;
-        for attempt in 1..=tries.max(1) {
-            let outcome = within(
-                &inj.job,
-                sim.run_job(JobRun {
-                    job: spec,
-                    agent: &inj.agent,
-                    method: inj.method,
-                    chain: false,
-                    mode: None,
-                }),
-            )
-            .await;
-            // A job that got no record at all is a difference like any other (and says why).
-            let got: Row = match outcome {
-                Ok(r) => (
+        let outcome = within(
+            &inj.job,
+            sim.run_job(JobRun {
+                job: spec,
+                agent: &inj.agent,
+                method: inj.method,
+                chain: false,
+                mode: None,
+            }),
+        )
+        .await;
+        // A job that got no record at all is a difference like any other (and says why).
+        records.push(match outcome {
+            Ok(r) => (
+                (
                     r.job.clone(),
                     r.agent.clone(),
                     r.method,
@@ -1380,7 +1373,10 @@ async fn scenario_outcomes(
                     r.helpers.clone(),
                     r.stack.clone(),
                 ),
-                Err(e) => (
+                r.reason.clone(),
+            ),
+            Err(e) => (
+                (
                     inj.job.clone(),
                     format!("{}: {e:#}", inj.agent),
                     inj.method,
@@ -1389,63 +1385,46 @@ async fn scenario_outcomes(
                     Vec::new(),
                     Vec::new(),
                 ),
-            };
-            tokio::time::sleep(Duration::from_millis(50)).await;
-            let want = expected.map(|e| &e[i]);
-            let agrees = want.is_none_or(|w| *w == got);
-            if !agrees && attempt < tries {
-                eprintln!(
-                    "secure: {} to {} differs (try {attempt}): {got:?}, plain {want:?}",
-                    inj.job, inj.agent
-                );
-                retried += 1;
-                // Let a robot that looked lost come back and the fleet settle.
-                tokio::time::sleep(Duration::from_millis(500)).await;
-                continue;
-            }
-            row = Some(got);
-            break;
-        }
-        records.push(row.expect("at least one try"));
+                None,
+            ),
+        });
+        tokio::time::sleep(Duration::from_millis(50)).await;
     }
     within("stop", sim.stop()).await;
-    (records, retried)
+    records
 }
 
-fn differences(plain: &[Row], secure: &[Row]) -> Vec<String> {
+/// The records that differ, each with the secure one's reason.
+fn differences(plain: &[(Row, Option<String>)], secure: &[(Row, Option<String>)]) -> Vec<String> {
     plain
         .iter()
         .zip(secure)
-        .filter(|(a, b)| a != b)
-        .map(|(a, b)| format!("plain {a:?}\n  secure {b:?}"))
+        .filter(|((a, _), (b, _))| a != b)
+        .map(|((a, _), (b, why))| {
+            let why = why.as_deref().unwrap_or("no reason given");
+            format!("plain {a:?}\n  secure {b:?} ({why})")
+        })
         .collect()
 }
 
 /// The paper's scenario (every injection run to its final record) on mutual TLS with the
-/// fleet's access control (`capmesh sim --secure`: a temporary fleet directory, the
-/// embedded router enforcing the rules on every robot's, the operator's and the physics
-/// stub's session) reaches the same decisions and outcomes as on plain TCP.
-///
-/// Zenoh 1.10's TLS link now and then closes a link mid-run ("TX task failed: handshake not
-/// complete", more often on a loaded machine) and the client reconnects; what was in flight
-/// is lost and a robot's liveliness drops for a moment, which can change a job's outcome (a
-/// failed action, a re-offer). `docs/benchmarks.md` has the measurements. So a job whose
-/// secure outcome differs is said and run again, up to three times: a difference the
-/// transport did not cause stays.
+/// fleet's access control (`capmesh sim --secure`: a temporary fleet directory, QUIC links,
+/// the embedded router enforcing the rules on every robot's, the operator's and the physics
+/// stub's session) reaches the same decisions and outcomes as on plain TCP, each job run
+/// once. (On zenoh 1.10.2's TLS links it did not: a link now and then failed a write and was
+/// closed, losing what was in flight; `docs/security.md`, "QUIC, not TLS over TCP".)
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_paper_scenario_decides_the_same_over_mtls_and_access_control() {
     let s = paper();
     let ids: Vec<String> = s.robots.iter().map(|r| r.id.clone()).collect();
     let dir = capmesh_orchestrator::certs::temporary("paper-secure", &ids).unwrap();
-    let (plain, _) = scenario_outcomes(None, None, 1).await;
+    let plain = scenario_outcomes(None).await;
     assert_eq!(plain.len(), s.injections.len());
     assert!(
-        plain.iter().filter(|r| r.3 == JobStatus::Done).count() >= 8,
+        plain.iter().filter(|(r, _)| r.3 == JobStatus::Done).count() >= 8,
         "{plain:?}"
     );
-    let (secure, retried) =
-        scenario_outcomes(Some(dir.path().to_path_buf()), Some(&plain), 3).await;
-    eprintln!("secure: {retried} job(s) run again");
+    let secure = scenario_outcomes(Some(dir.path().to_path_buf())).await;
     let differ = differences(&plain, &secure);
     assert!(
         differ.is_empty(),

@@ -1068,14 +1068,15 @@ fn peer_options(name: &str, dir: Option<&std::path::Path>) -> FleetOptions {
     opts
 }
 
-/// A session that tries to join `endpoints` as a peer with `tls` settings (`None`: plain
-/// TCP), giving up connecting at start after a second.
+/// A session that tries to join `endpoints` as a peer with `tls` settings over the fleet's
+/// own secure link (none: plain TCP to the same addresses, and then plain QUIC with no
+/// certificate), giving up connecting at start after a second.
 async fn stranger(endpoints: &[String], tls: &[(&str, String)]) -> zenoh::Session {
     let mut config = zenoh::Config::default();
     let endpoints: Vec<String> = if tls.is_empty() {
         endpoints
             .iter()
-            .map(|e| e.replacen("tls/", "tcp/", 1))
+            .flat_map(|e| [e.replacen("quic/", "tcp/", 1), e.clone()])
             .collect()
     } else {
         endpoints.to_vec()
@@ -1092,7 +1093,7 @@ async fn stranger(endpoints: &[String], tls: &[(&str, String)]) -> zenoh::Sessio
     }
     if !tls.is_empty() {
         config
-            .insert_json5("transport/link/protocols", "[\"tls\"]")
+            .insert_json5("transport/link/protocols", "[\"quic\"]")
             .unwrap();
         config
             .insert_json5("transport/link/tls/verify_name_on_connect", "false")
@@ -1170,7 +1171,7 @@ async fn a_secure_fleet_links_to_no_stranger() {
     let keys = fleet.keys().clone();
     let endpoints = fleet.endpoints();
     assert!(
-        endpoints.iter().all(|e| e.starts_with("tls/")),
+        endpoints.iter().all(|e| e.starts_with("quic/")),
         "{endpoints:?}"
     );
 
@@ -1204,9 +1205,9 @@ async fn a_secure_fleet_links_to_no_stranger() {
         ..Credentials::in_fleet_dir(other.path(), "M1")
     };
     let cases: Vec<(&str, Vec<(&str, String)>)> = vec![
-        ("plain TCP", Vec::new()),
+        ("plain TCP, QUIC with no certificate", Vec::new()),
         (
-            "TLS, no certificate",
+            "QUIC with the fleet's CA, no certificate",
             vec![("root_ca_certificate", fleet_ca.clone())],
         ),
         ("another CA's M1", with_cert(&foreign_creds)),
@@ -1353,7 +1354,15 @@ async fn fleet_peer(
     }
     .config()
     .unwrap();
-    fleet.secure().unwrap().apply(&mut config, name).unwrap();
+    fleet
+        .secure()
+        .unwrap()
+        .apply(
+            &mut config,
+            name,
+            capmesh_mesh::secure::SecureLink::default(),
+        )
+        .unwrap();
     within(name, async { zenoh::open(config).await })
         .await
         .unwrap()
@@ -1445,7 +1454,10 @@ async fn a_robots_certificate_speaks_only_for_that_robot() {
     let keys = fleet.keys().clone();
     // The viewer listens, so that the forger links to it too (peers do not route for each
     // other): everything the forger sends could reach it, and M2.
-    let viewer_at = format!("tls/127.0.0.1:{}", capmesh_mesh::free_local_port().unwrap());
+    let viewer_at = format!(
+        "quic/127.0.0.1:{}",
+        capmesh_mesh::free_local_udp_port().unwrap()
+    );
     let viewer = fleet_peer(&fleet, "viewer", std::slice::from_ref(&viewer_at), &[]).await;
     let statuses = within("M2 follows statuses", async {
         fleet

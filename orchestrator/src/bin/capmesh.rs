@@ -264,12 +264,14 @@ fn on_runtime<T, F: std::future::Future<Output = Result<T>>>(f: F) -> Result<T> 
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    // A secure fleet checks certificates against the fleet's CA and its rules, not names
-    // against addresses (`verify_name_on_connect: false`), which zenoh warns of on every link.
+    // Zenoh warns on every link of a secure fleet of what is meant (see the constant).
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
-                tracing_subscriber::EnvFilter::new("warn,zenoh_link_tls::utils=error")
+                tracing_subscriber::EnvFilter::new(format!(
+                    "warn,{}",
+                    capmesh_mesh::secure::QUIET_LINK_WARNINGS
+                ))
             }),
         )
         .with_writer(std::io::stderr)

@@ -12,7 +12,7 @@
 //! already there (unless `--new-ca` or `--reissue`) and adds the members it names.
 
 use crate::certs::{self, Plan};
-use anyhow::{anyhow, Result};
+use anyhow::Result;
 use capmesh_mesh::secure::{Member, Role};
 use std::path::PathBuf;
 
@@ -44,9 +44,14 @@ pub struct Args {
     #[arg(long = "router", value_name = "NAME")]
     pub routers: Vec<String>,
     /// Where robots, the world and routers listen (repeatable).
-    #[arg(long, value_name = "ENDPOINT", default_value = "tls/0.0.0.0:7447")]
+    ///
+    /// QUIC (`quic/`, UDP) by default; `tls/` (TCP) where UDP is blocked, but zenoh 1.10.2's
+    /// TLS link now and then drops a link under load (docs/security.md). Every endpoint of
+    /// a fleet uses the same one.
+    #[arg(long, value_name = "ENDPOINT", default_value = "quic/0.0.0.0:7447")]
     pub listen: Vec<String>,
-    /// Where every member connects (a router's or peers' tls/ endpoints; repeatable).
+    /// Where every member connects (a router's or peers' quic/ or tls/ endpoints;
+    /// repeatable).
     #[arg(long, value_name = "ENDPOINT")]
     pub connect: Vec<String>,
     /// Where the fleet directory will be on the machines (paths inside each zenoh.json5),
@@ -66,13 +71,6 @@ pub struct Args {
 
 /// Runs `capmesh certs`.
 pub fn run(args: Args) -> Result<()> {
-    for e in args.listen.iter().chain(&args.connect) {
-        if !e.starts_with("tls/") {
-            return Err(anyhow!(
-                "`{e}`: a secure fleet links over TLS only (tls/HOST:PORT)"
-            ));
-        }
-    }
     let mut robots = args.robots.clone();
     if robots.is_empty() {
         if let Some(path) = &args.scenario {

@@ -60,7 +60,7 @@ pub struct Args {
     rerun: Option<RerunTarget>,
     /// Mutual TLS and access control: a fleet CA and a certificate for every robot, the
     /// operator, the viewer, the world and the router in a temporary fleet directory
-    /// (`capmesh certs`), every link `tls/`, every session enforcing the fleet's rules.
+    /// (`capmesh certs`), every link `quic/`, every session enforcing the fleet's rules.
     #[arg(long)]
     secure: bool,
 }
