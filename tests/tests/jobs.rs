@@ -734,6 +734,58 @@ async fn a_helper_lost_mid_job_is_replaced_and_the_job_ends_done() {
     assert!(!robots_in(&g).contains("S1"), "S1 left the robot layer");
 }
 
+/// A helper lost while it holds a box: the world drops the box beside the lost robot's body
+/// (`World::power_down`), the team no longer takes it as located, looks for it, and the
+/// replacement picks it up; the job ends done. (Before, the new plan grasped at the box's
+/// old place and the job failed: "robot `S1`'s component 1 holds it".)
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_helper_lost_holding_a_box_drops_it_and_the_job_ends_done() {
+    let (s, sim, decisions) = slow_sim_watching("jobslostbox", "S2").await;
+    let lose_the_helper = async {
+        let r = committed(&decisions).await;
+        assert_eq!(r.helpers, strings(&["S1"]), "{r:?}");
+        let held = loop {
+            let body = sim.world().with_world(|w| w.body("S1")).unwrap();
+            if let Some((_, b)) = body.holding.first() {
+                break b.clone();
+            }
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        };
+        sim.fleet()
+            .robot("S1")
+            .unwrap()
+            .session()
+            .close()
+            .await
+            .unwrap();
+        held
+    };
+    let job = s.job("job2").unwrap();
+    let (record, held) = within("job2 with a helper lost holding a box", async {
+        tokio::join!(
+            sim.run_job(JobRun {
+                job,
+                agent: "S2",
+                method: Method::Passive,
+                chain: false,
+                mode: None,
+            }),
+            lose_the_helper
+        )
+    })
+    .await;
+    let record = record.unwrap();
+    assert_eq!(record.status, JobStatus::Done, "{record:?}");
+    assert!(record.rounds > 1, "a replacement round ran: {record:?}");
+    assert!(!record.helpers.contains(&"S1".to_string()), "{record:?}");
+    // S1's body stays where it stopped, holding nothing (the site, cleared at the end, took
+    // the box with it).
+    let s1 = sim.world().with_world(|w| w.body("S1")).unwrap();
+    assert!(s1.holding.is_empty(), "{held}: {s1:?}");
+    let g = sim.fleet().robot("S2").unwrap().team_graph().unwrap();
+    assert!(job_layer_done(&g), "the graph says the job is done");
+}
+
 /// A subcontract hands the job over: the helper does it as its own agent, and the robot
 /// that received it is free (idle) while the helper works; it reports the job done when
 /// the helper does.

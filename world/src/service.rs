@@ -22,6 +22,11 @@
 //!   simulated time while anything changes, and whenever the clock stops with changes not yet
 //!   shown (at most [`BODIES_PER_SNAPSHOT`] bodies per message).
 //!
+//! - **Robots that leave the mesh** (a liveliness subscriber on [`Keys::all_alive`]): when a
+//!   robot's token goes, its body powers down ([`World::power_down`]): its action stops
+//!   (its query is answered with why) and what it holds drops beside it, so that the team
+//!   that replaces it can pick the box up. A real robot's driver goes with its robot; this
+//!   is the simulation's stand-in for the body that stays on the floor.
 //! - **Job sites**, when asked ([`WorldService::serve_sites`], as `capmesh world` does): a
 //!   queryable on [`Keys::world_site`] lays out a job's site for an injector in another
 //!   process and clears it when the job is over.
@@ -298,10 +303,37 @@ impl WorldService {
                 }
             })
         };
+        // Robots that leave the mesh power down (`World::power_down`). Unbounded: a fleet's
+        // tokens all arrive at once when the watch starts, and a full FIFO would stall the
+        // session's receiving thread.
+        let alive_key = inner.keys.all_alive();
+        let alive = within(
+            format!("liveliness subscriber {alive_key}"),
+            inner
+                .session
+                .liveliness()
+                .declare_subscriber(alive_key.clone())
+                .history(true)
+                .with(flume::unbounded()),
+        )
+        .await?;
+        let watch = {
+            let inner = inner.clone();
+            tokio::spawn(async move {
+                while let Ok(sample) = alive.recv_async().await {
+                    if sample.kind() == zenoh::sample::SampleKind::Delete {
+                        let key = sample.key_expr().as_str();
+                        if let Some(robot) = inner.keys.robot_of(key) {
+                            robot_lost(&inner, robot).await;
+                        }
+                    }
+                }
+            })
+        };
         let clock = tokio::spawn(run_clock(inner.clone(), bodies));
         Ok(WorldService {
             inner,
-            tasks: vec![serve, greet, clock],
+            tasks: vec![serve, greet, watch, clock],
         })
     }
 
@@ -569,6 +601,27 @@ async fn handle_query(inner: &Inner, query: Query) {
         reply(query, &Message::Outcome(outcome)).await;
     }
     if let Some((query, outcome)) = immediate {
+        reply(query, &Message::Outcome(outcome)).await;
+    }
+}
+
+/// Robot `robot`'s liveliness token went: its body powers down (it stops, what it holds
+/// drops beside it), and the query of the action it was doing is answered with why.
+async fn robot_lost(inner: &Inner, robot: &str) {
+    let (stopped, dropped) = {
+        let mut st = inner.state();
+        let (outcome, dropped) = st
+            .world
+            .power_down(robot, "it left the mesh (its liveliness token went)");
+        st.waiting.remove(robot);
+        let query = st.pending.remove(robot).map(|(_, q)| q);
+        (query.zip(outcome), dropped)
+    };
+    if !dropped.is_empty() {
+        tracing::info!(robot, dropped = ?dropped, "world: a robot left the mesh; what it held drops beside it");
+    }
+    inner.wake.notify_one();
+    if let Some((query, outcome)) = stopped {
         reply(query, &Message::Outcome(outcome)).await;
     }
 }

@@ -362,10 +362,28 @@ async fn run_step(
     outcome
 }
 
-/// Removals of the robots (and their components) the graph has that are not in `team`.
+/// Removals of the robots (and their components) the graph has that are not in `team`, and
+/// of the observations that located what they held.
 fn gone_members(odkg: &Odkg, team: &Team) -> Vec<Observation> {
     let stays = |id: &str| team.members.iter().any(|m| m.id == id);
     let mut out = Vec::new();
+    // What a gone member held is somewhere near where it stopped (the world drops it from
+    // a lost robot's grippers), not where the team last saw it: not located, so that the
+    // plan looks for it again (the contact edges go with the member's nodes).
+    let edges = odkg.edges();
+    let dropped: BTreeSet<&NodeKey> = edges
+        .iter()
+        .filter(|e| e.relation == odkg::Relation::InContact)
+        .filter(|e| matches!(&e.from, NodeKey::Component { robot, .. } if !stays(robot)))
+        .map(|e| &e.to)
+        .collect();
+    for e in edges.iter().filter(|e| {
+        dropped.contains(&e.to)
+            && matches!(e.relation, odkg::Relation::Observe)
+            && matches!(&e.from, NodeKey::Component { robot, .. } if stays(robot))
+    }) {
+        out.push(Observation::RemoveEdge(e.clone()));
+    }
     for c in odkg.components() {
         if !stays(&c.robot) {
             out.push(Observation::RemoveNode(NodeKey::component(

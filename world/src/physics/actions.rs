@@ -319,6 +319,36 @@ impl World {
         })
     }
 
+    /// Where an object `half_units` wide (half its extent) dropped by a robot at floor pose
+    /// `at` lands: just beyond the robot's edge, in the first of eight directions (from its
+    /// front) that is level with it, clear of tables and other robots and of what was
+    /// dropped with it (`taken`); under the robot when none is.
+    pub(super) fn drop_spot(&self, at: [f64; 3], half_units: f64, taken: &[[f64; 2]]) -> [f64; 2] {
+        let centre = [at[0], at[1]];
+        let r = self.cfg.robot_radius_units;
+        let out = r + half_units + 0.05;
+        let floor = self.floor_at(centre);
+        (0..8)
+            .find_map(|k| {
+                let angle = at[2] + f64::from(k) * std::f64::consts::FRAC_PI_4;
+                let p = add(centre, [out * angle.cos(), out * angle.sin()]);
+                let level = (self.floor_at(p) - floor).abs() <= self.cfg.max_step_units + 1e-9;
+                let clear = r + half_units;
+                let clear_of_robots = self.robot_index.near(p, clear).into_iter().all(|o| {
+                    let q = self.robots[o].pose;
+                    dist([q[0], q[1]], centre) < 1e-6 || dist([q[0], q[1]], p) >= clear
+                });
+                let table_clear = self.cfg.table_radius_units + half_units;
+                let clear_of_tables = self
+                    .tables_near(p, table_clear)
+                    .into_iter()
+                    .all(|t| dist(t, p) >= table_clear);
+                let clear_of_taken = taken.iter().all(|t| dist(*t, p) >= 2.0 * half_units);
+                (level && clear_of_robots && clear_of_tables && clear_of_taken).then_some(p)
+            })
+            .unwrap_or(centre)
+    }
+
     pub(super) fn detect(&self, id: &str, component: u32) -> Vec<Seen> {
         let r = &self.robots[id];
         let Some(c) = r.spec.model.components.get(component as usize) else {

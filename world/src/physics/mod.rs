@@ -108,6 +108,11 @@
 //!   step higher than `max_step_units` from the tower's floor.
 //! - Every timed action that runs to its end drains the acting robot's battery by
 //!   `drain_pct_per_action` (0.2).
+//! - **A robot that is gone** ([`World::power_down`]; the service calls it when the robot's
+//!   liveliness token goes) stops where it is, and its grippers open: each box it held lands
+//!   on the floor just beyond its edge (`robot_radius_units` + the box's half extent +
+//!   0.05), in the first of 8 directions from its front that is level and clear of tables,
+//!   robots and the other boxes it dropped, resting on its site's ground. Its body stays.
 //!
 //! # Sites
 //!
@@ -459,6 +464,65 @@ impl World {
             )),
             Vec::new(),
         ))
+    }
+
+    /// Robot `id` is gone (in a simulation: its session left the mesh, so nothing drives
+    /// its body any more). It stops where it is (its action ends, failed, with `why`), and
+    /// its grippers open: each box it holds drops to the floor beside it (see
+    /// `drop_spot`), resting on its site's ground, where another robot can reach it.
+    /// The body stays, an obstacle like any standing robot. Returns the stopped action's
+    /// outcome, if one was running, and the boxes dropped.
+    pub fn power_down(&mut self, id: &str, why: &str) -> (Option<Outcome>, Vec<String>) {
+        let Some(r) = self.robots.get_mut(id) else {
+            return (None, Vec::new());
+        };
+        let stopped = r.action.take();
+        let holding = std::mem::take(&mut r.holding);
+        let floor_pose = self.robots[&self.bottom_of(id)].pose;
+        self.nav.remove(id);
+        self.dirty.insert(id.to_string());
+        let stopped = stopped.map(|(action_id, _)| {
+            self.outcome(
+                id,
+                action_id,
+                Some(format!(
+                    "robot `{id}` stopped during action {action_id}: {why}"
+                )),
+                Vec::new(),
+            )
+        });
+        let mut dropped = Vec::new();
+        let mut taken: Vec<[f64; 2]> = Vec::new();
+        for (_, object) in holding {
+            self.held.remove(&object);
+            let half = self
+                .objects
+                .get(&object)
+                .map_or(0.0, |o| rules::half_extent_units(&o.attributes));
+            let spot = self.drop_spot(floor_pose, half, &taken);
+            taken.push(spot);
+            let ground = self
+                .sites
+                .iter()
+                .find(|(_, ids)| ids.contains(&object))
+                .map(|(prefix, _)| format!("{prefix}.ground"))
+                .filter(|g| self.objects.contains_key(g));
+            let floor = self.floor_at(spot);
+            if let Some(o) = self.objects.get_mut(&object) {
+                o.attributes.location = [spot[0], floor, spot[1]];
+            }
+            match ground {
+                Some(g) => {
+                    self.on.insert(object.clone(), g);
+                }
+                None => {
+                    self.on.remove(&object);
+                }
+            }
+            self.objects_dirty = true;
+            dropped.push(object);
+        }
+        (stopped, dropped)
     }
 
     /// A body as its robot knows it.
@@ -1343,6 +1407,66 @@ mod tests {
         assert_eq!(o.body.base_height_units, 0.0);
         assert!((dist(xz_of(&w, "M1"), xz_of(&w, "L1")) - 1.2).abs() < 1e-9);
         assert_eq!(w.tower_of("L1"), vec!["L1".to_string()]);
+    }
+
+    #[test]
+    fn a_robot_that_is_gone_stops_and_drops_what_it_holds_within_reach() {
+        let mut w = world_with(&[("M1", "M1", [-1.5, 0.0]), ("M2", "M1", [-1.5, 3.0])]);
+        w.add_site("s", &task(1, 0, 1.0), [0.0, 0.0], [8.0, 0.0]);
+        let grasp = |robot: &str, id| {
+            act(
+                robot,
+                id,
+                Command::Grasp {
+                    component: 1,
+                    object: "s.box1".into(),
+                },
+            )
+        };
+        let o = one(&mut w, grasp("M1", 1)).unwrap();
+        assert_eq!(o.error, None, "{o:?}");
+        // On its way to the place with the box, M1 is gone.
+        w.submit(move_to("M1", [8.0, 1.5], 0.3)).unwrap();
+        for _ in 0..40 {
+            w.step();
+        }
+        assert!(w.is_acting("M1"));
+        let (stopped, dropped) = w.power_down("M1", "it left the mesh");
+        let stopped = stopped.expect("the move was running");
+        assert!(
+            stopped
+                .error
+                .as_deref()
+                .unwrap()
+                .contains("it left the mesh"),
+            "{stopped:?}"
+        );
+        assert_eq!(dropped, vec!["s.box1".to_string()]);
+        assert!(!w.is_acting("M1") && !w.busy());
+        assert_eq!(w.body("M1").unwrap().holding, Vec::new());
+        assert_eq!(w.holder_of("s.box1"), None);
+        assert_eq!(w.support_of("s.box1"), Some("s.ground"));
+        let at = w.object("s.box1").unwrap().attributes.clone();
+        assert_eq!(at.location[1], 0.0, "on the floor");
+        let from_m1 = dist([at.location[0], at.location[2]], xz_of(&w, "M1"));
+        assert!((from_m1 - (0.4 + 0.25 + 0.05)).abs() < 1e-9, "{from_m1}");
+        // M2 drives there and picks it up, M1 still standing beside it.
+        let o = one(
+            &mut w,
+            move_to(
+                "M2",
+                [at.location[0], at.location[2]],
+                rules::approach_within_units(&at),
+            ),
+        )
+        .unwrap();
+        assert_eq!(o.error, None, "{o:?}");
+        let o = one(&mut w, grasp("M2", 3)).unwrap();
+        assert_eq!(o.error, None, "{o:?}");
+        assert_eq!(w.holder_of("s.box1"), Some(("M2", 1)));
+        // Gone twice, or holding nothing: nothing more happens.
+        assert_eq!(w.power_down("M1", "again"), (None, Vec::new()));
+        assert_eq!(w.power_down("nobody", "never here"), (None, Vec::new()));
     }
 
     #[test]
