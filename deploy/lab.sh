@@ -5,7 +5,7 @@
 #   deploy/lab.sh [--hosts N] [--scenario NAME] [--loss PCT,PCT,...] [--rate RATE]
 #                 [--aarch64 ID,...|none] [--time-scale X] [--timeout S] [--json]
 #                 [--keep-logs DIR] [--bin-dir DIR] [--pi-agent PATH] [--pi-sysroot DIR]
-#                 [--zenohd PATH] [--robots N] [--fleet-rounds R]
+#                 [--zenohd PATH] [--robots N] [--fleet-rounds R] [--secure]
 #
 # The hosts (N in all, default 4, at least 2), each a network namespace whose only link,
 # named wlan0 as on a Pi, is a veth on one bridge (the Wi-Fi; the bridge lives in a namespace
@@ -39,9 +39,10 @@
 #   link-down       router; Job 2 to S2 (its partner S1 is on the last Pi) at real time
 #                   (--time-scale 1); 0.5 s after the offer (CAPMESH_LAB_DOWN_AT_S) the last
 #                   Pi's link goes down for 20 s. S2 must replace S1 (a second favor round,
-#                   another partner) and the job must end: done, or failed because S1 was
-#                   cut off holding a box (which the new team cannot move; the summary's
-#                   checks say which). S1, back on the mesh, must be idle: it takes Job 2
+#                   another partner) and the job must end: done (S1 cut off holding a box:
+#                   the world drops it when S1's token goes, and the new team picks it up),
+#                   or failed because the box stayed with S1 (the summary's checks say
+#                   which). S1, back on the mesh, must be idle: it takes Job 2
 #                   itself and does it.
 #   router-restart  router; the paper's jobs, then zenohd is stopped and started again, then
 #                   the paper's jobs again: the clients reconnect by themselves.
@@ -52,6 +53,13 @@
 #                   Prints per host the fleet's sessions-open time and RSS and zenohd's RSS,
 #                   and Phase 1 p50/p99 over the offers. No link shaping.
 #
+# --secure (router, link-down, router-restart): a fleet with certificates, as
+# docs/security.md says to deploy one. `capmesh certs` makes a fleet directory for the
+# paper's robots, the router (`zenohd`), the world and the operator; every session links over
+# QUIC with mutual TLS and the fleet's access control, which zenohd enforces: zenohd runs the
+# router's zenoh.json5, each robot the ExecStart command line with its own zenoh.json5 and
+# `--mode client` (a client of the laptop's zenohd), the world and the injector theirs.
+#
 # Output: a summary per loss level on stderr; with --json, one JSON object on stdout:
 # scenario, hosts, pi_hosts, robots, aarch64_robots, aarch64, jobs_total, jobs_done,
 # jobs_infeasible, jobs_expected_done, aarch64_helped, levels (per loss level: loss_pct,
@@ -60,7 +68,8 @@
 #
 # Exit codes: 0 every job the fleet can do was done (Job 1 to B1 is infeasible, as in the
 # paper), one of them with an aarch64 helper (when there are aarch64 robots), and the
-# scenario's own checks passed; 1 something failed (the message says what; the processes'
+# scenario's own checks passed (fleet: some offer got its Phase 1 outcome); 1 something
+# failed (the message says what; the processes'
 # logs are printed, or kept with --keep-logs); 2 bad arguments or a missing tool or binary.
 # Bounded: it gives up after --timeout seconds (default 900). However it stops, it stops
 # every process it started and deletes every namespace it made (trap on EXIT).
@@ -82,6 +91,7 @@ pi_sysroot="${CAPMESH_CACHE:-$HOME/.cache/capmesh}/pi-root/usr/aarch64-linux-gnu
 zenohd=""
 fleet_robots=1000
 fleet_rounds=3
+secure=0
 
 usage() { sed -n '2,/^set -euo/p' "$0" | sed '$d; s/^# \{0,1\}//'; }
 bad() { echo "lab: $*" >&2; exit 2; }
@@ -104,6 +114,7 @@ while [ $# -gt 0 ]; do
     --zenohd) need_value "$1" $#; zenohd=$2; shift 2 ;;
     --robots) need_value "$1" $#; fleet_robots=$2; shift 2 ;;
     --fleet-rounds) need_value "$1" $#; fleet_rounds=$2; shift 2 ;;
+    --secure) secure=1; shift ;;
     -h|--help) usage; exit 0 ;;
     *) bad "unknown argument '$1' (see --help)" ;;
   esac
@@ -144,6 +155,10 @@ agent="$bin_dir/capmesh-agent"
 router_scenario=0
 case "$scenario" in router|link-down|router-restart|fleet) router_scenario=1 ;; esac
 [ "$scenario" = fleet ] && aarch64=none
+if [ "$secure" = 1 ]; then
+  case "$scenario" in router|link-down|router-restart) ;;
+    *) bad "--secure: only with the router scenarios (router, link-down, router-restart)" ;; esac
+fi
 if [ "$router_scenario" = 1 ]; then
   if [ -z "$zenohd" ]; then
     zenohd=$(command -v zenohd || true)
@@ -338,7 +353,18 @@ stop() {
 
 # The laptop's own sessions (world, injector, alive): clients of zenohd on loopback, or peers
 # with the shipped peer file, linked to the world's port.
-if [ "$router_scenario" = 1 ]; then
+fleet_dir="$work/fleet"
+if [ "$secure" = 1 ]; then
+  # The fleet's certificates and rules: every robot, the router, the world, the operator (the
+  # injector) and the viewer (`capmesh alive`, which only watches).
+  certs_args=(certs --dir "$fleet_dir" --fleet capmesh --router zenohd
+    --listen quic/0.0.0.0:7447 --connect quic/192.168.1.10:7447)
+  for id in "${robots[@]}"; do certs_args+=(--robot "$id"); done
+  "$capmesh" "${certs_args[@]}" >"$logs/certs.log" 2>&1 || fail "capmesh certs failed (see its log)"
+  laptop_mesh=(--zenoh-config "$fleet_dir/operator/zenoh.json5" --mode client --connect quic/127.0.0.1:7447)
+  viewer_mesh=(--zenoh-config "$fleet_dir/viewer/zenoh.json5" --mode client --connect quic/127.0.0.1:7447)
+  world_mesh=(--zenoh-config "$fleet_dir/world/zenoh.json5" --mode client --connect quic/127.0.0.1:7447)
+elif [ "$router_scenario" = 1 ]; then
   laptop_mesh=(--mode client --connect tcp/127.0.0.1:7447)
   world_mesh=(--mode client --connect tcp/127.0.0.1:7447)
 else
@@ -350,15 +376,29 @@ else
     --listen "tcp/0.0.0.0:7448#iface=wlan0" --connect tcp/192.168.1.10:7447)
 fi
 
+router_listens() {
+  if [ "$secure" = 1 ]; then
+    in_ns 0 ss -Hlun 'sport = :7447' 2>/dev/null | grep -q .
+  else
+    in_ns 0 bash -c 'exec 3<>/dev/tcp/127.0.0.1/7447' 2>/dev/null
+  fi
+}
 start_router() {
-  start zenohd 0 RUST_LOG=warn -- "$zenohd" --config "$repo/deploy/zenoh/router.json5"
+  if [ "$secure" = 1 ]; then
+    # The router's own file (router mode, the fleet's rules, QUIC on 7447); it connects to
+    # no one (the file's connect list is the robots' way to it).
+    start zenohd 0 RUST_LOG=warn -- "$zenohd" --config "$fleet_dir/zenohd/zenoh.json5" \
+      --cfg 'connect/endpoints:[]'
+  else
+    start zenohd 0 RUST_LOG=warn -- "$zenohd" --config "$repo/deploy/zenoh/router.json5"
+  fi
   # The laptop's own clients (world, injector) give up at once without their router.
   for _ in $(seq 1 150); do
-    in_ns 0 bash -c 'exec 3<>/dev/tcp/127.0.0.1/7447' 2>/dev/null && return 0
+    router_listens && return 0
     kill -0 "${pid_of[zenohd]}" 2>/dev/null || fail "zenohd exited (see its log)"
     sleep 0.2
   done
-  fail "zenohd does not listen on 127.0.0.1:7447 after 30 s"
+  fail "zenohd does not listen on port 7447 after 30 s"
 }
 world_runs=0
 start_world() {
@@ -378,6 +418,7 @@ start_robot() {
   else
     cmd=("$agent")
   fi
+  [ "$secure" = 1 ] && zenoh_file="$fleet_dir/$id/zenoh.json5"
   for word in "${exec_words[@]:1}"; do
     case "$word" in
       /etc/capmesh/robot.toml) cmd+=("$repo/deploy/robots/$id.toml") ;;
@@ -385,6 +426,7 @@ start_robot() {
       *) cmd+=("$word") ;;
     esac
   done
+  [ "$secure" = 1 ] && cmd+=(--mode client)
   if [ "$router_scenario" = 0 ] && [ "${port_of[$id]}" != 7447 ]; then
     cmd+=(--listen "tcp/0.0.0.0:${port_of[$id]}#iface=wlan0")
   fi
@@ -401,7 +443,9 @@ capmesh_laptop() {
 }
 wait_alive() {
   # wait_alive ID,... SECONDS
-  if ! capmesh_laptop "$work/alive.json" alive --robots "$1" --timeout-ms "$(($2 * 1000))" --json "${laptop_mesh[@]}"; then
+  local mesh=("${laptop_mesh[@]}")
+  [ "$secure" = 1 ] && mesh=("${viewer_mesh[@]}")
+  if ! capmesh_laptop "$work/alive.json" alive --robots "$1" --timeout-ms "$(($2 * 1000))" --json "${mesh[@]}"; then
     fail "robots not on the mesh after $2 s: $(python3 -c 'import json,sys; print(", ".join(json.load(open(sys.argv[1]))["missing"]))' "$work/alive.json" 2>/dev/null || echo "?")"
   fi
 }
@@ -516,6 +560,8 @@ EOF
 )
   say "$summary"
   [ "$json" = 1 ] && echo "$summary"
+  ok=$(python3 -c 'import json,sys; print(json.loads(sys.argv[1])["ok"])' "$summary")
+  [ "$ok" = True ] || fail "no offer of the fleet scenario got a Phase 1 outcome"
   exit 0
 fi
 
@@ -626,8 +672,8 @@ esac
 check_running
 
 # --- Summary ------------------------------------------------------------------------------------
-summary=$(python3 - "$results" "$scenario" "$hosts" "${#robots[@]}" "$aarch64" "$(now)" "$(IFS='|'; echo "${checks[*]:-}")" <<'EOF'
-import json, math, sys
+summary=$(LAB_SECURE=$secure python3 - "$results" "$scenario" "$hosts" "${#robots[@]}" "$aarch64" "$(now)" "$(IFS='|'; echo "${checks[*]:-}")" <<'EOF'
+import json, math, os, sys
 path, scenario, hosts, robots, aarch64, elapsed, checks = sys.argv[1:8]
 rows = [json.loads(l) for l in open(path)]
 # link-down: only the last try of S1's own job counts (the ones before found it still busy).
@@ -676,7 +722,8 @@ infeasible = sum(1 for r in rows if r["record"].get("status") == "infeasible")
 paper_jobs = scenario != "link-down"
 ok = done >= expected_done and (not arm or not paper_jobs or bool(helped))
 summary = {
-    "scenario": scenario, "hosts": int(hosts), "pi_hosts": int(hosts) - 1,
+    "scenario": scenario, "secure": os.environ.get("LAB_SECURE") == "1",
+    "hosts": int(hosts), "pi_hosts": int(hosts) - 1,
     "robots": int(robots), "aarch64_robots": len(arm), "aarch64": arm,
     "jobs_total": len(rows), "jobs_done": done, "jobs_infeasible": infeasible,
     "jobs_expected_done": expected_done, "aarch64_helped": helped,
@@ -689,8 +736,9 @@ EOF
 python3 - "$summary" >&2 <<'EOF'
 import json, sys
 s = json.loads(sys.argv[1])
-print("lab: %d hosts, %d robots (%d aarch64): %d of %d jobs done (%d infeasible; %d expected done)"
-      % (s["hosts"], s["robots"], s["aarch64_robots"], s["jobs_done"], s["jobs_total"],
+print("lab: %d hosts, %d robots (%d aarch64)%s: %d of %d jobs done (%d infeasible; %d expected done)"
+      % (s["hosts"], s["robots"], s["aarch64_robots"],
+         ", mTLS + ACL over QUIC" if s["secure"] else "", s["jobs_done"], s["jobs_total"],
          s["jobs_infeasible"], s["jobs_expected_done"]))
 for l in s["levels"]:
     what = ("loss %d%%" % l["loss_pct"]) if "loss_pct" in l else l["phase"]

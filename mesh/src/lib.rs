@@ -205,7 +205,8 @@ impl Mode {
 /// `--connect`, and multicast scouting off unless `--multicast`. With `--zenoh-config FILE`
 /// the file is used as it is and each flag that is given overrides that one setting
 /// (`--listen`/`--connect` replace the file's whole endpoint list, `--multicast` turns
-/// scouting on; a flag that is not given leaves the file's setting alone).
+/// scouting on, `--mode client` also empties the file's listen list: a client does not
+/// listen; a flag that is not given leaves the file's setting alone).
 #[derive(clap::Args, Debug, Clone, Default, PartialEq, Eq)]
 // Without these, clap makes the comment above the long help of the tool that flattens this.
 #[command(about = None, long_about = None)]
@@ -264,6 +265,18 @@ impl MeshArgs {
                 let mut config = Topology::File(path.clone()).config()?;
                 if let Some(mode) = self.mode {
                     set(&mut config, "--mode", "mode", &format!("{:?}", mode.name()))?;
+                    // A client does not listen (as without a file): `--mode client` makes a
+                    // peer's file, e.g. one `capmesh certs` wrote, a client of `--connect`.
+                    if mode == Mode::Client {
+                        if !self.listen.is_empty() {
+                            return Err(flag_error(
+                                "--listen",
+                                "a client session does not listen (use --mode peer, or drop --listen)"
+                                    .to_string(),
+                            ));
+                        }
+                        set(&mut config, "--mode", "listen/endpoints", "[]")?;
+                    }
                 }
                 if !self.listen.is_empty() {
                     set(
@@ -471,5 +484,46 @@ mod tests {
         let a = args(Some(Mode::Client), &[], &["tcp/127.0.0.1:7447"]);
         assert_eq!(mode(a.zenoh_config(Mode::Peer).unwrap()), "\"client\"");
         assert!(!a.reaches_nothing() && MeshArgs::default().reaches_nothing());
+    }
+
+    #[test]
+    fn mode_client_makes_a_peers_file_a_client_that_does_not_listen() {
+        let dir = std::env::temp_dir().join(format!("capmesh-mesh-args-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("peer.json5");
+        std::fs::write(
+            &file,
+            r#"{ mode: "peer", listen: { endpoints: ["tcp/0.0.0.0:7447"] },
+                 connect: { endpoints: ["tcp/192.168.1.21:7447"] } }"#,
+        )
+        .unwrap();
+        let with_file = |mode, listen: &[&str], connect: &[&str]| MeshArgs {
+            zenoh_config: Some(file.clone()),
+            ..args(mode, listen, connect)
+        };
+        let c = with_file(Some(Mode::Client), &[], &["tcp/192.168.1.10:7447"])
+            .zenoh_config(Mode::Peer)
+            .unwrap();
+        assert_eq!(c.get_json("mode").unwrap(), "\"client\"");
+        assert_eq!(c.get_json("listen/endpoints").unwrap(), "[]");
+        assert_eq!(
+            c.get_json("connect/endpoints").unwrap(),
+            "[\"tcp/192.168.1.10:7447\"]"
+        );
+        // Without --mode the file's peer listens as it says.
+        let c = with_file(None, &[], &[]).zenoh_config(Mode::Peer).unwrap();
+        assert_eq!(
+            c.get_json("listen/endpoints").unwrap(),
+            "[\"tcp/0.0.0.0:7447\"]"
+        );
+        let e = with_file(Some(Mode::Client), &["tcp/0.0.0.0:7448"], &[])
+            .zenoh_config(Mode::Peer)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.starts_with("--listen: a client session does not listen"),
+            "{e}"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -40,6 +40,29 @@ use std::path::{Path, PathBuf};
 pub const QUIET_LINK_WARNINGS: &str = "zenoh_link_tls::utils=error,\
 zenoh_link_commons::quic::utils=error,zenoh::net::routing::interceptor::access_control=error";
 
+/// A binary's log directives: `rust_log` (the `RUST_LOG` variable) or else `default`, then
+/// each of [`QUIET_LINK_WARNINGS`] whose target they do not name already (so that a
+/// systemd unit's `RUST_LOG=info,zenoh=warn` stays quiet, and `RUST_LOG=zenoh_link_tls=debug`
+/// still shows that crate's debug lines).
+pub fn log_directives(rust_log: Option<&str>, default: &str) -> String {
+    let base = rust_log.filter(|r| !r.trim().is_empty()).unwrap_or(default);
+    let mut out = base.to_string();
+    for quiet in QUIET_LINK_WARNINGS.split(',') {
+        let target = quiet.split('=').next().unwrap_or_default();
+        // The crate a target belongs to: a directive on the crate or the target itself wins.
+        let krate = target.split("::").next().unwrap_or_default();
+        let named = base.split(',').any(|d| {
+            let t = d.split('=').next().unwrap_or_default().trim();
+            t == target || (t == krate && krate != "zenoh")
+        });
+        if !named {
+            out.push(',');
+            out.push_str(quiet);
+        }
+    }
+    out
+}
+
 /// What a member of the fleet is, and so what the rules let it say.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum Role {
@@ -656,6 +679,27 @@ mod tests {
         assert_eq!(
             config.get_json("transport/link/protocols").unwrap(),
             "[\"tls\"]"
+        );
+    }
+
+    #[test]
+    fn link_warnings_are_quiet_unless_rust_log_names_them() {
+        let d = log_directives(None, "warn");
+        assert_eq!(d, format!("warn,{QUIET_LINK_WARNINGS}"));
+        // The systemd unit's: zenoh=warn names zenoh's crate only, the links stay quiet.
+        let d = log_directives(Some("info,zenoh=warn"), "warn");
+        assert!(
+            d.starts_with("info,zenoh=warn,") && d.contains("quic::utils=error"),
+            "{d}"
+        );
+        assert!(d.contains("access_control=error"), "{d}");
+        // Asked for by name: left alone.
+        let d = log_directives(Some("zenoh_link_tls=debug"), "warn");
+        assert!(!d.contains("zenoh_link_tls::utils=error"), "{d}");
+        assert!(d.contains("zenoh_link_commons::quic::utils=error"), "{d}");
+        assert_eq!(
+            log_directives(Some(" "), "warn"),
+            log_directives(None, "warn")
         );
     }
 

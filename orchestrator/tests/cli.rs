@@ -1113,6 +1113,18 @@ fn lab_ran_the_paper_jobs(v: &Value, levels: usize) {
     );
 }
 
+/// The lab's default with certificates (`--secure`): the fleet directory of `capmesh
+/// certs`, every session a QUIC client of zenohd with mutual TLS and the fleet's access
+/// control, which zenohd enforces; the aarch64 robots too. The paper's jobs at 0 and 5% loss.
+#[test]
+#[ignore = "needs root, netns, zenohd and the Pi binary; .ci/run runs it"]
+fn lab_router_secure_mtls_and_access_control_over_quic() {
+    let v = lab("router", &["--hosts", "4", "--secure", "--loss", "0,5"]);
+    assert_eq!(v["secure"], true, "{v}");
+    assert_eq!(v["aarch64_robots"], 2, "{v}");
+    lab_ran_the_paper_jobs(&v, 2);
+}
+
 /// The lab's default: robots as clients of zenohd, 4 hosts, loss 0, 2 and 5%.
 #[test]
 #[ignore = "needs root, netns, zenohd and the Pi binary; .ci/run runs it"]

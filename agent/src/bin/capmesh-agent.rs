@@ -323,14 +323,12 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     // Zenoh warns on every link of a secure fleet of what is meant (see the constant).
     tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
-                tracing_subscriber::EnvFilter::new(format!(
-                    "info,zenoh=warn,{}",
-                    capmesh_mesh::secure::QUIET_LINK_WARNINGS
-                ))
-            }),
-        )
+        .with_env_filter(tracing_subscriber::EnvFilter::new(
+            capmesh_mesh::secure::log_directives(
+                std::env::var("RUST_LOG").ok().as_deref(),
+                "info,zenoh=warn",
+            ),
+        ))
         .with_writer(std::io::stderr)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
