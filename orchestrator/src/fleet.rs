@@ -96,6 +96,10 @@ pub const WORLD: &str = "world";
 /// The identity of the embedded router in a secure fleet.
 pub const ROUTER: &str = "router";
 
+/// How long [`Fleet::start`] waits, once its robots are started, for the fleet's client to
+/// see every robot's liveliness token.
+pub const VISIBLE_TIMEOUT: Duration = Duration::from_secs(30);
+
 /// Opens a session of `topology`; in a secure fleet as `name` (its certificate, the rules).
 async fn open(topology: &Topology, secure: Option<&FleetDir>, name: &str) -> Result<Session> {
     let mut config = topology.config()?;
@@ -108,7 +112,9 @@ async fn open(topology: &Topology, secure: Option<&FleetDir>, name: &str) -> Res
 }
 
 impl Fleet {
-    /// Starts the mesh and every robot; returns once all are declared.
+    /// Starts the mesh and every robot; returns once the fleet's client sees every robot's
+    /// liveliness token (so that an offer to any of them is routed), or fails naming the
+    /// robots it does not see after [`VISIBLE_TIMEOUT`].
     pub async fn start(members: Vec<Member>, opts: &FleetOptions) -> Result<Fleet> {
         Self::start_with_progress(members, opts, |_| {}).await
     }
@@ -232,8 +238,36 @@ impl Fleet {
                 opened(1);
             }
         }
-        // Let declarations propagate through the router before the first request.
-        tokio::time::sleep(Duration::from_millis(200)).await;
+        // Every robot declares its liveliness token after its queryables, on the same session
+        // (`Robot::start`): once the client sees a robot's token, the router knows where to
+        // route an offer to it. A fixed pause here was not always enough: on a secure fleet
+        // (QUIC handshakes, access control) the first offer once found no queryable yet.
+        let ids: std::collections::BTreeSet<String> = robots.keys().cloned().collect();
+        let deadline = tokio::time::Instant::now() + VISIBLE_TIMEOUT;
+        loop {
+            let live = crate::follow::live_robots(&client, &keys).await;
+            let missing: Vec<&String> = ids.difference(&live).collect();
+            if missing.is_empty() {
+                break;
+            }
+            if tokio::time::Instant::now() >= deadline {
+                let shown: Vec<&str> = missing.iter().take(5).map(|s| s.as_str()).collect();
+                return Err(anyhow!(
+                    "{} of {} robot(s) not seen by the fleet's client {} s after they started \
+                     (their liveliness tokens: {}{})",
+                    missing.len(),
+                    ids.len(),
+                    VISIBLE_TIMEOUT.as_secs(),
+                    shown.join(", "),
+                    if missing.len() > shown.len() {
+                        ", ..."
+                    } else {
+                        ""
+                    }
+                ));
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
         Ok(Fleet {
             keys,
             router,
@@ -373,6 +407,12 @@ impl Fleet {
 /// reply that is `agent`'s record of this offer. Replies that do not decode, of another kind,
 /// or from another robot or offer (a forger answering on the robot's key) are skipped and
 /// counted; the offer fails only when no such record comes within `timeout`.
+///
+/// An offer that reaches nobody (the query ends at once with no reply: no queryable on the
+/// robot's offer key is known yet where the query was routed, as just after the robot
+/// joined) is asked again every [`OFFER_RETRY`] until `timeout`. A robot that gets an offer
+/// always answers it, so an offer that ended with no reply was not received, and asking
+/// again cannot hand it over twice.
 pub async fn offer(
     session: &Session,
     keys: &Keys,
@@ -381,21 +421,35 @@ pub async fn offer(
     timeout: Duration,
 ) -> Result<JobRecord> {
     let message = Message::JobOffer(job_offer.clone());
-    let mut replies = mesh::call(session, &keys.offer(agent), &message, timeout)
-        .await
-        .map_err(|e| anyhow!("offer to {agent}: {e}"))?;
+    let deadline = tokio::time::Instant::now() + timeout;
     let mut skipped = Vec::new();
-    while let Some(reply) = replies.recv_raw().await {
-        match reply.message {
-            Ok(Message::JobRecord(r)) if r.agent == agent && r.offer_id == job_offer.offer_id => {
-                return Ok(r)
+    let mut asked = 0u32;
+    loop {
+        let left = deadline.saturating_duration_since(tokio::time::Instant::now());
+        asked += 1;
+        let mut replies = mesh::call(session, &keys.offer(agent), &message, left)
+            .await
+            .map_err(|e| anyhow!("offer to {agent}: {e}"))?;
+        let mut answered = false;
+        while let Some(reply) = replies.recv_raw().await {
+            answered = true;
+            match reply.message {
+                Ok(Message::JobRecord(r))
+                    if r.agent == agent && r.offer_id == job_offer.offer_id =>
+                {
+                    return Ok(r)
+                }
+                Ok(Message::JobRecord(r)) => {
+                    skipped.push(format!("a record of {} for offer {}", r.agent, r.offer_id))
+                }
+                Ok(other) => skipped.push(format!("a {} message", other.kind())),
+                Err(e) => skipped.push(format!("bytes that do not decode ({e})")),
             }
-            Ok(Message::JobRecord(r)) => {
-                skipped.push(format!("a record of {} for offer {}", r.agent, r.offer_id))
-            }
-            Ok(other) => skipped.push(format!("a {} message", other.kind())),
-            Err(e) => skipped.push(format!("bytes that do not decode ({e})")),
         }
+        if answered || tokio::time::Instant::now() + OFFER_RETRY >= deadline {
+            break;
+        }
+        tokio::time::sleep(OFFER_RETRY).await;
     }
     let skipped = if skipped.is_empty() {
         String::new()
@@ -403,8 +457,16 @@ pub async fn offer(
         skipped.truncate(4);
         format!(" (skipped: {})", skipped.join("; "))
     };
+    let tries = if asked > 1 {
+        format!(", asked {asked} times")
+    } else {
+        String::new()
+    };
     Err(anyhow!(
-        "no robot `{agent}` answered within {} ms{skipped}",
+        "no robot `{agent}` answered within {} ms{tries}{skipped}",
         timeout.as_millis()
     ))
 }
+
+/// How soon an offer that reached nobody is asked again ([`offer`]).
+pub const OFFER_RETRY: Duration = Duration::from_millis(100);

@@ -690,6 +690,43 @@ async fn committed(decisions: &Decisions) -> JobRecord {
     }
 }
 
+/// Takes robot `id` off the mesh: its session closes (its liveliness token goes, its steps
+/// fail).
+async fn close_robot(sim: &Simulation, id: &str) {
+    sim.fleet()
+        .robot(id)
+        .unwrap()
+        .session()
+        .close()
+        .await
+        .unwrap();
+}
+
+/// Runs job2 (Method 1) to S2 to its final record while `beside` runs; the record and what
+/// `beside` gave.
+async fn job2_to_s2_while<T>(
+    sim: &Simulation,
+    s: &Scenario,
+    what: &str,
+    beside: impl Future<Output = T>,
+) -> (JobRecord, T) {
+    let job = s.job("job2").unwrap();
+    let (record, out) = within(what, async {
+        tokio::join!(
+            sim.run_job(JobRun {
+                job,
+                agent: "S2",
+                method: Method::Passive,
+                chain: false,
+                mode: None,
+            }),
+            beside
+        )
+    })
+    .await;
+    (record.unwrap(), out)
+}
+
 /// A helper that vanishes in the middle of the job (its session closes: its liveliness
 /// token goes, its steps fail) is replaced by a new favor round, the team plans again from
 /// what its graph knows, and the job still ends done, with the new helper.
@@ -701,29 +738,9 @@ async fn a_helper_lost_mid_job_is_replaced_and_the_job_ends_done() {
         assert_eq!(r.helpers, strings(&["S1"]), "{r:?}");
         // Let S1 get going, then take it off the mesh.
         tokio::time::sleep(Duration::from_millis(500)).await;
-        sim.fleet()
-            .robot("S1")
-            .unwrap()
-            .session()
-            .close()
-            .await
-            .unwrap();
+        close_robot(&sim, "S1").await;
     };
-    let job = s.job("job2").unwrap();
-    let (record, ()) = within("job2 with a lost helper", async {
-        tokio::join!(
-            sim.run_job(JobRun {
-                job,
-                agent: "S2",
-                method: Method::Passive,
-                chain: false,
-                mode: None,
-            }),
-            lose_the_helper
-        )
-    })
-    .await;
-    let record = record.unwrap();
+    let (record, ()) = job2_to_s2_while(&sim, &s, "job2 with a lost helper", lose_the_helper).await;
     assert_eq!(record.status, JobStatus::Done, "{record:?}");
     assert!(record.rounds > 1, "a replacement round ran: {record:?}");
     assert_eq!(record.mode, Some(WorkingMode::Partnership), "{record:?}");
@@ -751,30 +768,11 @@ async fn a_helper_lost_holding_a_box_drops_it_and_the_job_ends_done() {
             }
             tokio::time::sleep(Duration::from_millis(10)).await;
         };
-        sim.fleet()
-            .robot("S1")
-            .unwrap()
-            .session()
-            .close()
-            .await
-            .unwrap();
+        close_robot(&sim, "S1").await;
         held
     };
-    let job = s.job("job2").unwrap();
-    let (record, held) = within("job2 with a helper lost holding a box", async {
-        tokio::join!(
-            sim.run_job(JobRun {
-                job,
-                agent: "S2",
-                method: Method::Passive,
-                chain: false,
-                mode: None,
-            }),
-            lose_the_helper
-        )
-    })
-    .await;
-    let record = record.unwrap();
+    let what = "job2 with a helper lost holding a box";
+    let (record, held) = job2_to_s2_while(&sim, &s, what, lose_the_helper).await;
     assert_eq!(record.status, JobStatus::Done, "{record:?}");
     assert!(record.rounds > 1, "a replacement round ran: {record:?}");
     assert!(!record.helpers.contains(&"S1".to_string()), "{record:?}");
