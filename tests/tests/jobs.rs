@@ -891,13 +891,7 @@ async fn an_agent_lost_mid_job_is_taken_over_by_a_member() {
         let r = committed(&decisions).await;
         assert_eq!(r.helpers, strings(&["S1"]), "{r:?}");
         knows_its_team(&sim, "S1").await;
-        sim.fleet()
-            .robot("S2")
-            .unwrap()
-            .session()
-            .close()
-            .await
-            .unwrap();
+        close_robot(&sim, "S2").await;
     };
     let job = s.job("job2").unwrap();
     let (followed, ()) = within("job2 with a lost agent", async {
@@ -947,13 +941,7 @@ async fn an_agent_lost_with_its_team_is_re_offered_and_done_by_others() {
         assert_eq!(r.helpers, strings(&["S1"]), "{r:?}");
         knows_its_team(&sim, "S1").await;
         for id in ["S1", "S2"] {
-            sim.fleet()
-                .robot(id)
-                .unwrap()
-                .session()
-                .close()
-                .await
-                .unwrap();
+            close_robot(&sim, id).await;
         }
     };
     let job = s.job("job2").unwrap();
@@ -1015,13 +1003,7 @@ async fn a_subcontracting_agent_lost_after_the_hand_over_does_not_have_the_job_d
             }
             tokio::time::sleep(Duration::from_millis(5)).await;
         }
-        sim.fleet()
-            .robot("S2")
-            .unwrap()
-            .session()
-            .close()
-            .await
-            .unwrap();
+        close_robot(&sim, "S2").await;
     };
     let job = s.job("job2").unwrap();
     let (followed, ()) = within("job2 subcontracted, its agent lost", async {
