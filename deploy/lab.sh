@@ -52,6 +52,7 @@
 #                   injections, Phase 1 only (no world), --fleet-rounds times (default 3).
 #                   Prints per host the fleet's sessions-open time and RSS and zenohd's RSS,
 #                   and Phase 1 p50/p99 over the offers. No link shaping.
+#                   CAPMESH_LAB_SETTLE_S=S waits S seconds before the first offer.
 #
 # --secure (router, link-down, router-restart): a fleet with certificates, as
 # docs/security.md says to deploy one. `capmesh certs` makes a fleet directory for the
@@ -519,6 +520,13 @@ if [ "$scenario" = fleet ]; then
   done
   say "[$(now) s] every fleet on the mesh ($(( $(date +%s) - fleet_started )) s after they started)"
   laptop_mesh=(--mode client --connect tcp/127.0.0.1:7447)
+  # CAPMESH_LAB_SETTLE_S: seconds to let the router mesh settle before the first offer.
+  settle_s=${CAPMESH_LAB_SETTLE_S:-0}
+  case "$settle_s" in ''|*[!0-9]*) fail "CAPMESH_LAB_SETTLE_S: expected whole seconds, got '$settle_s'" ;; esac
+  if [ "$settle_s" -gt 0 ]; then
+    say "[$(now) s] letting the routers settle for $settle_s s"
+    sleep "$settle_s"
+  fi
   # Phase 1 only (no world): the paper's injections, to the scenario's own robots (spread
   # over the hosts by their index), --fleet-rounds times.
   for round in $(seq 1 "$fleet_rounds"); do
