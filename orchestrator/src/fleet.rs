@@ -55,9 +55,14 @@ pub struct FleetOptions {
     pub open_concurrency: usize,
     /// Mutual TLS and access control with the certificates of this fleet directory
     /// (`capmesh certs`; it must hold every robot, `operator`, `viewer`, `world` and, for
-    /// the embedded router, `router`): every endpoint is `tls/`, every session its own
+    /// the embedded router, `router`): every endpoint is `quic/`, every session its own
     /// identity. `None`: plain TCP, no rules.
     pub secure: Option<std::path::PathBuf>,
+    /// Whether [`Fleet::start`] waits until its client sees every robot's liveliness token
+    /// (up to [`VISIBLE_TIMEOUT`], then fails). `capmesh fleet`, which only hosts robots for
+    /// an injector elsewhere (that checks liveliness itself), does not wait: on a saturated
+    /// router mesh the wait is what would fail.
+    pub wait_until_visible: bool,
 }
 
 impl Default for FleetOptions {
@@ -69,6 +74,7 @@ impl Default for FleetOptions {
             mesh: Mesh::EmbeddedRouter,
             open_concurrency: 32,
             secure: None,
+            wait_until_visible: true,
         }
     }
 }
@@ -114,7 +120,8 @@ async fn open(topology: &Topology, secure: Option<&FleetDir>, name: &str) -> Res
 impl Fleet {
     /// Starts the mesh and every robot; returns once the fleet's client sees every robot's
     /// liveliness token (so that an offer to any of them is routed), or fails naming the
-    /// robots it does not see after [`VISIBLE_TIMEOUT`].
+    /// robots it does not see after [`VISIBLE_TIMEOUT`] (unless
+    /// [`FleetOptions::wait_until_visible`] is off).
     pub async fn start(members: Vec<Member>, opts: &FleetOptions) -> Result<Fleet> {
         Self::start_with_progress(members, opts, |_| {}).await
     }
@@ -244,29 +251,31 @@ impl Fleet {
         // (QUIC handshakes, access control) the first offer once found no queryable yet.
         let ids: std::collections::BTreeSet<String> = robots.keys().cloned().collect();
         let deadline = tokio::time::Instant::now() + VISIBLE_TIMEOUT;
-        loop {
-            let live = crate::follow::live_robots(&client, &keys).await;
-            let missing: Vec<&String> = ids.difference(&live).collect();
-            if missing.is_empty() {
-                break;
+        if opts.wait_until_visible {
+            loop {
+                let live = crate::follow::live_robots(&client, &keys).await;
+                let missing: Vec<&String> = ids.difference(&live).collect();
+                if missing.is_empty() {
+                    break;
+                }
+                if tokio::time::Instant::now() >= deadline {
+                    let shown: Vec<&str> = missing.iter().take(5).map(|s| s.as_str()).collect();
+                    return Err(anyhow!(
+                        "{} of {} robot(s) not seen by the fleet's client {} s after they started \
+                         (their liveliness tokens: {}{})",
+                        missing.len(),
+                        ids.len(),
+                        VISIBLE_TIMEOUT.as_secs(),
+                        shown.join(", "),
+                        if missing.len() > shown.len() {
+                            ", ..."
+                        } else {
+                            ""
+                        }
+                    ));
+                }
+                tokio::time::sleep(Duration::from_millis(50)).await;
             }
-            if tokio::time::Instant::now() >= deadline {
-                let shown: Vec<&str> = missing.iter().take(5).map(|s| s.as_str()).collect();
-                return Err(anyhow!(
-                    "{} of {} robot(s) not seen by the fleet's client {} s after they started \
-                     (their liveliness tokens: {}{})",
-                    missing.len(),
-                    ids.len(),
-                    VISIBLE_TIMEOUT.as_secs(),
-                    shown.join(", "),
-                    if missing.len() > shown.len() {
-                        ", ..."
-                    } else {
-                        ""
-                    }
-                ));
-            }
-            tokio::time::sleep(Duration::from_millis(50)).await;
         }
         Ok(Fleet {
             keys,

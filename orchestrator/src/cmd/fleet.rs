@@ -104,6 +104,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         name: args.fleet.clone(),
         mesh: Mesh::Router(args.connect.clone()),
         open_concurrency: args.open_concurrency.max(1),
+        wait_until_visible: false,
         ..FleetOptions::default()
     };
     let mut signals = Signals::new().map_err(|e| anyhow!("cannot install signal handlers: {e}"))?;
