@@ -477,7 +477,12 @@ inject() {
     "${laptop_mesh[@]}" || code=$?
   result_line "$level" "$job" "$to" "$method" "$code" "$out" >>"$results"
   local status
-  status=$(tail -n 1 "$results" | python3 -c 'import json,sys; r=json.load(sys.stdin); print(r["record"].get("status","no answer (exit %d)" % r["code"]))')
+  # The status, and for a job that did not end done or infeasible, why.
+  status=$(tail -n 1 "$results" | python3 -c 'import json,sys
+r = json.load(sys.stdin); rec = r["record"]
+status = rec.get("status", "no answer (exit %d)" % r["code"])
+why = rec.get("reason") if status not in ("done", "infeasible") else None
+print(status + (" (%s)" % why if why else ""))')
   say "[$(now) s] level $level: $job to $to ($method): $status"
 }
 run_paper_jobs() {

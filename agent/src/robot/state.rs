@@ -37,6 +37,9 @@ pub struct Timing {
     pub hold_ms: u64,
     /// The longest an acceptance (or release) round trip may take.
     pub rpc_timeout_ms: u64,
+    /// The longest a subcontract's hand-over may take to be answered: the helper runs its
+    /// own Phase 1 (solo) before it answers, on a Pi, over Wi-Fi that loses packets.
+    pub handover_timeout_ms: u64,
     /// How many times a favor request may be forwarded (in the second round, when the
     /// agent's own neighbourhood cannot make a team; 1 reaches helpers two hops away).
     pub hop_limit: u8,
@@ -67,6 +70,7 @@ impl Default for Timing {
             round_timeout_ms: 500,
             hold_ms: 2_000,
             rpc_timeout_ms: 500,
+            handover_timeout_ms: 5_000,
             hop_limit: 1,
             forward_margin_ms: 50,
             max_rounds: 5,
@@ -633,6 +637,16 @@ impl Inner {
     /// other reply (another kind, another sender, another round) is counted as unexpected.
     pub async fn rpc(&self, robot: &str, message: &Message) -> Option<Message> {
         let timeout = Duration::from_millis(self.cfg.timing.rpc_timeout_ms);
+        self.rpc_within(robot, message, timeout).await
+    }
+
+    /// [`Inner::rpc`] with its own `timeout`.
+    pub async fn rpc_within(
+        &self,
+        robot: &str,
+        message: &Message,
+        timeout: Duration,
+    ) -> Option<Message> {
         let mut replies = self
             .call(&self.cfg.keys.rpc(robot), message, timeout)
             .await?;

@@ -227,7 +227,13 @@ pub(super) async fn hand_over(
         handed_over_by: Some(inner.id().to_string()),
         history: offer.history.clone(),
     };
-    let answer = inner.rpc(&helper, &Message::JobOffer(handover)).await;
+    // The helper answers after its own Phase 1: that takes longer than an acknowledgement
+    // (at rpc_timeout_ms, 2 of 500 hand-overs of `experiment throughput` at 1000 robots
+    // ended "did not answer the handover").
+    let wait = Duration::from_millis(inner.timing().handover_timeout_ms);
+    let answer = inner
+        .rpc_within(&helper, &Message::JobOffer(handover), wait)
+        .await;
     finish_as_agent(&inner);
     inner.publish_status().await;
     let outcome = match (answer, finals) {
