@@ -247,11 +247,11 @@ impl Fleet {
         }
         // Every robot declares its liveliness token after its queryables, on the same session
         // (`Robot::start`): once the client sees a robot's token, the router knows where to
-        // route an offer to it. A fixed pause here was not always enough: on a secure fleet
-        // (QUIC handshakes, access control) the first offer once found no queryable yet.
-        let ids: std::collections::BTreeSet<String> = robots.keys().cloned().collect();
-        let deadline = tokio::time::Instant::now() + VISIBLE_TIMEOUT;
+        // route an offer to it (this replaced a fixed 200 ms pause; an offer that still
+        // reaches nobody is asked again, `offer`).
         if opts.wait_until_visible {
+            let ids: std::collections::BTreeSet<String> = robots.keys().cloned().collect();
+            let deadline = tokio::time::Instant::now() + VISIBLE_TIMEOUT;
             loop {
                 let live = crate::follow::live_robots(&client, &keys).await;
                 let missing: Vec<&String> = ids.difference(&live).collect();
