@@ -177,8 +177,21 @@ unit="$repo/deploy/systemd/capmesh-agent.service"
 exec_start=$(sed -n 's/^ExecStart=//p' "$unit")
 unit_env=$(sed -n 's/^Environment=//p' "$unit")
 [ -n "$exec_start" ] || bad "$unit: no ExecStart line"
-read -r -a exec_words <<<"$exec_start"
-[ "${exec_words[0]}" = /usr/local/bin/capmesh-agent ] || bad "$unit: ExecStart does not start /usr/local/bin/capmesh-agent"
+read -r -a unit_words <<<"$exec_start"
+[ "${unit_words[0]}" = /usr/bin/capmesh-agent ] || bad "$unit: ExecStart does not start /usr/bin/capmesh-agent"
+# The unit's variables as systemd expands them from its Environment= line (the robot's
+# agent.env and /etc/default/capmesh-agent are not read: the lab's fleet is the default's):
+# `${NAME}` is one word, `$NAME` its value split at blanks (none when empty).
+declare -A unit_var=()
+for pair in $unit_env; do unit_var[${pair%%=*}]=${pair#*=}; done
+exec_words=()
+for word in "${unit_words[@]}"; do
+  case "$word" in
+    '${'*'}') name=${word#??}; exec_words+=("${unit_var[${name%?}]:-}") ;;
+    '$'*) for w in ${unit_var[${word#?}]:-}; do exec_words+=("$w"); done ;;
+    *) exec_words+=("$word") ;;
+  esac
+done
 
 robots=()
 for f in "$repo"/deploy/robots/*.toml; do robots+=("$(basename "$f" .toml)"); done
