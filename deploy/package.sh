@@ -54,6 +54,7 @@ fi
 [ -x "$cargo_deb" ] || bad "cargo-deb is not installed (cargo install cargo-deb --version 3.8.0 --locked)"
 command -v dpkg-deb >/dev/null 2>&1 || bad "dpkg-deb is not installed (Debian: apt-get install dpkg)"
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$repo/target}"
+pi_sysroot="${CAPMESH_CACHE:-$HOME/.cache/capmesh}/pi-root/usr/aarch64-linux-gnu"
 mkdir -p "$out"
 out=$(cd "$out" && pwd)
 cd "$repo"
@@ -76,10 +77,21 @@ check() {
   if grep -rlE -- '-----BEGIN ([A-Z]+ )?PRIVATE KEY-----' "$tmp" >/dev/null; then
     rm -rf "$tmp"; die "$deb: a file holds a private key"
   fi
-  local kind
+  local kind ran=""
   kind=$(file -b "$tmp/usr/bin/capmesh-agent")
+  grep -q "$machine" <<<"$kind" || { rm -rf "$tmp"; die "$deb: /usr/bin/capmesh-agent is not $machine: $kind"; }
+  # The packaged binary runs: natively, or the arm64 one under qemu-user with the Pi root's
+  # aarch64 libc (build-pi.sh's), where both are here.
+  if [ "$want_arch" = amd64 ] && [ "$(dpkg --print-architecture)" = amd64 ]; then
+    ran=$("$tmp/usr/bin/capmesh-agent" --version) || { rm -rf "$tmp"; die "$deb: capmesh-agent --version failed"; }
+  elif [ "$want_arch" = arm64 ] && command -v qemu-aarch64-static >/dev/null 2>&1 &&
+    [ -f "$pi_sysroot/lib/ld-linux-aarch64.so.1" ]; then
+    ran=$(qemu-aarch64-static -L "$pi_sysroot" "$tmp/usr/bin/capmesh-agent" --version) ||
+      { rm -rf "$tmp"; die "$deb: capmesh-agent --version under qemu-aarch64-static failed"; }
+    ran="$ran (under qemu-aarch64-static)"
+  fi
   rm -rf "$tmp"
-  grep -q "$machine" <<<"$kind" || die "$deb: /usr/bin/capmesh-agent is not $machine: $kind"
+  [ -n "$ran" ] && echo "  runs: $ran"
   echo "  contents: $(grep -c . <<<"$contents") entries; binary: ${kind%%,*}, $(grep -o 'stripped\|not stripped' <<<"$kind" | head -1)"
   if [ "$lintian" = 1 ] && command -v lintian >/dev/null 2>&1; then
     local tags
@@ -101,7 +113,7 @@ if [ "$arch" = arm64 ] || [ "$arch" = both ]; then
   [ "$build" = 1 ] && deploy/build-pi.sh --out "$bin"
   [ -f "$bin" ] || die "$bin is missing (deploy/build-pi.sh --out $bin)"
   # Already stripped by build-pi.sh (this machine's strip does not know aarch64).
-  "$cargo_deb" -p capmesh-agent --target aarch64-unknown-linux-gnu --no-build --no-strip --locked \
+  "$cargo_deb" -p capmesh-agent --variant arm64 --target aarch64-unknown-linux-gnu --no-build --no-strip --locked \
     --output "$out" >"$out/.cargo-deb-arm64.log" 2>&1 ||
     { cat "$out/.cargo-deb-arm64.log" >&2; die "cargo deb (arm64) failed"; }
   deb=$(grep -E "\.deb$" "$out/.cargo-deb-arm64.log" | tail -n 1)
