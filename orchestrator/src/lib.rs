@@ -8,6 +8,8 @@
 //! - [`follow`]: an offered job followed to its one final record, re-offered when its agent
 //!   is lost with no successor;
 //! - [`placement`]: where a simulated fleet stands, and so who hears whom;
+//! - [`provision`]: one robot's provisioning bundle for its Pi's `/etc/capmesh`
+//!   (`capmesh provision`);
 //! - [`report`]: decisions as a table for people and as JSON for scripts;
 //! - [`simulation`]: a fleet, the physics stub and jobs run from injection to done;
 //! - [`cmd`]: the mesh subcommands of `capmesh` (`sim`, `inject`, `viz`, `experiment`,
@@ -23,6 +25,7 @@ pub mod cmd;
 pub mod fleet;
 pub mod follow;
 pub mod placement;
+pub mod provision;
 pub mod report;
 pub mod simulation;
 

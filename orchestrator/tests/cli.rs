@@ -1398,3 +1398,114 @@ fn lab_fleet_over_four_linked_routers() {
     assert_eq!(v["statuses"]["committed"], 8, "{v}");
     assert_eq!(v["statuses"]["infeasible"], 1, "{v}");
 }
+
+/// `capmesh provision`: a secure robot's bundle holds its own files (never the CA's key) and
+/// is private; a plain one has no certificates; bad input is exit code 2 naming the flag or
+/// file. (The bundle's contents are checked in `provision`'s unit tests; under a real
+/// systemd by deploy/systemd-test.sh.)
+#[test]
+fn provision_writes_a_robots_bundle_and_refuses_bad_input() {
+    let dir = tempfile::tempdir().unwrap();
+    let fleet = dir.path().join("fleet");
+    let fleet_s = fleet.to_str().unwrap();
+    let out = capmesh(&[
+        "certs",
+        "--dir",
+        fleet_s,
+        "--robot",
+        "S1",
+        "--robot",
+        "S2",
+        "--connect",
+        "quic/192.168.1.22:7447",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let bundle = dir.path().join("S1.tar.gz");
+    let bundle_s = bundle.to_str().unwrap();
+    let out = capmesh(&[
+        "provision",
+        "--fleet-dir",
+        fleet_s,
+        "--robot",
+        "S1",
+        "--out",
+        bundle_s,
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let listing = stdout(&out);
+    assert!(
+        listing.contains("robot S1 of fleet capmesh (secure"),
+        "{listing}"
+    );
+    assert!(listing.contains("0600 tls/key.pem"), "{listing}");
+    assert!(!listing.contains("ca.key"), "{listing}");
+    use std::os::unix::fs::PermissionsExt;
+    let mode = std::fs::metadata(&bundle).unwrap().permissions().mode() & 0o777;
+    assert_eq!(mode, 0o600);
+
+    let plain = dir.path().join("M1.tar.gz");
+    let out = capmesh(&[
+        "provision",
+        "--zenoh-config",
+        "deploy/zenoh/wifi-peer.json5",
+        "--robot",
+        "M1",
+        "--scope",
+        "hall",
+        "--out",
+        plain.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(
+        stdout(&out).contains("plain: no certificates"),
+        "{}",
+        stdout(&out)
+    );
+
+    for (args, says) in [
+        (
+            vec!["provision", "--robot", "S1", "--out", bundle_s],
+            "--fleet-dir DIR",
+        ),
+        (
+            vec![
+                "provision",
+                "--fleet-dir",
+                fleet_s,
+                "--robot",
+                "M3",
+                "--out",
+                bundle_s,
+            ],
+            "members.json: no member M3",
+        ),
+        (
+            vec![
+                "provision",
+                "--zenoh-config",
+                "deploy/zenoh/wifi-peer.json5",
+                "--robot",
+                "Z9",
+                "--out",
+                bundle_s,
+            ],
+            "paper.toml: no robot Z9",
+        ),
+        (
+            vec![
+                "provision",
+                "--zenoh-config",
+                "/nonexistent.json5",
+                "--robot",
+                "M1",
+                "--out",
+                bundle_s,
+            ],
+            "/nonexistent.json5: cannot read",
+        ),
+    ] {
+        let out = capmesh(&args);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {}", stderr(&out));
+        assert!(stderr(&out).contains(says), "{args:?}: {}", stderr(&out));
+    }
+}

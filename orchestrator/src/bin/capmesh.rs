@@ -15,7 +15,9 @@
 //! - `capmesh experiment throughput`: many jobs at once on a large floor;
 //! - `capmesh bench phase1`: Phase 1 on the mesh against a raw zenoh round;
 //! - `capmesh bench physics`: the physics stub's cost per step with many robots driving;
-//! - `capmesh certs`: a fleet's CA, certificates and zenoh configurations (mTLS, ACL).
+//! - `capmesh certs`: a fleet's CA, certificates and zenoh configurations (mTLS, ACL);
+//! - `capmesh provision`: one robot's bundle for its Pi's `/etc/capmesh` (robot file, zenoh
+//!   file, its certificate and key).
 //!
 //! Exit codes, each error printed to stderr as `error: ...`:
 //! - **0** on success (an infeasible job is a decision, not an error; so is a robot's
@@ -32,7 +34,7 @@ use anyhow::{Context, Result};
 use capmesh_agent::spec::{self, Scenario};
 use capmesh_core::{decide, passive, DecideOptions, Method};
 use capmesh_orchestrator::cmd::{
-    alive, bench, certs, experiment, fleet, inject, sim, soak, viz, world,
+    alive, bench, certs, experiment, fleet, inject, provision, sim, soak, viz, world,
 };
 use capmesh_orchestrator::{cases, report, select_neighbours};
 use clap::{Parser, Subcommand};
@@ -79,6 +81,8 @@ enum Command {
     Bench(bench::Command),
     /// Write a fleet's CA, certificates and zenoh configurations (mutual TLS, access control).
     Certs(certs::Args),
+    /// One robot's provisioning bundle: what its Pi needs in /etc/capmesh, as a .tar.gz.
+    Provision(provision::Args),
 }
 
 #[derive(clap::Args)]
@@ -288,6 +292,7 @@ fn main() -> ExitCode {
         Command::Experiment(e) => on_runtime(experiment::run(e)),
         Command::Bench(command) => on_runtime(bench::run(command)),
         Command::Certs(args) => certs::run(args),
+        Command::Provision(args) => provision::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

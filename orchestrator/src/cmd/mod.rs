@@ -8,6 +8,7 @@ pub mod chain;
 pub mod experiment;
 pub mod fleet;
 pub mod inject;
+pub mod provision;
 pub mod signals;
 pub mod sim;
 pub mod soak;
