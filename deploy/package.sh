@@ -3,8 +3,13 @@
 # capmesh-agent_<version>_arm64.deb, built with cargo-deb from the release builds.
 #
 #   deploy/package.sh [--arch amd64|arm64|both] [--out DIR] [--no-build] [--no-lintian]
+#                     [--amd64-profile release|dev]
 #
-# amd64: `cargo build --release --locked -p capmesh-agent` (this machine's target).
+# amd64: `cargo build --release --locked -p capmesh-agent` (this machine's target);
+#        --amd64-profile dev packages the dev build instead (stripped by cargo-deb): CI's
+#        test package, so that CI does not build the robot a third time (the workspace's
+#        dev build and the aarch64 release build are already there). Release packages are
+#        the release build.
 # arm64: the aarch64 build of deploy/build-pi.sh (as root, where rustup has no aarch64
 #        target: see that script), put where cargo-deb looks for it
 #        ($CARGO_TARGET_DIR/aarch64-unknown-linux-gnu/release/capmesh-agent).
@@ -29,6 +34,7 @@ arch=both
 out="$repo/target/debian"
 build=1
 lintian=1
+profile=release
 usage() { sed -n '2,/^set -euo/p' "$0" | sed '$d; s/^# \{0,1\}//'; }
 bad() { echo "package: $*" >&2; exit 2; }
 die() { echo "package: error: $*" >&2; exit 1; }
@@ -41,6 +47,10 @@ while [ $# -gt 0 ]; do
     --out) [ $# -ge 2 ] || bad "--out needs a directory"; out=$2; shift 2 ;;
     --no-build) build=0; shift ;;
     --no-lintian) lintian=0; shift ;;
+    --amd64-profile)
+      [ $# -ge 2 ] || bad "--amd64-profile needs release or dev"
+      case "$2" in release|dev) profile=$2 ;; *) bad "--amd64-profile: expected release or dev, got '$2'" ;; esac
+      shift 2 ;;
     -h|--help) usage; exit 0 ;;
     *) bad "unknown argument '$1' (see --help)" ;;
   esac
@@ -102,8 +112,8 @@ check() {
 }
 
 if [ "$arch" = amd64 ] || [ "$arch" = both ]; then
-  [ "$build" = 1 ] && cargo build --release --locked -p capmesh-agent
-  "$cargo_deb" -p capmesh-agent --no-build --locked --output "$out" >"$out/.cargo-deb-amd64.log" 2>&1 ||
+  [ "$build" = 1 ] && cargo build --profile "$profile" --locked -p capmesh-agent
+  "$cargo_deb" -p capmesh-agent --profile "$profile" --no-build --locked --output "$out" >"$out/.cargo-deb-amd64.log" 2>&1 ||
     { cat "$out/.cargo-deb-amd64.log" >&2; die "cargo deb (amd64) failed"; }
   deb=$(grep -E "\.deb$" "$out/.cargo-deb-amd64.log" | tail -n 1)
   check "$deb" amd64 "x86-64"
