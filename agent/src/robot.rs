@@ -77,7 +77,7 @@ impl Robot {
                 .map_err(declare(key.clone()))?;
             tasks.push(serve(&inner, queryable, neighbour::handle_ask));
         }
-        let rpc_key = inner.keys().rpc(inner.id());
+        let rpc_key = inner.keys().rpc_of(inner.id());
         let rpc = session
             .declare_queryable(&rpc_key)
             .await
@@ -261,14 +261,17 @@ pub async fn run(
     Ok(stats)
 }
 
-/// True when `offer` is a subcontract handed over by the agent whose team this robot is in.
+/// True when `offer` is a subcontract handed over by the agent whose team this robot is in,
+/// under this robot's token in that team.
 fn handed_over_by_my_agent(
     inner: &Inner,
     offer: &capmesh_protocol::messages::to_robot::JobOffer,
 ) -> bool {
     let s = inner.state();
-    offer.handed_over_by.is_some()
-        && s.team.as_ref().map(|t| &t.agent) == offer.handed_over_by.as_ref()
+    offer
+        .handed_over_by
+        .as_ref()
+        .is_some_and(|h| s.member_of(&h.agent, h.token))
 }
 
 /// A job offer on this robot's `offer` key (an operator's: `capmesh inject`, `capmesh sim`):
@@ -287,9 +290,10 @@ async fn handle_offer(inner: Arc<Inner>, query: Query) {
     }
 }
 
-/// Everything asked on this robot's `rpc` key, each to the room it belongs to.
+/// Everything asked on this robot's `rpc` key, each to the room it belongs to; a message
+/// that speaks for another robot than the one that asked is dropped ([`Inner::decode_proven`]).
 async fn handle_rpc(inner: Arc<Inner>, query: Query) {
-    let Some(message) = inner.decode(&query) else {
+    let Some(message) = inner.decode_proven(&query) else {
         return;
     };
     match message {

@@ -9,7 +9,7 @@ use capmesh_protocol::messages::neighbour_to_agent::{
     AcceptAck, Answer, DeclineReason, Leave, Response,
 };
 use capmesh_protocol::messages::robot_to_observer::{Led, RobotState, Status};
-use capmesh_protocol::messages::to_robot::JobOffer;
+use capmesh_protocol::messages::to_robot::{HandOver, JobOffer};
 use capmesh_protocol::messages::to_world::{ClearSite, LaySite};
 use capmesh_protocol::wire::{encode, Message};
 use capmesh_protocol::{
@@ -82,6 +82,13 @@ fn main() -> std::io::Result<()> {
     };
     let messages = [
         Message::JobOffer(offer.clone()),
+        Message::JobOffer(JobOffer {
+            handed_over_by: Some(HandOver {
+                agent: "M2".into(),
+                token: 0x0fed_cba9_8765_4321,
+            }),
+            ..offer.clone()
+        }),
         Message::Ask(routed(Ask::Favor(FavorRequest {
             request_id: 7,
             agent: "M1".into(),
@@ -120,7 +127,7 @@ fn main() -> std::io::Result<()> {
             answer: Answer::Decline {
                 request_id: 8,
                 robot: "S1".into(),
-                reason: DeclineReason::Held { agent: "M2".into() },
+                reason: DeclineReason::Held,
             },
             token: 0,
         }),

@@ -373,6 +373,17 @@ impl DropCounter {
         self.bump("unexpected");
     }
 
+    /// Counts a request of `kind` that speaks for another robot than the one that asked (the
+    /// last chunk of its key): a forgery on a plain fleet, or a bug.
+    pub fn unproven(&self, key: &str, kind: &str) {
+        tracing::info!(
+            key,
+            kind,
+            "dropped a request that speaks for another robot than its sender"
+        );
+        self.bump("unproven");
+    }
+
     /// Counts a message of `kind` that decoded and was expected here, but is not believed:
     /// an acceptance, release or renewal whose token is not the one of the hold or
     /// membership it names (replayed, stale or forged), an answer on another robot's key, a

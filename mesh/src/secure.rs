@@ -17,7 +17,7 @@
 //! | role | may |
 //! |---|---|
 //! | every member | declare subscribers and liveliness subscribers, ask liveliness, on the fleet's keys |
-//! | robot `X` | publish on `robot/X/**`; serve and answer `robot/X/{rpc,offer,act}`, `scope/*/favor/X` (and `scope/*/raw/X`, `capmesh bench`'s echo); the token `alive/X`; ask `robot/*/rpc`, `scope/*/favor/*`, `scope/*/raw/*` and its own `robot/X/act`; publish team graphs `team/*/odkg` |
+//! | robot `X` | publish on `robot/X/**` (its team's graph `robot/X/odkg` too, when it is an agent); serve and answer `robot/X/rpc/*`, `robot/X/offer`, `robot/X/act`, `scope/*/favor/X/*` (and `scope/*/raw/X`, `capmesh bench`'s echo); the token `alive/X`; ask as itself, `robot/*/rpc/X` and `scope/*/favor/*/X`, and ask `scope/*/raw/*` and its own `robot/X/act` |
 //! | operator | ask `robot/*/offer` (offer jobs), `robot/*/act`, `world/site`, `world/snapshot` |
 //! | viewer | nothing more: it watches |
 //! | world (physics stub) | serve and answer `robot/*/act`, `world/site`, `world/snapshot`; publish `robot/*/body`, `world/snapshot` |
@@ -25,6 +25,14 @@
 //!
 //! In a peer mesh every peer enforces the rules on its own links (scouted peers connect
 //! directly); behind a router the router enforces them, and its clients trust it.
+//!
+//! A robot's request names its sender as the key's last chunk, and only that robot may ask
+//! there: so a message that speaks for an agent (an acceptance, a release, a step, a
+//! hand-over) is believed only when the robot it names asked it
+//! (`capmesh_protocol::keys::Keys::sender_of`). That holds only while each link is the
+//! identity its certificate names: zenoh 1.10.2 added a new link that claimed a known zenoh
+//! id to that id's transport whatever its certificate, which capmesh's patch of
+//! zenoh-transport refuses (`patches/zenoh-transport/PATCH.md`, docs/security.md).
 
 use crate::ConfigError;
 use serde_json::{json, Value};
@@ -182,22 +190,13 @@ pub fn access_control(fleet: &str, members: &[Member]) -> Value {
     shared.retain(|(_, role)| members.iter().any(|m| m.role == *role));
     for (id, role) in &shared {
         let r = match role {
-            Role::Robot => vec![
-                rule(
-                    "robots-ask".into(),
-                    &["query"],
-                    vec![
-                        format!("{p}/robot/*/rpc"),
-                        format!("{p}/scope/*/favor/*"),
-                        format!("{p}/scope/*/raw/*"),
-                    ],
-                ),
-                rule(
-                    "robots-graph".into(),
-                    &["put"],
-                    vec![format!("{p}/team/*/odkg")],
-                ),
-            ],
+            // Robots ask one another on their own chunk of the key (`robot-X-ask`, below);
+            // what they share here is the benchmark's raw echo.
+            Role::Robot => vec![rule(
+                "robots-ask".into(),
+                &["query"],
+                vec![format!("{p}/scope/*/raw/*")],
+            )],
             Role::Operator => vec![rule(
                 "operators-ask".into(),
                 &["query"],
@@ -260,11 +259,21 @@ pub fn access_control(fleet: &str, members: &[Member]) -> Value {
                 format!("robot-{x}-serve"),
                 &["declare_queryable", "reply"],
                 vec![
-                    format!("{p}/robot/{x}/rpc"),
+                    format!("{p}/robot/{x}/rpc/*"),
                     format!("{p}/robot/{x}/offer"),
                     format!("{p}/robot/{x}/act"),
-                    format!("{p}/scope/*/favor/{x}"),
+                    format!("{p}/scope/*/favor/{x}/*"),
                     format!("{p}/scope/*/raw/{x}"),
+                ],
+            ),
+            // What robot X asks of other robots names X as its last chunk (`Keys::rpc`,
+            // `Keys::favor`): so the receiver knows who asked (`Keys::sender_of`).
+            rule(
+                format!("robot-{x}-ask"),
+                &["query"],
+                vec![
+                    format!("{p}/robot/*/rpc/{x}"),
+                    format!("{p}/scope/*/favor/*/{x}"),
                 ],
             ),
             rule(
@@ -633,7 +642,21 @@ mod tests {
         assert!(rule("robot-S1-serve")["key_exprs"]
             .as_array()
             .unwrap()
-            .contains(&json!("capmesh/lab/scope/*/favor/S1")));
+            .contains(&json!("capmesh/lab/scope/*/favor/S1/*")));
+        // A robot asks other robots only on its own chunk, so the receiver knows who asked.
+        assert_eq!(
+            rule("robot-S1-ask")["key_exprs"],
+            json!([
+                "capmesh/lab/robot/*/rpc/S1",
+                "capmesh/lab/scope/*/favor/*/S1"
+            ])
+        );
+        assert_eq!(
+            rule("robots-ask")["key_exprs"],
+            json!(["capmesh/lab/scope/*/raw/*"])
+        );
+        // Nobody but a robot's own rules writes on its keys: no shared team graph key.
+        assert!(!acl.to_string().contains("team/"), "{acl}");
         assert_eq!(
             rule("operators-ask")["key_exprs"][0],
             "capmesh/lab/robot/*/offer"

@@ -15,7 +15,7 @@
 //!   whatever does not decode is logged and counted by the caller's [`DropCounter`].
 //!
 //! ```ignore
-//! let mut replies = mesh::call(&session, &keys.rpc("M1"), &Message::Hello, timeout).await?;
+//! let mut replies = mesh::call(&session, &keys.rpc("M1", "viewer"), &Message::Hello, timeout).await?;
 //! while let Some(message) = replies.recv(&drops).await {
 //!     // ...
 //! }
@@ -103,8 +103,8 @@ pub async fn reply(query: &Query, message: &Message) -> Result<(), SendError> {
 }
 
 /// Replies `message` to `query` on `key` (the replier's own key, which must intersect the
-/// query's: a robot answers a favor asked on `.../favor/*` on its own `.../favor/<id>`, so
-/// access control can tell who answers).
+/// query's: a robot answers a favor asked on `.../favor/*/<from>` on its own
+/// `.../favor/<id>/<from>`, so access control can tell who answers).
 pub async fn reply_on(query: &Query, key: &str, message: &Message) -> Result<(), SendError> {
     let bytes = encode(message)?;
     sent(key, query.reply(key.to_string(), bytes)).await

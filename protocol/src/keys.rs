@@ -2,9 +2,9 @@
 //!
 //! | key expression | kind | carries |
 //! |---|---|---|
-//! | `capmesh/<fleet>/scope/<scope>/favor/<id>` | queryable of robot `<id>`, for each scope it listens to (asked as `.../favor/*`) | favor and capability requests (Phase 1 rounds); the answer comes back on the answerer's own key |
+//! | `capmesh/<fleet>/scope/<scope>/favor/<id>/<from>` | queryable of robot `<id>` (`.../favor/<id>/*`), for each scope it listens to; robot `<from>` asks as `.../favor/*/<from>` | favor and capability requests (Phase 1 rounds); the answer comes back on `.../favor/<id>/<from>` |
 //! | `capmesh/<fleet>/robot/<id>/offer` | queryable of robot `<id>` | job offers from operators (`capmesh inject`, `capmesh sim`) |
-//! | `capmesh/<fleet>/robot/<id>/rpc` | queryable of robot `<id>` | what robots say to each other: acceptances, renewals, releases, leaves, steps, a subcontract handed over |
+//! | `capmesh/<fleet>/robot/<id>/rpc/<from>` | queryable of robot `<id>` (`.../rpc/*`); robot `<from>` asks on its own chunk | what robots say to each other: acceptances, renewals, releases, leaves, steps, a subcontract handed over |
 //! | `capmesh/<fleet>/robot/<id>/status` | publication of robot `<id>` | state, LED, pose, battery |
 //! | `capmesh/<fleet>/robot/<id>/decision` | publication of robot `<id>` | each Phase 1 outcome it reached as an agent |
 //! | `capmesh/<fleet>/alive/<id>` | liveliness token of robot `<id>` | presence |
@@ -12,6 +12,7 @@
 //! | `capmesh/<fleet>/robot/<id>/body` | publication of robot `<id>`'s body | pose, battery, tower, what it holds |
 //! | `capmesh/<fleet>/world/snapshot` | publication and queryable of the physics stub | the world, for observers |
 //! | `capmesh/<fleet>/world/site` | queryable of the physics stub (`capmesh world`) | job sites laid out and cleared |
+//! | `capmesh/<fleet>/robot/<agent>/odkg` | publication of the team's agent | the ODKG updates of `<agent>`'s team |
 //!
 //! *Scopes* are how a favor request reaches only the agent's neighbourhood: a robot answers
 //! requests on the scopes it listens to, and an agent asks on its own scope only. In a
@@ -23,7 +24,11 @@
 //! Every key a robot serves or publishes on names the robot, and job offers have a key of
 //! their own: so a fleet's access control can say per robot what it may say (robot X only on
 //! X's keys, favors answered only as X, job offers only from operators;
-//! `capmesh_mesh::secure`).
+//! `capmesh_mesh::secure`). A request from one robot to another names its sender too, as the
+//! key's last chunk (`<from>`): the rules let robot X ask only on keys that end in X, so the
+//! receiver knows who asked without trusting the message ([`Keys::sender_of`]), and a message
+//! that names another sender than its key (an acceptance "from agent A" asked by S1) is a
+//! forgery.
 
 /// The first chunk of every capmesh key expression.
 pub const ROOT: &str = "capmesh";
@@ -66,16 +71,21 @@ impl Keys {
         &self.fleet
     }
 
-    /// Where favor and capability requests for a scope are asked: every listener's key on
-    /// that scope (`.../favor/*`).
-    pub fn favor(&self, scope: &str) -> String {
-        format!("{ROOT}/{}/scope/{scope}/favor/*", self.fleet)
+    /// Where robot `from` asks favor and capability requests of a scope: every listener's
+    /// key on that scope (`.../favor/*/<from>`).
+    pub fn favor(&self, scope: &str, from: &str) -> String {
+        format!("{ROOT}/{}/scope/{scope}/favor/*/{from}", self.fleet)
     }
 
-    /// Where `robot` answers favor and capability requests on `scope` (its queryable, and
-    /// the key of its answers).
+    /// Where `robot` takes favor and capability requests on `scope`, from anyone (its
+    /// queryable, `.../favor/<robot>/*`).
     pub fn favor_of(&self, scope: &str, robot: &str) -> String {
-        format!("{ROOT}/{}/scope/{scope}/favor/{robot}", self.fleet)
+        format!("{ROOT}/{}/scope/{scope}/favor/{robot}/*", self.fleet)
+    }
+
+    /// Where `robot` answers `from`'s request on `scope` (the key of its answer).
+    pub fn favor_answer(&self, scope: &str, robot: &str, from: &str) -> String {
+        format!("{ROOT}/{}/scope/{scope}/favor/{robot}/{from}", self.fleet)
     }
 
     /// A benchmark's raw echo on a scope, asked on every echo's key (`.../raw/*`): the same
@@ -96,9 +106,16 @@ impl Keys {
         format!("{ROOT}/{}/robot/{robot}/offer", self.fleet)
     }
 
-    /// A robot's request/reply endpoint, for other robots.
-    pub fn rpc(&self, robot: &str) -> String {
-        format!("{ROOT}/{}/robot/{robot}/rpc", self.fleet)
+    /// Where robot `from` asks `robot` (acceptances, renewals, releases, leaves, steps,
+    /// hand-overs): `robot`'s request/reply endpoint, on `from`'s own chunk. An observer that
+    /// names no robot asks as `*` (only [`crate::Message::Hello`] is answered to it).
+    pub fn rpc(&self, robot: &str, from: &str) -> String {
+        format!("{ROOT}/{}/robot/{robot}/rpc/{from}", self.fleet)
+    }
+
+    /// `robot`'s request/reply endpoint, from anyone (its queryable, `.../rpc/*`).
+    pub fn rpc_of(&self, robot: &str) -> String {
+        format!("{ROOT}/{}/robot/{robot}/rpc/*", self.fleet)
     }
 
     /// A robot's status publications.
@@ -172,30 +189,67 @@ impl Keys {
         format!("{ROOT}/{}/world/site", self.fleet)
     }
 
-    /// Where the members of `agent`'s team share their ODKG updates.
+    /// Where `agent`'s team shares its ODKG updates: one of the agent's own keys, since the
+    /// agent alone publishes them (members report outcomes to it), so access control lets
+    /// nobody else write into the team's graph.
     pub fn team_odkg(&self, agent: &str) -> String {
-        format!("{ROOT}/{}/team/{agent}/odkg", self.fleet)
+        format!("{ROOT}/{}/robot/{agent}/odkg", self.fleet)
     }
 
     /// Every team's ODKG updates.
     pub fn all_team_odkg(&self) -> String {
-        format!("{ROOT}/{}/team/*/odkg", self.fleet)
+        format!("{ROOT}/{}/robot/*/odkg", self.fleet)
     }
 
     /// The robot id in a key expression of this fleet (`.../robot/<id>/...`,
-    /// `.../alive/<id>`, `.../team/<id>/...` or `.../scope/<scope>/favor/<id>`).
+    /// `.../alive/<id>` or `.../scope/<scope>/favor/<id>/<from>`): whose key it is.
     pub fn robot_of<'k>(&self, key: &'k str) -> Option<&'k str> {
-        let rest = key.strip_prefix(ROOT)?.strip_prefix('/')?;
-        let rest = rest.strip_prefix(self.fleet.as_str())?.strip_prefix('/')?;
-        let mut parts = rest.split('/');
+        let mut parts = self.chunks(key)?;
         match parts.next()? {
-            "robot" | "alive" | "team" => parts.next(),
+            "robot" | "alive" => parts.next(),
             "scope" => match (parts.next(), parts.next(), parts.next(), parts.next()) {
-                (Some(_), Some("favor"), Some(robot), None) => Some(robot),
+                (Some(_), Some("favor"), Some(robot), Some(_)) if parts.next().is_none() => {
+                    Some(robot)
+                }
                 _ => None,
             },
             _ => None,
         }
+    }
+
+    /// Who asked on a request key of this fleet (`.../robot/<id>/rpc/<from>` or
+    /// `.../scope/<scope>/favor/<id>/<from>`): `<from>`, when it is one robot's name (not a
+    /// wildcard). On a secure fleet only `<from>` itself may ask there.
+    pub fn sender_of<'k>(&self, key: &'k str) -> Option<&'k str> {
+        let parts: Vec<&str> = self.chunks(key)?.collect();
+        let from = match parts.as_slice() {
+            ["robot", _, "rpc", from] => *from,
+            ["scope", _, "favor", _, from] => *from,
+            _ => return None,
+        };
+        check_chunk(from).ok().map(|_| from)
+    }
+
+    /// The key robot `me` answers a request asked on `asked` with: the one of its own keys
+    /// the request reaches (`.../robot/<me>/offer`, `.../robot/<me>/rpc/<from>`,
+    /// `.../scope/<scope>/favor/<me>/<from>`), never the request's wildcard, so an answer
+    /// always names who sent it (what access control checks). `None` for a key of none of
+    /// those kinds.
+    pub fn answer_key(&self, asked: &str, me: &str) -> Option<String> {
+        let parts: Vec<&str> = self.chunks(asked)?.collect();
+        match parts.as_slice() {
+            ["robot", _, "offer"] => Some(self.offer(me)),
+            ["robot", _, "rpc", from] => Some(self.rpc(me, from)),
+            ["scope", scope, "favor", _, from] => Some(self.favor_answer(scope, me, from)),
+            _ => None,
+        }
+    }
+
+    /// The chunks of `key` after `capmesh/<fleet>/`, if it is a key of this fleet.
+    fn chunks<'k>(&self, key: &'k str) -> Option<std::str::Split<'k, char>> {
+        let rest = key.strip_prefix(ROOT)?.strip_prefix('/')?;
+        let rest = rest.strip_prefix(self.fleet.as_str())?.strip_prefix('/')?;
+        Some(rest.split('/'))
     }
 }
 
@@ -238,15 +292,38 @@ mod tests {
     #[test]
     fn keys_are_scoped_by_fleet_and_robot() {
         let k = Keys::new("paper").unwrap();
-        assert_eq!(k.favor("c3_4"), "capmesh/paper/scope/c3_4/favor/*");
+        assert_eq!(k.favor("c3_4", "S1"), "capmesh/paper/scope/c3_4/favor/*/S1");
         assert_eq!(
             k.favor_of("c3_4", "M1"),
-            "capmesh/paper/scope/c3_4/favor/M1"
+            "capmesh/paper/scope/c3_4/favor/M1/*"
         );
-        assert_eq!(k.robot_of(&k.favor_of("c3_4", "M1")), Some("M1"));
-        assert_eq!(k.robot_of("capmesh/paper/scope/c3_4/favor"), None);
+        let answer = k.favor_answer("c3_4", "M1", "S1");
+        assert_eq!(k.robot_of(&answer), Some("M1"));
+        assert_eq!(k.sender_of(&answer), Some("S1"));
+        assert_eq!(k.sender_of(&k.favor("c3_4", "S1")), Some("S1"));
+        assert_eq!(k.robot_of("capmesh/paper/scope/c3_4/favor/M1"), None);
         assert_eq!(k.offer("M1"), "capmesh/paper/robot/M1/offer");
-        assert_eq!(k.rpc("M1"), "capmesh/paper/robot/M1/rpc");
+        assert_eq!(k.rpc("M1", "S1"), "capmesh/paper/robot/M1/rpc/S1");
+        assert_eq!(k.rpc_of("M1"), "capmesh/paper/robot/M1/rpc/*");
+        assert_eq!(k.sender_of(&k.rpc("M1", "S1")), Some("S1"));
+        assert_eq!(
+            k.sender_of(&k.rpc("*", "*")),
+            None,
+            "an observer names nobody"
+        );
+        assert_eq!(k.sender_of(&k.rpc_of("M1")), None);
+        assert_eq!(k.sender_of(&k.status("M1")), None);
+        assert_eq!(k.robot_of(&k.team_odkg("M2")), Some("M2"));
+        assert_eq!(
+            k.answer_key(&k.favor("c3_4", "S1"), "M1"),
+            Some(answer.clone())
+        );
+        assert_eq!(
+            k.answer_key(&k.rpc("*", "S1"), "M1"),
+            Some(k.rpc("M1", "S1"))
+        );
+        assert_eq!(k.answer_key(&k.offer("*"), "M1"), Some(k.offer("M1")));
+        assert_eq!(k.answer_key(&k.status("M1"), "M1"), None);
         assert_eq!(k.world_site(), "capmesh/paper/world/site");
         assert_eq!(k.robot_of("capmesh/paper/robot/M1/status"), Some("M1"));
         assert_eq!(k.robot_of("capmesh/paper/alive/O4"), Some("O4"));

@@ -31,9 +31,10 @@ pub mod to_robot {
         /// Where the job is, `G^job_initial` (Fig. 5: "kinematic graphs ... are sent to
         /// the agent when assigning a job"). `None` for a job without a task.
         pub site: Option<Site>,
-        /// The agent that hands this job over (subcontract): the receiver, a helper in that
-        /// agent's team, takes the job as its own agent and leaves the team.
-        pub handed_over_by: Option<String>,
+        /// The agent that hands this job over (subcontract), with the receiver's token in
+        /// its team: the receiver, a helper in that agent's team, takes the job as its own
+        /// agent and leaves the team. `None` for a job from an operator.
+        pub handed_over_by: Option<HandOver>,
         /// What happened to this job before this offer, one line each (`taken over by S1
         /// after M2 was lost`, `re-offered to L1 after ...`); copied into every record of it.
         pub history: Vec<String>,
@@ -53,6 +54,17 @@ pub mod to_robot {
                 history: Vec::new(),
             }
         }
+    }
+
+    /// Who hands a job over, and the proof that it is that robot's agent: the membership
+    /// token the receiver holds in the agent's team, which only the agent and the receiver
+    /// know (a hand-over in another agent's name, or with another token, is refused).
+    #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+    pub struct HandOver {
+        /// The agent that hands the job over.
+        pub agent: String,
+        /// The receiver's token in that agent's team.
+        pub token: u64,
     }
 
     /// `G^job_initial` of a job as the world holds it: the objects (every box's `hot` is
@@ -424,11 +436,10 @@ pub mod neighbour_to_agent {
         Busy,
         /// Battery at or below the idle threshold.
         LowBattery,
-        /// Held for another agent's round until that agent accepts or releases it.
-        Held {
-            /// The agent it is held for.
-            agent: String,
-        },
+        /// Held for an agent's round until that agent accepts or releases it (or the hold
+        /// expires). Which agent is not said: who holds a robot is none of the asker's
+        /// business, and a name would tell a forger whom to speak for.
+        Held,
         /// It has already answered this request (reached again by another path).
         Duplicate,
     }

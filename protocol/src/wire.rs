@@ -11,7 +11,7 @@ use crate::messages::{
 use serde::{Deserialize, Serialize};
 
 /// Bumped on every incompatible change of [`Message`].
-pub const PROTOCOL_VERSION: u16 = 4;
+pub const PROTOCOL_VERSION: u16 = 5;
 
 /// The first two bytes of every capmesh message.
 pub const MAGIC: [u8; 2] = *b"CM";
@@ -77,6 +77,29 @@ pub enum Message {
 }
 
 impl Message {
+    /// The robot a request says it comes from, where it names one: an acceptance's,
+    /// renewal's, release's or step's agent, a leave's helper, a hand-over's agent, a favor
+    /// request's last hop (its agent, or the neighbour that passed it on). The receiver
+    /// holds it against the robot that asked (`keys::Keys::sender_of`). `None` for what
+    /// anyone may ask (a job offer from an operator, `Hello`) and for every reply.
+    pub fn sender(&self) -> Option<&str> {
+        match self {
+            Message::Accept(a) => Some(&a.agent),
+            Message::Renew(r) => Some(&r.agent),
+            Message::Release(r) => Some(&r.agent),
+            Message::Perform(p) => Some(&p.agent),
+            Message::Leave(l) => Some(&l.robot),
+            Message::JobOffer(o) => o.handed_over_by.as_ref().map(|h| h.agent.as_str()),
+            Message::Ask(routed) => Some(
+                routed
+                    .path
+                    .last()
+                    .map_or(routed.ask.agent(), String::as_str),
+            ),
+            _ => None,
+        }
+    }
+
     /// A short name for logs and drop counters.
     pub fn kind(&self) -> &'static str {
         match self {

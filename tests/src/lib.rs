@@ -1,11 +1,16 @@
 //! # capmesh-tests
 //!
 //! End-to-end tests of capmesh, in `tests/tests/`: the paper's reference cases through the
-//! library (`paper_cases`), many agents on one mesh (`mesh`), and Jobs 1-5 run to done over
-//! the mesh with the viewer bridge recording (`jobs`). This library holds what those tests
-//! share.
+//! library (`paper_cases`), many agents on one mesh (`mesh`), Jobs 1-5 run to done over the
+//! mesh with the viewer bridge recording (`jobs`), and who may speak for whom (`identity`:
+//! zenoh links that claim another member's id, requests in another robot's name). This
+//! library holds what those tests share.
 
 use capmesh_agent::spec::{load_scenario, Scenario};
+use capmesh_protocol::messages::agent_to_neighbour::{Accept, Ask, Routed};
+use capmesh_protocol::messages::neighbour_to_agent::{Answer, Response};
+use capmesh_protocol::messages::to_robot::JobOffer;
+use capmesh_protocol::{wire, Message, Method};
 use std::future::Future;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -28,4 +33,88 @@ pub fn workspace_file(relative: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("..")
         .join(relative)
+}
+
+/// Every reply to `message` asked on `key` from `session` (to every queryable, nothing
+/// consolidated), decoded (what does not decode is left out), within `timeout`.
+pub async fn ask_raw(
+    session: &zenoh::Session,
+    key: &str,
+    message: &Message,
+    timeout: Duration,
+) -> Vec<Message> {
+    let deadline = timeout + Duration::from_secs(10);
+    let replies = within(deadline, "a raw get", async {
+        session
+            .get(key)
+            .payload(wire::encode(message).unwrap())
+            .target(zenoh::query::QueryTarget::All)
+            .consolidation(zenoh::query::ConsolidationMode::None)
+            .timeout(timeout)
+            .await
+    })
+    .await
+    .unwrap();
+    let mut out = Vec::new();
+    while let Ok(r) = within(deadline, "a raw get's replies", replies.recv_async()).await {
+        if let Ok(sample) = r.result() {
+            if let Ok(m) = wire::decode(&sample.payload().to_bytes()) {
+                out.push(m);
+            }
+        }
+    }
+    out
+}
+
+/// A favor request for job2 from `agent` (which need not exist), claiming `budget_ms`.
+pub fn forged_ask(agent: &str, request_id: u64, budget_ms: u32, hops: u8) -> Message {
+    let s = paper();
+    let mut spec = s.robot("M2").unwrap().clone();
+    spec.id = agent.to_string();
+    let request = capmesh_core::passive::PassiveAgent::new(&spec, s.job("job2").unwrap())
+        .favor_request(request_id);
+    Message::Ask(Routed {
+        ask: Ask::Favor(request),
+        hops_left: hops,
+        budget_ms,
+        path: vec![agent.into()],
+        asked: vec!["all".into()],
+    })
+}
+
+/// The grants (with their hold tokens) among `replies`.
+pub fn grants(replies: &[Message]) -> Vec<(String, u64)> {
+    replies
+        .iter()
+        .filter_map(|m| match m {
+            Message::Answer(Response {
+                answer: Answer::Grant(g),
+                token,
+            }) => Some((g.helper.id.clone(), *token)),
+            _ => None,
+        })
+        .collect()
+}
+
+/// An acceptance of `agent`'s round `request_id` under `token`, for job2 (a partnership).
+pub fn forged_accept(agent: &str, request_id: u64, token: u64) -> Message {
+    let job = paper().job("job2").unwrap().clone();
+    Message::Accept(Accept {
+        request_id,
+        agent: agent.into(),
+        token,
+        offer: JobOffer {
+            offer_id: 1,
+            job,
+            method: Method::Passive,
+            chain: false,
+            mode: None,
+            site: None,
+            handed_over_by: None,
+            history: Vec::new(),
+        },
+        mode: capmesh_protocol::WorkingMode::Partnership,
+        stack: Vec::new(),
+        executes: false,
+    })
 }

@@ -1228,13 +1228,14 @@ async fn hostile_session_during_a_job() {
             let mut queries = Vec::new();
             for m in &rpc_messages {
                 for bytes in h.variants(m) {
-                    queries.push((keys.rpc(&robot), bytes));
+                    // As the robot the message names, so that its token is what is tried.
+                    queries.push((keys.rpc(&robot, m.sender().unwrap_or("forger")), bytes));
                 }
             }
             let ask = Message::Ack; // not an Ask: unexpected on a scope
             for scope in &scopes {
                 for bytes in h.variants(&ask) {
-                    queries.push((keys.favor(scope), bytes));
+                    queries.push((keys.favor(scope, "forger"), bytes));
                 }
             }
             for (key, bytes) in queries {

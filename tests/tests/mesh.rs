@@ -9,7 +9,7 @@ use capmesh_orchestrator::cases;
 use capmesh_orchestrator::fleet::{Fleet, FleetOptions, Member};
 use capmesh_protocol::messages::robot_to_observer::JobStatus;
 use capmesh_protocol::{Method, RobotSpec};
-use capmesh_tests::{paper, workspace_file};
+use capmesh_tests::{ask_raw, forged_accept, forged_ask, grants, paper, workspace_file};
 use std::collections::BTreeMap;
 use std::future::Future;
 use std::sync::Arc;
@@ -287,7 +287,7 @@ async fn bad_messages_are_dropped_and_counted() {
     for bytes in [wrong_version, oversized, garbage, b"hello".to_vec()] {
         let replies = fleet
             .client()
-            .get(keys.favor("all"))
+            .get(keys.favor("all", "tester"))
             .payload(bytes)
             .timeout(Duration::from_secs(5))
             .await
@@ -463,7 +463,7 @@ async fn an_unanswered_grant_times_out_and_the_helper_is_free() {
     let replies = within("ask", async {
         fleet
             .client()
-            .get(keys.favor("all"))
+            .get(keys.favor("all", "M2"))
             .payload(wire::encode(&ask).unwrap())
             .timeout(Duration::from_secs(2))
             .await
@@ -519,7 +519,7 @@ async fn every_robot_answers_a_late_observer_with_its_status() {
     let replies = within("hello", async {
         fleet
             .client()
-            .get(keys.rpc("*"))
+            .get(keys.rpc("*", "*"))
             .payload(wire::encode(&Message::Hello).unwrap())
             .target(zenoh::query::QueryTarget::All)
             .consolidation(zenoh::query::ConsolidationMode::None)
@@ -543,93 +543,11 @@ async fn every_robot_answers_a_late_observer_with_its_status() {
 
 // ---- forged messages (issue 12, item 3): a real zenoh session plays the forger ----
 
-use capmesh_protocol::messages::agent_to_neighbour::{Accept, Ask, Release, Routed};
-use capmesh_protocol::messages::neighbour_to_agent::{Answer, Response};
+use capmesh_protocol::messages::agent_to_neighbour::Release;
+use capmesh_protocol::messages::neighbour_to_agent::Response;
 use capmesh_protocol::messages::robot_to_observer::RobotState;
 use capmesh_protocol::messages::to_robot::JobOffer;
 use capmesh_protocol::{wire, Message};
-
-/// Every reply to `message` asked on `key` from `session`, decoded (what does not decode is
-/// left out), within `timeout`.
-async fn ask_raw(
-    session: &zenoh::Session,
-    key: &str,
-    message: &Message,
-    timeout: Duration,
-) -> Vec<Message> {
-    let replies = within("forged get", async {
-        session
-            .get(key)
-            .payload(wire::encode(message).unwrap())
-            .target(zenoh::query::QueryTarget::All)
-            .consolidation(zenoh::query::ConsolidationMode::None)
-            .timeout(timeout)
-            .await
-    })
-    .await
-    .unwrap();
-    let mut out = Vec::new();
-    while let Ok(r) = within("forged replies", replies.recv_async()).await {
-        if let Ok(sample) = r.result() {
-            if let Ok(m) = wire::decode(&sample.payload().to_bytes()) {
-                out.push(m);
-            }
-        }
-    }
-    out
-}
-
-/// A favor request for job2 from `agent` (which need not exist), claiming `budget_ms`.
-fn forged_ask(agent: &str, request_id: u64, budget_ms: u32, hops: u8) -> Message {
-    let s = paper();
-    let mut spec = s.robot("M2").unwrap().clone();
-    spec.id = agent.to_string();
-    let request = capmesh_core::passive::PassiveAgent::new(&spec, s.job("job2").unwrap())
-        .favor_request(request_id);
-    Message::Ask(Routed {
-        ask: Ask::Favor(request),
-        hops_left: hops,
-        budget_ms,
-        path: vec![agent.into()],
-        asked: vec!["all".into()],
-    })
-}
-
-/// The grants (with their hold tokens) among `replies`.
-fn grants(replies: &[Message]) -> Vec<(String, u64)> {
-    replies
-        .iter()
-        .filter_map(|m| match m {
-            Message::Answer(Response {
-                answer: Answer::Grant(g),
-                token,
-            }) => Some((g.helper.id.clone(), *token)),
-            _ => None,
-        })
-        .collect()
-}
-
-fn forged_accept(agent: &str, request_id: u64, token: u64) -> Message {
-    let job = paper().job("job2").unwrap().clone();
-    Message::Accept(Accept {
-        request_id,
-        agent: agent.into(),
-        token,
-        offer: JobOffer {
-            offer_id: 1,
-            job,
-            method: Method::Passive,
-            chain: false,
-            mode: None,
-            site: None,
-            handed_over_by: None,
-            history: Vec::new(),
-        },
-        mode: capmesh_protocol::WorkingMode::Partnership,
-        stack: Vec::new(),
-        executes: false,
-    })
-}
 
 async fn until(what: &str, mut cond: impl FnMut() -> bool) {
     within(what, async {
@@ -658,7 +576,7 @@ async fn a_forged_budget_cannot_pin_a_robot() {
     ];
     let fleet = within("start", Fleet::start(members, &opts)).await.unwrap();
     let forger = within("forger", fleet.open_session()).await.unwrap();
-    let key = fleet.keys().favor("all");
+    let key = fleet.keys().favor("all", "GHOST");
     let asked = std::time::Instant::now();
     let replies = ask_raw(
         &forger,
@@ -704,7 +622,10 @@ async fn a_forged_acceptance_ends_on_its_own() {
     .await
     .unwrap();
     let forger = within("forger", fleet.open_session()).await.unwrap();
-    let (favor, rpc) = (fleet.keys().favor("all"), fleet.keys().rpc("M1"));
+    let (favor, rpc) = (
+        fleet.keys().favor("all", "GHOST"),
+        fleet.keys().rpc("M1", "GHOST"),
+    );
     let m1 = fleet.robot("M1").unwrap();
 
     // No liveliness token for GHOST.
@@ -773,7 +694,10 @@ async fn a_forged_acceptance_ends_on_its_own() {
     .await
     .unwrap();
     let m1 = fleet.robot("M1").unwrap();
-    let (favor, rpc) = (fleet.keys().favor("all"), fleet.keys().rpc("M1"));
+    let (favor, rpc) = (
+        fleet.keys().favor("all", "GHOST"),
+        fleet.keys().rpc("M1", "GHOST"),
+    );
     let replies = ask_raw(
         &forger,
         &favor,
@@ -814,7 +738,7 @@ async fn forged_replies_and_releases_are_not_believed() {
     let forged = Arc::new(std::sync::atomic::AtomicU64::new(0));
     for key in ["M1", "M2"]
         .into_iter()
-        .flat_map(|robot| [keys.rpc(robot), keys.offer(robot)])
+        .flat_map(|robot| [keys.rpc_of(robot), keys.offer(robot)])
     {
         let q = within("forged queryable", async {
             forger.declare_queryable(key).await
@@ -877,7 +801,8 @@ async fn forged_replies_and_releases_are_not_believed() {
             agent: "M2".into(),
             token,
         });
-        let _ = ask_raw(&forger, &keys.rpc("M1"), &release, Duration::from_secs(2)).await;
+        let rpc = keys.rpc("M1", "M2");
+        let _ = ask_raw(&forger, &rpc, &release, Duration::from_secs(2)).await;
     }
     // Past two leases: the renewals keep M1 in, the releases freed nothing.
     tokio::time::sleep(Duration::from_millis(2_000)).await;
@@ -1258,22 +1183,22 @@ async fn impersonate_m1(
     let m1 = paper().robot("M1").unwrap().clone();
     let reached_m1 = Arc::new(AtomicU64::new(0));
     let mut tasks = Vec::new();
-    // A favor asked on `favor/*` reaches S1's session for its own (allowed) queryable, and
+    // A favor asked on `favor/*/<from>` reaches S1's session for its own (allowed) queryable, and
     // the session hands it to its forged M1 queryable too: only the rpc and offer keys,
     // which nobody asks S1 on, tell whether a forged declaration got through.
     let queryables = [
-        (keys.favor_of("all", "M1"), false),
-        (keys.favor_of("all", "S1"), false),
-        (keys.rpc("M1"), true),
-        (keys.offer("M1"), true),
+        (keys.favor_of("all", "M1"), "M1", false),
+        (keys.favor_of("all", "S1"), "S1", false),
+        (keys.rpc_of("M1"), "M1", true),
+        (keys.offer("M1"), "M1", true),
     ];
-    for (key, is_m1) in queryables {
+    for (key, owner, is_m1) in queryables {
         let q = within("forger's queryable", async {
             session.declare_queryable(key.clone()).await
         })
         .await
         .unwrap();
-        let (m1, reached) = (m1.clone(), reached_m1.clone());
+        let (m1, reached, keys) = (m1.clone(), reached_m1.clone(), keys.clone());
         tasks.push(tokio::spawn(async move {
             while let Ok(query) = q.recv_async().await {
                 if is_m1 {
@@ -1319,7 +1244,10 @@ async fn impersonate_m1(
                     _ => None,
                 };
                 if let Some(m) = answer {
-                    let _ = query.reply(key.clone(), wire::encode(&m).unwrap()).await;
+                    let on = keys
+                        .answer_key(query.key_expr().as_str(), owner)
+                        .unwrap_or_else(|| key.clone());
+                    let _ = query.reply(on, wire::encode(&m).unwrap()).await;
                 }
             }
         }));
@@ -1518,7 +1446,8 @@ async fn a_robots_certificate_speaks_only_for_that_robot() {
             .await
             .is_empty()
     );
-    let on_rpc = ask_raw(&forger, &keys.rpc("M2"), &offer, Duration::from_secs(2)).await;
+    let rpc = keys.rpc("M2", "S1");
+    let on_rpc = ask_raw(&forger, &rpc, &offer, Duration::from_secs(2)).await;
     match on_rpc.as_slice() {
         [Message::JobRecord(r)] => {
             assert_eq!(r.status, JobStatus::Failed, "{r:?}");

@@ -8,7 +8,7 @@
 //!  robot/*/decision├─ one task per subscriber: decode ─▶ bounded queue ─▶ logger thread
 //!  robot/*/event   │                                                     (Logger::log, then
 //!  world/snapshot  │                                                      flush_pending when
-//!  team/*/odkg    ─┘                                                      the queue runs dry)
+//!  robot/*/odkg   ─┘                                                      the queue runs dry)
 //! ```
 //!
 //! The logger never shares a thread with an `.await`: rerun keeps its current time per
@@ -140,7 +140,7 @@ impl Bridge {
         let mut forwarders: Vec<tokio::task::JoinHandle<()>> = forwarders;
         forwarders.push(tokio::spawn(greet(
             session.clone(),
-            vec![keys.rpc("*"), keys.world_snapshot()],
+            vec![keys.rpc("*", "*"), keys.world_snapshot()],
             tx.clone(),
         )));
         Ok(Bridge {

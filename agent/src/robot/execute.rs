@@ -471,7 +471,7 @@ async fn dispatch(
         job: job.into(),
         act: act.clone(),
     });
-    let key = inner.keys().rpc(robot);
+    let key = inner.keys().rpc(robot, &me);
     let timeout = Duration::from_millis(inner.timing().action_timeout_ms);
     let failed = |error: String| Outcome::failed(Body::unknown(robot), act.action_id, error);
     let mut replies = match capmesh_mesh::call(inner.session(), &key, &perform, timeout).await {

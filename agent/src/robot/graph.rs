@@ -1,6 +1,6 @@
 //! The team's shared graph (Sec. III-B) as a member holds it. Every member (agent
 //! included) keeps one [`Odkg`] per team it is in, subscribed to the team's `odkg` key
-//! (`team/<agent>/odkg`), and applies every [`Shared`] batch of [`Update`]s that arrives
+//! (`robot/<agent>/odkg`, the agent's own key), and applies every [`Shared`] batch of [`Update`]s that arrives
 //! there. The agent turns each step's outcome into observations, stamps them with its
 //! Lamport clock and publishes them ([`share`]). The merge is order-free
 //! ([`capmesh_core::odkg`]), so members converge. A subscriber that was not declared yet

@@ -42,7 +42,7 @@ enum Verdict {
 /// A Phase 1 request heard on one of this robot's scopes.
 pub(super) async fn handle_ask(inner: Arc<Inner>, query: Query) {
     let started = Instant::now();
-    let Some(message) = inner.decode(&query) else {
+    let Some(message) = inner.decode_proven(&query) else {
         return; // dropping the query sends the final reply
     };
     let Message::Ask(mut routed) = message else {
@@ -73,20 +73,22 @@ pub(super) async fn handle_ask(inner: Arc<Inner>, query: Query) {
         s.expire(Instant::now());
         if !s.remember(&agent, request_id) {
             Verdict::Decline(DeclineReason::Duplicate)
-        } else if let Some(team) = s.team.as_ref().filter(|t| t.agent == agent) {
+        } else if s.team.as_ref().is_some_and(|t| t.agent == agent) {
             // Already in this agent's team: it asks again to replace a lost member; keep
-            // offering help without a new hold, under the membership's token.
-            let token = team.token;
+            // offering help without a new hold. The answer carries no token (0): the agent
+            // knows the membership's, and whoever else asks in its name must not learn it.
             help(&me, &routed).map_or(Verdict::Decline(DeclineReason::CannotHelp), |a| {
-                Verdict::Help(a, token)
+                Verdict::Help(a, 0)
             })
         } else if s.low_battery() {
             Verdict::Decline(DeclineReason::LowBattery)
-        } else if let Some(h) = s.hold.as_ref().filter(|h| h.agent != agent) {
-            Verdict::Decline(DeclineReason::Held {
-                agent: h.agent.clone(),
-            })
-        } else if s.mode != RobotState::Idle && s.hold.is_none() {
+        } else if s.hold.is_some() {
+            // Held, whoever asks (the holding agent too): a request never replaces a hold,
+            // which ends only by its agent's acceptance or release (under its token) or when
+            // it expires. A request in the holding agent's name could otherwise take the
+            // robot over with a fresh token.
+            Verdict::Decline(DeclineReason::Held)
+        } else if s.mode != RobotState::Idle {
             Verdict::Decline(DeclineReason::Busy)
         } else if let Some(answer) = help(&me, &routed) {
             // The agent decides only once its round closes, up to `budget_ms` from now: the

@@ -89,7 +89,7 @@ async fn lead(
             Recruited::Infeasible(d)
         }
     } else {
-        let recruitment = recruit(inner, &offer).await;
+        let recruitment = recruit(inner, &offer, &Answered::new()).await;
         record.rounds += recruitment.rounds;
         record.responsive = recruitment.responsive;
         recruitment.outcome
@@ -139,8 +139,10 @@ fn become_agent(inner: &Inner, offer: &JobOffer) -> Option<String> {
         Some(format!("job {}: {e}", offer.job.id))
     } else if s.low_battery() {
         Some(format!("{} is low on battery", inner.id()))
-    } else if offer.handed_over_by.is_some()
-        && s.team.as_ref().map(|t| &t.agent) == offer.handed_over_by.as_ref()
+    } else if offer
+        .handed_over_by
+        .as_ref()
+        .is_some_and(|h| s.member_of(&h.agent, h.token))
     {
         // A subcontract: the agent whose team this robot is in hands it the job.
         s.mode = RobotState::Agent;
@@ -177,7 +179,8 @@ pub(super) struct Recruitment {
 }
 
 /// Recruits a team for `offer`: the first Phase 1 of a job, and the replacement of a lost
-/// helper (the team's remaining members answer that round too, without a new hold).
+/// helper (the team's remaining `members` answer that round too, without a new hold and
+/// without their token, which the agent has in `members`; empty for a first Phase 1).
 ///
 /// The rules, one round after the other:
 /// - **Budget**: at most [`Timing::max_rounds`](super::Timing::max_rounds) rounds.
@@ -198,7 +201,11 @@ pub(super) struct Recruitment {
 /// - Otherwise an infeasible round is the answer ([`Recruited::Infeasible`]).
 ///
 /// When the budget runs out, the last round decides: infeasible, or acceptances failed.
-pub(super) async fn recruit(inner: &Arc<Inner>, offer: &JobOffer) -> Recruitment {
+pub(super) async fn recruit(
+    inner: &Arc<Inner>,
+    offer: &JobOffer,
+    members: &Answered,
+) -> Recruitment {
     let timing = inner.timing().clone();
     let mut hops = 0;
     let mut rounds = 0;
@@ -206,7 +213,7 @@ pub(super) async fn recruit(inner: &Arc<Inner>, offer: &JobOffer) -> Recruitment
     let mut last_infeasible = None;
     while rounds < timing.max_rounds {
         rounds += 1;
-        let round = phase_one_round(inner, offer, hops).await;
+        let round = phase_one_round(inner, offer, hops, members).await;
         responsive = round.answered.len() as u32;
         let decision = round.decision;
         // Not feasible: `commit` only releases everyone who answered.
@@ -284,8 +291,14 @@ struct Round {
     contended: bool,
 }
 
-/// One favor round: ask the agent's own scope, gather, decide.
-async fn phase_one_round(inner: &Arc<Inner>, offer: &JobOffer, hops: u8) -> Round {
+/// One favor round: ask the agent's own scope, gather, decide. A member of the team
+/// (`members`) answers without a token: its token is the membership's.
+async fn phase_one_round(
+    inner: &Arc<Inner>,
+    offer: &JobOffer,
+    hops: u8,
+    members: &Answered,
+) -> Round {
     let me = inner.spec_now();
     let request_id = inner.next_request_id();
     let timing = inner.timing();
@@ -327,13 +340,21 @@ async fn phase_one_round(inner: &Arc<Inner>, offer: &JobOffer, hops: u8) -> Roun
             Answer::Grant(g) if g.request_id == request_id => &g.helper,
             Answer::Configuration(c) if c.request_id == request_id => &c.robot,
             Answer::Decline {
-                reason: DeclineReason::Held { .. } | DeclineReason::Busy,
+                reason: DeclineReason::Held | DeclineReason::Busy,
                 ..
             } => {
                 contended = true;
                 continue;
             }
             _ => continue,
+        };
+        let token = match token {
+            0 => match members.get(&helper.id) {
+                Some(member) => member.token,
+                // Help without a hold, from a robot not in the team: nothing to accept.
+                None => continue,
+            },
+            token => token,
         };
         if !answered.contains_key(&helper.id) {
             let answerer = Answerer {
@@ -403,12 +424,21 @@ async fn commit(
             all = false;
         }
     }
+    let mut releases = tokio::task::JoinSet::new();
     for (id, a) in answered
         .iter()
         .filter(|(id, _)| !all || !chosen.contains(id))
+        .filter(|(_, a)| a.token != 0)
     {
         let (inner, id, token) = (inner.clone(), id.clone(), a.token);
-        tokio::spawn(async move { release(&inner, &id, request_id, token).await });
+        releases.spawn(async move { release(&inner, &id, request_id, token).await });
+    }
+    if d.feasible && all {
+        releases.detach_all();
+    } else {
+        // Another round follows: a robot still held by this round would decline it (a
+        // request never replaces a hold), so the releases arrive first.
+        while releases.join_next().await.is_some() {}
     }
     all
 }

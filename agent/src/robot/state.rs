@@ -648,7 +648,7 @@ impl Inner {
         timeout: Duration,
     ) -> Option<Message> {
         let mut replies = self
-            .call(&self.cfg.keys.rpc(robot), message, timeout)
+            .call(&self.cfg.keys.rpc(robot, self.id()), message, timeout)
             .await?;
         replies
             .first(&self.drops, |reply| {
@@ -671,7 +671,7 @@ impl Inner {
     /// One round on this robot's own scope: every answer that arrives before it closes, and
     /// whether it closed only when `timeout` ran out (someone did not answer).
     pub async fn ask_scope(&self, routed: &Routed, timeout: Duration) -> (Vec<Response>, bool) {
-        let key = self.cfg.keys.favor(&self.cfg.scopes.ask);
+        let key = self.cfg.keys.favor(&self.cfg.scopes.ask, self.id());
         let message = Message::Ask(routed.clone());
         let Some(mut replies) = self.call(&key, &message, timeout).await else {
             return (Vec::new(), false);
@@ -709,22 +709,13 @@ impl Inner {
     }
 
     /// The key this robot replies on to a query on `asked`: the one of its own keys the
-    /// query reaches (its `offer`, `rpc`, or `favor` key of the scope asked), never the
-    /// query's wildcard, so a reply always names who sent it (what access control checks).
+    /// query reaches ([`capmesh_protocol::keys::Keys::answer_key`]), never the query's
+    /// wildcard, so a reply always names who sent it (what access control checks).
     fn reply_key(&self, asked: &zenoh::key_expr::KeyExpr<'_>) -> String {
-        let keys = &self.cfg.keys;
-        let id = self.id();
-        let own = [keys.offer(id), keys.rpc(id)]
-            .into_iter()
-            .chain(self.cfg.scopes.listen.iter().map(|s| keys.favor_of(s, id)));
-        for key in own {
-            if let Ok(k) = zenoh::key_expr::KeyExpr::try_from(key.as_str()) {
-                if k.intersects(asked) {
-                    return key;
-                }
-            }
-        }
-        asked.as_str().to_string()
+        self.cfg
+            .keys
+            .answer_key(asked.as_str(), self.id())
+            .unwrap_or_else(|| asked.as_str().to_string())
     }
 
     /// Decodes a query's payload (counting and logging what does not decode).
@@ -734,6 +725,25 @@ impl Inner {
             .map(|p| p.to_bytes().into_owned())
             .unwrap_or_default();
         self.drops.decode(query.key_expr().as_str(), &bytes)
+    }
+
+    /// Decodes a robot's request ([`Inner::decode`]) and drops it, counted as `unproven`,
+    /// when the robot it speaks for ([`Message::sender`]: an acceptance's agent, a leave's
+    /// helper, a forwarded request's last hop) is not the robot that asked, the last chunk
+    /// of the query's key ([`capmesh_protocol::keys::Keys::sender_of`]). On a secure fleet
+    /// the access control lets robot X ask only on keys that end in X, so what passes here
+    /// was sent by the robot it names; on a plain fleet anyone may write any key, and the
+    /// tokens of holds and memberships are what stop a forger.
+    pub fn decode_proven(&self, query: &Query) -> Option<Message> {
+        let message = self.decode(query)?;
+        let key = query.key_expr().as_str();
+        match message.sender() {
+            Some(named) if self.cfg.keys.sender_of(key) != Some(named) => {
+                self.drops.unproven(key, message.kind());
+                None
+            }
+            _ => Some(message),
+        }
     }
 }
 

@@ -17,7 +17,7 @@ use capmesh_core::WorkingMode;
 use capmesh_protocol::messages::agent_to_neighbour::Renew;
 use capmesh_protocol::messages::neighbour_to_agent::Leave;
 use capmesh_protocol::messages::robot_to_observer::{EventKind, JobRecord, JobStatus, RobotState};
-use capmesh_protocol::messages::to_robot::JobOffer;
+use capmesh_protocol::messages::to_robot::{HandOver, JobOffer};
 use capmesh_protocol::Message;
 use std::sync::Arc;
 use std::time::Duration;
@@ -59,7 +59,7 @@ pub(super) fn supervise(
 ) {
     tokio::spawn(async move {
         if d.mode == Some(WorkingMode::Subcontract) && offer.site.is_some() {
-            return hand_over(inner, offer, record, d).await;
+            return hand_over(inner, offer, record, d, answered).await;
         }
         let (tx, mut lost_rx) = tokio::sync::mpsc::unbounded_channel();
         inner.report_losses_to(Some(tx.clone()));
@@ -116,7 +116,7 @@ pub(super) fn supervise(
                 Some(lost) = lost_rx.recv() => {
                     if !is_member(&lost, &decision, &specs) {
                         if lost.token.is_some() {
-                            inner.drops().refused(&inner.keys().rpc(inner.id()), "leave");
+                            inner.drops().refused(&inner.keys().rpc_of(inner.id()), "leave");
                         }
                         continue;
                     }
@@ -135,7 +135,7 @@ pub(super) fn supervise(
             for w in watchers.drain(..) {
                 w.abort();
             }
-            let recruitment = recruit(&inner, &offer).await;
+            let recruitment = recruit(&inner, &offer, &specs).await;
             record.rounds += recruitment.rounds;
             let (new, answered) = match recruitment.outcome {
                 Recruited::Team(new, answered) => (new, answered),
@@ -206,8 +206,12 @@ pub(super) async fn hand_over(
     offer: JobOffer,
     mut record: JobRecord,
     d: Decision,
+    answered: Answered,
 ) {
     let Some(helper) = d.helpers.first().cloned() else {
+        return;
+    };
+    let Some(token) = answered.get(&helper).map(|a| a.token) else {
         return;
     };
     let key = inner.keys().decision(&helper);
@@ -224,7 +228,10 @@ pub(super) async fn hand_over(
         chain: offer.chain,
         mode: Some(WorkingMode::Solo),
         site: offer.site.clone(),
-        handed_over_by: Some(inner.id().to_string()),
+        handed_over_by: Some(HandOver {
+            agent: inner.id().to_string(),
+            token,
+        }),
         history: offer.history.clone(),
     };
     // The helper answers after its own Phase 1: that takes longer than an acknowledgement
