@@ -1,15 +1,16 @@
 //! The team's shared graph (Sec. III-B) as a member holds it. Every member (agent
 //! included) keeps one [`Odkg`] per team it is in, subscribed to the team's `odkg` key
-//! (`robot/<agent>/odkg`, the agent's own key), and applies every [`Shared`] batch of [`Update`]s that arrives
-//! there. The agent turns each step's outcome into observations, stamps them with its
-//! Lamport clock and publishes them ([`share`]). The merge is order-free
+//! (`robot/<agent>/odkg`, the agent's own key), and applies every [`Shared`] batch of
+//! [`Update`]s that arrives there. The agent turns each step's outcome into observations,
+//! stamps them with its Lamport clock and publishes them ([`share`]). The merge is order-free
 //! ([`capmesh_core::odkg`]), so members converge. A subscriber that was not declared yet
 //! misses a publication, so the agent also publishes its whole log once the job is over
 //! (anti-entropy): after that, every member that is still on the mesh holds the same graph.
 //! The agent also publishes its whole log when a team starts working (after a replacement or
 //! a take-over too), so that every member holds what the team knows, and a member that
 //! takes the job over when the agent is lost finishes from it.
-//! Anyone may publish on the key; updates are only ever merged (a replayed one changes
+//! On a secure fleet only the agent may publish on the key (it is one of the agent's own);
+//! on a plain fleet anyone may. Updates are only ever merged (a replayed one changes
 //! nothing), and what does not decode is counted and dropped.
 
 use super::state::Inner;

@@ -428,7 +428,6 @@ async fn commit(
     for (id, a) in answered
         .iter()
         .filter(|(id, _)| !all || !chosen.contains(id))
-        .filter(|(_, a)| a.token != 0)
     {
         let (inner, id, token) = (inner.clone(), id.clone(), a.token);
         releases.spawn(async move { release(&inner, &id, request_id, token).await });

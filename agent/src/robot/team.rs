@@ -212,6 +212,8 @@ pub(super) async fn hand_over(
         return;
     };
     let Some(token) = answered.get(&helper).map(|a| a.token) else {
+        // The decision names only robots that answered.
+        tracing::error!(robot = inner.id(), %helper, "a subcontract to a helper that never answered");
         return;
     };
     let key = inner.keys().decision(&helper);
