@@ -575,8 +575,8 @@ async fn hears(listener: &zenoh::Session, speaker: &zenoh::Session, keys: &Keys)
 /// The lab's router, `zenohd` 1.10.2 built with the patch (`deploy/zenohd.sh`; CI passes it
 /// in `CAPMESH_ZENOHD`), against the attack: routers R1 and R2, R1 dialling R2, robot M1 and
 /// a viewer clients of R1, another viewer a client of R2. A session with S1's certificate
-/// that claims R2's zenoh id, and one that claims M1's, link to R1 and publish on M1's
-/// status key: the viewer on R1 hears none of it.
+/// that claims R2's zenoh id, one that claims M1's, and S1 as itself link to R1 and publish
+/// on M1's status key: the viewer on R1 hears none of it.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 #[ignore = "needs zenohd: CAPMESH_ZENOHD=$(deploy/zenohd.sh --debug) cargo test --test identity -- --ignored lab_identity"]
 async fn lab_identity_zenohd_refuses_links_that_claim_another_members_id() {
@@ -652,6 +652,14 @@ async fn lab_identity_zenohd_refuses_links_that_claim_another_members_id() {
         );
         let _ = as_m1.close().await;
     }
+    // S1 as itself, publishing on M1's key: zenohd's rules drop it.
+    let s1 = client("S1", at_r1.clone()).await;
+    let heard = status_heard(&on_r1, Some(&m1), &s1, &keys).await;
+    assert!(
+        !heard.iter().any(|h| h == b"forged"),
+        "zenohd let S1 publish as M1"
+    );
+    let _ = s1.close().await;
     for s in [m1, on_r1, on_r2] {
         let _ = s.close().await;
     }
@@ -724,7 +732,8 @@ fn lab_identity_multicast_scouted_peers_refuse_forged_links() {
 
 /// Inside a namespace (see the test above): M1 and S2 find each other by multicast
 /// scouting on loopback and link; a session with S1's certificate claims M1's id, another
-/// S2's, both scouting too. Neither peer takes the forger's status as the other's.
+/// S2's, a third is S1 as itself, all scouting too. Neither peer takes the forger's status
+/// as the other's.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 #[ignore = "run by lab_identity_multicast_scouted_peers_refuse_forged_links, in a namespace"]
 async fn multicast_scouted_peers_refuse_links_that_claim_a_peers_id() {
@@ -769,6 +778,14 @@ async fn multicast_scouted_peers_refuse_links_that_claim_a_peers_id() {
         "S2 took S1's certificate as M1"
     );
     let _ = as_m1.close().await;
+    // S1 as itself, publishing on M1's key: S2's rules drop it.
+    let s1 = open("S1", None).await;
+    let heard = status_heard(&s2, Some(&m1), &s1, &keys).await;
+    assert!(
+        !heard.iter().any(|h| h == b"forged"),
+        "S2 let S1 publish as M1"
+    );
+    let _ = s1.close().await;
     // The other way round: whichever of the two dialled, one of these is the dialler.
     let sub = within("subscribe", async {
         m1.declare_subscriber(keys.status("S2")).await
