@@ -165,7 +165,7 @@ if [ "$router_scenario" = 1 ]; then
     zenohd=$(command -v zenohd || true)
     [ -n "$zenohd" ] || zenohd="${CAPMESH_CACHE:-$HOME/.cache/capmesh}/bin/zenohd"
   fi
-  [ -x "$zenohd" ] || bad "zenohd is missing ($zenohd): cargo install zenohd --version 1.10.2 --locked (or --zenohd PATH)"
+  [ -x "$zenohd" ] || bad "zenohd is missing ($zenohd): --zenohd \"$(deploy/zenohd.sh)\" (zenohd 1.10.2 with capmesh's patch)"
 fi
 [ "$aarch64" = none ] && aarch64=""
 if [ -n "$aarch64" ]; then
