@@ -23,6 +23,16 @@ pub async fn within<T>(deadline: Duration, what: &str, f: impl Future<Output = T
     }
 }
 
+/// [`within`] a minute, with the robots' logs shown where `RUST_LOG` asks for them
+/// (`RUST_LOG=capmesh_agent=debug cargo test ...`).
+pub async fn within_a_minute<T>(what: &str, f: impl Future<Output = T>) -> T {
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_test_writer()
+        .try_init();
+    within(Duration::from_secs(60), what, f).await
+}
+
 /// The paper's scenario (`orchestrator/scenarios/paper.toml`).
 pub fn paper() -> Scenario {
     load_scenario(&workspace_file("orchestrator/scenarios/paper.toml")).unwrap()
@@ -103,16 +113,7 @@ pub fn forged_accept(agent: &str, request_id: u64, token: u64) -> Message {
         request_id,
         agent: agent.into(),
         token,
-        offer: JobOffer {
-            offer_id: 1,
-            job,
-            method: Method::Passive,
-            chain: false,
-            mode: None,
-            site: None,
-            handed_over_by: None,
-            history: Vec::new(),
-        },
+        offer: JobOffer::new(1, job, Method::Passive),
         mode: capmesh_protocol::WorkingMode::Partnership,
         stack: Vec::new(),
         executes: false,

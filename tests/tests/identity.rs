@@ -23,19 +23,10 @@ use capmesh_protocol::messages::neighbour_to_agent::{Answer, DeclineReason, Resp
 use capmesh_protocol::messages::to_robot::{HandOver, JobOffer};
 use capmesh_protocol::{Message, Method};
 use capmesh_tests::{ask_raw, forged_accept, forged_ask, grants, paper};
-use std::future::Future;
 use std::time::Duration;
 
-const DEADLINE: Duration = Duration::from_secs(60);
-
-async fn within<T>(what: &str, f: impl Future<Output = T>) -> T {
-    // `RUST_LOG=zenoh_transport=warn cargo test --test identity` shows refused links.
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
-        .with_test_writer()
-        .try_init();
-    capmesh_tests::within(DEADLINE, what, f).await
-}
+// `RUST_LOG=zenoh_transport=warn cargo test --test identity` shows refused links.
+use capmesh_tests::within_a_minute as within;
 
 // ---- links that claim another member's zenoh id ----
 
@@ -136,6 +127,38 @@ async fn status_heard(
         heard.push(sample.payload().to_bytes().to_vec());
     }
     heard
+}
+
+/// A client with S1's certificate that claims `zid` links to the router at `at` and publishes
+/// on M1's status key: `listener` hears none of it, and M1's own status (`m1`) still. A
+/// client opens only once its link is up: refused, it does not open at all.
+async fn a_client_claiming_is_not_heard(
+    fleet: &FleetDir,
+    at: &str,
+    zid: zenoh::session::ZenohId,
+    listener: &zenoh::Session,
+    m1: &zenoh::Session,
+    keys: &Keys,
+) {
+    let at = at.to_string();
+    let forger = try_session(
+        fleet,
+        "S1",
+        "client",
+        &[],
+        std::slice::from_ref(&at),
+        Some(zid.to_string()),
+    )
+    .await;
+    if let Ok(forger) = forger {
+        let heard = status_heard(listener, Some(m1), &forger, keys).await;
+        assert!(heard.iter().any(|h| h == b"real"), "M1's own status");
+        assert!(
+            !heard.iter().any(|h| h == b"forged"),
+            "S1's certificate spoke as {zid}, a client of the router at {at}"
+        );
+        let _ = within("close", async { forger.close().await }).await;
+    }
 }
 
 /// The attack of issue 24 on a peer mesh: M1 and S2 are peers and S2 dialled M1; a session
@@ -261,25 +284,7 @@ async fn a_router_link_that_claims_another_routers_id_is_refused() {
     )
     .await;
     linked(&m1, r1.zid()).await;
-    // A client opens only once its link is up: refused, it does not open at all.
-    let forger = try_session(
-        &fleet,
-        "S1",
-        "client",
-        &[],
-        std::slice::from_ref(&at_r1),
-        Some(m1.zid().to_string()),
-    )
-    .await;
-    if let Ok(forger) = forger {
-        let heard = status_heard(&r1, Some(&m1), &forger, &keys).await;
-        assert!(heard.iter().any(|h| h == b"real"), "M1's own status");
-        assert!(
-            !heard.iter().any(|h| h == b"forged"),
-            "S1's certificate spoke as M1, a client of R1"
-        );
-        let _ = within("close", async { forger.close().await }).await;
-    }
+    a_client_claiming_is_not_heard(&fleet, &at_r1, m1.zid(), &r1, &m1, &keys).await;
     let _ = m1.close().await;
     let _ = r1.close().await;
     let _ = r2.close().await;
@@ -635,23 +640,7 @@ async fn lab_identity_zenohd_refuses_links_that_claim_another_members_id() {
         "zenohd took S1's certificate as router R2"
     );
     let _ = as_router.close().await;
-    let as_m1 = try_session(
-        &fleet,
-        "S1",
-        "client",
-        &[],
-        std::slice::from_ref(&at_r1),
-        Some(m1.zid().to_string()),
-    )
-    .await;
-    if let Ok(as_m1) = as_m1 {
-        let heard = status_heard(&on_r1, Some(&m1), &as_m1, &keys).await;
-        assert!(
-            !heard.iter().any(|h| h == b"forged"),
-            "zenohd took S1's certificate as M1"
-        );
-        let _ = as_m1.close().await;
-    }
+    a_client_claiming_is_not_heard(&fleet, &at_r1, m1.zid(), &on_r1, &m1, &keys).await;
     // S1 as itself, publishing on M1's key: zenohd's rules drop it.
     let s1 = client("S1", at_r1.clone()).await;
     let heard = status_heard(&on_r1, Some(&m1), &s1, &keys).await;

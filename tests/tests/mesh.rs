@@ -11,20 +11,12 @@ use capmesh_protocol::messages::robot_to_observer::JobStatus;
 use capmesh_protocol::{Method, RobotSpec};
 use capmesh_tests::{ask_raw, forged_accept, forged_ask, grants, paper, workspace_file};
 use std::collections::BTreeMap;
-use std::future::Future;
 use std::sync::Arc;
 use std::time::Duration;
 
 const DEADLINE: Duration = Duration::from_secs(60);
 
-async fn within<T>(what: &str, f: impl Future<Output = T>) -> T {
-    // `RUST_LOG=capmesh_agent=debug cargo test ...` shows the robots' logs.
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
-        .with_test_writer()
-        .try_init();
-    capmesh_tests::within(DEADLINE, what, f).await
-}
+use capmesh_tests::within_a_minute as within;
 
 fn member(spec: &RobotSpec, ask: &str, listen: &[&str]) -> Member {
     Member {
