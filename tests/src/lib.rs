@@ -6,10 +6,13 @@
 //! zenoh links that claim another member's id, requests in another robot's name). This
 //! library holds what those tests share.
 
+use capmesh_agent::robot::Scopes;
 use capmesh_agent::spec::{load_scenario, Scenario};
+use capmesh_orchestrator::fleet::Member;
 use capmesh_protocol::messages::agent_to_neighbour::{Accept, Ask, Routed};
 use capmesh_protocol::messages::neighbour_to_agent::{Answer, Response};
 use capmesh_protocol::messages::to_robot::JobOffer;
+use capmesh_protocol::RobotSpec;
 use capmesh_protocol::{wire, Message, Method};
 use std::future::Future;
 use std::path::PathBuf;
@@ -31,6 +34,18 @@ pub async fn within_a_minute<T>(what: &str, f: impl Future<Output = T>) -> T {
         .with_test_writer()
         .try_init();
     within(Duration::from_secs(60), what, f).await
+}
+
+/// A fleet member of `spec` that asks on scope `ask` and answers on `listen`, at the origin.
+pub fn member(spec: &RobotSpec, ask: &str, listen: &[&str]) -> Member {
+    Member {
+        spec: spec.clone(),
+        scopes: Scopes {
+            ask: ask.to_string(),
+            listen: listen.iter().map(|s| s.to_string()).collect(),
+        },
+        pose: [0.0, 0.0, 0.0],
+    }
 }
 
 /// The paper's scenario (`orchestrator/scenarios/paper.toml`).

@@ -13,7 +13,7 @@
 //!
 //! Every await that could hang is under a timeout; sessions close at the end of each test.
 
-use capmesh_agent::robot::{Scopes, Timing};
+use capmesh_agent::robot::Timing;
 use capmesh_mesh::secure::{FleetDir, SecureLink};
 use capmesh_orchestrator::certs;
 use capmesh_orchestrator::fleet::{Fleet, FleetOptions, Member};
@@ -82,6 +82,11 @@ async fn try_session(
     }
     fleet.apply(&mut config, name, SecureLink::Quic).unwrap();
     within(name, async { zenoh::open(config).await }).await
+}
+
+/// A client of the router at `at` holding `name`'s certificate.
+async fn client_of(fleet: &FleetDir, name: &str, at: &str) -> zenoh::Session {
+    session(fleet, name, "client", &[], &[at.to_string()], None).await
 }
 
 /// Waits until `session` has a transport to `zid` (a peer or a router).
@@ -248,15 +253,7 @@ async fn a_router_link_that_claims_another_routers_id_is_refused() {
     )
     .await;
     linked(&r1, r2.zid()).await;
-    let viewer = session(
-        &fleet,
-        "viewer",
-        "client",
-        &[],
-        std::slice::from_ref(&at_r1),
-        None,
-    )
-    .await;
+    let viewer = client_of(&fleet, "viewer", &at_r1).await;
 
     let forger = session(
         &fleet,
@@ -274,15 +271,7 @@ async fn a_router_link_that_claims_another_routers_id_is_refused() {
     );
     let _ = within("close", async { forger.close().await }).await;
 
-    let m1 = session(
-        &fleet,
-        "M1",
-        "client",
-        &[],
-        std::slice::from_ref(&at_r1),
-        None,
-    )
-    .await;
+    let m1 = client_of(&fleet, "M1", &at_r1).await;
     linked(&m1, r1.zid()).await;
     a_client_claiming_is_not_heard(&fleet, &at_r1, m1.zid(), &r1, &m1, &keys).await;
     let _ = m1.close().await;
@@ -292,15 +281,9 @@ async fn a_router_link_that_claims_another_routers_id_is_refused() {
 
 // ---- requests that speak for another robot ----
 
+/// Robot `id` of the paper, asking and answering on one scope, `all`.
 fn member(id: &str) -> Member {
-    Member {
-        spec: paper().robot(id).unwrap().clone(),
-        scopes: Scopes {
-            ask: "all".into(),
-            listen: vec!["all".into()],
-        },
-        pose: [0.0, 0.0, 0.0],
-    }
+    capmesh_tests::member(paper().robot(id).unwrap(), "all", &["all"])
 }
 
 /// M2 and M1 on one plain mesh (an embedded router): job2 to M2 is a partnership with M1,

@@ -3,13 +3,13 @@
 //! no robot joins two teams, and bad messages are dropped without harm. Every await that
 //! could hang is under a timeout.
 
-use capmesh_agent::robot::{Scopes, Timing};
+use capmesh_agent::robot::Timing;
 
 use capmesh_orchestrator::cases;
 use capmesh_orchestrator::fleet::{Fleet, FleetOptions, Member};
 use capmesh_protocol::messages::robot_to_observer::JobStatus;
-use capmesh_protocol::{Method, RobotSpec};
-use capmesh_tests::{ask_raw, forged_accept, forged_ask, grants, paper, workspace_file};
+use capmesh_protocol::Method;
+use capmesh_tests::{ask_raw, forged_accept, forged_ask, grants, member, paper, workspace_file};
 use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::time::Duration;
@@ -17,17 +17,6 @@ use std::time::Duration;
 const DEADLINE: Duration = Duration::from_secs(60);
 
 use capmesh_tests::within_a_minute as within;
-
-fn member(spec: &RobotSpec, ask: &str, listen: &[&str]) -> Member {
-    Member {
-        spec: spec.clone(),
-        scopes: Scopes {
-            ask: ask.to_string(),
-            listen: listen.iter().map(|s| s.to_string()).collect(),
-        },
-        pose: [0.0, 0.0, 0.0],
-    }
-}
 
 fn options(name: &str) -> FleetOptions {
     FleetOptions {
