@@ -19,7 +19,7 @@
 //! its best score and the chosen team are those of the search over all subsets, only the
 //! copies drop out of the candidate list. Either way the smallest team and its best `θ-hat`
 //! are never lost. `teams_checked` counts the single neighbours of layer 1 plus the teams
-//! that reach the tower check ([`team::arrange`], the expensive step); the rules make it
+//! that reach the tower check ([`tower::arrange`], the expensive step); the rules make it
 //! smaller.
 //!
 //! Always on:
@@ -29,7 +29,7 @@
 //! - *whole-neighbourhood check*: when even the agent with every helper lacks a type (or
 //!   enough of it), no team can meet the job: the search stops at once;
 //! - *port checks*: `A_P >= 0` (eq. 19) and at most one one-port member (a one-port member
-//!   can only be the top of a tower), before any tower order: [`team::tower_valid`] would
+//!   can only be the top of a tower), before any tower order: [`tower::tower_valid`] would
 //!   reject every order of such a team.
 //!
 //! Before any of it, every robot is taken as the job sees it ([`types::JobSight`]): a
@@ -40,7 +40,7 @@
 //! `y <= 9` that one at `y = 9` serves), and `θ-hat` only on counts, so every team meets the
 //! job, and scores, exactly as before; robots that differ only where the job does not look
 //! (a camera one plane further back, a wheel a little higher) become identical. The one
-//! thing that can change is which of two equally good tower orders [`team::arrange`] lists
+//! thing that can change is which of two equally good tower orders [`tower::arrange`] lists
 //! first when only such job-invisible details told them apart.
 //!
 //! With [`DecideOptions::collapse_equivalent`] (the default; off only to measure the
@@ -73,12 +73,12 @@
 //! penalises components the job did not ask for, so it can even score higher; dropping it
 //! would change the candidates and possibly the choice.
 //!
-//! [`team::arrange`] itself skips tower orders with an invalid prefix and orders that only
+//! [`tower::arrange`] itself skips tower orders with an invalid prefix and orders that only
 //! swap identical robots (see there), and the job's requirements are grouped once
 //! ([`TypeRequirements`]) for the many checks of one decision.
 
 use crate::decision::{Candidate, DecideOptions, Decision};
-use crate::team;
+use crate::tower;
 use crate::types::{self, TypeCounts, TypeRequirements, TypeVerification};
 use crate::Method;
 use crate::WorkingMode;
@@ -110,11 +110,11 @@ pub fn configuration_reply(
 }
 
 /// Hardware that makes two robots interchangeable for the search: height, ports, and the
-/// rest of the hardware in [`team::hardware_key`]'s canonical form.
-type ClassKey = (u32, u32, team::HardwareKey);
+/// rest of the hardware in [`tower::hardware_key`]'s canonical form.
+type ClassKey = (u32, u32, tower::HardwareKey);
 
 fn class_key(r: &RobotSpec) -> ClassKey {
-    (r.model.height_units, r.model.ports, team::hardware_key(r))
+    (r.model.height_units, r.model.ports, tower::hardware_key(r))
 }
 
 impl<'a> ActiveAgent<'a> {
@@ -208,7 +208,7 @@ impl<'a> ActiveAgent<'a> {
             ));
             return d;
         }
-        if team::available_ports([self.agent]) < 1 {
+        if tower::available_ports([self.agent]) < 1 {
             d.infeasible(format!(
                 "{lacks}; {} has no free assembly port (A_P = 0), so only subcontract is \
                  possible, and none of the {} idle neighbour(s) can do it alone",
@@ -614,12 +614,13 @@ impl Search<'_, '_> {
         for &(class, n) in &self.chosen {
             members.extend(self.classes[class].iter().take(n).copied());
         }
-        let Some(order) = team::arrange(&members, Method::Active, |comps| self.needs.met_by(comps))
+        let Some(order) =
+            tower::arrange(&members, Method::Active, |comps| self.needs.met_by(comps))
         else {
             return;
         };
         let tower: Vec<&RobotSpec> = order.iter().map(|&i| members[i]).collect();
-        let counts = types::type_counts(&team::usable_components(&tower));
+        let counts = types::type_counts(&tower::usable_components(&tower));
         self.solutions.push(Candidate {
             mode: WorkingMode::Assembly,
             helpers: tower

@@ -10,7 +10,8 @@
 //!   (eq. 2-12), condensed vector and score `θ` (eq. 16-18);
 //! - [`types`]: Method 2's type-based `T`, `q-hat`, `P-hat`, verification and `θ-hat`
 //!   (eq. 20);
-//! - [`team`]: tower assemblies: ports `A_P` (eq. 19), connectors, the team's capability;
+//! - [`tower`]: tower assemblies (robots stacked in Assembly mode): ports `A_P` (eq. 19),
+//!   connectors, the tower's capability;
 //! - [`passive`]: Method 1's agent (request, selection) and neighbour (favor check);
 //! - [`active`]: Method 2's agent (request, the modified assembly search tree) and
 //!   neighbour (configuration reply);
@@ -41,7 +42,7 @@ pub mod plan;
 mod properties;
 pub mod rules;
 pub mod spec;
-pub mod team;
+pub mod tower;
 pub mod types;
 
 pub use decision::{DecideOptions, Decision};

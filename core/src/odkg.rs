@@ -37,7 +37,7 @@
 //! (only the gripper's cross-layer `in-contact`), so the job layer is disconnected while a
 //! job is in progress, as the paper says.
 
-use crate::team::tower_components;
+use crate::tower::tower_components;
 pub use capmesh_protocol::graph::{
     ComponentNode, Edge, Layer, Node, NodeKey, ObjectAttributes, ObjectKind, ObjectNode,
     Observation, OdkgError, Relation, RobotNode, Stamp, Update,

@@ -21,7 +21,7 @@
 
 use crate::capability::{self, CapabilityMatrix, LevelStructure, Verification};
 use crate::decision::{Candidate, DecideOptions, Decision};
-use crate::team;
+use crate::tower;
 use crate::Method;
 use crate::WorkingMode;
 use capmesh_protocol::{AssemblyOffer, FavorGrant, FavorRequest, JobSpec, RobotSpec};
@@ -54,7 +54,7 @@ impl<'a> PassiveAgent<'a> {
         let c_job = job_matrix(job);
         let own = capability::verify(&c_job, &agent.model.components);
         let assembly_possible =
-            !own.covers() && agent.is_assemblable() && team::available_ports([agent]) > 0;
+            !own.covers() && agent.is_assemblable() && tower::available_ports([agent]) > 0;
         Self {
             agent,
             job,
@@ -135,7 +135,7 @@ impl<'a> PassiveAgent<'a> {
             }
             if grant.covers_req && self.assembly_possible {
                 let members = [self.agent, helper];
-                let order = team::arrange(&members, Method::Passive, |comps| {
+                let order = tower::arrange(&members, Method::Passive, |comps| {
                     capability::verify(&self.c_job, comps).covers()
                 });
                 if let Some(order) = order {
@@ -197,14 +197,14 @@ impl<'a> PassiveAgent<'a> {
         // first `CHAIN_POOL` classes, identical robots next to each other (the search takes a
         // copy only after the one before it, so swapping twins is never tried twice).
         let max_helpers = options.max_team_size.saturating_sub(1);
-        let mut classes: BTreeMap<(u32, u32, team::HardwareKey), (f64, Vec<&RobotSpec>)> =
+        let mut classes: BTreeMap<(u32, u32, tower::HardwareKey), (f64, Vec<&RobotSpec>)> =
             BTreeMap::new();
         let mut seen = BTreeSet::new();
         for grant in grants {
             let helper = &grant.helper;
             if helper.id == self.agent.id
                 || !helper.is_assemblable()
-                || !team::compatible(self.agent, helper, Method::Passive)
+                || !tower::compatible(self.agent, helper, Method::Passive)
                 || !seen.insert(helper.id.as_str())
             {
                 continue;
@@ -213,7 +213,7 @@ impl<'a> PassiveAgent<'a> {
                 .entry((
                     helper.model.ports,
                     helper.model.height_units,
-                    team::hardware_key(helper),
+                    tower::hardware_key(helper),
                 ))
                 .or_insert_with(|| {
                     let c_fav =
@@ -238,7 +238,7 @@ impl<'a> PassiveAgent<'a> {
             agent: self,
             pool: &helpers,
             twin: (0..helpers.len())
-                .map(|i| (i > 0 && team::same_hardware(helpers[i - 1], helpers[i])).then(|| i - 1))
+                .map(|i| (i > 0 && tower::same_hardware(helpers[i - 1], helpers[i])).then(|| i - 1))
                 .collect(),
             found: Vec::new(),
             checked: 0,
@@ -361,7 +361,7 @@ impl<'a> ChainSearch<'_, 'a> {
             return;
         }
         self.checked += 1;
-        let Some(order) = team::arrange(&members, Method::Passive, |comps| {
+        let Some(order) = tower::arrange(&members, Method::Passive, |comps| {
             capability::verify(&agent.c_job, comps).covers()
         }) else {
             return;
@@ -418,7 +418,7 @@ pub fn favor_check(request: &FavorRequest, me: &RobotSpec) -> Option<FavorGrant>
 fn residual(request: &FavorRequest, me: &RobotSpec) -> Option<(CapabilityMatrix, Verification)> {
     let (rows, offer) = request.c_req.as_ref().zip(request.assembly.as_ref())?;
     let meets = me.is_assemblable()
-        && team::connectors_meet(
+        && tower::connectors_meet(
             Method::Passive,
             (offer.collaborability_level, &offer.collaborability_types),
             (

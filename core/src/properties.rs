@@ -16,7 +16,7 @@
 use crate::capability::{self, CapabilityMatrix, LevelStructure};
 use crate::WorkingMode;
 use crate::{decide, DecideOptions, Decision};
-use crate::{team, types, Method};
+use crate::{tower, types, Method};
 use capmesh_protocol::model::IDLE_BATTERY_PCT;
 use capmesh_protocol::{Component, Domain, JobSpec, RobotModel, RobotSpec};
 use proptest::collection::vec;
@@ -506,12 +506,12 @@ fn check_decision(
                 })
                 .collect();
             prop_assert!(
-                team::tower_valid(&tower, method),
+                tower::tower_valid(&tower, method),
                 "invalid tower {:?}",
                 d.stack
             );
-            prop_assert!(team::available_ports(tower.iter().copied()) >= 0);
-            let comps = team::usable_components(&tower);
+            prop_assert!(tower::available_ports(tower.iter().copied()) >= 0);
+            let comps = tower::usable_components(&tower);
             prop_assert!(
                 meets(method, job, &comps),
                 "the tower {:?} cannot do the job",
@@ -601,14 +601,14 @@ fn exhaustive_min_helpers(fleet: &Fleet, job: &JobSpec, max_team_size: usize) ->
     if ok(&agent.model.components) {
         return Some(0);
     }
-    if agent.model.ports == 0 || team::available_ports([agent]) < 1 {
+    if agent.model.ports == 0 || tower::available_ports([agent]) < 1 {
         return None;
     }
     let helpers: Vec<&RobotSpec> = idle.into_iter().filter(|n| n.model.ports > 0).collect();
     let accept = |tower: &[&RobotSpec]| {
-        team::tower_valid(tower, Method::Active)
-            && team::available_ports(tower.iter().copied()) >= 0
-            && ok(&team::usable_components(tower))
+        tower::tower_valid(tower, Method::Active)
+            && tower::available_ports(tower.iter().copied()) >= 0
+            && ok(&tower::usable_components(tower))
     };
     let max_helpers = max_team_size.saturating_sub(1).min(helpers.len());
     for k in 1..=max_helpers {
@@ -711,7 +711,7 @@ proptest! {
 /// The shrunk counter-example `method2_team_is_a_smallest_one` found, kept as a plain test:
 /// two neighbours of identical hardware, `N0` and `N5`, either of which can stack with the
 /// agent `N4` to give the three perception sensors the job asks for. Which one sits at the
-/// bottom decides whose (unneeded) wheels count in `θ-hat`; when `team::arrange` broke the
+/// bottom decides whose (unneeded) wheels count in `θ-hat`; when `tower::arrange` broke the
 /// (ports, height) tie by id, `N0` went below the agent and `N5` above it, so the two
 /// "interchangeable" teams scored 500 and 1000 and class collapsing (which only tries `N0`)
 /// lost the better one.

@@ -14,7 +14,7 @@
 //!   [`DOCK_WITHIN_UNITS`]; docking needs [`DOCK_REACH_UNITS`] centre to centre.
 //! - **Ports** (who may stand on whom): a member of a tower uses one port for what it stands
 //!   on (the ground or the member below) and one for the member it carries
-//!   ([`ports_needed`]); adjacent members share a connector standard ([`crate::team`]).
+//!   ([`ports_needed`]); adjacent members share a connector standard ([`crate::tower`]).
 //! - **Landing**: a released box lands on its support's top, the k-th box on a support in
 //!   the k-th slot of a 3 x 3 grid ([`landing_units`]).
 //! - **Heat**: a perception component of level >= 3 or type 3 tells heat

@@ -13,7 +13,7 @@ use capmesh_core::odkg::{
 };
 use capmesh_core::plan::{
     goal, hot_boxes, initial_observations, observations, site_graph, LaneStep, Phase, PlanError,
-    Planner, Step, Team, DOCK_WITHIN_UNITS,
+    Planner, Roster, Step, DOCK_WITHIN_UNITS,
 };
 use capmesh_core::{decide, DecideOptions, Method, WorkingMode};
 use capmesh_protocol::messages::driver_to_robot::{Body, Outcome, Seen};
@@ -57,7 +57,7 @@ fn site_of(job: &str, boxes: u32, height: f64) -> Site {
 }
 
 /// The team's ODKG at the start: its robot layer and the site.
-fn knowledge(team: &Team, site: &Site) -> Odkg {
+fn knowledge(team: &Roster, site: &Site) -> Odkg {
     let members: Vec<&RobotSpec> = team.members.iter().collect();
     let robots = if team.mode == WorkingMode::Assembly {
         tower_observations(&members)
@@ -74,13 +74,13 @@ fn knowledge(team: &Team, site: &Site) -> Odkg {
 }
 
 /// A plan for `team` at `site`, with the team's ODKG at the start.
-fn plan_for(job: &JobSpec, team: Team, site: &Site) -> Result<Planner, PlanError> {
+fn plan_for(job: &JobSpec, team: Roster, site: &Site) -> Result<Planner, PlanError> {
     let k = knowledge(&team, site);
     Planner::new(job, team, site, &k)
 }
 
 /// Every member's body as the world has it.
-fn bodies(world: &World, team: &Team) -> BTreeMap<String, Body> {
+fn bodies(world: &World, team: &Roster) -> BTreeMap<String, Body> {
     team.members
         .iter()
         .filter_map(|m| world.body(&m.id).map(|b| (m.id.clone(), b)))
@@ -131,7 +131,7 @@ fn run_with(
     mut before: impl FnMut(&mut World, &Step),
 ) -> Run {
     let n = planner.lanes();
-    let team = planner.team().clone();
+    let team = planner.roster().clone();
     let mut ends: Vec<Option<LaneStep>> = vec![None; n];
     let (mut steps, mut done_at) = (Vec::new(), None);
     for _ in 0..500 {
@@ -208,7 +208,7 @@ fn solo_job_2_moves_detects_grasps_and_releases_each_box() {
     let s = paper_scenario();
     let (m2, job) = (s.robot("M2").unwrap(), s.job("job2").unwrap());
     let (mut world, site) = setup("job2", 2, 0, 2.0, &[(m2, [-6.0, 6.0])]);
-    let team = Team::solo(m2, Method::Passive);
+    let team = Roster::solo(m2, Method::Passive);
     let mut planner = Planner::new(job, team.clone(), &site, &knowledge(&team, &site)).unwrap();
     assert_eq!(planner.lanes(), 1);
     assert_eq!(planner.table(), "job2#1.table");
@@ -292,7 +292,7 @@ fn solo_job_2_moves_detects_grasps_and_releases_each_box() {
     }
     // Asking again: still finished.
     assert_eq!(
-        planner.next(0, &run.knowledge, &bodies(&world, planner.team())),
+        planner.next(0, &run.knowledge, &bodies(&world, planner.roster())),
         LaneStep::Finished
     );
 }
@@ -307,7 +307,7 @@ fn partnership_splits_the_boxes_and_each_lane_keeps_to_its_robot() {
     );
     let d = decide(Method::Passive, m2, &[m1], job, &DecideOptions::default());
     assert_eq!(d.mode, Some(WorkingMode::Partnership));
-    let team = Team::from_decision(&d, &s.robots).unwrap();
+    let team = Roster::from_decision(&d, &s.robots).unwrap();
     let ids: Vec<&str> = team.members.iter().map(|m| m.id.as_str()).collect();
     assert_eq!(ids, ["M2", "M1"]);
     let (mut world, site) = setup("job2", 4, 0, 2.0, &[(m2, [-6.0, 6.0]), (m1, [6.0, -6.0])]);
@@ -358,7 +358,7 @@ fn subcontract_works_with_the_helper_alone() {
     );
     let d = decide(Method::Active, s2, &[s1], job, &DecideOptions::default());
     assert_eq!(d.mode, Some(WorkingMode::Subcontract));
-    let team = Team::from_decision(&d, &s.robots).unwrap();
+    let team = Roster::from_decision(&d, &s.robots).unwrap();
     assert_eq!(team.agent, "S2");
     let (mut world, site) = setup("job2", 2, 0, 2.0, &[(s1, [-3.0, 5.0])]);
     let mut planner = Planner::new(job, team.clone(), &site, &knowledge(&team, &site)).unwrap();
@@ -379,7 +379,7 @@ fn job_3b_l_and_m_gather_then_m_grasps_l_drives_then_detach() {
     );
     let d = decide(Method::Passive, l1, &[m1], job, &DecideOptions::default());
     assert_eq!(d.stack, ["L1", "M1"]);
-    let team = Team::from_decision(&d, &s.robots).unwrap();
+    let team = Roster::from_decision(&d, &s.robots).unwrap();
     let (mut world, site) = setup("job3b", 2, 0, 8.0, &[(l1, [-8.0, 5.0]), (m1, [-3.0, 8.0])]);
     let mut planner = Planner::new(job, team.clone(), &site, &knowledge(&team, &site)).unwrap();
     assert_eq!(planner.lanes(), 1);
@@ -454,7 +454,7 @@ fn job_5_heat_from_o1_grasp_by_m1_wheels_of_l1_hot_box_stays() {
         &DecideOptions::default(),
     );
     assert_eq!(d.stack, ["L1", "M1", "O1"]);
-    let team = Team::from_decision(&d, &s.robots).unwrap();
+    let team = Roster::from_decision(&d, &s.robots).unwrap();
     // The world makes its first boxes hot: box1 here (the fake world of the planner's old
     // tests made box2 hot; the behaviour asserted is the same with the boxes' roles swapped).
     let (mut world, site) = setup(
@@ -546,7 +546,7 @@ fn job_1_m_drives_to_immobile_o1_and_its_heat_sensor_finds_the_safe_box() {
     let d = decide(Method::Passive, m1, &[o1], job, &DecideOptions::default());
     assert_eq!(d.mode, Some(WorkingMode::Assembly));
     assert_eq!(d.stack, ["M1", "O1"]);
-    let team = Team::from_decision(&d, &s.robots).unwrap();
+    let team = Roster::from_decision(&d, &s.robots).unwrap();
     let (mut world, site) = setup("job1", 2, 1, 2.0, &[(m1, [-6.0, 4.0]), (o1, [-2.0, 3.0])]);
     let mut planner = Planner::new(job, team.clone(), &site, &knowledge(&team, &site)).unwrap();
     let run = run(&mut planner, &mut world, knowledge(&team, &site));
@@ -585,7 +585,7 @@ fn teams_that_cannot_do_the_site_are_plan_errors() {
     // M alone reaches 3.
     let e = plan_for(
         job3b,
-        Team::solo(m1, Method::Passive),
+        Roster::solo(m1, Method::Passive),
         &site_of("job3b", 1, 8.0),
     )
     .unwrap_err();
@@ -594,7 +594,7 @@ fn teams_that_cannot_do_the_site_are_plan_errors() {
         "no member of the team can reach height 8 (its highest gripper reaches 3)"
     );
     // Nobody drives: O3 below, O1 above.
-    let immobile = Team {
+    let immobile = Roster {
         agent: "O3".into(),
         mode: WorkingMode::Assembly,
         method: Method::Passive,
@@ -618,7 +618,7 @@ fn teams_that_cannot_do_the_site_are_plan_errors() {
     // No heat sensor for Job 1.
     let e = plan_for(
         s.job("job1").unwrap(),
-        Team::solo(m1, Method::Passive),
+        Roster::solo(m1, Method::Passive),
         &site_of("job1", 1, 1.0),
     )
     .unwrap_err();
@@ -633,7 +633,7 @@ fn teams_that_cannot_do_the_site_are_plan_errors() {
     two.objects.push(table);
     let e = plan_for(
         s.job("job2").unwrap(),
-        Team::solo(m1, Method::Passive),
+        Roster::solo(m1, Method::Passive),
         &two,
     )
     .unwrap_err();
@@ -648,7 +648,7 @@ fn teams_that_cannot_do_the_site_are_plan_errors() {
     // An infeasible decision has no team.
     let d = decide(Method::Passive, m1, &[], job3b, &DecideOptions::default());
     assert!(matches!(
-        Team::from_decision(&d, &s.robots),
+        Roster::from_decision(&d, &s.robots),
         Err(PlanError::Infeasible { .. })
     ));
 }
@@ -658,7 +658,7 @@ fn a_failed_outcome_fails_the_lane_with_its_reason() {
     let s = paper_scenario();
     let (m2, job) = (s.robot("M2").unwrap(), s.job("job2").unwrap());
     let (mut world, site) = setup("job2", 2, 0, 2.0, &[(m2, [-6.0, 6.0])]);
-    let team = Team::solo(m2, Method::Passive);
+    let team = Roster::solo(m2, Method::Passive);
     let mut planner = Planner::new(job, team.clone(), &site, &knowledge(&team, &site)).unwrap();
     // The fake world of the old tests failed the grasp with "the box slipped"; the real one
     // fails it for a real reason: the battery runs empty just before.
@@ -680,7 +680,7 @@ fn a_failed_outcome_fails_the_lane_with_its_reason() {
     // The grasp was the last step; asking again gives the same failure.
     assert_eq!(run.steps.last().unwrap().action, Action::Grasp);
     assert_eq!(
-        planner.next(0, &run.knowledge, &bodies(&world, planner.team())),
+        planner.next(0, &run.knowledge, &bodies(&world, planner.roster())),
         LaneStep::Failed(reason.clone())
     );
     assert!(!planner.done(&run.knowledge));
@@ -691,7 +691,7 @@ fn the_planner_reacts_to_what_the_team_already_knows() {
     let s = paper_scenario();
     let (m2, job) = (s.robot("M2").unwrap(), s.job("job2").unwrap());
     let (mut world, site) = setup("job2", 2, 0, 2.0, &[(m2, [-6.0, 6.0])]);
-    let team = Team::solo(m2, Method::Passive);
+    let team = Roster::solo(m2, Method::Passive);
     let mut k = knowledge(&team, &site);
     let mut planner = Planner::new(job, team.clone(), &site, &k).unwrap();
     // A member saw both boxes, and box1 is on the place already (the world agrees).
@@ -855,7 +855,7 @@ fn a_member_dropped_from_the_robot_layer_controls_nothing() {
     // A partnership: M1's lane has nothing left to drive with.
     let job2 = s.job("job2").unwrap();
     let d = decide(Method::Passive, m2, &[m1], job2, &DecideOptions::default());
-    let team = Team::from_decision(&d, &s.robots).unwrap();
+    let team = Roster::from_decision(&d, &s.robots).unwrap();
     let site = site_of("job2", 4, 2.0);
     let mut k = knowledge(&team, &site);
     drop_member(&mut k, "M1");
@@ -870,7 +870,7 @@ fn a_member_dropped_from_the_robot_layer_controls_nothing() {
     // left; with M1 the gripper that reaches is M1's.
     let job3b = s.job("job3b").unwrap();
     let d = decide(Method::Passive, l1, &[m1], job3b, &DecideOptions::default());
-    let team = Team::from_decision(&d, &s.robots).unwrap();
+    let team = Roster::from_decision(&d, &s.robots).unwrap();
     let site = site_of("job3b", 2, 8.0);
     let mut k = knowledge(&team, &site);
     let planner = Planner::new(job3b, team.clone(), &site, &k).unwrap();

@@ -3,7 +3,7 @@
 //! layer, its boxes, the gathering and detaching of a tower; and the checks that a lane can
 //! move, detect as the job asks and grasp at the boxes' height.
 
-use super::{PlanError, Step, Team};
+use super::{PlanError, Roster, Step};
 use crate::control::{Action, ActionRequest, Availability, ComponentRef, ControlGraph, Route};
 use crate::odkg::{JobGraph, Odkg};
 use crate::rules;
@@ -76,14 +76,14 @@ pub(super) struct Lane {
 /// robot layer, so a member it no longer has controls nothing.
 pub(super) fn lanes_for(
     job: &JobSpec,
-    team: &Team,
+    roster: &Roster,
     knowledge: &Odkg,
     boxes: &[String],
 ) -> Result<Vec<Lane>, PlanError> {
-    Ok(match team.mode {
-        WorkingMode::Assembly => vec![tower_lane(job, team, knowledge, boxes)?],
+    Ok(match roster.mode {
+        WorkingMode::Assembly => vec![tower_lane(job, roster, knowledge, boxes)?],
         WorkingMode::Solo | WorkingMode::Partnership | WorkingMode::Subcontract => {
-            member_lanes(job, team, knowledge, boxes)
+            member_lanes(job, roster, knowledge, boxes)
         }
     })
 }
@@ -91,33 +91,34 @@ pub(super) fn lanes_for(
 /// The one lane of an assembly: the whole tower, gathered top-down, taken apart top first.
 fn tower_lane(
     job: &JobSpec,
-    team: &Team,
+    roster: &Roster,
     knowledge: &Odkg,
     boxes: &[String],
 ) -> Result<Lane, PlanError> {
-    let ids: Vec<&str> = team.members.iter().map(|m| m.id.as_str()).collect();
+    let ids: Vec<&str> = roster.members.iter().map(|m| m.id.as_str()).collect();
     Ok(Lane::new(
-        team.members.clone(),
-        ControlGraph::from_odkg_members(knowledge, &ids, job, team.method),
+        roster.members.clone(),
+        ControlGraph::from_odkg_members(knowledge, &ids, job, roster.method),
         parts_of(knowledge, &ids),
         boxes.to_vec(),
-        gathering(&team.members)?,
-        detach_order(&team.members),
+        gathering(&roster.members)?,
+        detach_order(&roster.members),
     ))
 }
 
 /// One lane per member (solo, partnership, subcontract), each with a one-member graph (so
 /// the cheapest path never leaves the robot) and its share of the boxes.
-fn member_lanes(job: &JobSpec, team: &Team, knowledge: &Odkg, boxes: &[String]) -> Vec<Lane> {
-    let n = team.members.len();
-    team.members
+fn member_lanes(job: &JobSpec, roster: &Roster, knowledge: &Odkg, boxes: &[String]) -> Vec<Lane> {
+    let n = roster.members.len();
+    roster
+        .members
         .iter()
         .enumerate()
         .map(|(i, m)| {
             let ids = [m.id.as_str()];
             Lane::new(
                 vec![m.clone()],
-                ControlGraph::from_odkg_members(knowledge, &ids, job, team.method),
+                ControlGraph::from_odkg_members(knowledge, &ids, job, roster.method),
                 parts_of(knowledge, &ids),
                 lane_boxes(boxes, i, n),
                 VecDeque::new(),

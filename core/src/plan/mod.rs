@@ -141,9 +141,10 @@ use capmesh_protocol::messages::robot_to_driver::Command;
 use capmesh_protocol::RobotSpec;
 use std::collections::{BTreeMap, BTreeSet};
 
-/// The robots that act on a job, from a Phase 1 decision.
+/// The roster of a job: the robots that act on it, from a Phase 1 decision (the team of
+/// the paper as the planner sees it: a tower bottom to top, or the agent and its helpers).
 #[derive(Debug, Clone, PartialEq)]
-pub struct Team {
+pub struct Roster {
     /// The agent (responsible for the job; in a subcontract it only coordinates).
     pub agent: String,
     /// The working mode.
@@ -283,7 +284,7 @@ pub enum LaneStep {
     Failed(String),
 }
 
-impl Team {
+impl Roster {
     /// The team of a feasible decision; `specs` must describe every robot it names.
     pub fn from_decision<'a>(
         decision: &Decision,
@@ -320,7 +321,7 @@ impl Team {
                     .ok_or_else(|| PlanError::UnknownRobot(id.clone()))
             })
             .collect::<Result<Vec<_>, _>>()?;
-        Ok(Team {
+        Ok(Roster {
             agent: decision.agent.clone(),
             mode,
             method: decision.method,
@@ -335,7 +336,7 @@ impl Team {
 
     /// The agent working alone.
     pub fn solo(agent: &RobotSpec, method: Method) -> Self {
-        Team {
+        Roster {
             agent: agent.id.clone(),
             mode: WorkingMode::Solo,
             method,

@@ -5,7 +5,7 @@
 use super::knowledge::{goal, hot_boxes, site_graph};
 use super::lane::{bare, lanes_for, verb, Gather, Lane, Needs, State};
 use super::view::View;
-use super::{LaneStep, Phase, PlanError, Step, Team, DOCK_REACH_UNITS, DOCK_WITHIN_UNITS};
+use super::{LaneStep, Phase, PlanError, Roster, Step, DOCK_REACH_UNITS, DOCK_WITHIN_UNITS};
 use crate::control::{
     Action, ActionRequest, Availability, ComponentRef, ControlError, ControlGraph, Part, Route,
 };
@@ -21,7 +21,7 @@ use std::collections::{BTreeMap, BTreeSet};
 #[derive(Debug, Clone)]
 pub struct Planner {
     job: JobSpec,
-    team: Team,
+    roster: Roster,
     table: String,
     place: String,
     boxes: Vec<String>,
@@ -40,18 +40,18 @@ impl Planner {
     /// job asks, and grasp at the boxes' height.
     pub fn new(
         job: &JobSpec,
-        team: Team,
+        roster: Roster,
         site: &Site,
         knowledge: &Odkg,
     ) -> Result<Planner, PlanError> {
-        check_members(&team)?;
+        check_members(&roster)?;
         let (table, place, boxes) = site_objects(site)?;
         let site_graph = site_graph(site);
         let (perception, heat) = perception_requests(job);
-        let mut lanes = lanes_for(job, &team, knowledge, &boxes)?;
+        let mut lanes = lanes_for(job, &roster, knowledge, &boxes)?;
         let needs = Needs {
             job,
-            method: team.method,
+            method: roster.method,
             perception: &perception,
             site: &site_graph,
             place_top_units: site_graph
@@ -67,7 +67,7 @@ impl Planner {
         }
         Ok(Planner {
             job: job.clone(),
-            team,
+            roster,
             table,
             place,
             boxes,
@@ -101,8 +101,8 @@ impl Planner {
     }
 
     /// The team.
-    pub fn team(&self) -> &Team {
-        &self.team
+    pub fn roster(&self) -> &Roster {
+        &self.roster
     }
 
     /// The table's object id.
@@ -330,12 +330,12 @@ impl Planner {
     fn meet(&self, li: usize, mover: &str, to: &str, target: &Body) -> Step {
         let in_layer = self.lanes[li].graph.has_member(mover);
         let route = self
-            .team
+            .roster
             .members
             .iter()
             .find(|m| in_layer && m.id == mover)
             .and_then(|spec| {
-                let graph = ControlGraph::side_by_side(&[spec], &self.job, self.team.method);
+                let graph = ControlGraph::side_by_side(&[spec], &self.job, self.roster.method);
                 graph
                     .route(&ComponentRef::component(mover, 0), Action::Move)
                     .ok()
@@ -602,7 +602,7 @@ impl Planner {
         {
             return Some(c.component.clone());
         }
-        self.team
+        self.roster
             .members
             .iter()
             .find(|m| m.id == at.member)
@@ -611,12 +611,12 @@ impl Planner {
 }
 
 /// Every member acts once: the team is not empty and names no robot twice.
-fn check_members(team: &Team) -> Result<(), PlanError> {
-    if team.members.is_empty() {
+fn check_members(roster: &Roster) -> Result<(), PlanError> {
+    if roster.members.is_empty() {
         return Err(PlanError::NoMembers);
     }
     let mut seen = BTreeSet::new();
-    for m in &team.members {
+    for m in &roster.members {
         if !seen.insert(m.id.as_str()) {
             return Err(PlanError::DuplicateMember(m.id.clone()));
         }

@@ -190,8 +190,8 @@ impl World {
                 me.spec.model.ports
             ));
         }
-        let connects = capmesh_core::team::compatible(&me.spec, &top.spec, Method::Passive)
-            || capmesh_core::team::compatible(&me.spec, &top.spec, Method::Active);
+        let connects = capmesh_core::tower::compatible(&me.spec, &top.spec, Method::Passive)
+            || capmesh_core::tower::compatible(&me.spec, &top.spec, Method::Active);
         if !connects {
             return Err(format!(
                 "robot `{id}` and `{top_id}` (the top of `{onto}`'s tower) share no connector standard"

@@ -100,7 +100,7 @@
 //!   side, so the tower's current top, which becomes a middle (or bottom) member, needs at
 //!   least 2 ports and the joining robot at least 1 (2 if something stands on it); adjacent
 //!   members must share a connector standard in either model (levels or types, as
-//!   `team::compatible`). One robot at a time joins a tower. At the end the acting robot
+//!   `tower::compatible`). One robot at a time joins a tower. At the end the acting robot
 //!   stands on the tower's top: its base height is the tower's top, its x, z the tower's.
 //! - **Detach**, `detach_s` (2 s): a carried robot (with whatever stands on it) leaves to the
 //!   floor `detach_offset_units` (1.2) beside its tower: the first of 8 directions (every

@@ -1,17 +1,23 @@
-//! The robot and its state: its configuration ([`RobotConfig`], [`Timing`], [`Scopes`]),
-//! its counters ([`RobotStats`]), the state every handler shares ([`Inner`], with the
-//! [`State`] behind its lock), and the robot's voice on the mesh: its status, its events for
-//! the viewer, its job records, and the request/reply calls it makes (its `rpc` to another
-//! robot, which takes only the reply of the kind and sender it expects; its round on a
-//! scope). Every other room of the robot goes through this API; none touches the session,
-//! the publishers or the counters directly.
+//! The hub of a robot: what every role shares, in one room. [`Hub`] holds the robot's
+//! configuration, its [`State`] behind one lock (mode, hold, [`Membership`], the team's
+//! graph it follows, counters), and its voice on the mesh: its status, its events for the
+//! viewer, its job records, the team graph it follows and shares, and the request/reply
+//! calls it makes (its `rpc` to another robot, which takes only the reply of the kind and
+//! sender it expects; its round on a scope). The roles above it (`neighbour`, `helper`,
+//! `agent`, and `body` under them) go through this API and never through each other; none
+//! touches the session, the publishers or the counters directly. The contracts between the
+//! roles and the dispatcher (`robot.rs`) live here too: [`Lost`], [`Joined`], [`Succession`].
 //!
-//! What a message claims is bounded by this robot's own limits ([`Timing`]): a round's
-//! budget by `round_timeout_ms`, a membership by `lease_ms` unless the agent renews it, the
-//! handlers running at once by `max_in_flight`.
+//! It imports only its own rooms below it ([`config`]: what the robot is told; [`graph`]:
+//! the team graph's data) and the core, protocol and mesh crates.
 
-use super::graph::{GraphHandle, Membership};
-use capmesh_core::decision::DecideOptions;
+mod config;
+mod graph;
+
+pub(super) use config::declare_error;
+pub use config::{RobotConfig, RobotError, RobotStats, Scopes, Timing};
+pub(super) use graph::{GraphFeed, GraphHandle};
+
 use capmesh_mesh::{self as mesh, DropCounter, Replies};
 use capmesh_protocol::keys::Keys;
 use capmesh_protocol::messages::agent_to_neighbour::Routed;
@@ -20,137 +26,15 @@ use capmesh_protocol::messages::neighbour_to_agent::{Leave, Response};
 use capmesh_protocol::messages::robot_to_observer::{
     Event, EventKind, JobRecord, RobotState, Status,
 };
+use capmesh_protocol::messages::team::Shared;
+use capmesh_protocol::messages::to_robot::JobOffer;
 use capmesh_protocol::{Message, RobotSpec};
-use std::collections::{BTreeMap, HashSet, VecDeque};
+use std::collections::{HashSet, VecDeque};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 use zenoh::query::Query;
 use zenoh::Session;
-
-/// Timeouts and limits of the protocol.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct Timing {
-    /// The longest an agent gathers answers in one round.
-    pub round_timeout_ms: u64,
-    /// How long a helper that answered with help stays held without an acceptance.
-    pub hold_ms: u64,
-    /// The longest an acceptance (or release) round trip may take.
-    pub rpc_timeout_ms: u64,
-    /// The longest a subcontract's hand-over may take to be answered: the helper runs its
-    /// own Phase 1 (solo) before it answers, on a Pi, over Wi-Fi that loses packets.
-    pub handover_timeout_ms: u64,
-    /// How many times a favor request may be forwarded (in the second round, when the
-    /// agent's own neighbourhood cannot make a team; 1 reaches helpers two hops away).
-    pub hop_limit: u8,
-    /// Time a forwarder keeps back for relaying its answers, per hop.
-    pub forward_margin_ms: u64,
-    /// Rounds an agent runs before it gives up on a job (acceptances refused, neighbours
-    /// held by other agents, the expanding ring).
-    pub max_rounds: u32,
-    /// How long a committed team "works" on a job that has no task (no world to act in:
-    /// Phase 1 studies).
-    pub work_ms: u64,
-    /// The longest one action of a body (a drive across the floor, an assembly) may take,
-    /// in wall time, before the agent counts it failed.
-    pub action_timeout_ms: u64,
-    /// A helper's membership of a team ends on its own when its agent has not renewed it
-    /// for this long (the agent renews every quarter of it, and every step it hands the
-    /// helper renews it too).
-    pub lease_ms: u64,
-    /// The most queries of one key (a scope's favor requests, the robot's `rpc`) handled at
-    /// once; more are answered at once with a refusal (a job offer: a failed record naming
-    /// the overload; a favor request: a `Busy` decline) and counted as `overloaded`.
-    pub max_in_flight: usize,
-}
-
-impl Default for Timing {
-    fn default() -> Self {
-        Self {
-            round_timeout_ms: 500,
-            hold_ms: 2_000,
-            rpc_timeout_ms: 500,
-            handover_timeout_ms: 5_000,
-            hop_limit: 1,
-            forward_margin_ms: 50,
-            max_rounds: 5,
-            work_ms: 0,
-            action_timeout_ms: 120_000,
-            lease_ms: 6_000,
-            max_in_flight: 64,
-        }
-    }
-}
-
-/// Where a robot asks and listens (see [`capmesh_protocol::keys`]).
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct Scopes {
-    /// The scope its own requests go to.
-    pub ask: String,
-    /// The scopes whose requests it answers.
-    pub listen: Vec<String>,
-}
-
-impl Scopes {
-    /// One scope for everything: every robot on the network is a neighbour.
-    pub fn single(name: &str) -> Self {
-        Self {
-            ask: name.to_string(),
-            listen: vec![name.to_string()],
-        }
-    }
-}
-
-/// Everything a robot needs to run.
-#[derive(Debug, Clone)]
-pub struct RobotConfig {
-    /// The fleet's key expressions.
-    pub keys: Keys,
-    /// The robot.
-    pub spec: RobotSpec,
-    /// Its neighbourhood.
-    pub scopes: Scopes,
-    /// `world_from_robot` pose: x, y (units), heading (rad).
-    pub pose: [f64; 3],
-    /// Protocol timing.
-    pub timing: Timing,
-    /// Decision knobs (the same as offline).
-    pub options: DecideOptions,
-}
-
-/// A robot's counters, for tests and benchmarks.
-#[derive(Debug, Clone, Default, PartialEq, Eq)]
-pub struct RobotStats {
-    /// Messages dropped, by reason.
-    pub dropped: BTreeMap<String, u64>,
-    /// Requests answered with help (grants and configurations).
-    pub helped: u64,
-    /// Requests declined.
-    pub declined: u64,
-    /// Requests forwarded.
-    pub forwarded: u64,
-    /// Acceptances taken (teams joined).
-    pub joined: u64,
-    /// Jobs this robot took over as the successor of a lost agent.
-    pub taken_over: u64,
-    /// Memberships that ended because the agent did not renew them in time, or vanished.
-    pub orphaned: u64,
-}
-
-/// Errors that stop a robot from starting.
-#[derive(Debug, thiserror::Error)]
-pub enum RobotError {
-    /// A zenoh declaration failed.
-    #[error("robot {robot}: cannot declare {what}: {message}")]
-    Declare {
-        /// The robot.
-        robot: String,
-        /// What it tried to declare.
-        what: String,
-        /// zenoh's error.
-        message: String,
-    },
-}
 
 /// A neighbour's hold: it answered `agent`'s round `request_id` with help and waits for an
 /// acceptance (echoing `token`) until `until`.
@@ -165,15 +49,15 @@ pub(super) struct Hold {
 /// A helper's membership of a team, as the helper holds it: whose team, since which round,
 /// under which token, until when unless renewed, and the job (for a take-over).
 #[derive(Debug, Clone)]
-pub(super) struct Team {
+pub(super) struct Membership {
     pub agent: String,
     pub since: u64,
     pub token: u64,
     pub lease_until: Instant,
-    pub offer: capmesh_protocol::messages::to_robot::JobOffer,
+    pub offer: JobOffer,
 }
 
-/// What the robot's handlers share, behind [`Inner::state`]'s lock.
+/// What the robot's handlers share, behind [`Hub::state`]'s lock.
 #[derive(Debug)]
 pub(super) struct State {
     pub mode: RobotState,
@@ -183,14 +67,14 @@ pub(super) struct State {
     pub team_of: Option<String>,
     /// A helper's membership (its token, lease and job); `None` for an agent or a free
     /// robot.
-    pub team: Option<Team>,
+    pub membership: Option<Membership>,
     pub battery_pct: f64,
     /// `world_from_robot` on the floor: x, z, heading (from the body, once it reports).
     pub pose: [f64; 3],
     /// The body's last report.
     pub body: Option<Body>,
-    /// The graph of the team it is in, while it is in one.
-    pub membership: Option<Membership>,
+    /// The graph of the team it is in, followed while it is in one.
+    pub graph_feed: Option<GraphFeed>,
     /// The graph of the last team it was in (kept for inspection once the job is over).
     pub last_graph: Option<GraphHandle>,
     seen: HashSet<(String, u64)>,
@@ -210,11 +94,11 @@ impl State {
             },
             hold: None,
             team_of: None,
-            team: None,
+            membership: None,
             battery_pct: cfg.spec.battery_pct,
             pose: cfg.pose,
             body: None,
-            membership: None,
+            graph_feed: None,
             last_graph: None,
             seen: HashSet::new(),
             seen_order: VecDeque::new(),
@@ -269,38 +153,57 @@ impl State {
     pub fn member_of(&self, agent: &str, token: u64) -> bool {
         self.team_of.as_deref() == Some(agent)
             && self
-                .team
+                .membership
                 .as_ref()
-                .is_some_and(|t| t.agent == agent && t.token == token)
+                .is_some_and(|m| m.agent == agent && m.token == token)
     }
 
     /// Leaves the team it is in as a helper (graph kept as the last one); free again.
     pub fn leave_team(&mut self) {
         self.team_of = None;
-        self.team = None;
-        self.end_membership();
+        self.membership = None;
+        self.stop_following();
         if self.hold.is_none() && matches!(self.mode, RobotState::Helper | RobotState::Busy) {
             self.mode = self.free_mode();
         }
     }
 
+    /// Renews the membership of `agent`'s team under `token` for `lease` from now, if this
+    /// robot is in it (an agent's `Renew`, and every step it hands the helper).
+    pub fn renew_lease(&mut self, agent: &str, token: u64, lease: Duration) -> bool {
+        if !self.member_of(agent, token) {
+            return false;
+        }
+        if let Some(membership) = self.membership.as_mut() {
+            membership.lease_until = Instant::now() + lease;
+        }
+        true
+    }
+
+    /// The agent is done with its job (or the job with it): free again, off its team's graph.
+    pub fn finish_as_agent(&mut self) {
+        self.team_of = None;
+        self.stop_following();
+        self.mode = self.free_mode();
+    }
+
     /// Stops following the team graph (kept as the last one).
-    pub fn end_membership(&mut self) {
-        if let Some(m) = self.membership.take() {
-            self.last_graph = Some(m.end());
+    pub fn stop_following(&mut self) {
+        if let Some(feed) = self.graph_feed.take() {
+            self.last_graph = Some(feed.end());
         }
     }
 
     /// Follows a new team graph (ending the one it followed, if any).
-    pub fn follow(&mut self, membership: Membership) {
-        if let Some(old) = self.membership.replace(membership) {
+    pub fn follow(&mut self, feed: GraphFeed) {
+        if let Some(old) = self.graph_feed.replace(feed) {
             old.end();
         }
     }
 }
 
 /// The robot's state shared by its handlers, and its voice on the mesh.
-pub(super) struct Inner {
+pub(super) struct Hub {
     cfg: RobotConfig,
     session: Session,
     state: Mutex<State>,
@@ -333,10 +236,29 @@ pub(super) struct Lost {
     pub token: Option<u64>,
 }
 
-impl Inner {
+/// A robot newly joined `agent`'s team under `token` (what `neighbour` tells the dispatcher,
+/// which has the `helper` follow its agent).
+#[derive(Debug, Clone)]
+pub(super) struct Joined {
+    pub agent: String,
+    pub token: u64,
+}
+
+/// The agent of this robot's team is lost and this robot is its successor (what `helper`
+/// tells the dispatcher, which has the `agent` take the job over): the job, the team's
+/// graph as this robot holds it, the lost agent and this robot's token in its team.
+#[derive(Debug)]
+pub(super) struct Succession {
+    pub offer: JobOffer,
+    pub graph: GraphHandle,
+    pub lost: String,
+    pub token: u64,
+}
+
+impl Hub {
     /// Declares the robot's publishers on `session` (status, decision, event, and the
     /// listener that tells whether anyone watches the events).
-    pub async fn declare(session: Session, cfg: RobotConfig) -> Result<Arc<Inner>, RobotError> {
+    pub async fn declare(session: Session, cfg: RobotConfig) -> Result<Arc<Hub>, RobotError> {
         let id = cfg.spec.id.clone();
         let declare = |what: String| declare_error(&id, what);
         let status_key = cfg.keys.status(&cfg.spec.id);
@@ -362,7 +284,7 @@ impl Inner {
             .background()
             .await
             .map_err(declare(format!("matching listener of {event_key}")))?;
-        Ok(Arc::new(Inner {
+        Ok(Arc::new(Hub {
             status_pub,
             decision_pub,
             event_pub,
@@ -506,7 +428,7 @@ impl Inner {
         })
     }
 
-    /// Takes the body's report: pose (and, through [`Inner::set_battery`], the battery).
+    /// Takes the body's report: pose (and, through [`Hub::set_battery`], the battery).
     pub fn take_body(&self, body: &Body) {
         let mut s = self.state();
         s.pose = body.pose;
@@ -516,10 +438,100 @@ impl Inner {
     /// The graph of the team it is in, else of the last one.
     pub fn team_graph(&self) -> Option<GraphHandle> {
         let s = self.state();
-        s.membership
+        s.graph_feed
             .as_ref()
-            .map(|m| m.graph.clone())
+            .map(|feed| feed.graph.clone())
             .or_else(|| s.last_graph.clone())
+    }
+
+    /// Follows `agent`'s team graph (the agent itself too), starting from `graph` (a fresh
+    /// one, or what a member that takes a job over already knows of it).
+    pub async fn follow_graph(self: &Arc<Self>, agent: &str, graph: GraphHandle) -> GraphFeed {
+        let key = self.keys().team_odkg(agent);
+        let task = match self.session.declare_subscriber(&key).await {
+            Ok(sub) => {
+                let (hub, graph, agent) = (self.clone(), graph.clone(), agent.to_string());
+                tokio::spawn(async move {
+                    while let Ok(sample) = sub.recv_async().await {
+                        let key = sample.key_expr().as_str();
+                        match hub.drops.decode(key, &sample.payload().to_bytes()) {
+                            Some(Message::Shared(shared)) if shared.agent == agent => {
+                                graph.lock().apply_all(&shared.updates);
+                            }
+                            Some(other) => hub.drops.unexpected(key, &other),
+                            None => {}
+                        }
+                    }
+                })
+            }
+            Err(e) => {
+                tracing::warn!(robot = self.id(), %key, error = %e, "cannot follow the team graph");
+                tokio::spawn(async {})
+            }
+        };
+        GraphFeed::new(graph, task)
+    }
+
+    /// Publishes updates on `agent`'s team key, in chunks under the message limit.
+    pub async fn share_graph(
+        &self,
+        agent: &str,
+        job: &str,
+        updates: &[capmesh_core::odkg::Update],
+    ) {
+        let key = self.keys().team_odkg(agent);
+        for chunk in updates.chunks(graph::UPDATES_PER_MESSAGE) {
+            let shared = Message::Shared(Shared {
+                agent: agent.into(),
+                job: job.into(),
+                updates: chunk.to_vec(),
+            });
+            if let Err(e) = mesh::put(&self.session, &key, &shared).await {
+                tracing::debug!(robot = self.id(), error = %e, "team update not published");
+            }
+        }
+    }
+
+    /// A hold for an agent that is gone ends at once: its acceptance or release will never
+    /// come (an agent that dies right after its round takes its releases with it). Checked
+    /// when another agent asks (`except`: that agent) or a job is offered, with a liveliness
+    /// `get`.
+    pub async fn drop_orphan_hold(&self, except: Option<&str>) {
+        let held = {
+            let s = self.state();
+            s.hold
+                .as_ref()
+                .filter(|h| Some(h.agent.as_str()) != except)
+                .map(|h| (h.agent.clone(), h.token))
+        };
+        let Some((agent, token)) = held else {
+            return;
+        };
+        if self.is_alive(&agent).await {
+            return;
+        }
+        let freed = {
+            let mut s = self.state();
+            let same = s.hold.as_ref().is_some_and(|h| h.token == token);
+            if same {
+                s.hold = None;
+                if s.mode == RobotState::Helper && s.team_of.is_none() {
+                    s.mode = s.free_mode();
+                }
+            }
+            same
+        };
+        if freed {
+            tracing::info!(robot = self.id(), %agent, "the agent that holds this robot is gone; free again");
+            self.publish_status().await;
+        }
+    }
+
+    /// Renews this robot's membership of `agent`'s team under `token` for `lease_ms`, if it
+    /// is in it.
+    pub fn renew_lease(&self, agent: &str, token: u64) -> bool {
+        let lease = Duration::from_millis(self.timing().lease_ms);
+        self.state().renew_lease(agent, token, lease)
     }
 
     /// Sets the battery. A helper whose battery falls to the idle threshold or below leaves
@@ -529,13 +541,13 @@ impl Inner {
             let mut s = self.state();
             let was = s.battery_pct;
             s.battery_pct = pct;
-            let leaving = match &s.team {
-                Some(team) if s.low_battery() => Some((team.agent.clone(), team.token)),
+            let leaving = match &s.membership {
+                Some(m) if s.low_battery() => Some((m.agent.clone(), m.token)),
                 _ => None,
             };
             if leaving.is_some() {
                 s.team_of = None;
-                s.team = None;
+                s.membership = None;
                 s.hold = None;
             }
             let changed_mode =
@@ -552,7 +564,7 @@ impl Inner {
                 return;
             }
             if leaving.is_some() {
-                s.end_membership();
+                s.stop_following();
             }
             leaving
         };
@@ -574,8 +586,17 @@ impl Inner {
         *self.lost.lock().unwrap_or_else(|p| p.into_inner()) = lost;
     }
 
-    /// A helper of this robot's team is lost (it left, or its token vanished).
-    pub fn helper_lost(&self, lost: Lost) {
+    /// A helper's `Leave` (its battery ran low): a lost helper, if this robot's team works
+    /// and the leave carries the helper's token (the supervisor checks it).
+    pub fn helper_left(&self, leave: &Leave) {
+        if leave.agent != self.id() {
+            return;
+        }
+        tracing::info!(robot = self.id(), helper = %leave.robot, reason = %leave.reason, "a helper leaves");
+        let lost = Lost {
+            helper: leave.robot.clone(),
+            token: Some(leave.token),
+        };
         if let Some(tx) = self.lost.lock().unwrap_or_else(|p| p.into_inner()).as_ref() {
             let _ = tx.send(lost);
         }
@@ -640,7 +661,7 @@ impl Inner {
         self.rpc_within(robot, message, timeout).await
     }
 
-    /// [`Inner::rpc`] with its own `timeout`.
+    /// [`Hub::rpc`] with its own `timeout`.
     pub async fn rpc_within(
         &self,
         robot: &str,
@@ -727,7 +748,7 @@ impl Inner {
         self.drops.decode(query.key_expr().as_str(), &bytes)
     }
 
-    /// Decodes a robot's request ([`Inner::decode`]) and drops it, counted as `unproven`,
+    /// Decodes a robot's request ([`Hub::decode`]) and drops it, counted as `unproven`,
     /// when the robot it speaks for ([`Message::sender`]: an acceptance's agent, a leave's
     /// helper, a forwarded request's last hop) is not the robot that asked, the last chunk
     /// of the query's key ([`capmesh_protocol::keys::Keys::sender_of`]). On a secure fleet
@@ -766,7 +787,7 @@ pub(super) fn expected_reply(robot: &str, request: &Message, reply: &Message) ->
     }
 }
 
-/// Counts a step performed for an agent while it lives (see [`Inner::performing`]).
+/// Counts a step performed for an agent while it lives (see [`Hub::performing`]).
 pub(super) struct Performing<'a>(&'a std::sync::atomic::AtomicUsize);
 
 impl Drop for Performing<'_> {
@@ -794,19 +815,6 @@ pub(super) fn fresh_token() -> u64 {
 /// A subscriber to a robot's liveliness token.
 pub(super) type AliveSubscriber =
     zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
-
-/// The error of `robot`'s declaration of `what` that zenoh refused.
-pub(super) fn declare_error(
-    robot: &str,
-    what: impl Into<String>,
-) -> impl FnOnce(zenoh::Error) -> RobotError {
-    let (robot, what) = (robot.to_string(), what.into());
-    move |e| RobotError::Declare {
-        robot,
-        what,
-        message: e.to_string(),
-    }
-}
 
 /// Request ids start from a per-robot, per-start seed so that two runs of a robot do not
 /// reuse ids that peers may still remember.

@@ -1,151 +1,34 @@
-//! Phases 2 and 3 on the mesh (Fig. 2): the committed team plans ([`capmesh_core::plan`]) and
-//! executes through its members' bodies, while every member keeps the team's graph
-//! ([`super::graph`]).
+//! Phases 2 and 3 on the mesh (Fig. 2), the agent's side: the committed team plans
+//! ([`capmesh_core::plan`]) and executes through its members' bodies, while every member
+//! keeps the team's graph (the hub follows and shares it).
 //!
-//! - **The agent** ([`execute`]) writes the team's robot layer and `G^job_initial` into the
-//!   graph (Phase 2), asks every member's body where it is, builds the [`Planner`] and runs
-//!   one task per lane of the plan (Phase 3). Each step goes to the member whose component
-//!   the hardware control chose ([`dispatch`]): the agent's own steps go straight to its
-//!   body ([`drive`]: `robot/<id>/act`, served by the physics stub or a real driver), a
-//!   helper's as a [`Perform`] on its `rpc` key. The agent, which planned the step, turns its
-//!   outcome into observations ([`plan::observations`]: it knows which box the step was
-//!   for) and shares them with the team. The job is done when the job layer is connected
-//!   and its kinematic relations are the goal's (`Odkg::completion`); `completion_s` is the
-//!   world's clock then, minus the offer's `issued_s`.
-//! - **A helper** ([`handle_perform`]) executes a [`Perform`] with its own body, only for
-//!   the team it is in and under its token there (a step renews its membership's lease),
-//!   and answers with a [`Performed`] (the outcome).
-//!
-//! The agent takes only the outcome of the action it asked, from the robot it asked: an
-//! `Outcome` or `Performed` of another action or robot is counted as unexpected.
+//! [`execute`] writes the team's robot layer and `G^job_initial` into the graph (Phase 2),
+//! asks every member's body where it is, builds the [`Planner`] for the team's [`Roster`]
+//! and runs one task per lane of the plan (Phase 3). Each step goes to the member whose
+//! component the hardware control chose ([`dispatch`]): the agent's own steps go straight
+//! to its body (`body::perform`), a helper's as a [`Perform`] on its `rpc` key (the helper
+//! performs it with its own body and answers with a `Performed`). The agent, which planned
+//! the step, turns its outcome into observations ([`plan::observations`]: it knows which box
+//! the step was for) and shares them with the team. The job is done when the job layer is
+//! connected and its kinematic relations are the goal's (`Odkg::completion`);
+//! `completion_s` is the world's clock then, minus the offer's `issued_s`. The agent takes
+//! only the outcome of the action it asked, from the robot it asked: a `Performed` of
+//! another action or robot is counted as unexpected. It imports only the hub and the body.
 
-use super::graph::{share, GraphHandle};
-use super::state::Inner;
+use super::super::body;
+use super::super::hub::{GraphHandle, Hub};
 use capmesh_core::odkg::{self, NodeKey, Observation, Odkg};
-use capmesh_core::plan::{self, LaneStep, Planner, Step, Team};
+use capmesh_core::plan::{self, LaneStep, Planner, Roster, Step};
 use capmesh_core::WorkingMode;
 use capmesh_protocol::messages::driver_to_robot::{Body, Outcome};
 use capmesh_protocol::messages::robot_to_driver::{Act, Command};
-use capmesh_protocol::messages::robot_to_observer::EventKind;
-use capmesh_protocol::messages::team::{Perform, Performed};
+use capmesh_protocol::messages::team::Perform;
 use capmesh_protocol::messages::to_robot::{JobOffer, Site};
 use capmesh_protocol::{Message, RobotSpec};
 use std::collections::{BTreeMap, BTreeSet};
 use std::sync::atomic::Ordering;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
-use zenoh::query::Query;
-
-/// One action of this robot's own body: a `get` on its `act` key, answered by the driver
-/// when the action is over. A missing or broken driver is a failed outcome, never a hang.
-///
-/// A body does one action at a time, to its end: the action runs in a task of its own under
-/// the body's lock, so an action whose caller gave up (the team's work cut short when a
-/// helper was lost, a step performed for an agent that is gone) still ends before the next
-/// one starts, and the next plan begins from a body that is not in the middle of something
-/// (its `Report` waits for it).
-pub(super) async fn drive(inner: &Arc<Inner>, act: Act) -> Outcome {
-    let (own, action_id) = (inner.clone(), act.action_id);
-    let run = tokio::spawn(async move {
-        let _body = own.body_lock().lock().await;
-        drive_now(&own, act).await
-    });
-    match run.await {
-        Ok(outcome) => outcome,
-        Err(e) => Outcome::failed(
-            inner.body_now(),
-            action_id,
-            format!("the action stopped: {e}"),
-        ),
-    }
-}
-
-async fn drive_now(inner: &Inner, act: Act) -> Outcome {
-    let failed =
-        |error: String, inner: &Inner| Outcome::failed(inner.body_now(), act.action_id, error);
-    let key = inner.keys().act(inner.id());
-    let timeout = Duration::from_millis(inner.timing().action_timeout_ms);
-    let mut replies = match capmesh_mesh::call(
-        inner.session(),
-        &key,
-        &Message::Act(act.clone()),
-        timeout,
-    )
-    .await
-    {
-        Ok(r) => r,
-        Err(e) => return failed(format!("cannot reach the body on {key}: {e}"), inner),
-    };
-    let outcome = replies
-        .first(inner.drops(), |m| match m {
-            Message::Outcome(o) if o.action_id == act.action_id && o.robot == act.robot => Some(o),
-            _ => None,
-        })
-        .await;
-    if let Some(o) = outcome {
-        inner.take_body(&o.body);
-        return o;
-    }
-    let why = if !replies.ran_out() {
-        format!("nothing serves {key}")
-    } else {
-        format!(
-            "no body answered on {key} within {} ms",
-            timeout.as_millis()
-        )
-    };
-    failed(
-        format!("{why} (is the physics stub or the robot's driver running?)"),
-        inner,
-    )
-}
-
-/// Executes `act` with this robot's body for `agent`'s team.
-async fn perform_here(inner: &Arc<Inner>, agent: &str, job: &str, act: Act) -> Outcome {
-    let command = act.command.clone();
-    inner
-        .event(
-            EventKind::ActionStarted,
-            job,
-            Some(agent),
-            format!("{command:?}"),
-        )
-        .await;
-    let outcome = drive(inner, act).await;
-    let (kind, detail) = match &outcome.error {
-        None => (EventKind::ActionDone, format!("{command:?}")),
-        Some(e) => (EventKind::ActionFailed, format!("{command:?}: {e}")),
-    };
-    inner.event(kind, job, Some(agent), detail).await;
-    outcome
-}
-
-/// A member's side of a [`Perform`]: only for the team it is in, under its token there
-/// (the step renews the membership), and only for its own body.
-pub(super) async fn handle_perform(inner: Arc<Inner>, query: Query, perform: Perform) {
-    let in_team = super::neighbour::renew_lease(&inner, &perform.agent, perform.token)
-        && perform.act.robot == inner.id();
-    let performed = if in_team {
-        let _performing = inner.performing();
-        Performed {
-            outcome: perform_here(&inner, &perform.agent, &perform.job, perform.act).await,
-        }
-    } else {
-        inner.drops().refused(query.key_expr().as_str(), "perform");
-        Performed {
-            outcome: Outcome::failed(
-                inner.body_now(),
-                perform.act.action_id,
-                format!(
-                    "{} is not in {}'s team; it does not act for it",
-                    inner.id(),
-                    perform.agent
-                ),
-            ),
-        }
-    };
-    inner.reply(&query, &Message::Performed(performed)).await;
-}
 
 /// What a finished execution reports.
 #[derive(Debug, Clone, PartialEq)]
@@ -161,22 +44,22 @@ pub(super) type Tokens = BTreeMap<String, u64>;
 
 /// The agent's side: plans for `team` and runs every lane until the job is done.
 pub(super) async fn execute(
-    inner: &Arc<Inner>,
+    hub: &Arc<Hub>,
     offer: &JobOffer,
     site: &Site,
-    team: Team,
+    roster: Roster,
     graph: &GraphHandle,
     tokens: &Tokens,
 ) -> Result<Executed, String> {
     let tokens = Arc::new(tokens.clone());
     let job = offer.job.id.clone();
-    let me = inner.id().to_string();
+    let me = hub.id().to_string();
     // Phase 2: the team's robot layer and G_initial. After a lost helper was replaced the
     // graph already knows the job: the robot layer changes (the lost member's nodes go),
     // the job layer stays what the team observed.
-    let members: Vec<&RobotSpec> = team.members.iter().collect();
-    let mut observations = gone_members(&graph.lock().odkg, &team);
-    observations.extend(if team.mode == WorkingMode::Assembly {
+    let members: Vec<&RobotSpec> = roster.members.iter().collect();
+    let mut observations = gone_members(&graph.lock().odkg, &roster);
+    observations.extend(if roster.mode == WorkingMode::Assembly {
         odkg::tower_observations(&members)
     } else {
         odkg::side_by_side_observations(&members)
@@ -194,11 +77,11 @@ pub(super) async fn execute(
     // replacement, a take-over's new team) learn what the team knew, so that any of them
     // can finish the job if this agent is lost.
     let log = graph.lock().log.clone();
-    share(inner, &me, &job, &log).await;
+    hub.share_graph(&me, &job, &log).await;
     // Where everyone is: the planner needs every member's body before the first step.
     let mut known = BTreeMap::new();
-    for member in &team.members {
-        let outcome = dispatch(inner, &tokens, &job, &member.id, Command::Report).await;
+    for member in &roster.members {
+        let outcome = dispatch(hub, &tokens, &job, &member.id, Command::Report).await;
         if let Some(e) = outcome.error {
             return Err(format!("{} cannot report its body: {e}", member.id));
         }
@@ -211,7 +94,7 @@ pub(super) async fn execute(
     carried.sort_by(|a, b| b.base_height_units.total_cmp(&a.base_height_units));
     let carried: Vec<String> = carried.iter().map(|b| b.robot.clone()).collect();
     for id in carried {
-        let outcome = dispatch(inner, &tokens, &job, &id, Command::Detach).await;
+        let outcome = dispatch(hub, &tokens, &job, &id, Command::Detach).await;
         if let Some(e) = outcome.error {
             return Err(format!("{id} cannot leave the tower it stands on: {e}"));
         }
@@ -226,9 +109,9 @@ pub(super) async fn execute(
     let held = held_observations(&graph.lock().odkg, &known, &site_objects);
     if !held.is_empty() {
         let made = graph.lock().observe_all(&me, held);
-        share(inner, &me, &job, &made).await;
+        hub.share_graph(&me, &job, &made).await;
     }
-    let planner = Planner::new(&offer.job, team, site, &graph.lock().odkg)
+    let planner = Planner::new(&offer.job, roster, site, &graph.lock().odkg)
         .map_err(|e| format!("no plan for {job}: {e}"))?;
     let lanes = planner.lanes();
     let planner = Arc::new(Mutex::new(planner));
@@ -238,8 +121,8 @@ pub(super) async fn execute(
     let mut tasks = tokio::task::JoinSet::new();
     for lane in 0..lanes {
         let site_objects = site_objects.clone();
-        let (inner, tokens, planner, bodies, done_at, actions, graph, job) = (
-            inner.clone(),
+        let (hub, tokens, planner, bodies, done_at, actions, graph, job) = (
+            hub.clone(),
             tokens.clone(),
             planner.clone(),
             bodies.clone(),
@@ -263,7 +146,7 @@ pub(super) async fn execute(
                     LaneStep::Finished => return Ok(()),
                     LaneStep::Failed(reason) => return Err(reason),
                 };
-                let outcome = run_step(&inner, &tokens, &job, &step, &graph, &site_objects).await;
+                let outcome = run_step(&hub, &tokens, &job, &step, &graph, &site_objects).await;
                 actions.fetch_add(1, Ordering::Relaxed);
                 bodies
                     .lock()
@@ -302,7 +185,7 @@ pub(super) async fn execute(
         let stack = planner
             .lock()
             .unwrap_or_else(|p| p.into_inner())
-            .team()
+            .roster()
             .stack
             .clone();
         for id in stack.iter().rev() {
@@ -312,7 +195,7 @@ pub(super) async fn execute(
                 .get(id)
                 .is_some_and(|b| b.carried_by.is_some());
             if carried {
-                let outcome = dispatch(inner, &tokens, &job, id, Command::Detach).await;
+                let outcome = dispatch(hub, &tokens, &job, id, Command::Detach).await;
                 if let Some(e) = &outcome.error {
                     tracing::warn!(robot = %id, error = %e, "could not leave the failed tower");
                 }
@@ -325,7 +208,7 @@ pub(super) async fn execute(
     }
     // Anti-entropy: the whole log, for members that missed a publication.
     let log = graph.lock().log.clone();
-    share(inner, &me, &job, &log).await;
+    hub.share_graph(&me, &job, &log).await;
     let actions = actions.load(Ordering::Relaxed);
     let done = *done_at.lock().unwrap_or_else(|p| p.into_inner());
     match (done, failure) {
@@ -343,29 +226,80 @@ pub(super) async fn execute(
 /// One step: on this robot's body, or handed to the member that owns the component; then
 /// what it taught the team goes into the graph and out to the members.
 async fn run_step(
-    inner: &Arc<Inner>,
+    hub: &Arc<Hub>,
     tokens: &Tokens,
     job: &str,
     step: &Step,
     graph: &GraphHandle,
     site_objects: &BTreeSet<String>,
 ) -> Outcome {
-    let outcome = dispatch(inner, tokens, job, &step.robot, step.command.clone()).await;
-    let me = inner.id().to_string();
+    let outcome = dispatch(hub, tokens, job, &step.robot, step.command.clone()).await;
+    let me = hub.id().to_string();
     // Sensors see every object in range, other jobs' too; the job layer holds this job's.
     let observations = plan::observations(step, &outcome)
         .into_iter()
         .filter(|o| concerns(o, site_objects))
         .collect();
     let made = graph.lock().observe_all(&me, observations);
-    share(inner, &me, job, &made).await;
+    hub.share_graph(&me, job, &made).await;
     outcome
+}
+
+/// Hands `command` to `robot`'s body: this robot's own, or a member's through a [`Perform`]
+/// (with the member's token).
+async fn dispatch(
+    hub: &Arc<Hub>,
+    tokens: &Tokens,
+    job: &str,
+    robot: &str,
+    command: Command,
+) -> Outcome {
+    let act = Act {
+        robot: robot.to_string(),
+        action_id: hub.next_action_id(),
+        command,
+    };
+    let me = hub.id().to_string();
+    if robot == me {
+        return body::perform(hub, &me, job, act).await;
+    }
+    let perform = Message::Perform(Perform {
+        agent: me.clone(),
+        token: tokens.get(robot).copied().unwrap_or(0),
+        job: job.into(),
+        act: act.clone(),
+    });
+    let key = hub.keys().rpc(robot, &me);
+    let timeout = Duration::from_millis(hub.timing().action_timeout_ms);
+    let failed = |error: String| Outcome::failed(Body::unknown(robot), act.action_id, error);
+    let mut replies = match capmesh_mesh::call(hub.session(), &key, &perform, timeout).await {
+        Ok(r) => r,
+        Err(e) => return failed(format!("cannot reach {}: {e}", robot)),
+    };
+    let performed = replies
+        .first(hub.drops(), |m| match m {
+            Message::Performed(p)
+                if p.outcome.action_id == act.action_id && p.outcome.robot == robot =>
+            {
+                Some(p.outcome)
+            }
+            _ => None,
+        })
+        .await;
+    if let Some(outcome) = performed {
+        return outcome;
+    }
+    failed(format!(
+        "{} did not answer the step within {} ms",
+        robot,
+        timeout.as_millis()
+    ))
 }
 
 /// Removals of the robots (and their components) the graph has that are not in `team`, and
 /// of the observations that located what they held.
-fn gone_members(odkg: &Odkg, team: &Team) -> Vec<Observation> {
-    let stays = |id: &str| team.members.iter().any(|m| m.id == id);
+fn gone_members(odkg: &Odkg, roster: &Roster) -> Vec<Observation> {
+    let stays = |id: &str| roster.members.iter().any(|m| m.id == id);
     let mut out = Vec::new();
     // What a gone member held is somewhere near where it stopped (the world drops it from
     // a lost robot's grippers), not where the team last saw it: not located, so that the
@@ -445,55 +379,4 @@ fn concerns(o: &Observation, site: &BTreeSet<String>) -> bool {
         Observation::RemoveNode(k) => object(k),
         Observation::PutEdge(e) | Observation::RemoveEdge(e) => object(&e.from) && object(&e.to),
     }
-}
-
-/// Hands `command` to `robot`'s body: this robot's own, or a member's through a [`Perform`]
-/// (with the member's token).
-async fn dispatch(
-    inner: &Arc<Inner>,
-    tokens: &Tokens,
-    job: &str,
-    robot: &str,
-    command: Command,
-) -> Outcome {
-    let act = Act {
-        robot: robot.to_string(),
-        action_id: inner.next_action_id(),
-        command,
-    };
-    let me = inner.id().to_string();
-    if robot == me {
-        return perform_here(inner, &me, job, act).await;
-    }
-    let perform = Message::Perform(Perform {
-        agent: me.clone(),
-        token: tokens.get(robot).copied().unwrap_or(0),
-        job: job.into(),
-        act: act.clone(),
-    });
-    let key = inner.keys().rpc(robot, &me);
-    let timeout = Duration::from_millis(inner.timing().action_timeout_ms);
-    let failed = |error: String| Outcome::failed(Body::unknown(robot), act.action_id, error);
-    let mut replies = match capmesh_mesh::call(inner.session(), &key, &perform, timeout).await {
-        Ok(r) => r,
-        Err(e) => return failed(format!("cannot reach {}: {e}", robot)),
-    };
-    let performed = replies
-        .first(inner.drops(), |m| match m {
-            Message::Performed(p)
-                if p.outcome.action_id == act.action_id && p.outcome.robot == robot =>
-            {
-                Some(p.outcome)
-            }
-            _ => None,
-        })
-        .await;
-    if let Some(outcome) = performed {
-        return outcome;
-    }
-    failed(format!(
-        "{} did not answer the step within {} ms",
-        robot,
-        timeout.as_millis()
-    ))
 }

@@ -1,6 +1,6 @@
-//! Assembled teams (Sec. V-C, VII-A): which robots may connect, the available ports `A_P`
-//! (eq. 19), and the capability of a "tower-like" assembly, so any team can be verified
-//! against the job from scratch.
+//! Towers: robots stacked in Assembly mode (Sec. V-C, VII-A): which robots may connect, the
+//! available ports `A_P` (eq. 19), and the capability of a "tower-like" assembly, so any
+//! tower can be verified against the job from scratch.
 //!
 //! The tower model, as capmesh reads the paper:
 //! - members stand on top of each other, bottom to top; the bottom one is the only one on

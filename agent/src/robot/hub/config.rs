@@ -1,0 +1,149 @@
+//! What a robot is told before it starts: its configuration ([`RobotConfig`], [`Timing`],
+//! [`Scopes`]), and what it reports: its counters ([`RobotStats`]) and why it could not start
+//! ([`RobotError`]). Plain data, below the hub; it imports only the core and the protocol.
+//!
+//! What a message claims is bounded by this robot's own limits ([`Timing`]): a round's
+//! budget by `round_timeout_ms`, a membership by `lease_ms` unless the agent renews it, the
+//! handlers running at once by `max_in_flight`.
+
+use capmesh_core::decision::DecideOptions;
+use capmesh_protocol::keys::Keys;
+use capmesh_protocol::RobotSpec;
+use std::collections::BTreeMap;
+
+/// Timeouts and limits of the protocol.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Timing {
+    /// The longest an agent gathers answers in one round.
+    pub round_timeout_ms: u64,
+    /// How long a helper that answered with help stays held without an acceptance.
+    pub hold_ms: u64,
+    /// The longest an acceptance (or release) round trip may take.
+    pub rpc_timeout_ms: u64,
+    /// The longest a subcontract's hand-over may take to be answered: the helper runs its
+    /// own Phase 1 (solo) before it answers, on a Pi, over Wi-Fi that loses packets.
+    pub handover_timeout_ms: u64,
+    /// How many times a favor request may be forwarded (in the second round, when the
+    /// agent's own neighbourhood cannot make a team; 1 reaches helpers two hops away).
+    pub hop_limit: u8,
+    /// Time a forwarder keeps back for relaying its answers, per hop.
+    pub forward_margin_ms: u64,
+    /// Rounds an agent runs before it gives up on a job (acceptances refused, neighbours
+    /// held by other agents, the expanding ring).
+    pub max_rounds: u32,
+    /// How long a committed team "works" on a job that has no task (no world to act in:
+    /// Phase 1 studies).
+    pub work_ms: u64,
+    /// The longest one action of a body (a drive across the floor, an assembly) may take,
+    /// in wall time, before the agent counts it failed.
+    pub action_timeout_ms: u64,
+    /// A helper's membership of a team ends on its own when its agent has not renewed it
+    /// for this long (the agent renews every quarter of it, and every step it hands the
+    /// helper renews it too).
+    pub lease_ms: u64,
+    /// The most queries of one key (a scope's favor requests, the robot's `rpc`) handled at
+    /// once; more are answered at once with a refusal (a job offer: a failed record naming
+    /// the overload; a favor request: a `Busy` decline) and counted as `overloaded`.
+    pub max_in_flight: usize,
+}
+
+impl Default for Timing {
+    fn default() -> Self {
+        Self {
+            round_timeout_ms: 500,
+            hold_ms: 2_000,
+            rpc_timeout_ms: 500,
+            handover_timeout_ms: 5_000,
+            hop_limit: 1,
+            forward_margin_ms: 50,
+            max_rounds: 5,
+            work_ms: 0,
+            action_timeout_ms: 120_000,
+            lease_ms: 6_000,
+            max_in_flight: 64,
+        }
+    }
+}
+
+/// Where a robot asks and listens (see [`capmesh_protocol::keys`]).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Scopes {
+    /// The scope its own requests go to.
+    pub ask: String,
+    /// The scopes whose requests it answers.
+    pub listen: Vec<String>,
+}
+
+impl Scopes {
+    /// One scope for everything: every robot on the network is a neighbour.
+    pub fn single(name: &str) -> Self {
+        Self {
+            ask: name.to_string(),
+            listen: vec![name.to_string()],
+        }
+    }
+}
+
+/// Everything a robot needs to run.
+#[derive(Debug, Clone)]
+pub struct RobotConfig {
+    /// The fleet's key expressions.
+    pub keys: Keys,
+    /// The robot.
+    pub spec: RobotSpec,
+    /// Its neighbourhood.
+    pub scopes: Scopes,
+    /// `world_from_robot` pose: x, y (units), heading (rad).
+    pub pose: [f64; 3],
+    /// Protocol timing.
+    pub timing: Timing,
+    /// Decision knobs (the same as offline).
+    pub options: DecideOptions,
+}
+
+/// A robot's counters, for tests and benchmarks.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct RobotStats {
+    /// Messages dropped, by reason.
+    pub dropped: BTreeMap<String, u64>,
+    /// Requests answered with help (grants and configurations).
+    pub helped: u64,
+    /// Requests declined.
+    pub declined: u64,
+    /// Requests forwarded.
+    pub forwarded: u64,
+    /// Acceptances taken (teams joined).
+    pub joined: u64,
+    /// Jobs this robot took over as the successor of a lost agent.
+    pub taken_over: u64,
+    /// Memberships that ended because the agent did not renew them in time, or vanished.
+    pub orphaned: u64,
+}
+
+/// Errors that stop a robot from starting.
+#[derive(Debug, thiserror::Error)]
+pub enum RobotError {
+    /// A zenoh declaration failed.
+    #[error("robot {robot}: cannot declare {what}: {message}")]
+    Declare {
+        /// The robot.
+        robot: String,
+        /// What it tried to declare.
+        what: String,
+        /// zenoh's error.
+        message: String,
+    },
+}
+
+/// The error of `robot`'s declaration of `what` that zenoh refused.
+pub(crate) fn declare_error(
+    robot: &str,
+    what: impl Into<String>,
+) -> impl FnOnce(zenoh::Error) -> RobotError {
+    let (robot, what) = (robot.to_string(), what.into());
+    move |e| RobotError::Declare {
+        robot,
+        what,
+        message: e.to_string(),
+    }
+}
