@@ -34,7 +34,7 @@
 //! burst of requests costs bounded memory and every job offer still gets an answer.
 
 mod agent;
-mod body;
+
 mod helper;
 mod hub;
 mod neighbour;

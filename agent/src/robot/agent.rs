@@ -124,7 +124,7 @@ async fn lead(
             record.why = d.why.clone();
             hub.set_mode(RobotState::Busy);
             if offer.site.is_some() {
-                let graph = graph.unwrap_or_else(|| GraphHandle::new(hub.id()));
+                let graph = graph.unwrap_or_else(|| GraphHandle::new(hub.id(), &offer.job.id));
                 let feed = hub.follow_graph(hub.id(), graph).await;
                 hub.state().follow(feed);
             }

@@ -4,9 +4,8 @@
 //! agent is lost the membership ends; the member that is the team's successor (the lowest
 //! id among the live members of the team's shared graph, [`successor`]) returns a
 //! [`Succession`] to the dispatcher, which has it take the job over as the agent; every
-//! other member is free again. It imports only the hub and the body.
+//! other member is free again. It imports only the hub.
 
-use super::body;
 use super::hub::{AliveSubscriber, GraphHandle, Hub, Succession};
 use capmesh_protocol::messages::driver_to_robot::Outcome;
 use capmesh_protocol::messages::robot_to_observer::{EventKind, RobotState};
@@ -23,7 +22,7 @@ pub(super) async fn handle_perform(hub: Arc<Hub>, query: Query, perform: Perform
     let performed = if in_team {
         let _performing = hub.performing();
         Performed {
-            outcome: body::perform(&hub, &perform.agent, &perform.job, perform.act).await,
+            outcome: hub.perform(&perform.agent, &perform.job, perform.act).await,
         }
     } else {
         hub.drops().refused(query.key_expr().as_str(), "perform");

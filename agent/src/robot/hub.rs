@@ -13,194 +13,32 @@
 
 mod config;
 mod graph;
+mod state;
 
 pub(super) use config::declare_error;
 pub use config::{RobotConfig, RobotError, RobotStats, Scopes, Timing};
 pub(super) use graph::{GraphFeed, GraphHandle};
+pub(super) use state::{Hold, Membership, State};
 
+use capmesh_core::odkg::Update;
 use capmesh_mesh::{self as mesh, DropCounter, Replies};
 use capmesh_protocol::keys::Keys;
 use capmesh_protocol::messages::agent_to_neighbour::Routed;
-use capmesh_protocol::messages::driver_to_robot::Body;
+use capmesh_protocol::messages::driver_to_robot::{Body, Outcome};
 use capmesh_protocol::messages::neighbour_to_agent::{Leave, Response};
+use capmesh_protocol::messages::robot_to_driver::Act;
 use capmesh_protocol::messages::robot_to_observer::{
     Event, EventKind, JobRecord, RobotState, Status,
 };
 use capmesh_protocol::messages::team::Shared;
 use capmesh_protocol::messages::to_robot::JobOffer;
 use capmesh_protocol::{Message, RobotSpec};
-use std::collections::{HashSet, VecDeque};
+use std::collections::HashSet;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 use zenoh::query::Query;
 use zenoh::Session;
-
-/// A neighbour's hold: it answered `agent`'s round `request_id` with help and waits for an
-/// acceptance (echoing `token`) until `until`.
-#[derive(Debug, Clone)]
-pub(super) struct Hold {
-    pub agent: String,
-    pub request_id: u64,
-    pub token: u64,
-    pub until: Instant,
-}
-
-/// A helper's membership of a team, as the helper holds it: whose team, since which round,
-/// under which token, until when unless renewed, and the job (for a take-over).
-#[derive(Debug, Clone)]
-pub(super) struct Membership {
-    pub agent: String,
-    pub since: u64,
-    pub token: u64,
-    pub lease_until: Instant,
-    pub offer: JobOffer,
-}
-
-/// What the robot's handlers share, behind [`Hub::state`]'s lock.
-#[derive(Debug)]
-pub(super) struct State {
-    pub mode: RobotState,
-    /// Held for an agent's round (answered with help, no acceptance yet).
-    pub hold: Option<Hold>,
-    /// The agent whose team it is in (its own id when it is the agent).
-    pub team_of: Option<String>,
-    /// A helper's membership (its token, lease and job); `None` for an agent or a free
-    /// robot.
-    pub membership: Option<Membership>,
-    pub battery_pct: f64,
-    /// `world_from_robot` on the floor: x, z, heading (from the body, once it reports).
-    pub pose: [f64; 3],
-    /// The body's last report.
-    pub body: Option<Body>,
-    /// The graph of the team it is in, followed while it is in one.
-    pub graph_feed: Option<GraphFeed>,
-    /// The graph of the last team it was in (kept for inspection once the job is over).
-    pub last_graph: Option<GraphHandle>,
-    seen: HashSet<(String, u64)>,
-    seen_order: VecDeque<(String, u64)>,
-    pub stats: RobotStats,
-}
-
-const SEEN_CAPACITY: usize = 4096;
-
-impl State {
-    fn new(cfg: &RobotConfig) -> State {
-        State {
-            mode: if cfg.spec.has_idle_battery() {
-                RobotState::Idle
-            } else {
-                RobotState::LowBattery
-            },
-            hold: None,
-            team_of: None,
-            membership: None,
-            battery_pct: cfg.spec.battery_pct,
-            pose: cfg.pose,
-            body: None,
-            graph_feed: None,
-            last_graph: None,
-            seen: HashSet::new(),
-            seen_order: VecDeque::new(),
-            stats: RobotStats::default(),
-        }
-    }
-
-    /// Remembers a request; false when it was seen before (a duplicate).
-    pub fn remember(&mut self, agent: &str, request_id: u64) -> bool {
-        let key = (agent.to_string(), request_id);
-        if !self.seen.insert(key.clone()) {
-            return false;
-        }
-        self.seen_order.push_back(key);
-        if self.seen_order.len() > SEEN_CAPACITY {
-            if let Some(old) = self.seen_order.pop_front() {
-                self.seen.remove(&old);
-            }
-        }
-        true
-    }
-
-    /// How many request ids [`State::remember`] holds (at most `SEEN_CAPACITY`).
-    pub fn remembered(&self) -> usize {
-        self.seen_order.len()
-    }
-
-    /// Frees an expired hold.
-    pub fn expire(&mut self, now: Instant) {
-        if self.hold.as_ref().is_some_and(|h| h.until <= now) {
-            self.hold = None;
-            if self.mode == RobotState::Helper && self.team_of.is_none() {
-                self.mode = RobotState::Idle;
-            }
-        }
-    }
-
-    pub fn low_battery(&self) -> bool {
-        self.battery_pct <= capmesh_protocol::model::IDLE_BATTERY_PCT
-    }
-
-    /// Idle, or low on battery: what a robot is once it is in no team.
-    pub fn free_mode(&self) -> RobotState {
-        if self.low_battery() {
-            RobotState::LowBattery
-        } else {
-            RobotState::Idle
-        }
-    }
-
-    /// True when this robot is a helper in `agent`'s team under `token`.
-    pub fn member_of(&self, agent: &str, token: u64) -> bool {
-        self.team_of.as_deref() == Some(agent)
-            && self
-                .membership
-                .as_ref()
-                .is_some_and(|m| m.agent == agent && m.token == token)
-    }
-
-    /// Leaves the team it is in as a helper (graph kept as the last one); free again.
-    pub fn leave_team(&mut self) {
-        self.team_of = None;
-        self.membership = None;
-        self.stop_following();
-        if self.hold.is_none() && matches!(self.mode, RobotState::Helper | RobotState::Busy) {
-            self.mode = self.free_mode();
-        }
-    }
-
-    /// Renews the membership of `agent`'s team under `token` for `lease` from now, if this
-    /// robot is in it (an agent's `Renew`, and every step it hands the helper).
-    pub fn renew_lease(&mut self, agent: &str, token: u64, lease: Duration) -> bool {
-        if !self.member_of(agent, token) {
-            return false;
-        }
-        if let Some(membership) = self.membership.as_mut() {
-            membership.lease_until = Instant::now() + lease;
-        }
-        true
-    }
-
-    /// The agent is done with its job (or the job with it): free again, off its team's graph.
-    pub fn finish_as_agent(&mut self) {
-        self.team_of = None;
-        self.stop_following();
-        self.mode = self.free_mode();
-    }
-
-    /// Stops following the team graph (kept as the last one).
-    pub fn stop_following(&mut self) {
-        if let Some(feed) = self.graph_feed.take() {
-            self.last_graph = Some(feed.end());
-        }
-    }
-
-    /// Follows a new team graph (ending the one it followed, if any).
-    pub fn follow(&mut self, feed: GraphFeed) {
-        if let Some(old) = self.graph_feed.replace(feed) {
-            old.end();
-        }
-    }
-}
 
 /// The robot's state shared by its handlers, and its voice on the mesh.
 pub(super) struct Hub {
@@ -349,11 +187,6 @@ impl Hub {
         Performing(&self.performing)
     }
 
-    /// The body's lock (see `execute::drive`).
-    pub fn body_lock(&self) -> &tokio::sync::Mutex<()> {
-        &self.body_lock
-    }
-
     /// True while some step is performed for an agent.
     pub fn is_performing(&self) -> bool {
         self.performing.load(Ordering::SeqCst) > 0
@@ -435,6 +268,82 @@ impl Hub {
         s.body = Some(body.clone());
     }
 
+    /// Executes `act` with this robot's body for `agent`'s team (`agent` is this robot for
+    /// its own steps), with its events for the viewer: the agent's own steps and a helper's
+    /// for its agent alike.
+    pub async fn perform(self: &Arc<Self>, agent: &str, job: &str, act: Act) -> Outcome {
+        let command = act.command.clone();
+        let started = format!("{command:?}");
+        self.event(EventKind::ActionStarted, job, Some(agent), started)
+            .await;
+        let outcome = self.drive(act).await;
+        let (kind, detail) = match &outcome.error {
+            None => (EventKind::ActionDone, format!("{command:?}")),
+            Some(e) => (EventKind::ActionFailed, format!("{command:?}: {e}")),
+        };
+        self.event(kind, job, Some(agent), detail).await;
+        outcome
+    }
+
+    /// One action of this robot's own body: a `get` on its `act` key, answered by the
+    /// driver when the action is over. A missing or broken driver is a failed outcome, never
+    /// a hang.
+    ///
+    /// A body does one action at a time, to its end: the action runs in a task of its own
+    /// under the body's lock, so an action whose caller gave up (the team's work cut short
+    /// when a helper was lost, a step performed for an agent that is gone) still ends before
+    /// the next one starts, and the next plan begins from a body that is not in the middle
+    /// of something (its `Report` waits for it).
+    async fn drive(self: &Arc<Self>, act: Act) -> Outcome {
+        let (own, action_id) = (self.clone(), act.action_id);
+        let run = tokio::spawn(async move {
+            let _body = own.body_lock.lock().await;
+            own.drive_now(act).await
+        });
+        match run.await {
+            Ok(outcome) => outcome,
+            Err(e) => Outcome::failed(
+                self.body_now(),
+                action_id,
+                format!("the action stopped: {e}"),
+            ),
+        }
+    }
+
+    async fn drive_now(&self, act: Act) -> Outcome {
+        let failed = |error: String| Outcome::failed(self.body_now(), act.action_id, error);
+        let key = self.keys().act(self.id());
+        let timeout = Duration::from_millis(self.timing().action_timeout_ms);
+        let act_message = Message::Act(act.clone());
+        let mut replies = match mesh::call(&self.session, &key, &act_message, timeout).await {
+            Ok(r) => r,
+            Err(e) => return failed(format!("cannot reach the body on {key}: {e}")),
+        };
+        let outcome = replies
+            .first(&self.drops, |m| match m {
+                Message::Outcome(o) if o.action_id == act.action_id && o.robot == act.robot => {
+                    Some(o)
+                }
+                _ => None,
+            })
+            .await;
+        if let Some(o) = outcome {
+            self.take_body(&o.body);
+            return o;
+        }
+        let why = if !replies.ran_out() {
+            format!("nothing serves {key}")
+        } else {
+            format!(
+                "no body answered on {key} within {} ms",
+                timeout.as_millis()
+            )
+        };
+        failed(format!(
+            "{why} (is the physics stub or the robot's driver running?)"
+        ))
+    }
+
     /// The graph of the team it is in, else of the last one.
     pub fn team_graph(&self) -> Option<GraphHandle> {
         let s = self.state();
@@ -472,18 +381,18 @@ impl Hub {
         GraphFeed::new(graph, task)
     }
 
-    /// Publishes updates on `agent`'s team key, in chunks under the message limit.
-    pub async fn share_graph(
-        &self,
-        agent: &str,
-        job: &str,
-        updates: &[capmesh_core::odkg::Update],
-    ) {
-        let key = self.keys().team_odkg(agent);
+    /// Publishes `updates` of `graph` on its agent's team key, in chunks under the message
+    /// limit.
+    pub async fn share_graph(&self, graph: &GraphHandle, updates: &[Update]) {
+        let (agent, job) = {
+            let g = graph.lock();
+            (g.agent.clone(), g.job.clone())
+        };
+        let key = self.keys().team_odkg(&agent);
         for chunk in updates.chunks(graph::UPDATES_PER_MESSAGE) {
             let shared = Message::Shared(Shared {
-                agent: agent.into(),
-                job: job.into(),
+                agent: agent.clone(),
+                job: job.clone(),
                 updates: chunk.to_vec(),
             });
             if let Err(e) = mesh::put(&self.session, &key, &shared).await {

@@ -287,7 +287,7 @@ pub(super) async fn handle_accept(hub: &Arc<Hub>, query: &Query, accept: Accept)
     if newly && accept.executes {
         // Follow the team's graph before acknowledging, so the agent's first
         // updates find the subscriber declared.
-        let graph = GraphHandle::new(&accept.agent);
+        let graph = GraphHandle::new(&accept.agent, &accept.offer.job.id);
         let feed = hub.follow_graph(&accept.agent, graph).await;
         let mut s = hub.state();
         if s.member_of(&accept.agent, accept.token) {

@@ -3,7 +3,7 @@
 //! a [`GraphHandle`], and fed while the member follows the team's `odkg` key
 //! (`robot/<agent>/odkg`, the agent's own key) by a [`GraphFeed`]. Below the hub: it
 //! imports only the core and the protocol; the hub subscribes and publishes
-//! ([`super::Hub::follow_graph`], [`super::Hub::share_graph`]).
+//! (`Hub::follow_graph`, `Hub::share_graph`).
 //!
 //! The agent turns each step's outcome into observations, stamps them with its Lamport
 //! clock and publishes them in `Shared` batches of [`Update`]s. The merge is order-free
@@ -26,8 +26,10 @@ pub(crate) const UPDATES_PER_MESSAGE: usize = 64;
 /// One team's graph as a member holds it.
 #[derive(Debug, Default)]
 pub(crate) struct TeamGraph {
-    /// The team's agent.
+    /// The team's agent (whose `odkg` key the team publishes on).
     pub agent: String,
+    /// The job the team works on.
+    pub job: String,
     /// The graph.
     pub odkg: Odkg,
     /// Every update applied, in the order applied (what the agent re-publishes at the end).
@@ -69,10 +71,11 @@ impl TeamGraph {
 pub(crate) struct GraphHandle(Arc<Mutex<TeamGraph>>);
 
 impl GraphHandle {
-    /// A fresh graph of `agent`'s team.
-    pub(crate) fn new(agent: &str) -> GraphHandle {
+    /// A fresh graph of `agent`'s team on `job`.
+    pub(crate) fn new(agent: &str, job: &str) -> GraphHandle {
         GraphHandle(Arc::new(Mutex::new(TeamGraph {
             agent: agent.into(),
+            job: job.into(),
             ..Default::default()
         })))
     }

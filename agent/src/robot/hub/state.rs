@@ -1,0 +1,180 @@
+//! The robot's state, behind the hub's one lock: its mode, the hold a neighbour keeps for
+//! an agent's round ([`Hold`]), a helper's [`Membership`] of a team, the team graph it
+//! follows, its body as last reported, the requests it remembers, and its counters; and
+//! the transitions between them (join, leave, finish a job, renew a lease, follow a graph).
+//! Plain data below the hub: it imports only its siblings (`config`, `graph`) and the
+//! protocol.
+
+use super::config::{RobotConfig, RobotStats};
+use super::graph::{GraphFeed, GraphHandle};
+use capmesh_protocol::messages::driver_to_robot::Body;
+use capmesh_protocol::messages::robot_to_observer::RobotState;
+use capmesh_protocol::messages::to_robot::JobOffer;
+use std::collections::{HashSet, VecDeque};
+use std::time::{Duration, Instant};
+
+/// A neighbour's hold: it answered `agent`'s round `request_id` with help and waits for an
+/// acceptance (echoing `token`) until `until`.
+#[derive(Debug, Clone)]
+pub(crate) struct Hold {
+    pub agent: String,
+    pub request_id: u64,
+    pub token: u64,
+    pub until: Instant,
+}
+
+/// A helper's membership of a team, as the helper holds it: whose team, since which round,
+/// under which token, until when unless renewed, and the job (for a take-over).
+#[derive(Debug, Clone)]
+pub(crate) struct Membership {
+    pub agent: String,
+    pub since: u64,
+    pub token: u64,
+    pub lease_until: Instant,
+    pub offer: JobOffer,
+}
+
+/// What the robot's handlers share, behind [`Hub::state`]'s lock.
+#[derive(Debug)]
+pub(crate) struct State {
+    pub mode: RobotState,
+    /// Held for an agent's round (answered with help, no acceptance yet).
+    pub hold: Option<Hold>,
+    /// The agent whose team it is in (its own id when it is the agent).
+    pub team_of: Option<String>,
+    /// A helper's membership (its token, lease and job); `None` for an agent or a free
+    /// robot.
+    pub membership: Option<Membership>,
+    pub battery_pct: f64,
+    /// `world_from_robot` on the floor: x, z, heading (from the body, once it reports).
+    pub pose: [f64; 3],
+    /// The body's last report.
+    pub body: Option<Body>,
+    /// The graph of the team it is in, followed while it is in one.
+    pub graph_feed: Option<GraphFeed>,
+    /// The graph of the last team it was in (kept for inspection once the job is over).
+    pub last_graph: Option<GraphHandle>,
+    seen: HashSet<(String, u64)>,
+    seen_order: VecDeque<(String, u64)>,
+    pub stats: RobotStats,
+}
+
+const SEEN_CAPACITY: usize = 4096;
+
+impl State {
+    pub(crate) fn new(cfg: &RobotConfig) -> State {
+        State {
+            mode: if cfg.spec.has_idle_battery() {
+                RobotState::Idle
+            } else {
+                RobotState::LowBattery
+            },
+            hold: None,
+            team_of: None,
+            membership: None,
+            battery_pct: cfg.spec.battery_pct,
+            pose: cfg.pose,
+            body: None,
+            graph_feed: None,
+            last_graph: None,
+            seen: HashSet::new(),
+            seen_order: VecDeque::new(),
+            stats: RobotStats::default(),
+        }
+    }
+
+    /// Remembers a request; false when it was seen before (a duplicate).
+    pub fn remember(&mut self, agent: &str, request_id: u64) -> bool {
+        let key = (agent.to_string(), request_id);
+        if !self.seen.insert(key.clone()) {
+            return false;
+        }
+        self.seen_order.push_back(key);
+        if self.seen_order.len() > SEEN_CAPACITY {
+            if let Some(old) = self.seen_order.pop_front() {
+                self.seen.remove(&old);
+            }
+        }
+        true
+    }
+
+    /// How many request ids [`State::remember`] holds (at most `SEEN_CAPACITY`).
+    pub fn remembered(&self) -> usize {
+        self.seen_order.len()
+    }
+
+    /// Frees an expired hold.
+    pub fn expire(&mut self, now: Instant) {
+        if self.hold.as_ref().is_some_and(|h| h.until <= now) {
+            self.hold = None;
+            if self.mode == RobotState::Helper && self.team_of.is_none() {
+                self.mode = RobotState::Idle;
+            }
+        }
+    }
+
+    pub fn low_battery(&self) -> bool {
+        self.battery_pct <= capmesh_protocol::model::IDLE_BATTERY_PCT
+    }
+
+    /// Idle, or low on battery: what a robot is once it is in no team.
+    pub fn free_mode(&self) -> RobotState {
+        if self.low_battery() {
+            RobotState::LowBattery
+        } else {
+            RobotState::Idle
+        }
+    }
+
+    /// True when this robot is a helper in `agent`'s team under `token`.
+    pub fn member_of(&self, agent: &str, token: u64) -> bool {
+        self.team_of.as_deref() == Some(agent)
+            && self
+                .membership
+                .as_ref()
+                .is_some_and(|m| m.agent == agent && m.token == token)
+    }
+
+    /// Leaves the team it is in as a helper (graph kept as the last one); free again.
+    pub fn leave_team(&mut self) {
+        self.team_of = None;
+        self.membership = None;
+        self.stop_following();
+        if self.hold.is_none() && matches!(self.mode, RobotState::Helper | RobotState::Busy) {
+            self.mode = self.free_mode();
+        }
+    }
+
+    /// Renews the membership of `agent`'s team under `token` for `lease` from now, if this
+    /// robot is in it (an agent's `Renew`, and every step it hands the helper).
+    pub fn renew_lease(&mut self, agent: &str, token: u64, lease: Duration) -> bool {
+        if !self.member_of(agent, token) {
+            return false;
+        }
+        if let Some(membership) = self.membership.as_mut() {
+            membership.lease_until = Instant::now() + lease;
+        }
+        true
+    }
+
+    /// The agent is done with its job (or the job with it): free again, off its team's graph.
+    pub fn finish_as_agent(&mut self) {
+        self.team_of = None;
+        self.stop_following();
+        self.mode = self.free_mode();
+    }
+
+    /// Stops following the team graph (kept as the last one).
+    pub fn stop_following(&mut self) {
+        if let Some(feed) = self.graph_feed.take() {
+            self.last_graph = Some(feed.end());
+        }
+    }
+
+    /// Follows a new team graph (ending the one it followed, if any).
+    pub fn follow(&mut self, feed: GraphFeed) {
+        if let Some(old) = self.graph_feed.replace(feed) {
+            old.end();
+        }
+    }
+}
