@@ -4,10 +4,10 @@
 //! moves those decisions' messages over the robot's own zenoh session:
 //!
 //! - [`spec`]: robot and scenario files read from disk (parsed by `capmesh_core::spec`);
-//! - [`robot`]: one robot on the mesh, one file per role: its state, what a neighbour does,
-//!   the agent's Phase 1 (one recruiting routine), supervising a team, and Phases 2 and 3
-//!   (the team's shared ODKG and the execution of the plan through the members' bodies).
-//!
+//! - [`robot`]: one robot on the mesh, a hub with spokes: the hub (its state, a helper's
+//!   membership, the team's shared ODKG, its voice on the mesh) and one room per role that
+//!   uses it: a neighbour answering favors, the agent running a job (Phase 1, supervising its
+//!   team, Phases 2 and 3 through the members' bodies), a helper doing its agent's steps.
 //! - [`driver`]: the robot's body on real hardware: the [`driver::Driver`] trait a robot's
 //!   hardware implements, [`driver::serve`] that puts it on the mesh, and the example
 //!   [`driver::DryRun`].

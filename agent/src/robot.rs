@@ -14,27 +14,31 @@
 //! - a liveliness token `alive(id)`, and publications on `status(id)`, `decision(id)` and
 //!   `event(id)`.
 //!
-//! # Rooms
-//! One robot keeps switching roles, so its rooms are a hub with spokes (as zenoh's routing
-//! `hat`): `hub` holds what every role shares (state, membership, the team's graph, the
-//! robot's voice on the mesh); each role imports the hub and never another role:
-//! - `neighbour`: answers favors (Phase 1 requests, acceptances, releases, renewals);
-//! - `agent`: takes a job offer and runs it: Phase 1 rounds (`agent/recruit`), then, once
-//!   committed, supervises its team (`agent/supervise`) while the team works through
-//!   Phases 2 and 3 (`agent/execute`); it also takes a job over for a lost agent;
-//! - `helper`: a member of a team: performs the agent's steps, watches its agent;
-//! - `body` (below the roles): the robot's own body, for the agent's steps and a helper's.
+//! # Rooms: a hub with spokes
+//! One robot keeps switching roles, so its rooms are built as zenoh's routing `hat` is:
+//! `hub` holds what every role shares (the state behind one lock, a helper's membership,
+//! the team graph it follows, its body, its voice on the mesh) and the contracts between
+//! the roles and this file; each role imports the hub and never another role.
+//! Following a job offer, the rooms in the order it meets them:
+//! 1. **here**: [`Robot::start`] declares the keys; `handle_offer` takes a `JobOffer` on
+//!    `offer(id)` to the agent;
+//! 2. **`agent`**: the robot becomes the agent, recruits in Phase 1 (`agent/recruit`, on its
+//!    own scope), answers with the Phase 1 record, then supervises the committed team
+//!    (`agent/supervise`) while it works through Phases 2 and 3 (`agent/execute`);
+//! 3. **`neighbour`** (every other robot on that scope): answers the favor, is held, joins
+//!    the team on an acceptance or is released;
+//! 4. **`helper`** (a member): performs the steps its agent hands it, watches its agent.
 //!
 //! This file is the dispatcher above the roles: it routes every query to its role, and where
-//! one role's outcome starts another (a helper that joined follows its agent; a helper whose
-//! agent is lost takes the job over as the agent) it calls the next role.
+//! one role's outcome starts another it calls the next: a neighbour that [`hub::Joined`] a
+//! team follows its agent as a helper; a helper whose agent is lost and that is its
+//! successor ([`hub::Succession`]) takes the job over as the agent.
 //!
 //! Every queryable handles at most `Timing::max_in_flight` queries at once (each in a task
 //! of its own); one more is refused at once ([`shed`]) and counted as `overloaded`, so a
 //! burst of requests costs bounded memory and every job offer still gets an answer.
 
 mod agent;
-
 mod helper;
 mod hub;
 mod neighbour;

@@ -9,7 +9,7 @@
 //!   the hand-over of a subcontract, the final record;
 //! - [`execute`]: Phases 2 and 3: the plan, one task per lane, each step to its member.
 //!
-//! It imports only the hub and the body (its own steps), never another role.
+//! It imports only the hub (its own rooms aside), never another role.
 //!
 //! A member whose agent is lost and that is the team's successor takes the job over
 //! ([`take_over`]): it becomes the agent of the same offer, keeps the team's graph (what

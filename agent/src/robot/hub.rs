@@ -1,15 +1,18 @@
 //! The hub of a robot: what every role shares, in one room. [`Hub`] holds the robot's
-//! configuration, its [`State`] behind one lock (mode, hold, [`Membership`], the team's
-//! graph it follows, counters), and its voice on the mesh: its status, its events for the
-//! viewer, its job records, the team graph it follows and shares, and the request/reply
-//! calls it makes (its `rpc` to another robot, which takes only the reply of the kind and
-//! sender it expects; its round on a scope). The roles above it (`neighbour`, `helper`,
-//! `agent`, and `body` under them) go through this API and never through each other; none
+//! configuration, its [`State`] behind one lock (mode, hold, a helper's [`Membership`], the
+//! team graph it follows, its body, counters), and its voice on the mesh: its status, its
+//! events for the viewer, its job records, the team graph it follows and shares, the
+//! actions of its own body ([`Hub::perform`]: the agent's own steps and a helper's alike),
+//! and the request/reply calls it makes (its `rpc` to another robot, which takes only the
+//! reply of the kind and sender it expects; its round on a scope). The roles above it
+//! (`neighbour`, `helper`, `agent`) go through this API and never through each other; none
 //! touches the session, the publishers or the counters directly. The contracts between the
-//! roles and the dispatcher (`robot.rs`) live here too: [`Lost`], [`Joined`], [`Succession`].
+//! roles and the dispatcher (`robot.rs`) live here too: [`Lost`], [`Joined`],
+//! [`Succession`].
 //!
-//! It imports only its own rooms below it ([`config`]: what the robot is told; [`graph`]:
-//! the team graph's data) and the core, protocol and mesh crates.
+//! It imports only its own rooms below it (`config`: what the robot is told; `state`: the
+//! state and its transitions; `graph`: the team graph's data) and the core, protocol and
+//! mesh crates.
 
 mod config;
 mod graph;
@@ -18,7 +21,7 @@ mod state;
 pub(super) use config::declare_error;
 pub use config::{RobotConfig, RobotError, RobotStats, Scopes, Timing};
 pub(super) use graph::{GraphFeed, GraphHandle};
-pub(super) use state::{Hold, Membership, State};
+pub(super) use state::{fresh_token, Hold, Membership, State};
 
 use capmesh_core::odkg::Update;
 use capmesh_mesh::{self as mesh, DropCounter, Replies};
@@ -446,36 +449,8 @@ impl Hub {
     /// Sets the battery. A helper whose battery falls to the idle threshold or below leaves
     /// its team and tells its agent; a robot at or below it is never idle.
     pub async fn set_battery(&self, pct: f64) {
-        let leaving = {
-            let mut s = self.state();
-            let was = s.battery_pct;
-            s.battery_pct = pct;
-            let leaving = match &s.membership {
-                Some(m) if s.low_battery() => Some((m.agent.clone(), m.token)),
-                _ => None,
-            };
-            if leaving.is_some() {
-                s.team_of = None;
-                s.membership = None;
-                s.hold = None;
-            }
-            let changed_mode =
-                if s.low_battery() && matches!(s.mode, RobotState::Idle | RobotState::Helper) {
-                    s.mode = RobotState::LowBattery;
-                    true
-                } else if !s.low_battery() && s.mode == RobotState::LowBattery {
-                    s.mode = RobotState::Idle;
-                    true
-                } else {
-                    false
-                };
-            if !changed_mode && leaving.is_none() && (was - pct).abs() < 1.0 {
-                return;
-            }
-            if leaving.is_some() {
-                s.stop_following();
-            }
-            leaving
+        let Some(leaving) = self.state().take_battery(pct) else {
+            return;
         };
         if let Some((agent, token)) = leaving {
             let leave = Leave {
@@ -703,22 +678,6 @@ impl Drop for Performing<'_> {
     fn drop(&mut self) {
         self.0.fetch_sub(1, Ordering::SeqCst);
     }
-}
-
-/// A fresh random token for a hold (and then a membership): SipHash keyed from the
-/// operating system's randomness (std's `RandomState`) over a counter and the clock, never
-/// 0 (0 means "no hold"). A forger that did not see the grant cannot guess it.
-pub(super) fn fresh_token() -> u64 {
-    use std::hash::{BuildHasher, Hasher};
-    static COUNTER: AtomicU64 = AtomicU64::new(0);
-    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
-    h.write_u64(COUNTER.fetch_add(1, Ordering::Relaxed));
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_nanos())
-        .unwrap_or(0);
-    h.write_u128(nanos);
-    h.finish().max(1)
 }
 
 /// A subscriber to a robot's liveliness token.

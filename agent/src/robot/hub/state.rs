@@ -11,6 +11,7 @@ use capmesh_protocol::messages::driver_to_robot::Body;
 use capmesh_protocol::messages::robot_to_observer::RobotState;
 use capmesh_protocol::messages::to_robot::JobOffer;
 use std::collections::{HashSet, VecDeque};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 /// A neighbour's hold: it answered `agent`'s round `request_id` with help and waits for an
@@ -103,6 +104,40 @@ impl State {
         self.seen_order.len()
     }
 
+    /// Takes the battery's level: a helper at or below the idle threshold leaves its team
+    /// (`Some((agent, token))`: the agent to tell), a robot at or below it is never idle.
+    /// `None` when nothing worth a status changed (no mode, no team, less than 1%).
+    pub fn take_battery(&mut self, pct: f64) -> Option<Option<(String, u64)>> {
+        let was = self.battery_pct;
+        self.battery_pct = pct;
+        let leaving = match &self.membership {
+            Some(m) if self.low_battery() => Some((m.agent.clone(), m.token)),
+            _ => None,
+        };
+        if leaving.is_some() {
+            self.team_of = None;
+            self.membership = None;
+            self.hold = None;
+        }
+        let changed_mode =
+            if self.low_battery() && matches!(self.mode, RobotState::Idle | RobotState::Helper) {
+                self.mode = RobotState::LowBattery;
+                true
+            } else if !self.low_battery() && self.mode == RobotState::LowBattery {
+                self.mode = RobotState::Idle;
+                true
+            } else {
+                false
+            };
+        if !changed_mode && leaving.is_none() && (was - pct).abs() < 1.0 {
+            return None;
+        }
+        if leaving.is_some() {
+            self.stop_following();
+        }
+        Some(leaving)
+    }
+
     /// Frees an expired hold.
     pub fn expire(&mut self, now: Instant) {
         if self.hold.as_ref().is_some_and(|h| h.until <= now) {
@@ -177,4 +212,20 @@ impl State {
             old.end();
         }
     }
+}
+
+/// A fresh random token for a hold (and then a membership): SipHash keyed from the
+/// operating system's randomness (std's `RandomState`) over a counter and the clock, never
+/// 0 (0 means "no hold"). A forger that did not see the grant cannot guess it.
+pub(crate) fn fresh_token() -> u64 {
+    use std::hash::{BuildHasher, Hasher};
+    static COUNTER: AtomicU64 = AtomicU64::new(0);
+    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+    h.write_u64(COUNTER.fetch_add(1, Ordering::Relaxed));
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos())
+        .unwrap_or(0);
+    h.write_u128(nanos);
+    h.finish().max(1)
 }
