@@ -1,13 +1,13 @@
 //! The agent: the robot that takes a job offer and runs it. It becomes the agent
 //! ([`take_offer`], or [`take_over`] for a lost agent whose successor it is), recruits a
-//! team in Phase 1 ([`recruit`]), reports the outcome as a [`JobRecord`] ([`lead`]) and hands
-//! a committed team to [`supervise`], which runs the team's work (Phases 2 and 3,
-//! [`execute`]) to the final record. Its rooms read in that order, each importing only the
-//! ones after it and the hub:
-//! - [`recruit`]: Phase 1 rounds on the agent's scope, the commit (acceptances, releases);
-//! - [`supervise`]: the committed team at work: leases, lost helpers and their replacement,
-//!   the hand-over of a subcontract, the final record;
-//! - [`execute`]: Phases 2 and 3: the plan, one task per lane, each step to its member.
+//! team in Phase 1, reports the outcome as a [`JobRecord`] ([`lead`]) and hands a committed
+//! team to its supervisor, which runs the team's work to the final record. Its rooms read
+//! in that order, each importing only the ones after it and the hub:
+//! - `agent/recruit`: Phase 1 rounds on the agent's scope, the commit (acceptances,
+//!   releases); the one recruiting routine, for the first round and for a replacement;
+//! - `agent/supervise`: the committed team at work: leases, lost helpers and their
+//!   replacement, the hand-over of a subcontract, the final record;
+//! - `agent/execute`: Phases 2 and 3: the plan, one task per lane, each step to its member.
 //!
 //! It imports only the hub (its own rooms aside), never another role.
 //!

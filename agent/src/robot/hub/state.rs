@@ -229,3 +229,92 @@ pub(crate) fn fresh_token() -> u64 {
     h.write_u128(nanos);
     h.finish().max(1)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robot::{Scopes, Timing};
+    use capmesh_protocol::keys::Keys;
+    use std::path::Path;
+
+    const B1: &str = r#"
+id = "B1"
+battery_pct = 100.0
+[model]
+name = "B"
+height_units = 4
+ports = 0
+collaborability_level = 1
+collaborability_types = [1]
+speed_units_per_s = 1.0
+components = [
+  { domain = "perception",   level = 1, type = 1, position = [1, 4, 1] },
+  { domain = "manipulation", level = 1, type = 1, count = 2, position = [1, 4, 1] },
+  { domain = "locomotion",   level = 2, type = 1, position = [1, 1, 1] },
+]
+"#;
+
+    fn idle_robot() -> State {
+        let cfg = RobotConfig {
+            keys: Keys::new("test").unwrap(),
+            spec: capmesh_core::spec::parse_robot(Path::new("B1.toml"), B1).unwrap(),
+            scopes: Scopes::single("s"),
+            pose: [0.0; 3],
+            timing: Timing::default(),
+            options: Default::default(),
+        };
+        State::new(&cfg)
+    }
+
+    /// Makes `s` a helper in `agent`'s team under `token` (the job does not matter here).
+    fn helper_of(s: &mut State, agent: &str, token: u64) {
+        let job = capmesh_protocol::JobSpec {
+            id: "j".into(),
+            description: String::new(),
+            levels: Default::default(),
+            requirements: Vec::new(),
+            task: None,
+        };
+        s.mode = RobotState::Helper;
+        s.team_of = Some(agent.into());
+        s.membership = Some(Membership {
+            agent: agent.into(),
+            since: 1,
+            token,
+            lease_until: Instant::now(),
+            offer: JobOffer::new(1, job, capmesh_protocol::Method::Passive),
+        });
+    }
+
+    #[test]
+    fn a_request_is_remembered_once() {
+        let mut s = idle_robot();
+        assert!(s.remember("A", 1));
+        assert!(!s.remember("A", 1));
+        assert!(s.remember("A", 2));
+        assert_eq!(s.remembered(), 2);
+    }
+
+    #[test]
+    fn a_lease_is_renewed_only_under_the_membership_s_token() {
+        let mut s = idle_robot();
+        helper_of(&mut s, "A", 7);
+        let lease = Duration::from_secs(6);
+        assert!(!s.renew_lease("A", 8, lease), "another token");
+        assert!(!s.renew_lease("C", 7, lease), "another agent");
+        assert!(s.renew_lease("A", 7, lease));
+        assert!(s.membership.as_ref().unwrap().lease_until > Instant::now());
+    }
+
+    #[test]
+    fn a_helper_low_on_battery_leaves_its_team() {
+        let mut s = idle_robot();
+        helper_of(&mut s, "A", 7);
+        assert_eq!(s.take_battery(99.5), None, "less than 1%: nothing to say");
+        assert_eq!(s.take_battery(20.0), Some(Some(("A".to_string(), 7))));
+        assert_eq!(s.mode, RobotState::LowBattery);
+        assert!(s.membership.is_none() && s.team_of.is_none());
+        assert_eq!(s.take_battery(90.0), Some(None), "charged: idle again");
+        assert_eq!(s.mode, RobotState::Idle);
+    }
+}
