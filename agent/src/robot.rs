@@ -255,19 +255,6 @@ pub async fn run(
     Ok(stats)
 }
 
-/// True when `offer` is a subcontract handed over by the agent whose team this robot is in,
-/// under this robot's token in that team.
-fn handed_over_by_my_agent(
-    hub: &Hub,
-    offer: &capmesh_protocol::messages::to_robot::JobOffer,
-) -> bool {
-    let s = hub.state();
-    offer
-        .handed_over_by
-        .as_ref()
-        .is_some_and(|h| s.member_of(&h.agent, h.token))
-}
-
 /// A job offer on this robot's `offer` key (an operator's: `capmesh inject`, `capmesh sim`):
 /// the agent's Phase 1, then (in the background) its team's work. A hand-over is not taken
 /// here (it comes from the robot's own agent on `rpc`).
@@ -294,7 +281,7 @@ async fn handle_rpc(hub: Arc<Hub>, query: Query) {
         // A subcontract handed over by the agent whose team this robot is in (job offers
         // from operators come on the `offer` key, which robots may not ask).
         Message::JobOffer(offer) => {
-            let record = if handed_over_by_my_agent(&hub, &offer) {
+            let record = if hub.state().handed_over_by_my_agent(&offer) {
                 agent::take_offer(&hub, offer).await
             } else {
                 let mut record = agent::refusal(&hub, &offer);

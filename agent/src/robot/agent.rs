@@ -66,11 +66,7 @@ fn become_agent(hub: &Hub, offer: &JobOffer) -> Option<String> {
         Some(format!("job {}: {e}", offer.job.id))
     } else if s.low_battery() {
         Some(format!("{} is low on battery", hub.id()))
-    } else if offer
-        .handed_over_by
-        .as_ref()
-        .is_some_and(|h| s.member_of(&h.agent, h.token))
-    {
+    } else if s.handed_over_by_my_agent(offer) {
         // A subcontract: the agent whose team this robot is in hands it the job.
         s.mode = RobotState::Agent;
         s.team_of = Some(hub.id().to_string());

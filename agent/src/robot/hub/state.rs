@@ -180,6 +180,15 @@ impl State {
         }
     }
 
+    /// True when `offer` is a subcontract handed over by the agent whose team this robot is
+    /// in, under this robot's token in that team.
+    pub fn handed_over_by_my_agent(&self, offer: &JobOffer) -> bool {
+        offer
+            .handed_over_by
+            .as_ref()
+            .is_some_and(|h| self.member_of(&h.agent, h.token))
+    }
+
     /// Renews the membership of `agent`'s team under `token` for `lease` from now, if this
     /// robot is in it (an agent's `Renew`, and every step it hands the helper).
     pub fn renew_lease(&mut self, agent: &str, token: u64, lease: Duration) -> bool {
