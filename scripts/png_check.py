@@ -16,7 +16,7 @@ import struct
 import sys
 import zlib
 
-# Colours capmesh draws (viz/src/logger.rs), by what they are.
+# Colours capmesh draws (viz/src/led.rs, viz/src/style.rs), by what they are.
 FLEET = {
     "LED green (idle)": (40, 200, 60),
     "LED blue (agent)": (40, 90, 255),
@@ -25,7 +25,7 @@ FLEET = {
     "box orange": (220, 160, 60),
     "perception yellow (graph)": (250, 200, 40),
 }
-# The row names' strip: each domain's colour halfway to white (logger.rs's `lighten`).
+# The row names' strip: each domain's colour halfway to white (style.rs's `lighten`).
 MATRICES = {
     "perception yellow (row strip)": (252, 227, 147),
     "manipulation orange (row strip)": (247, 182, 147),

@@ -16,7 +16,7 @@ use capmesh_protocol::messages::robot_to_observer::{JobRecord, JobStatus, RobotS
 use capmesh_protocol::model::IDLE_BATTERY_PCT;
 use capmesh_protocol::{Method, WorkingMode};
 use capmesh_tests::paper;
-use capmesh_viz::logger::paths;
+use capmesh_viz::paths;
 use capmesh_viz::{rrd, Bridge, RerunTarget};
 use capmesh_world::service::Clock;
 use std::collections::{BTreeMap, BTreeSet};

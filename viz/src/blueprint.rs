@@ -18,12 +18,12 @@
 //! ```
 //!
 //! Every view's contents are one plain subtree or exact entity paths of
-//! [`crate::logger::paths`] (no mid-path wildcards); [`VIEWS`] lists them, and a test checks
+//! [`crate::paths`] (no mid-path wildcards); [`VIEWS`] lists them, and a test checks
 //! that a recording has data under each. The time panel follows `sim_time` (collapsed to its
 //! time line); the blueprint and selection panels start collapsed. [`send`] opens on any tab
 //! ([`Tab`]).
 
-use crate::logger::{paths, SIM_TIME};
+use crate::paths::{self, SIM_TIME};
 use rerun::blueprint::{
     Blueprint, BlueprintPanel, ContainerLike, GraphView, Horizontal, SelectionPanel, Spatial2DView,
     Spatial3DView, Tabs, TextLogView, TimePanel, TimeSeriesView, Vertical,

@@ -281,7 +281,7 @@ pub fn legend_positions(labels: &[&str]) -> Vec<[f32; 2]> {
 
 /// The legend's extent `[width, height]` with a margin (its view's visual bounds).
 pub fn legend_bounds() -> [f32; 2] {
-    let labels = &crate::logger::led::SHORT;
+    let labels = &crate::led::SHORT;
     let slot = widest(labels.iter().copied()) + GAP_X;
     let per_row = labels.len().clamp(1, LEGEND_PER_ROW);
     let rows = labels.len().div_ceil(per_row);
@@ -487,7 +487,7 @@ mod tests {
 
     #[test]
     fn the_legend_fits_its_view_apart() {
-        let labels = crate::logger::led::SHORT;
+        let labels = crate::led::SHORT;
         let p = legend_positions(&labels);
         let all: Vec<(String, [f32; 2])> = labels
             .iter()

@@ -12,6 +12,9 @@
 //!     id and state, the LED classes as an annotation context and a legend, job objects and
 //!     sites, each team's two-layer knowledge graph, Phase 1 matrices with their values,
 //!     decisions, events, metrics), on a `sim_time` timeline and the wall-clock `log_time`;
+//!   - [`paths`]: the entity paths and the `sim_time` timeline, the one spelling the
+//!     logger, the blueprint and [`rrd`] share; [`led`]: the LED classes (what a robot's
+//!     colour means); [`style`]: robots' labels and the colours of what is drawn;
 //!   - [`blueprint`]: the layout sent with every recording and stream;
 //!   - [`layout`]: where graph nodes and matrix cells are drawn (labels never overlap);
 //!   - [`bridge`]: [`Bridge`], zenoh subscribers feeding one `Logger` on a thread of its
@@ -36,9 +39,15 @@ pub mod blueprint;
 pub mod bridge;
 mod error;
 pub mod layout;
+pub mod led;
 pub mod logger;
+mod matrices;
+pub mod paths;
 pub mod rrd;
+pub mod style;
 pub mod target;
+mod team_graph;
+mod text_lines;
 
 pub use bridge::{Bridge, BridgeStats};
 pub use error::VizError;

@@ -1,8 +1,11 @@
 //! The synchronous half of the bridge: [`Logger`] turns decoded capmesh messages into rerun
-//! calls. Every rerun call of the crate lives here, so a recording can be built (and read
-//! back) without zenoh.
+//! calls. Every rerun call of the crate goes through it, so a recording can be built (and
+//! read back) without zenoh. What it draws is built beside it: a team's graph
+//! ([`crate::team_graph`]), a decision's matrices ([`crate::matrices`]), the text lines of
+//! decisions and events ([`crate::text_lines`]), labels and colours ([`crate::style`],
+//! [`crate::led`]).
 //!
-//! What goes where (the entity paths, also in [`paths`]); the blueprint
+//! What goes where (the entity paths, named in [`crate::paths`]); the blueprint
 //! ([`crate::blueprint`]) lays the views out over these subtrees:
 //!
 //! | entity | archetype | from |
@@ -43,202 +46,26 @@
 //! [`Logger::finish`].
 
 use crate::layout;
-use crate::{capability_image, shared_scale, VizError};
-use capmesh_core::odkg::{Layer, Node, NodeKey, ObjectKind, ObjectNode, Odkg, Relation};
+use crate::led;
+use crate::matrices::log_matrices;
+use crate::paths::{self, SIM_TIME};
+use crate::style::{object_color, robot_label};
+use crate::team_graph::{boxes_placed, DrawnGraph, DrawnLayer};
+use crate::text_lines::{decision_line, event_line, is_favor_event};
+use crate::VizError;
+use capmesh_core::odkg::{ObjectKind, ObjectNode, Odkg};
 use capmesh_protocol::messages::driver_to_robot::{Body, Snapshot};
 use capmesh_protocol::messages::robot_to_observer::{
-    Event, EventKind, JobRecord, JobStatus, Matrices, RobotState, Status,
+    Event, JobRecord, JobStatus, Matrices, Status,
 };
 use capmesh_protocol::messages::team::Shared;
-use capmesh_protocol::{CapabilityRows, Domain, Message};
+use capmesh_protocol::Message;
 use rerun::{
-    AsComponents, Boxes3D, EntityPath, GraphEdges, GraphNodes, Image, LineStrips3D, Points2D,
-    RecordingStream, Scalars, TextLog,
+    AsComponents, Boxes3D, EntityPath, GraphEdges, GraphNodes, LineStrips3D, RecordingStream,
+    Scalars, TextLog,
 };
 use std::collections::{BTreeMap, BTreeSet, HashSet};
 use std::time::Duration;
-
-/// The simulated-time timeline (seconds, as a duration).
-pub const SIM_TIME: &str = "sim_time";
-
-/// Entity paths the logger writes to.
-pub mod paths {
-    use rerun::EntityPath;
-
-    /// The floor: robots, objects, sites (and the LED annotation context).
-    pub const WORLD: &str = "world";
-    /// Every robot, one `Boxes3D` batch.
-    pub const ROBOTS: &str = "world/robots";
-    /// Every job object, one `Boxes3D` batch.
-    pub const OBJECTS: &str = "world/objects";
-    /// Every job site's outline, one `LineStrips3D` batch.
-    pub const SITES: &str = "world/sites";
-    /// The LED legend: one label per class, in its colour (static; its own graph view).
-    pub const LEGEND: &str = "legend";
-    /// One `TextLog` line per Phase 1 record.
-    pub const DECISIONS: &str = "decisions";
-    /// One `TextLog` line per event.
-    pub const EVENTS: &str = "events";
-    /// Phase 1 duration of each job, ms.
-    pub const PHASE1_MS: &str = "metrics/phase1_ms";
-    /// Jobs done so far.
-    pub const JOBS_DONE: &str = "metrics/jobs_done";
-    /// Favor traffic events so far.
-    pub const FAVOR_EVENTS: &str = "metrics/favor_events";
-    /// Completion time of each finished job, simulated seconds.
-    pub const COMPLETION_S: &str = "metrics/completion_s";
-    /// Job progress of every team, `metrics/boxes_placed/<agent>`.
-    pub const BOXES_PLACED: &str = "metrics/boxes_placed";
-    /// The bridge's own diagnostics.
-    pub const BRIDGE: &str = "bridge";
-    /// The latest decision's team: its robot layer.
-    pub const SELECTED_ROBOT_LAYER: &str = "selected/robot_layer";
-    /// The latest decision's team: its job layer.
-    pub const SELECTED_JOB_LAYER: &str = "selected/job_layer";
-    /// The latest decision's matrices (`.../c_job`, `c_self`, `c_req`).
-    pub const SELECTED_MATRICES: &str = "selected/matrices";
-
-    /// `teams/<agent>/robot_layer`.
-    pub fn robot_layer(agent: &str) -> EntityPath {
-        rerun::entity_path!("teams", agent, "robot_layer")
-    }
-
-    /// `teams/<agent>/job_layer`.
-    pub fn job_layer(agent: &str) -> EntityPath {
-        rerun::entity_path!("teams", agent, "job_layer")
-    }
-
-    /// `teams/<agent>/cross_layer`.
-    pub fn cross_layer(agent: &str) -> EntityPath {
-        rerun::entity_path!("teams", agent, "cross_layer")
-    }
-
-    /// `metrics/boxes_placed/<agent>`: job progress, the boxes the team's graph has on a
-    /// place.
-    pub fn boxes_placed(agent: &str) -> EntityPath {
-        rerun::entity_path!("metrics", "boxes_placed", agent)
-    }
-
-    /// `matrices/<agent>`: the latest decision of `agent`, its three matrices below.
-    pub fn matrices(agent: &str) -> EntityPath {
-        rerun::entity_path!("matrices", agent)
-    }
-
-    /// `matrices/<agent>/<matrix>` for `matrix` in `c_job`, `c_self`, `c_req`: the
-    /// greyscale image; its labels (values, column names, title) are below it.
-    pub fn matrix(agent: &str, matrix: &str) -> EntityPath {
-        rerun::entity_path!("matrices", agent, matrix)
-    }
-}
-
-/// The LED classes of the annotation context on [`paths::WORLD`]: what a robot's colour
-/// means. `world/robots` carries one class id per robot.
-pub mod led {
-    use capmesh_protocol::messages::robot_to_observer::Led;
-
-    /// No status seen yet.
-    pub const UNKNOWN: u16 = 0;
-    /// Idle (green).
-    pub const IDLE: u16 = 1;
-    /// A job received: agent or busy (blue).
-    pub const AGENT: u16 = 2;
-    /// An agent seeking a favor (blue with "Help").
-    pub const SEEKING_HELP: u16 = 3;
-    /// In a team as a helper (white).
-    pub const HELPER: u16 = 4;
-    /// Out of service, battery at or below 30% (off).
-    pub const OFF: u16 = 5;
-
-    /// Every class: id, label (what hovering a robot shows), colour.
-    pub const CLASSES: [(u16, &str, [u8; 4]); 6] = [
-        (UNKNOWN, "no status yet", [200, 180, 140, 255]),
-        (IDLE, "idle (green LED)", [40, 200, 60, 255]),
-        (AGENT, "agent or busy (blue LED)", [40, 90, 255, 255]),
-        (
-            SEEKING_HELP,
-            "seeking help (blue LED + Help)",
-            [170, 60, 200, 255],
-        ),
-        (HELPER, "helper in a team (white LED)", [240, 240, 240, 255]),
-        (
-            OFF,
-            "out of service: battery <= 30% (LED off)",
-            [90, 90, 90, 255],
-        ),
-    ];
-
-    /// The legend's words for each class of [`CLASSES`], in order: the colour, what it
-    /// means.
-    pub const SHORT: [&str; 6] = [
-        "sand: no status yet",
-        "green: idle",
-        "blue: agent / busy",
-        "purple: seeking help",
-        "white: helper",
-        "grey: off (battery <= 30%)",
-    ];
-
-    /// A colour for text on a light label: the colour itself, darkened when it is too light
-    /// to read (white, sand).
-    pub fn readable(c: [u8; 4]) -> [u8; 4] {
-        let luma = 0.299 * c[0] as f32 + 0.587 * c[1] as f32 + 0.114 * c[2] as f32;
-        if luma > 170.0 {
-            let k = 150.0 / luma;
-            [
-                (c[0] as f32 * k) as u8,
-                (c[1] as f32 * k) as u8,
-                (c[2] as f32 * k) as u8,
-                c[3],
-            ]
-        } else {
-            c
-        }
-    }
-
-    /// The class of an LED (none known: [`UNKNOWN`]).
-    pub fn class_of(led: Option<Led>) -> u16 {
-        match led {
-            None => UNKNOWN,
-            Some(Led::Green) => IDLE,
-            Some(Led::Blue) => AGENT,
-            Some(Led::BlueHelp) => SEEKING_HELP,
-            Some(Led::White) => HELPER,
-            Some(Led::Off) => OFF,
-        }
-    }
-
-    /// The colour drawn for an LED.
-    pub fn color_of(led: Option<Led>) -> [u8; 4] {
-        let class = class_of(led);
-        CLASSES
-            .iter()
-            .find(|(id, _, _)| *id == class)
-            .map_or([200, 180, 140, 255], |c| c.2)
-    }
-}
-
-/// What separates a robot's id from its state in its label (`M1 · idle`).
-pub const LABEL_SEPARATOR: &str = " · ";
-
-/// The label of a robot on the floor: its id and state, and whose team it helps.
-pub fn robot_label(id: &str, status: Option<&Status>) -> String {
-    match status {
-        None => format!("{id}{LABEL_SEPARATOR}no status yet"),
-        Some(s) => match (&s.state, &s.team_of) {
-            (RobotState::Helper, Some(agent)) if agent != id => {
-                format!("{id}{LABEL_SEPARATOR}helper of {agent}")
-            }
-            (state, _) => format!("{id}{LABEL_SEPARATOR}{state}"),
-        },
-    }
-}
-
-/// The robot id in a robot's label (the label itself if it has no state).
-pub fn robot_of_label(label: &str) -> &str {
-    label
-        .split_once(LABEL_SEPARATOR)
-        .map_or(label, |(id, _)| id)
-}
 
 /// Half the footprint of a robot box along its heading, in units.
 const HALF_LENGTH: f32 = 0.45;
@@ -279,8 +106,10 @@ struct RobotEntry {
     status: Option<Status>,
 }
 
+/// What the logger knows of one agent's team: the job it works on and the knowledge graph
+/// its shared updates built.
 #[derive(Debug, Default)]
-struct Team {
+struct SharedGraph {
     job: String,
     odkg: Odkg,
     had_cross_layer: bool,
@@ -302,7 +131,7 @@ pub struct Logger {
     robots: BTreeMap<String, RobotEntry>,
     robots_dirty: bool,
     objects: Option<Vec<ObjectNode>>,
-    teams: BTreeMap<String, Team>,
+    teams: BTreeMap<String, SharedGraph>,
     /// Each agent's latest decision with matrices: job, matrices.
     matrices: BTreeMap<String, (String, Matrices)>,
     selected: Option<Selected>,
@@ -512,6 +341,17 @@ impl Logger {
         Ok(())
     }
 
+    /// Draws one decision's matrices under `base` ([`log_matrices`]), at the simulated time.
+    fn log_matrices_at(
+        &self,
+        base: EntityPath,
+        m: &Matrices,
+        job: &str,
+        agent: &str,
+    ) -> Result<(), VizError> {
+        log_matrices(&|path, what| self.log_at(path, what), base, m, job, agent)
+    }
+
     // ---- the world ----
 
     fn on_status(&mut self, s: &Status) {
@@ -665,35 +505,11 @@ impl Logger {
     // ---- decisions, events, metrics ----
 
     fn on_record(&mut self, r: &JobRecord) -> Result<(), VizError> {
-        let mut line = format!("{} @ {}: {}", r.job, r.agent, r.status);
-        if let Some(mode) = r.mode {
-            line.push_str(&format!(", {mode:?}"));
-        }
-        if !r.helpers.is_empty() {
-            line.push_str(&format!(", helpers [{}]", r.helpers.join(", ")));
-        }
-        if !r.stack.is_empty() {
-            line.push_str(&format!(", stack [{}]", r.stack.join(" < ")));
-        }
-        line.push_str(&format!(", {:.1} ms", r.phase1_ms));
-        if let Some(c) = r.completion_s {
-            line.push_str(&format!(", done in {c:.1} s"));
-        }
-        if let Some(reason) = &r.reason {
-            line.push_str(&format!(" — {reason}"));
-        }
-        if !r.why.is_empty() && r.reason.as_deref() != Some(r.why.as_str()) {
-            line.push_str(&format!(" — {}", r.why));
-        }
-        let level = match r.status {
-            JobStatus::Committed | JobStatus::Done => rerun::TextLogLevel::INFO,
-            JobStatus::Infeasible => rerun::TextLogLevel::WARN,
-            JobStatus::Failed => rerun::TextLogLevel::ERROR,
-        };
+        let (line, level) = decision_line(r);
         self.log_at(paths::DECISIONS, &TextLog::new(line).with_level(level))?;
 
         if let Some(m) = &r.matrices {
-            self.log_matrices(paths::matrices(&r.agent), m, &r.job, &r.agent)?;
+            self.log_matrices_at(paths::matrices(&r.agent), m, &r.job, &r.agent)?;
             self.matrices
                 .insert(r.agent.clone(), (r.job.clone(), m.clone()));
             let shown = self
@@ -702,7 +518,7 @@ impl Logger {
                 .is_some_and(|s| s.agent == r.agent && s.job == r.job);
             if shown {
                 // Selected before its record came (by its team's graph).
-                self.log_matrices(paths::SELECTED_MATRICES.into(), m, &r.job, &r.agent)?;
+                self.log_matrices_at(paths::SELECTED_MATRICES.into(), m, &r.job, &r.agent)?;
             }
         }
 
@@ -721,130 +537,6 @@ impl Logger {
         Ok(())
     }
 
-    /// Draws one decision's `C_job`, `C_self` and `C_req` under `base` side by side (Fig. 14):
-    /// each an L8 image (one pixel per entry, one scale for the three), its values as
-    /// labels on the cells, the column names above it and a title; the rows' domain and
-    /// level left of `C_job`. An empty matrix is cleared.
-    fn log_matrices(
-        &self,
-        base: EntityPath,
-        m: &Matrices,
-        job: &str,
-        agent: &str,
-    ) -> Result<(), VizError> {
-        use layout::matrices::{
-            cell_centre, origin_x, COLUMNS, HEADER_Y, ROW_STRIP_WIDTH, ROW_STRIP_X, TITLE_Y,
-        };
-        let (c_job, c_self, c_req) = (rows(&m.c_job), rows(&m.c_self), rows(&m.c_req));
-        let scale = shared_scale([&c_job[..], &c_self[..], &c_req[..]]);
-        let titles = [
-            format!("C_job: what {job} needs"),
-            format!("C_self: what {agent} has"),
-            format!("C_req: what {agent} lacks"),
-        ];
-        for (i, (name, matrix)) in [("c_job", &c_job), ("c_self", &c_self), ("c_req", &c_req)]
-            .into_iter()
-            .enumerate()
-        {
-            let path = base.join(&EntityPath::from_single_string(name));
-            if matrix.is_empty() {
-                self.log_at(path, &rerun::Clear::recursive())?;
-                continue;
-            }
-            let img = capability_image(matrix, scale);
-            self.log_at(
-                path.clone(),
-                &[
-                    &rerun::Transform3D::from_translation([origin_x(i), 0.0, 0.0])
-                        as &dyn AsComponents,
-                    &Image::from_l8(img.luminance.clone(), [img.width as u32, img.height as u32]),
-                ],
-            )?;
-            // The values, each on its cell (dark text on the label's light box reads on
-            // any grey).
-            let mut centres = Vec::new();
-            let mut values = Vec::new();
-            for (r, row) in matrix.iter().enumerate() {
-                for (c, v) in row.iter().enumerate() {
-                    centres.push(cell_centre(r, c));
-                    values.push(v.to_string());
-                }
-            }
-            let n = values.len();
-            self.log_at(
-                path.join(&EntityPath::from_single_string("values")),
-                &Points2D::new(centres)
-                    .with_labels(values)
-                    .with_colors(vec![[20, 20, 20, 255]; n])
-                    .with_radii([0.02])
-                    .with_show_labels(true),
-            )?;
-            let mut header: Vec<[f32; 2]> = (0..COLUMNS.len())
-                .map(|c| [c as f32 + 0.5, HEADER_Y])
-                .collect();
-            let mut header_labels: Vec<String> = COLUMNS.iter().map(|c| c.to_string()).collect();
-            header.push([COLUMNS.len() as f32 / 2.0, TITLE_Y]);
-            header_labels.push(titles[i].clone());
-            self.log_at(
-                path.join(&EntityPath::from_single_string("columns")),
-                &Points2D::new(header)
-                    .with_labels(header_labels)
-                    .with_colors(vec![[30, 30, 30, 255]; COLUMNS.len() + 1])
-                    .with_radii([0.02])
-                    .with_show_labels(true),
-            )?;
-        }
-        let row_names: Vec<String> = m
-            .c_job
-            .rows
-            .iter()
-            .map(|r| format!("{}, s={}", r.domain, r.level))
-            .collect();
-        // The row names on a strip left of C_job, each row tinted by its domain, the names
-        // in a dark shade of it.
-        let tints: Vec<[u8; 4]> = m
-            .c_job
-            .rows
-            .iter()
-            .map(|r| lighten(domain_color(r.domain)))
-            .collect();
-        let width = ROW_STRIP_WIDTH as usize;
-        let strip: Vec<u8> = tints
-            .iter()
-            .flat_map(|t| std::iter::repeat_n([t[0], t[1], t[2]], width).flatten())
-            .collect();
-        let rows_path = base.join(&EntityPath::from_single_string("rows"));
-        if row_names.is_empty() {
-            self.log_at(rows_path, &rerun::Clear::recursive())?;
-        } else {
-            self.log_at(
-                rows_path.clone(),
-                &[
-                    &rerun::Transform3D::from_translation([ROW_STRIP_X, 0.0, 0.0])
-                        as &dyn AsComponents,
-                    &Image::from_rgb24(strip, [width as u32, row_names.len() as u32]),
-                ],
-            )?;
-            self.log_at(
-                rows_path.join(&EntityPath::from_single_string("names")),
-                &Points2D::new(
-                    (0..row_names.len()).map(|r| [ROW_STRIP_WIDTH / 2.0, r as f32 + 0.5]),
-                )
-                .with_labels(row_names)
-                .with_colors(
-                    m.c_job
-                        .rows
-                        .iter()
-                        .map(|r| darken(domain_color(r.domain)))
-                        .collect::<Vec<_>>(),
-                )
-                .with_radii([0.02])
-                .with_show_labels(true),
-            )?;
-        }
-        Ok(())
-    }
-
     /// `agent`'s decision of `job` is the latest: `selected/` shows its matrices and team.
     fn select(&mut self, agent: &str, job: &str) -> Result<(), VizError> {
         let next = Selected {
@@ -859,13 +551,13 @@ impl Logger {
         match self.matrices.get(agent) {
             Some((j, m)) if j == job => {
                 let m = m.clone();
-                self.log_matrices(paths::SELECTED_MATRICES.into(), &m, job, agent)?;
+                self.log_matrices_at(paths::SELECTED_MATRICES.into(), &m, job, agent)?;
             }
             _ => self.log_at(paths::SELECTED_MATRICES, &rerun::Clear::recursive())?,
         }
         match self.teams.get(agent) {
             Some(t) if t.job == job => {
-                let g = TeamGraph::of(&t.odkg, agent);
+                let g = DrawnGraph::of(&t.odkg, agent);
                 self.log_layer(paths::SELECTED_ROBOT_LAYER.into(), &g.robot)?;
                 self.log_layer(paths::SELECTED_JOB_LAYER.into(), &g.job)?;
             }
@@ -878,19 +570,7 @@ impl Logger {
     }
 
     fn on_event(&mut self, e: &Event) -> Result<(), VizError> {
-        let mut line = format!("{} [{}] {}", e.robot, e.job, event_name(e.kind));
-        if let Some(peer) = &e.peer {
-            line.push_str(&format!(" ({peer})"));
-        }
-        if !e.detail.is_empty() {
-            line.push_str(&format!(": {}", e.detail));
-        }
-        let level = match e.kind {
-            EventKind::ActionFailed => rerun::TextLogLevel::ERROR,
-            EventKind::HelperLost | EventKind::HoldExpired => rerun::TextLogLevel::WARN,
-            EventKind::FavorDeclined | EventKind::ActionStarted => rerun::TextLogLevel::DEBUG,
-            _ => rerun::TextLogLevel::INFO,
-        };
+        let (line, level) = event_line(e);
         self.log_at(paths::EVENTS, &TextLog::new(line).with_level(level))?;
         if is_favor_event(e.kind) {
             self.favor_events += 1;
@@ -946,7 +626,7 @@ impl Logger {
         Ok(())
     }
 
-    fn log_layer(&self, path: EntityPath, layer: &LayerGraph) -> Result<(), VizError> {
+    fn log_layer(&self, path: EntityPath, layer: &DrawnLayer) -> Result<(), VizError> {
         let nodes = GraphNodes::new(layer.nodes.iter().map(|n| n.id.clone()))
             .with_labels(layer.nodes.iter().map(|n| n.label.clone()))
             .with_colors(layer.nodes.iter().map(|n| n.color))
@@ -960,7 +640,7 @@ impl Logger {
         let Some(team) = self.teams.get(agent) else {
             return Ok(());
         };
-        let g = TeamGraph::of(&team.odkg, agent);
+        let g = DrawnGraph::of(&team.odkg, agent);
         self.log_layer(paths::robot_layer(agent), &g.robot)?;
         self.log_layer(paths::job_layer(agent), &g.job)?;
         let has_cross = !g.cross.nodes.is_empty();
@@ -980,241 +660,6 @@ impl Logger {
         }
         self.stats.graph_logs += 1;
         Ok(())
-    }
-}
-
-/// One node as drawn.
-#[derive(Debug, Clone, PartialEq)]
-struct DrawnNode {
-    id: String,
-    label: String,
-    color: [u8; 4],
-    pos: [f32; 2],
-}
-
-/// One graph entity: nodes and directed edges between their ids.
-#[derive(Debug, Default)]
-struct LayerGraph {
-    nodes: Vec<DrawnNode>,
-    edges: Vec<(String, String)>,
-}
-
-/// A team's ODKG split into the three graph entities, each node placed
-/// ([`crate::layout`]).
-#[derive(Debug, Default)]
-struct TeamGraph {
-    robot: LayerGraph,
-    job: LayerGraph,
-    cross: LayerGraph,
-}
-
-impl TeamGraph {
-    /// The graph of `agent`'s team (its robot node says `agent`).
-    fn of(odkg: &Odkg, agent: &str) -> Self {
-        let mut g = TeamGraph::default();
-        let edges = odkg.edges();
-        let mut cross_nodes = BTreeSet::new();
-        for e in &edges {
-            let pair = (node_id(&e.from), node_id(&e.to));
-            match (e.from.layer(), e.to.layer()) {
-                (Layer::Robot, Layer::Robot) => g.robot.edges.push(pair),
-                (Layer::Job, Layer::Job) => g.job.edges.push(pair),
-                _ => {
-                    cross_nodes.insert(e.from.clone());
-                    cross_nodes.insert(e.to.clone());
-                    g.cross.edges.push(pair);
-                }
-            }
-        }
-
-        // The robot layer: robots in tower order (bottom first), then by id; each robot's
-        // components below it.
-        let mut robots: Vec<&capmesh_protocol::graph::RobotNode> = odkg
-            .nodes()
-            .filter_map(|n| match n {
-                Node::Robot(r) => Some(r),
-                _ => None,
-            })
-            .collect();
-        robots.sort_by(|a, b| {
-            (a.tower_position.is_none(), a.tower_position, &a.id).cmp(&(
-                b.tower_position.is_none(),
-                b.tower_position,
-                &b.id,
-            ))
-        });
-        let mut components: BTreeMap<&str, Vec<&Node>> = BTreeMap::new();
-        for n in odkg.nodes() {
-            if let Node::Component(c) = n {
-                components.entry(c.robot.as_str()).or_default().push(n);
-            }
-        }
-        for list in components.values_mut() {
-            list.sort_by_key(|n| match n {
-                Node::Component(c) => c.index,
-                _ => 0,
-            });
-        }
-        // Components of a robot not in the graph get a column of their own.
-        let mut columns: Vec<(Option<&Node>, Vec<&Node>)> = Vec::new();
-        let robot_nodes: BTreeMap<&str, &Node> = odkg
-            .nodes()
-            .filter_map(|n| match n {
-                Node::Robot(r) => Some((r.id.as_str(), n)),
-                _ => None,
-            })
-            .collect();
-        for r in &robots {
-            columns.push((
-                robot_nodes.get(r.id.as_str()).copied(),
-                components.remove(r.id.as_str()).unwrap_or_default(),
-            ));
-        }
-        for (_, comps) in components {
-            columns.push((None, comps));
-        }
-        let robot_label = |n: &Node| {
-            let mut d = drawn_node(n);
-            if matches!(n, Node::Robot(r) if r.id == agent) {
-                d.label = d.label.replacen(" (", " (agent, ", 1);
-            }
-            d
-        };
-        let robot_labels: Vec<String> = columns
-            .iter()
-            .map(|(r, _)| r.map(|n| robot_label(n).label).unwrap_or_default())
-            .collect();
-        let comp_labels: Vec<Vec<String>> = columns
-            .iter()
-            .map(|(_, cs)| cs.iter().map(|n| drawn_node(n).label).collect())
-            .collect();
-        let (robot_pos, comp_pos) = layout::robot_layer(&robot_labels, &comp_labels);
-        for (i, (r, comps)) in columns.iter().enumerate() {
-            if let Some(n) = r {
-                g.robot.nodes.push(DrawnNode {
-                    pos: robot_pos[i],
-                    ..robot_label(n)
-                });
-            }
-            for (k, n) in comps.iter().enumerate() {
-                g.robot.nodes.push(DrawnNode {
-                    pos: comp_pos[i][k],
-                    ..drawn_node(n)
-                });
-            }
-        }
-
-        // The job layer: a tree by what rests on (or in) what.
-        let objects: Vec<DrawnNode> = odkg
-            .nodes()
-            .filter(|n| matches!(n, Node::Object(_)))
-            .map(drawn_node)
-            .collect();
-        let labels: BTreeMap<String, String> = objects
-            .iter()
-            .map(|n| (n.id.clone(), n.label.clone()))
-            .collect();
-        let mut rests_on = BTreeMap::new();
-        for e in &edges {
-            if matches!(e.relation, Relation::On | Relation::In) {
-                if let (NodeKey::Object(a), NodeKey::Object(b)) = (&e.from, &e.to) {
-                    rests_on.insert(a.clone(), b.clone());
-                }
-            }
-        }
-        let pos = layout::job_layer(&labels, &rests_on);
-        g.job.nodes = objects
-            .into_iter()
-            .map(|n| DrawnNode {
-                pos: pos.get(&n.id).copied().unwrap_or_default(),
-                ..n
-            })
-            .collect();
-
-        // The cross layer: components left, objects right.
-        let (objects_x, comps_x): (Vec<&NodeKey>, Vec<&NodeKey>) = cross_nodes
-            .iter()
-            .partition(|k| matches!(k, NodeKey::Object(_)));
-        let drawn = |keys: Vec<&NodeKey>| -> Vec<DrawnNode> {
-            keys.into_iter()
-                .filter_map(|k| odkg.node(k))
-                .map(drawn_node)
-                .collect()
-        };
-        let (left, right) = (drawn(comps_x), drawn(objects_x));
-        let (lp, rp) = layout::two_columns(
-            &left.iter().map(|n| n.label.clone()).collect::<Vec<_>>(),
-            &right.iter().map(|n| n.label.clone()).collect::<Vec<_>>(),
-        );
-        g.cross.nodes = left
-            .into_iter()
-            .zip(lp)
-            .chain(right.into_iter().zip(rp))
-            .map(|(n, pos)| DrawnNode { pos, ..n })
-            .collect();
-        g
-    }
-}
-
-/// A node's id inside its graph entity (unique there).
-fn node_id(key: &NodeKey) -> String {
-    match key {
-        NodeKey::Robot(id) => id.clone(),
-        NodeKey::Component { robot, index } => format!("{robot}#{index}"),
-        NodeKey::Object(id) => id.clone(),
-    }
-}
-
-/// An object's name without its site's prefix (`job2#1.box1` -> `box1`).
-fn short_object_name(id: &str) -> &str {
-    id.rsplit_once('.').map_or(id, |(_, name)| name)
-}
-
-fn drawn_node(n: &Node) -> DrawnNode {
-    let id = node_id(&n.key());
-    match n {
-        Node::Robot(r) => DrawnNode {
-            label: match r.tower_position {
-                Some(p) => format!("{} ({}, tower {p})", r.id, r.model),
-                None => format!("{} ({})", r.id, r.model),
-            },
-            color: [40, 90, 255, 255],
-            id,
-            pos: [0.0; 2],
-        },
-        Node::Component(c) => {
-            // Under its robot in the graph: no need to repeat the robot's id.
-            let mut label = format!(
-                "{} lv{} t{}",
-                c.component.domain, c.component.level, c.component.kind
-            );
-            if c.component.count > 1 {
-                label.push_str(&format!(" x{}", c.component.count));
-            }
-            if !c.usable {
-                label.push_str(" (unusable)");
-            }
-            DrawnNode {
-                label,
-                color: if c.usable {
-                    domain_color(c.component.domain)
-                } else {
-                    [120, 120, 120, 255]
-                },
-                id,
-                pos: [0.0; 2],
-            }
-        }
-        Node::Object(o) => DrawnNode {
-            label: if o.attributes.hot {
-                format!("{} (hot)", short_object_name(&o.id))
-            } else {
-                short_object_name(&o.id).to_string()
-            },
-            color: object_color(&o.attributes.kind, o.attributes.hot),
-            id,
-            pos: [0.0; 2],
-        },
     }
 }
 
@@ -1266,90 +711,4 @@ fn site_outlines(objects: &[ObjectNode]) -> Vec<(String, Vec<[f32; 3]>)> {
             )
         })
         .collect()
-}
-
-/// `CapabilityRows` as the `[s, q, x, y, z]` rows of [`capability_image`].
-fn rows(c: &CapabilityRows) -> Vec<[i64; 5]> {
-    c.rows
-        .iter()
-        .map(|r| {
-            [
-                r.level as i64,
-                r.quantity as i64,
-                r.position[0] as i64,
-                r.position[1] as i64,
-                r.position[2] as i64,
-            ]
-        })
-        .collect()
-}
-
-fn object_color(kind: &ObjectKind, hot: bool) -> [u8; 4] {
-    match kind {
-        ObjectKind::Box if hot => [230, 30, 30, 255],
-        ObjectKind::Box => [220, 160, 60, 255],
-        ObjectKind::Table => [130, 90, 50, 255],
-        ObjectKind::Place => [60, 170, 150, 160],
-        ObjectKind::Ground => [100, 100, 100, 255],
-        ObjectKind::Other(_) => [180, 180, 200, 255],
-    }
-}
-
-/// A colour halfway to white (a background that dark or coloured text reads on).
-fn lighten(c: [u8; 4]) -> [u8; 4] {
-    let half = |v: u8| ((v as u16 + 255) / 2) as u8;
-    [half(c[0]), half(c[1]), half(c[2]), 255]
-}
-
-/// A colour at 45 % of its brightness (text that reads on its own [`lighten`]ed tint).
-fn darken(c: [u8; 4]) -> [u8; 4] {
-    let dim = |v: u8| (v as u16 * 45 / 100) as u8;
-    [dim(c[0]), dim(c[1]), dim(c[2]), 255]
-}
-
-fn domain_color(d: Domain) -> [u8; 4] {
-    match d {
-        Domain::Perception => [250, 200, 40, 255],
-        Domain::Manipulation => [240, 110, 40, 255],
-        Domain::Locomotion => [90, 180, 90, 255],
-    }
-}
-
-fn event_name(k: EventKind) -> &'static str {
-    match k {
-        EventKind::FavorRequested => "favor requested",
-        EventKind::FavorGranted => "favor granted",
-        EventKind::FavorDeclined => "favor declined",
-        EventKind::FavorForwarded => "favor forwarded",
-        EventKind::Accepted => "accepted",
-        EventKind::Released => "released",
-        EventKind::HoldExpired => "hold expired",
-        EventKind::HelperLost => "helper lost",
-        EventKind::ActionStarted => "action started",
-        EventKind::ActionDone => "action done",
-        EventKind::ActionFailed => "action failed",
-    }
-}
-
-/// The favor traffic of Phase 1 (everything but the team's actions).
-fn is_favor_event(k: EventKind) -> bool {
-    !matches!(
-        k,
-        EventKind::ActionStarted | EventKind::ActionDone | EventKind::ActionFailed
-    )
-}
-
-/// Job progress in a team's graph: boxes resting on a place.
-fn boxes_placed(odkg: &Odkg) -> usize {
-    let kind = |key: &NodeKey| match odkg.node(key) {
-        Some(Node::Object(o)) => Some(o.attributes.kind.clone()),
-        _ => None,
-    };
-    odkg.edges()
-        .iter()
-        .filter(|e| e.relation == Relation::On)
-        .filter(|e| {
-            kind(&e.from) == Some(ObjectKind::Box) && kind(&e.to) == Some(ObjectKind::Place)
-        })
-        .count()
 }

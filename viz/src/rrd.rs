@@ -5,7 +5,7 @@
 //! [`read`] decodes the file with rerun's own decoder (`re_log_encoding`, the same version
 //! as the SDK that wrote it) into a [`Recording`]: every data chunk of every recording in
 //! the file (blueprints and store infos left out). Its methods answer questions by entity
-//! path (the paths of [`crate::logger::paths`], with or without the leading `/`) and
+//! path (the paths of [`crate::paths`], with or without the leading `/`) and
 //! component ([`component`] names the ones the [`crate::Logger`] writes):
 //!
 //! - [`Recording::entity_paths`]: every entity with data;
@@ -385,7 +385,7 @@ impl Recording {
     }
 
     /// The times on `timeline` (as rerun stores them: nanoseconds for a duration timeline
-    /// such as [`crate::logger::SIM_TIME`]) of the rows of `entity` that carry `component`,
+    /// such as [`crate::paths::SIM_TIME`]) of the rows of `entity` that carry `component`,
     /// in row order. Static rows and rows not on the timeline (or a timeline name rerun does
     /// not take, an empty one) are left out.
     pub fn times(
@@ -423,21 +423,21 @@ impl Recording {
 
     /// How many rows of `world/robots` (pose updates of the fleet's batch) contain the robot
     /// `robot_id`, by the batch's labels (`<id> · <state>`, see
-    /// [`crate::logger::robot_label`]).
+    /// [`crate::style::robot_label`]).
     pub fn robot_rows(&self, robot_id: &str) -> usize {
-        self.rows(crate::logger::paths::ROBOTS, component::box_labels())
+        self.rows(crate::paths::ROBOTS, component::box_labels())
             .iter()
             .filter(|(_, labels)| {
                 strings(labels)
                     .iter()
-                    .any(|l| crate::logger::robot_of_label(l) == robot_id)
+                    .any(|l| crate::style::robot_of_label(l) == robot_id)
             })
             .count()
     }
 
     /// The labels of the latest `world/robots` batch, in order (`<id> · <state>`).
     pub fn latest_robot_labels(&self) -> Vec<String> {
-        self.rows(crate::logger::paths::ROBOTS, component::box_labels())
+        self.rows(crate::paths::ROBOTS, component::box_labels())
             .pop()
             .map(|(_, l)| strings(&l))
             .unwrap_or_default()
@@ -447,7 +447,7 @@ impl Recording {
     /// row order: the centre of its box (`[x, y, z]`, y up; a robot in a tower is drawn at
     /// its tower's floor point, lifted by the robots below it).
     pub fn robot_track(&self, robot_id: &str) -> Vec<[f32; 3]> {
-        let entity = EntityPath::from(crate::logger::paths::ROBOTS);
+        let entity = EntityPath::from(crate::paths::ROBOTS);
         let (labels, centres) = (component::box_labels(), component::box_centers());
         let mut out: Vec<(RowId, [f32; 3])> = Vec::new();
         for c in self.chunks_of(entity) {
@@ -463,7 +463,7 @@ impl Recording {
                 }
                 let at = strings(&l.value(i))
                     .iter()
-                    .position(|s| crate::logger::robot_of_label(s) == robot_id);
+                    .position(|s| crate::style::robot_of_label(s) == robot_id);
                 if let Some(centre) = at.and_then(|j| vec3(&p.value(i), j)) {
                     out.push((row, centre));
                 }
