@@ -812,15 +812,36 @@ mod tests {
         zenoh::open(t.config().unwrap()).await.unwrap()
     }
 
-    fn spec(id: &str) -> RobotSpec {
+    /// The paper's scenario (`orchestrator/scenarios/paper.toml`).
+    fn paper_scenario() -> capmesh_core::spec::Scenario {
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
             .join("../orchestrator/scenarios/paper.toml");
         let text = std::fs::read_to_string(&path).unwrap();
-        let scenario = capmesh_core::spec::parse_scenario(&path, &text).unwrap();
+        capmesh_core::spec::parse_scenario(&path, &text).unwrap()
+    }
+
+    /// The paper's `M1`, named `id`, its battery full.
+    fn spec(id: &str) -> RobotSpec {
+        let scenario = paper_scenario();
         let mut r = scenario.robot("M1").unwrap().clone();
         r.id = id.to_string();
         r.battery_pct = 100.0;
         r
+    }
+
+    /// An isolated session (it listens on nothing and scouts no one: its queryables answer
+    /// its own gets), the keys of fleet `fleet`, and a world of one robot `R1` at `at`.
+    async fn isolated_world(fleet: &str, at: [f64; 3]) -> (Session, Keys, World) {
+        let session = open(&Topology::Peer {
+            listen: Vec::new(),
+            connect: Vec::new(),
+            multicast: false,
+        })
+        .await;
+        let keys = Keys::new(fleet).unwrap();
+        let mut world = World::new(WorldConfig::default());
+        world.add_robot(&spec("R1"), at).unwrap();
+        (session, keys, world)
     }
 
     /// One `get`: every decoded reply until the query is over.
@@ -966,25 +987,14 @@ mod tests {
     async fn sites_are_laid_out_near_the_agent_and_cleared_on_request() {
         use capmesh_protocol::messages::to_world::{ClearSite, LaySite};
         let test = async {
-            let session = open(&Topology::Peer {
-                listen: Vec::new(),
-                connect: Vec::new(),
-                multicast: false,
-            })
-            .await;
-            let keys = Keys::new("sites").unwrap();
-            let mut world = World::new(WorldConfig::default());
-            world.add_robot(&spec("R1"), [5.0, 5.0, 0.0]).unwrap();
+            let (session, keys, world) = isolated_world("sites", [5.0, 5.0, 0.0]).await;
             let mut service =
                 WorldService::start(session.clone(), keys.clone(), world, Clock::default())
                     .await
                     .unwrap();
             let rules = SiteRules::default();
             service.serve_sites(rules.clone()).await.unwrap();
-            let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-                .join("../orchestrator/scenarios/paper.toml");
-            let text = std::fs::read_to_string(&path).unwrap();
-            let scenario = capmesh_core::spec::parse_scenario(&path, &text).unwrap();
+            let scenario = paper_scenario();
             let job = scenario
                 .jobs
                 .iter()
@@ -1086,15 +1096,7 @@ mod tests {
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn a_scaled_clock_paces_simulated_time() {
         let test = async {
-            let session = open(&Topology::Peer {
-                listen: Vec::new(),
-                connect: Vec::new(),
-                multicast: false,
-            })
-            .await;
-            let keys = Keys::new("scaled").unwrap();
-            let mut world = World::new(WorldConfig::default());
-            world.add_robot(&spec("R1"), [0.0, 0.0, 0.0]).unwrap();
+            let (session, keys, world) = isolated_world("scaled", [0.0, 0.0, 0.0]).await;
             let clock = Clock {
                 time_scale: 20.0,
                 ..Clock::default()

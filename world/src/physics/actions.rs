@@ -2,7 +2,7 @@
 //! when an action is submitted and again when it ends, and their effects on the world. The
 //! rules the planner shares come from [`capmesh_core::rules`].
 
-use super::motion::{add, dist, xz};
+use super::vector::{add, dist, xz};
 use super::{Effect, Running, World};
 use capmesh_core::rules;
 use capmesh_protocol::graph::{ObjectKind, ObjectNode};

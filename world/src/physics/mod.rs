@@ -136,15 +136,16 @@ mod motion;
 pub mod nav;
 mod site;
 mod snapshot;
+mod vector;
 use capmesh_core::rules;
 use capmesh_protocol::graph::{ObjectKind, ObjectNode};
 use capmesh_protocol::messages::driver_to_robot::{Body, Outcome, Seen};
 use capmesh_protocol::messages::robot_to_driver::{Act, Command};
 use capmesh_protocol::RobotSpec;
-use motion::{dist, xz};
 use rand::rngs::StdRng;
 use rand::SeedableRng;
 use std::collections::{BTreeMap, BTreeSet};
+use vector::{dist, xz};
 
 /// The most bytes one encoded [`Snapshot`] message is allowed by [`World::snapshots`]: well
 /// under the wire's 64 KiB limit.
@@ -844,7 +845,7 @@ impl World {
 
 #[cfg(test)]
 mod tests {
-    use super::motion::{dist, norm};
+    use super::vector::{dist, norm};
     use super::*;
     use crate::testing::paper;
     use capmesh_protocol::wire::{self, Message};
@@ -1275,16 +1276,18 @@ mod tests {
             ("M3", "M1", [-1.5, 1.2]),
         ]);
         w.add_site("s", &task(1, 0, 8.0), [0.0, 0.0], [0.0, 10.0]);
-        let grasp = |robot: &str| {
+        // Robot `robot`'s action `action_id`: grasp `object` with its component `component`.
+        let grasp_with = |robot: &str, action_id: u64, component: u32, object: &str| {
             act(
                 robot,
-                5,
+                action_id,
                 Command::Grasp {
-                    component: 1,
-                    object: "s.box1".into(),
+                    component,
+                    object: object.into(),
                 },
             )
         };
+        let grasp = |robot: &str| grasp_with(robot, 5, 1, "s.box1");
         let e = one(&mut w, grasp("M1")).unwrap_err();
         assert!(
             e.contains("too high") && e.contains("M1") && e.contains("s.box1"),
@@ -1292,31 +1295,9 @@ mod tests {
         );
         let e = one(&mut w, grasp("M2")).unwrap_err();
         assert!(e.contains("out of reach") && e.contains("M2"), "{e}");
-        let e = one(
-            &mut w,
-            act(
-                "M1",
-                6,
-                Command::Grasp {
-                    component: 7,
-                    object: "s.box1".into(),
-                },
-            ),
-        )
-        .unwrap_err();
+        let e = one(&mut w, grasp_with("M1", 6, 7, "s.box1")).unwrap_err();
         assert!(e.contains("no component 7"), "{e}");
-        let e = one(
-            &mut w,
-            act(
-                "M1",
-                6,
-                Command::Grasp {
-                    component: 1,
-                    object: "s.table".into(),
-                },
-            ),
-        )
-        .unwrap_err();
+        let e = one(&mut w, grasp_with("M1", 6, 1, "s.table")).unwrap_err();
         assert!(e.contains("a table, not a box"), "{e}");
 
         // M3 on L1: its gripper reaches 5 + 3 = 8.

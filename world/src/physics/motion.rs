@@ -1,46 +1,13 @@
 //! Force-based driving (module doc of [`super`], MoveTo): the forces on a driving robot, the
 //! hard limits on its steps, one step of a move (along the way [`super::nav`] plans, giving
-//! way by its rule), and the small `[x, z]` vector helpers.
+//! way by its rule).
 
 use super::nav::{Yield, WALLED_IN_S};
+use super::vector::{add, dist, dot, norm, right_of, scale, sub};
 use super::{Running, World, STALL_S};
 use capmesh_protocol::messages::driver_to_robot::Seen;
 use capmesh_protocol::Domain;
 use rand::Rng;
-
-pub(super) fn sub(a: [f64; 2], b: [f64; 2]) -> [f64; 2] {
-    [a[0] - b[0], a[1] - b[1]]
-}
-
-pub(super) fn add(a: [f64; 2], b: [f64; 2]) -> [f64; 2] {
-    [a[0] + b[0], a[1] + b[1]]
-}
-
-pub(super) fn scale(a: [f64; 2], k: f64) -> [f64; 2] {
-    [a[0] * k, a[1] * k]
-}
-
-pub(super) fn dot(a: [f64; 2], b: [f64; 2]) -> f64 {
-    a[0] * b[0] + a[1] * b[1]
-}
-
-pub(super) fn norm(a: [f64; 2]) -> f64 {
-    a[0].hypot(a[1])
-}
-
-pub(super) fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
-    norm(sub(a, b))
-}
-
-/// `a` rotated by -90 degrees in the `[x, z]` plane: "right" of a heading, by capmesh's
-/// convention.
-pub(super) fn right_of(a: [f64; 2]) -> [f64; 2] {
-    [a[1], -a[0]]
-}
-
-pub(super) fn xz(location: [f64; 3]) -> [f64; 2] {
-    [location[0], location[2]]
-}
 
 impl World {
     pub(super) fn check_move(&self, id: &str, goal: [f64; 2], within: f64) -> Result<(), String> {

@@ -37,7 +37,7 @@
 //!   deadline. Waiting only ever waits for a lower id, so no robots wait for each other in a
 //!   circle: the lowest id of any group always drives.
 
-use super::motion::{add, dist, dot, norm, right_of, scale, sub};
+use super::vector::{add, dist, dot, norm, right_of, scale, sub};
 use super::{Running, World};
 use pathfinding::prelude::{astar, bfs_reach};
 use std::collections::BTreeSet;
