@@ -111,6 +111,21 @@ impl Drop for Agents {
     }
 }
 
+/// The test's own zenoh peer: listening on `listen`, connecting to `connect`, no scouting.
+async fn open_peer(listen: Vec<String>, connect: Vec<String>) -> Session {
+    let config = Topology::Peer {
+        listen,
+        connect,
+        multicast: false,
+    }
+    .config()
+    .unwrap();
+    tokio::time::timeout(DEADLINE, zenoh::open(config))
+        .await
+        .expect("session opens in time")
+        .expect("session opens")
+}
+
 /// The robots whose liveliness tokens this session sees now.
 async fn alive(session: &Session, keys: &Keys) -> BTreeSet<String> {
     let mut out = BTreeSet::new();
@@ -208,17 +223,7 @@ async fn two_robot_processes_form_the_job2_partnership() {
 
     // The test's own peer, linked to both robots (zenoh peers do not route for each other):
     // it connects to M1, and M2 connects to it.
-    let config = Topology::Peer {
-        listen: vec![endpoint(pt)],
-        connect: vec![endpoint(p1)],
-        multicast: false,
-    }
-    .config()
-    .unwrap();
-    let session = tokio::time::timeout(DEADLINE, zenoh::open(config))
-        .await
-        .expect("session opens in time")
-        .expect("session opens");
+    let session = open_peer(vec![endpoint(pt)], vec![endpoint(p1)]).await;
     wait_alive(&session, &keys, &["M1"], &agents).await;
 
     // M2 starts once M1 listens, so its session links to M1 (and to the test) before it
@@ -231,16 +236,7 @@ async fn two_robot_processes_form_the_job2_partnership() {
 
     let scenario = load_scenario(&workspace("orchestrator/scenarios/paper.toml")).unwrap();
     let job = scenario.job("job2").unwrap().clone();
-    let job_offer = JobOffer {
-        offer_id: 1,
-        job,
-        method: Method::Passive,
-        chain: false,
-        mode: None,
-        site: None,
-        handed_over_by: None,
-        history: Vec::new(),
-    };
+    let job_offer = JobOffer::new(1, job, Method::Passive);
     let record = tokio::time::timeout(DEADLINE, offer(&session, &keys, "M2", job_offer))
         .await
         .unwrap_or_else(|_| Err(format!("no outcome within {DEADLINE:?}")));
@@ -295,17 +291,7 @@ async fn a_robot_with_the_dry_run_driver_serves_its_own_body() {
             "--fleet", &fleet, "--listen", &listen, "--driver", "dry-run",
         ],
     );
-    let config = Topology::Peer {
-        listen: Vec::new(),
-        connect: vec![listen.clone()],
-        multicast: false,
-    }
-    .config()
-    .unwrap();
-    let session = tokio::time::timeout(DEADLINE, zenoh::open(config))
-        .await
-        .expect("session opens in time")
-        .expect("session opens");
+    let session = open_peer(Vec::new(), vec![listen.clone()]).await;
     wait_alive(&session, &keys, &["S1"], &agents).await;
     let act = |action_id, command| {
         Message::Act(capmesh_protocol::messages::robot_to_driver::Act {

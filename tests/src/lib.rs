@@ -3,14 +3,19 @@
 //! End-to-end tests of capmesh, in `tests/tests/`: the paper's reference cases through the
 //! library (`paper_cases`), many agents on one mesh (`mesh`), Jobs 1-5 run to done over the
 //! mesh with the viewer bridge recording (`jobs`), and who may speak for whom (`identity`:
-//! zenoh links that claim another member's id, requests in another robot's name). This
-//! library holds what those tests share.
+//! zenoh links that claim another member's id, requests in another robot's name). Each file
+//! or folder there is one test binary (each links zenoh and rerun); `mesh/` and `jobs/` hold
+//! their tests by feature in modules. This library holds what those tests share: fleet
+//! members and fleets (one member builder, the two-scope fleet of the hop tests, copies of the
+//! paper's fleet), forged messages (asks, acceptances, records; a job offer is
+//! `JobOffer::new`), raw gets and deadlines.
 
 use capmesh_agent::robot::Scopes;
 use capmesh_agent::spec::{load_scenario, Scenario};
-use capmesh_orchestrator::fleet::Member;
+use capmesh_orchestrator::fleet::{Fleet, Member};
 use capmesh_protocol::messages::agent_to_neighbour::{Accept, Ask, Routed};
 use capmesh_protocol::messages::neighbour_to_agent::{Answer, Response};
+use capmesh_protocol::messages::robot_to_observer::{JobRecord, JobStatus};
 use capmesh_protocol::messages::to_robot::JobOffer;
 use capmesh_protocol::RobotSpec;
 use capmesh_protocol::{wire, Message, Method};
@@ -46,6 +51,45 @@ pub fn member(spec: &RobotSpec, ask: &str, listen: &[&str]) -> Member {
         },
         pose: [0.0, 0.0, 0.0],
     }
+}
+
+/// The paper's robots `[agent, relay, far]` on two scopes, the fleet of the tests of favors
+/// that travel two hops: `agent` asks and listens on `a`; `relay` listens on `a` and `b` and
+/// asks on `b`; `far` is only on `b`, out of the agent's range (a favor reaches it only
+/// through the relay).
+pub fn two_scope_members([agent, relay, far]: [&str; 3]) -> Vec<Member> {
+    let s = paper();
+    vec![
+        member(s.robot(agent).unwrap(), "a", &["a"]),
+        member(s.robot(relay).unwrap(), "b", &["a", "b"]),
+        member(s.robot(far).unwrap(), "b", &["b"]),
+    ]
+}
+
+/// `copies` copies of the paper's fleet (ids `<id>-<copy>`: `M1-0`, `M1-1`, ...), every robot
+/// asking and listening on scope `all`: all in range of each other.
+pub fn paper_fleet_copies(copies: usize) -> Vec<Member> {
+    let s = paper();
+    let mut members = Vec::new();
+    for copy in 0..copies {
+        for r in &s.robots {
+            let mut spec = r.clone();
+            spec.id = format!("{}-{copy}", r.id);
+            members.push(member(&spec, "all", &["all"]));
+        }
+    }
+    members
+}
+
+/// Offers the paper's job2 (Method 1) to M2 on `fleet` and checks that M2 partners with M1;
+/// the record.
+pub async fn job2_to_m2_with_m1(fleet: &Fleet) -> JobRecord {
+    let job = paper().job("job2").unwrap().clone();
+    let record = within_a_minute("job2", fleet.offer(&job, "M2", Method::Passive))
+        .await
+        .unwrap();
+    assert_eq!(record.helpers, vec!["M1".to_string()], "{record:?}");
+    record
 }
 
 /// The paper's scenario (`orchestrator/scenarios/paper.toml`).
@@ -119,6 +163,30 @@ pub fn grants(replies: &[Message]) -> Vec<(String, u64)> {
             _ => None,
         })
         .collect()
+}
+
+/// A forged `committed` record of offer `offer_id` of `job` by `agent`, as if `agent` had
+/// decided it: no mode, no team, no time, `why` "forged".
+pub fn forged_record(offer_id: u64, job: &str, agent: &str, method: Method) -> JobRecord {
+    JobRecord {
+        offer_id,
+        job: job.into(),
+        agent: agent.into(),
+        method,
+        mode: None,
+        helpers: Vec::new(),
+        stack: Vec::new(),
+        phase1_ms: 0.0,
+        status: JobStatus::Committed,
+        reason: None,
+        responsive: 0,
+        rounds: 0,
+        completion_s: None,
+        actions: 0,
+        why: "forged".into(),
+        matrices: None,
+        history: Vec::new(),
+    }
 }
 
 /// An acceptance of `agent`'s round `request_id` under `token`, for job2 (a partnership).

@@ -22,7 +22,7 @@ use capmesh_protocol::messages::agent_to_neighbour::Release;
 use capmesh_protocol::messages::neighbour_to_agent::{Answer, DeclineReason, Response};
 use capmesh_protocol::messages::to_robot::{HandOver, JobOffer};
 use capmesh_protocol::{Message, Method};
-use capmesh_tests::{ask_raw, forged_accept, forged_ask, grants, paper};
+use capmesh_tests::{ask_raw, forged_accept, forged_ask, grants, job2_to_m2_with_m1, paper};
 use std::time::Duration;
 
 // `RUST_LOG=zenoh_transport=warn cargo test --test identity` shows refused links.
@@ -104,25 +104,26 @@ async fn linked(session: &zenoh::Session, zid: zenoh::session::ZenohId) {
     .await
 }
 
-/// `forger` puts `forged` on M1's status key a few times, while `real` (when given) puts
-/// `real` there; returns what `listener`'s subscriber to that key received.
+/// `forger` puts `forged` on `robot`'s status key a few times, while `real` (when given)
+/// puts `real` there; returns what `listener`'s subscriber to that key received.
 async fn status_heard(
     listener: &zenoh::Session,
     real: Option<&zenoh::Session>,
     forger: &zenoh::Session,
     keys: &Keys,
+    robot: &str,
 ) -> Vec<Vec<u8>> {
     let sub = within("subscribe", async {
-        listener.declare_subscriber(keys.status("M1")).await
+        listener.declare_subscriber(keys.status(robot)).await
     })
     .await
     .unwrap();
     // The forger's handshake, refused or not, and the subscription's propagation.
     tokio::time::sleep(Duration::from_millis(1_500)).await;
     for _ in 0..5 {
-        let _ = forger.put(keys.status("M1"), b"forged".to_vec()).await;
+        let _ = forger.put(keys.status(robot), b"forged".to_vec()).await;
         if let Some(real) = real {
-            let _ = real.put(keys.status("M1"), b"real".to_vec()).await;
+            let _ = real.put(keys.status(robot), b"real".to_vec()).await;
         }
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
@@ -156,7 +157,7 @@ async fn a_client_claiming_is_not_heard(
     )
     .await;
     if let Ok(forger) = forger {
-        let heard = status_heard(listener, Some(m1), &forger, keys).await;
+        let heard = status_heard(listener, Some(m1), &forger, keys, "M1").await;
         assert!(heard.iter().any(|h| h == b"real"), "M1's own status");
         assert!(
             !heard.iter().any(|h| h == b"forged"),
@@ -206,7 +207,7 @@ async fn a_peer_link_that_claims_another_robots_id_is_refused() {
             Some(m1.zid().to_string()),
         )
         .await;
-        let heard = status_heard(&s2, Some(&m1), &forger, &keys).await;
+        let heard = status_heard(&s2, Some(&m1), &forger, &keys, "M1").await;
         assert!(
             heard.iter().any(|h| h == b"real"),
             "{impostor}: M1's own status did not arrive"
@@ -264,7 +265,7 @@ async fn a_router_link_that_claims_another_routers_id_is_refused() {
         Some(r2.zid().to_string()),
     )
     .await;
-    let heard = status_heard(&viewer, None, &forger, &keys).await;
+    let heard = status_heard(&viewer, None, &forger, &keys, "M1").await;
     assert!(
         heard.is_empty(),
         "S1's certificate spoke as router R2: {heard:?}"
@@ -286,6 +287,21 @@ fn member(id: &str) -> Member {
     capmesh_tests::member(paper().robot(id).unwrap(), "all", &["all"])
 }
 
+/// Offer `offer_id` of job2 handed over in M2's name with a guessed token (1): what a
+/// forger sends to make a robot take a job as if M2 had subcontracted it.
+fn job2_handed_over_by_m2(offer_id: u64) -> JobOffer {
+    let mut offer = JobOffer::new(
+        offer_id,
+        paper().job("job2").unwrap().clone(),
+        Method::Passive,
+    );
+    offer.handed_over_by = Some(HandOver {
+        agent: "M2".into(),
+        token: 1,
+    });
+    offer
+}
+
 /// M2 and M1 on one plain mesh (an embedded router): job2 to M2 is a partnership with M1,
 /// which then works for a minute (M1 stays in M2's team while the test forges).
 async fn m1_in_m2s_team(name: &str) -> Fleet {
@@ -304,11 +320,7 @@ async fn m1_in_m2s_team(name: &str) -> Fleet {
     )
     .await
     .unwrap();
-    let job = paper().job("job2").unwrap().clone();
-    let record = within("job2", fleet.offer(&job, "M2", Method::Passive))
-        .await
-        .unwrap();
-    assert_eq!(record.helpers, vec!["M1".to_string()], "{record:?}");
+    job2_to_m2_with_m1(&fleet).await;
     fleet
 }
 
@@ -358,11 +370,7 @@ async fn forged_requests_in_an_agents_name_leave_m1_in_its_team() {
     assert_eq!(m1.team_of().as_deref(), Some("M2"), "{:?}", m1.stats());
 
     // 2. A hand-over in M2's name: the token is a guess.
-    let mut offer = JobOffer::new(4_711, paper().job("job2").unwrap().clone(), Method::Passive);
-    offer.handed_over_by = Some(HandOver {
-        agent: "M2".into(),
-        token: 1,
-    });
+    let offer = job2_handed_over_by_m2(4_711);
     let answer = ask_raw(
         &forger,
         &keys.rpc("M1", "M2"),
@@ -462,11 +470,7 @@ async fn on_a_secure_fleet_a_request_speaks_only_for_its_sender() {
     .await
     .unwrap();
     let keys = fleet.keys().clone();
-    let job = paper().job("job2").unwrap().clone();
-    let record = within("job2", fleet.offer(&job, "M2", Method::Passive))
-        .await
-        .unwrap();
-    assert_eq!(record.helpers, vec!["M1".to_string()], "{record:?}");
+    job2_to_m2_with_m1(&fleet).await;
     let m1 = fleet.robot("M1").unwrap();
     let s1 = within("S1", fleet.open_session_as("S1")).await.unwrap();
     let release = Message::Release(Release {
@@ -474,11 +478,7 @@ async fn on_a_secure_fleet_a_request_speaks_only_for_its_sender() {
         agent: "M2".into(),
         token: 1,
     });
-    let mut offer = JobOffer::new(4_712, job.clone(), Method::Passive);
-    offer.handed_over_by = Some(HandOver {
-        agent: "M2".into(),
-        token: 1,
-    });
+    let offer = job2_handed_over_by_m2(4_712);
     let unproven_before = m1.stats().dropped.get("unproven").copied().unwrap_or(0);
     for message in [release, Message::JobOffer(offer)] {
         let own = ask_raw(&s1, &keys.rpc("M1", "S1"), &message, Duration::from_secs(2)).await;
@@ -616,7 +616,7 @@ async fn lab_identity_zenohd_refuses_links_that_claim_another_members_id() {
     )
     .await
     .unwrap();
-    let heard = status_heard(&on_r1, Some(&m1), &as_router, &keys).await;
+    let heard = status_heard(&on_r1, Some(&m1), &as_router, &keys, "M1").await;
     assert!(heard.iter().any(|h| h == b"real"), "M1's own status");
     assert!(
         !heard.iter().any(|h| h == b"forged"),
@@ -626,7 +626,7 @@ async fn lab_identity_zenohd_refuses_links_that_claim_another_members_id() {
     a_client_claiming_is_not_heard(&fleet, &at_r1, m1.zid(), &on_r1, &m1, &keys).await;
     // S1 as itself, publishing on M1's key: zenohd's rules drop it.
     let s1 = client("S1", at_r1.clone()).await;
-    let heard = status_heard(&on_r1, Some(&m1), &s1, &keys).await;
+    let heard = status_heard(&on_r1, Some(&m1), &s1, &keys, "M1").await;
     assert!(
         !heard.iter().any(|h| h == b"forged"),
         "zenohd let S1 publish as M1"
@@ -743,7 +743,7 @@ async fn multicast_scouted_peers_refuse_links_that_claim_a_peers_id() {
     let s2 = open("S2", None).await;
     linked(&s2, m1.zid()).await;
     let as_m1 = open("S1", Some(m1.zid().to_string())).await;
-    let heard = status_heard(&s2, Some(&m1), &as_m1, &keys).await;
+    let heard = status_heard(&s2, Some(&m1), &as_m1, &keys, "M1").await;
     assert!(heard.iter().any(|h| h == b"real"), "M1's own status");
     assert!(
         !heard.iter().any(|h| h == b"forged"),
@@ -752,30 +752,15 @@ async fn multicast_scouted_peers_refuse_links_that_claim_a_peers_id() {
     let _ = as_m1.close().await;
     // S1 as itself, publishing on M1's key: S2's rules drop it.
     let s1 = open("S1", None).await;
-    let heard = status_heard(&s2, Some(&m1), &s1, &keys).await;
+    let heard = status_heard(&s2, Some(&m1), &s1, &keys, "M1").await;
     assert!(
         !heard.iter().any(|h| h == b"forged"),
         "S2 let S1 publish as M1"
     );
     let _ = s1.close().await;
     // The other way round: whichever of the two dialled, one of these is the dialler.
-    let sub = within("subscribe", async {
-        m1.declare_subscriber(keys.status("S2")).await
-    })
-    .await
-    .unwrap();
     let as_s2 = open("S1", Some(s2.zid().to_string())).await;
-    tokio::time::sleep(Duration::from_millis(1_500)).await;
-    for _ in 0..5 {
-        let _ = as_s2.put(keys.status("S2"), b"forged".to_vec()).await;
-        let _ = s2.put(keys.status("S2"), b"real".to_vec()).await;
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    let mut heard = Vec::new();
-    while let Ok(Some(sample)) = sub.try_recv() {
-        heard.push(sample.payload().to_bytes().to_vec());
-    }
+    let heard = status_heard(&m1, Some(&s2), &as_s2, &keys, "S2").await;
     assert!(heard.iter().any(|h| h == b"real"), "S2's own status");
     assert!(
         !heard.iter().any(|h| h == b"forged"),
