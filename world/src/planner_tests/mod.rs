@@ -27,6 +27,15 @@ fn on(a: &str, b: &str) -> Edge {
     Edge::objects(Relation::On, a, b).unwrap()
 }
 
+/// The paper's robots `ids` and its job `job`.
+fn paper_robots_and_job<const N: usize>(
+    ids: [&str; N],
+    job: &str,
+) -> ([&'static RobotSpec; N], &'static JobSpec) {
+    let s = paper_scenario();
+    (ids.map(|id| s.robot(id).unwrap()), s.job(job).unwrap())
+}
+
 /// A world with `robots` on the floor and the site of job `job`, laid out by the world
 /// (prefix `<job>#1`, ids as the agent sees them): `boxes` boxes, the first `hot` of them
 /// hot, on a table `height` high at [0, 0]; the place at [10, 0].

@@ -100,11 +100,7 @@ fn solo_job_2_moves_detects_grasps_and_releases_each_box() {
 #[test]
 fn partnership_splits_the_boxes_and_each_lane_keeps_to_its_robot() {
     let s = paper_scenario();
-    let (m2, m1, job) = (
-        s.robot("M2").unwrap(),
-        s.robot("M1").unwrap(),
-        s.job("job2").unwrap(),
-    );
+    let ([m2, m1], job) = paper_robots_and_job(["M2", "M1"], "job2");
     let d = decide(Method::Passive, m2, &[m1], job, &DecideOptions::default());
     assert_eq!(d.mode, Some(WorkingMode::Partnership));
     let team = Team::from_decision(&d, &s.robots).unwrap();
@@ -151,11 +147,7 @@ fn partnership_splits_the_boxes_and_each_lane_keeps_to_its_robot() {
 #[test]
 fn subcontract_works_with_the_helper_alone() {
     let s = paper_scenario();
-    let (s2, s1, job) = (
-        s.robot("S2").unwrap(),
-        s.robot("S1").unwrap(),
-        s.job("job2").unwrap(),
-    );
+    let ([s2, s1], job) = paper_robots_and_job(["S2", "S1"], "job2");
     let d = decide(Method::Active, s2, &[s1], job, &DecideOptions::default());
     assert_eq!(d.mode, Some(WorkingMode::Subcontract));
     let team = Team::from_decision(&d, &s.robots).unwrap();
@@ -172,11 +164,7 @@ fn subcontract_works_with_the_helper_alone() {
 #[test]
 fn job_3b_l_and_m_gather_then_m_grasps_l_drives_then_detach() {
     let s = paper_scenario();
-    let (l1, m1, job) = (
-        s.robot("L1").unwrap(),
-        s.robot("M1").unwrap(),
-        s.job("job3b").unwrap(),
-    );
+    let ([l1, m1], job) = paper_robots_and_job(["L1", "M1"], "job3b");
     let d = decide(Method::Passive, l1, &[m1], job, &DecideOptions::default());
     assert_eq!(d.stack, ["L1", "M1"]);
     let team = Team::from_decision(&d, &s.robots).unwrap();
@@ -240,12 +228,7 @@ fn job_3b_l_and_m_gather_then_m_grasps_l_drives_then_detach() {
 #[test]
 fn job_5_heat_from_o1_grasp_by_m1_wheels_of_l1_hot_box_stays() {
     let s = paper_scenario();
-    let (l1, m1, o1, job) = (
-        s.robot("L1").unwrap(),
-        s.robot("M1").unwrap(),
-        s.robot("O1").unwrap(),
-        s.job("job5").unwrap(),
-    );
+    let ([l1, m1, o1], job) = paper_robots_and_job(["L1", "M1", "O1"], "job5");
     let d = decide(
         Method::Active,
         l1,
@@ -338,11 +321,7 @@ fn job_5_heat_from_o1_grasp_by_m1_wheels_of_l1_hot_box_stays() {
 #[test]
 fn job_1_m_drives_to_immobile_o1_and_its_heat_sensor_finds_the_safe_box() {
     let s = paper_scenario();
-    let (m1, o1, job) = (
-        s.robot("M1").unwrap(),
-        s.robot("O1").unwrap(),
-        s.job("job1").unwrap(),
-    );
+    let ([m1, o1], job) = paper_robots_and_job(["M1", "O1"], "job1");
     let d = decide(Method::Passive, m1, &[o1], job, &DecideOptions::default());
     assert_eq!(d.mode, Some(WorkingMode::Assembly));
     assert_eq!(d.stack, ["M1", "O1"]);
