@@ -19,7 +19,11 @@
 //! flattened into `capmesh-agent` and `capmesh inject`, and turned into one
 //! `zenoh::Config` by [`MeshArgs::zenoh_config`]. [`tidy`] drops the Rust source locations
 //! zenoh puts in its error text.
+//!
+//! [`presence`] is who is on the mesh: one liveliness subscriber with history, the set of
+//! live robot ids kept up to date, and waits until named robots are there or one is gone.
 
+pub mod presence;
 pub mod secure;
 mod send;
 

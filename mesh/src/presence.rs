@@ -1,0 +1,146 @@
+//! Who is on the mesh: one liveliness subscriber on a fleet's `alive/*` keys, declared once
+//! with history (the tokens already there arrive first, then every token that comes or goes),
+//! keeping the set of live robot ids up to date.
+//!
+//! Every program that needs to know which robots are up (the operator's client, a robot
+//! waiting for its helpers) subscribes once here instead of asking `get(alive/*)` again and
+//! again:
+//!
+//! ```ignore
+//! let presence = Presence::declare(&session, &keys).await?;
+//! presence.wait_until_live(&["M1".to_string()].into(), Duration::from_secs(10)).await?;
+//! let live_robot_ids = presence.live_robot_ids();
+//! presence.wait_until_gone("M1").await; // its session closed, or its lease ran out
+//! ```
+//!
+//! The history arrives asynchronously: right after [`Presence::declare`] the set may still
+//! be filling. Wait for what is needed ([`Presence::wait_until_live`]) or for the set to be
+//! quiet ([`Presence::wait_until_settled`]) rather than reading it at once.
+
+use capmesh_protocol::keys::Keys;
+use std::collections::BTreeSet;
+use std::time::Duration;
+use tokio::sync::watch;
+use zenoh::sample::SampleKind;
+use zenoh::Session;
+
+/// The liveliness subscriber could not be declared.
+#[derive(Debug, thiserror::Error)]
+#[error("cannot subscribe to the robots' liveliness on {key}: {reason}")]
+pub struct PresenceError {
+    /// The key expression subscribed to.
+    pub key: String,
+    /// What zenoh said.
+    pub reason: String,
+}
+
+/// The live robots of one fleet, kept up to date by one liveliness subscriber; undeclared
+/// when dropped.
+pub struct Presence {
+    live_robot_ids: watch::Receiver<BTreeSet<String>>,
+    _subscriber: zenoh::pubsub::Subscriber<()>,
+}
+
+impl std::fmt::Debug for Presence {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Presence")
+            .field("live_robot_ids", &*self.live_robot_ids.borrow())
+            .finish()
+    }
+}
+
+impl Presence {
+    /// Subscribes on `session` to `keys`' liveliness tokens (`alive/*`), with history.
+    pub async fn declare(session: &Session, keys: &Keys) -> Result<Presence, PresenceError> {
+        let key = keys.all_alive();
+        let (sender, live_robot_ids) = watch::channel(BTreeSet::new());
+        let fleet = keys.clone();
+        let subscriber = session
+            .liveliness()
+            .declare_subscriber(&key)
+            .history(true)
+            .callback(move |sample| {
+                let Some(robot_id) = fleet.robot_of(sample.key_expr().as_str()) else {
+                    return;
+                };
+                let put = sample.kind() == SampleKind::Put;
+                sender.send_if_modified(|live| {
+                    if put {
+                        live.insert(robot_id.to_string())
+                    } else {
+                        live.remove(robot_id)
+                    }
+                });
+            })
+            .await
+            .map_err(|e| PresenceError {
+                key: key.clone(),
+                reason: crate::tidy(&e.to_string()),
+            })?;
+        Ok(Presence {
+            live_robot_ids,
+            _subscriber: subscriber,
+        })
+    }
+
+    /// The robots whose tokens are on the mesh now, by id.
+    pub fn live_robot_ids(&self) -> BTreeSet<String> {
+        self.live_robot_ids.borrow().clone()
+    }
+
+    /// Whether `robot_id`'s token is on the mesh now.
+    pub fn is_live(&self, robot_id: &str) -> bool {
+        self.live_robot_ids.borrow().contains(robot_id)
+    }
+
+    /// A receiver that sees every change of the set.
+    pub fn changes(&self) -> watch::Receiver<BTreeSet<String>> {
+        self.live_robot_ids.clone()
+    }
+
+    /// Waits until every robot of `robot_ids` is live, up to `timeout`; the ones still
+    /// missing then as the error.
+    pub async fn wait_until_live(
+        &self,
+        robot_ids: &BTreeSet<String>,
+        timeout: Duration,
+    ) -> Result<(), BTreeSet<String>> {
+        let mut changes = self.changes();
+        let waited =
+            tokio::time::timeout(timeout, changes.wait_for(|live| robot_ids.is_subset(live))).await;
+        match waited {
+            Ok(Ok(_)) => Ok(()),
+            _ => Err(robot_ids
+                .difference(&self.live_robot_ids.borrow())
+                .cloned()
+                .collect()),
+        }
+    }
+
+    /// Resolves once `robot_id`'s token is gone (at once when it is not live); never when
+    /// the subscriber is gone (its session closed).
+    pub async fn wait_until_gone(&self, robot_id: &str) {
+        let mut changes = self.changes();
+        if changes
+            .wait_for(|live| !live.contains(robot_id))
+            .await
+            .is_err()
+        {
+            std::future::pending::<()>().await;
+        }
+    }
+
+    /// Waits until the set has not changed for `quiet` (the history has arrived), up to
+    /// `timeout`, and returns it.
+    pub async fn wait_until_settled(&self, quiet: Duration, timeout: Duration) -> BTreeSet<String> {
+        let deadline = tokio::time::Instant::now() + timeout;
+        let mut changes = self.changes();
+        loop {
+            let until = (tokio::time::Instant::now() + quiet).min(deadline);
+            match tokio::time::timeout_at(until, changes.changed()).await {
+                Ok(Ok(())) if tokio::time::Instant::now() < deadline => continue,
+                _ => return self.live_robot_ids(),
+            }
+        }
+    }
+}
