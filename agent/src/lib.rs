@@ -17,6 +17,7 @@
 
 pub mod driver;
 pub mod robot;
+pub mod shutdown;
 pub mod spec;
 
 pub use capmesh_core::{decide, DecideOptions, Decision, Method, WorkingMode};

@@ -45,14 +45,18 @@ use capmesh_mesh::presence::Presence;
 use capmesh_protocol::keys::Keys;
 use capmesh_protocol::Message;
 use std::collections::BTreeSet;
+use std::sync::Arc;
 use std::time::Duration;
 use zenoh::Session;
 
 /// One zenoh session on a fleet's mesh, with the fleet's live robots kept up to date.
+/// Cloning it is cheap: the clones share the session and the presence (for tasks that each
+/// follow a job).
+#[derive(Clone)]
 pub struct Client {
     session: Session,
     keys: Keys,
-    presence: Presence,
+    presence: Arc<Presence>,
 }
 
 impl std::fmt::Debug for Client {
@@ -88,7 +92,7 @@ impl Client {
 
     /// A client over an open session (which it shares: closing either closes both).
     pub async fn new(session: Session, keys: Keys) -> Result<Client, ClientError> {
-        let presence = Presence::declare(&session, &keys).await?;
+        let presence = Arc::new(Presence::declare(&session, &keys).await?);
         Ok(Client {
             session,
             keys,
@@ -152,7 +156,7 @@ impl Client {
     }
 
     /// Closes the session (within `timeout`; a session that does not close in time is
-    /// left to zenoh).
+    /// left to zenoh), for every clone.
     pub async fn close(self, timeout: Duration) {
         let _ = tokio::time::timeout(timeout, self.session.close()).await;
     }

@@ -1,31 +1,36 @@
 //! # capmesh-orchestrator
 //!
-//! The `capmesh` command line and what it needs beside the robots themselves:
+//! The `capmesh` command line and what it needs beside the robots themselves. Two kinds of
+//! module, kept apart so that a command and the library it uses never share a name:
 //!
-//! - [`cases`]: the paper's reference cases as data, run through the robots' decision code;
-//! - [`certs`]: a fleet's CA, certificates and secure zenoh configurations (`capmesh certs`);
-//! - [`fleet`]: a whole fleet in one process, every robot its own zenoh session;
-//! - [`follow`]: an offered job followed to its one final record, re-offered when its agent
-//!   is lost with no successor;
-//! - [`placement`]: where a simulated fleet stands, and so who hears whom;
-//! - [`provision`]: one robot's provisioning bundle for its Pi's `/etc/capmesh`
-//!   (`capmesh provision`);
-//! - [`report`]: decisions as a table for people and as JSON for scripts;
-//! - [`simulation`]: a fleet, the physics stub and jobs run from injection to done;
-//! - [`cmd`]: the mesh subcommands of `capmesh` (`sim`, `inject`, `viz`, `experiment`,
-//!   `bench`);
-//! - [`select_neighbours`]: the neighbourhood an offline decision sees.
+//! - [`cmd`]: the subcommands, one module each (`capmesh experiment ...` and `capmesh
+//!   bench ...` are folders of their own), each with its clap arguments and a `run`;
+//!   `bin/capmesh.rs` only parses and dispatches. What the operator does on a mesh (who is
+//!   alive, offering, following, job sites) is `capmesh_client`'s, used by the commands.
+//! - the library, named for what it is rather than for the command that uses it:
+//!   - [`bundle`]: one robot's provisioning bundle for its Pi's `/etc/capmesh` (used by
+//!     `capmesh provision`);
+//!   - [`credentials`]: a fleet's CA, certificates and secure zenoh configurations (used by
+//!     `capmesh certs`, and by the secure in-process fleets);
+//!   - [`local_fleet`]: a whole fleet in this process, every robot its own zenoh session, and
+//!     an operator's client (used by `capmesh sim`, `fleet`, `bench`, `experiment` and the
+//!     end-to-end tests);
+//!   - [`paper_cases`]: the paper's reference cases as data, run through the robots'
+//!     decision code (used by `capmesh cases`);
+//!   - [`placement`]: where a simulated fleet stands, and so who hears whom;
+//!   - [`report`]: decisions as a table for people and as JSON for scripts;
+//!   - [`simulation`]: a local fleet, the physics stub and jobs run from injection to done;
+//!   - [`select_neighbours`]: the neighbourhood an offline decision sees.
 //!
 //! The robot logic itself stays in `capmesh-agent` and the physics stub in `capmesh-world`;
 //! this crate only injects jobs, runs the world beside a fleet, and watches.
 
-pub mod cases;
-pub mod certs;
+pub mod bundle;
 pub mod cmd;
-pub mod fleet;
-pub mod follow;
+pub mod credentials;
+pub mod local_fleet;
+pub mod paper_cases;
 pub mod placement;
-pub mod provision;
 pub mod report;
 pub mod simulation;
 

@@ -7,7 +7,7 @@
 //! the eight around it, so its neighbourhood is the 3 x 3 cells around it, whatever the
 //! fleet's size.
 
-use crate::fleet::Member;
+use crate::local_fleet::Member;
 use capmesh_agent::robot::Scopes;
 use capmesh_protocol::keys::{cell_of, cell_scope, listening_scopes};
 use capmesh_protocol::RobotSpec;

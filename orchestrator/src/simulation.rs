@@ -1,5 +1,5 @@
-//! A whole simulation in one process: the fleet ([`crate::fleet`]), the physics stub on its
-//! own mesh session ([`capmesh_world`]) with every robot's body in it, and jobs run from
+//! A whole simulation in one process: the fleet ([`crate::local_fleet`]), the physics stub on
+//! its own mesh session ([`capmesh_world`]) with every robot's body in it, and jobs run from
 //! injection to done. `capmesh sim`, `capmesh experiment` and the end-to-end tests all run
 //! jobs through [`Simulation::run_job`].
 //!
@@ -9,13 +9,14 @@
 //! that from the table; the agent gets it with the offer, as `G^job_initial`. A finished job's
 //! site is cleared from the floor.
 //!
-//! A job is followed to its one final record ([`crate::follow`]): when its agent is lost
+//! A job is followed to its one final record ([`capmesh_client::follow`]): when its agent is
+//! lost
 //! and no member takes it over, the simulation re-offers it to the live robot nearest its
 //! table, with the site as the world holds it then (boxes already placed stay placed).
 
-use crate::fleet::{Fleet, FleetOptions, Member};
-use crate::follow::{self, FollowOptions, Reoffer};
+use crate::local_fleet::{Fleet, FleetOptions, Member};
 use anyhow::{anyhow, Context, Result};
+use capmesh_client::{FollowOptions, Followed, Reoffer};
 use capmesh_protocol::graph::{Edge, ObjectKind, ObjectNode, Relation};
 use capmesh_protocol::messages::robot_to_driver::{Act, Command};
 use capmesh_protocol::messages::robot_to_observer::{JobRecord, JobStatus};
@@ -114,7 +115,7 @@ impl Simulation {
         }
         let fleet = Fleet::start_with_progress(members, &opts.fleet, opened).await?;
         let session = fleet
-            .open_session_as(crate::fleet::WORLD)
+            .open_session_as(crate::local_fleet::WORLD)
             .await
             .context("physics stub session")?;
         let world = WorldService::start(session, fleet.keys().clone(), world, opts.clock.clone())
@@ -149,7 +150,7 @@ impl Simulation {
         let logger = Logger::new(rec).context("rerun recording")?;
         let session = self
             .fleet
-            .open_session_as(crate::fleet::VIEWER)
+            .open_session_as(crate::local_fleet::VIEWER)
             .await
             .context("viewer bridge session")?;
         let bridge = Bridge::start(session, self.fleet.keys().clone(), logger)
@@ -185,7 +186,7 @@ impl Simulation {
     }
 
     /// [`Simulation::run_job`], with what happened on the way (robots lost, re-offers).
-    pub async fn run_job_followed(&self, run: JobRun<'_>) -> Result<follow::Followed> {
+    pub async fn run_job_followed(&self, run: JobRun<'_>) -> Result<Followed> {
         let n = self
             .jobs_run
             .fetch_add(1, std::sync::atomic::Ordering::Relaxed)
@@ -200,16 +201,9 @@ impl Simulation {
                 .add_site(&format!("{}#{n}", run.job.id), task, table, place)
         });
         let prefix = format!("{}#{n}", run.job.id);
-        let keys = self.fleet.keys().clone();
         // Subscribe before offering so no record of the job can slip by (a successor's
         // comes from another robot).
-        let records = self
-            .fleet
-            .client()
-            .declare_subscriber(keys.all_decisions())
-            .with(flume::unbounded())
-            .await
-            .map_err(|e| anyhow!("decision subscriber: {e}"))?;
+        let records = self.fleet.operator().subscribe_records().await?;
         let has_site = site.is_some();
         let offer = JobOffer {
             offer_id: self.fleet.next_offer_id(),
@@ -224,7 +218,7 @@ impl Simulation {
         let first = self.fleet.offer_exactly(run.agent, &offer).await?;
         if first.status != JobStatus::Committed || !has_site {
             self.clear_site(&prefix);
-            return Ok(follow::Followed {
+            return Ok(Followed {
                 record: first,
                 reoffers: 0,
                 lost: Vec::new(),
@@ -244,18 +238,20 @@ impl Simulation {
                 [t.attributes.location[0], t.attributes.location[2]]
             });
         let reoffer = Nearest { sim: self, table };
-        let followed = follow::follow(
-            self.fleet.client(),
-            &keys,
-            &records,
-            &offer,
-            first,
-            &opts,
-            &reoffer,
-        )
-        .await;
+        let followed = self
+            .fleet
+            .operator()
+            .follow(
+                &records,
+                &offer,
+                first,
+                &opts,
+                &reoffer,
+                std::future::pending(),
+            )
+            .await;
         self.clear_site(&prefix);
-        followed
+        Ok(followed?)
     }
 
     /// The site of `offer` as the world holds it now: the objects where they are (heat

@@ -2,7 +2,7 @@
 //! report in `docs/paper-cases.md` kept current, and bad input turned into a clear error with
 //! exit code 2.
 
-use capmesh_orchestrator::cases;
+use capmesh_orchestrator::paper_cases as cases;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

@@ -8,7 +8,7 @@
 
 use capmesh_agent::robot::Scopes;
 use capmesh_agent::spec::{load_scenario, Scenario};
-use capmesh_orchestrator::fleet::Member;
+use capmesh_orchestrator::local_fleet::Member;
 use capmesh_protocol::messages::agent_to_neighbour::{Accept, Ask, Routed};
 use capmesh_protocol::messages::neighbour_to_agent::{Answer, Response};
 use capmesh_protocol::messages::to_robot::JobOffer;

@@ -15,8 +15,8 @@
 
 use capmesh_agent::robot::Timing;
 use capmesh_mesh::secure::{FleetDir, SecureLink};
-use capmesh_orchestrator::certs;
-use capmesh_orchestrator::fleet::{Fleet, FleetOptions, Member};
+use capmesh_orchestrator::credentials as certs;
+use capmesh_orchestrator::local_fleet::{Fleet, FleetOptions, Member};
 use capmesh_protocol::keys::Keys;
 use capmesh_protocol::messages::agent_to_neighbour::Release;
 use capmesh_protocol::messages::neighbour_to_agent::{Answer, DeclineReason, Response};
@@ -232,7 +232,7 @@ async fn a_router_link_that_claims_another_routers_id_is_refused() {
     let dir = certs::temporary("identity-routers", &ids).unwrap();
     let fleet = FleetDir::open(dir.path()).unwrap();
     let keys = Keys::new("identity-routers").unwrap();
-    let router = capmesh_orchestrator::fleet::ROUTER;
+    let router = capmesh_orchestrator::local_fleet::ROUTER;
     let (at_r1, at_r2) = (quic_endpoint(), quic_endpoint());
     let r2 = session(
         &fleet,
@@ -509,7 +509,7 @@ impl Zenohd {
         connect: &[String],
         dir: &std::path::Path,
     ) -> Zenohd {
-        let router = capmesh_orchestrator::fleet::ROUTER;
+        let router = capmesh_orchestrator::local_fleet::ROUTER;
         let member = capmesh_mesh::secure::Member::new(router, capmesh_mesh::secure::Role::Router);
         let mut config = certs::zenoh_config(
             &member,

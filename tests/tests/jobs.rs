@@ -9,7 +9,7 @@ use capmesh_agent::robot::Timing;
 use capmesh_agent::spec::Scenario;
 use capmesh_core::odkg::{Canonical, Layer, Node, Observation, Odkg};
 use capmesh_core::plan;
-use capmesh_orchestrator::fleet::FleetOptions;
+use capmesh_orchestrator::local_fleet::FleetOptions;
 use capmesh_orchestrator::placement::{fill, floor_side_units, place, Layout};
 use capmesh_orchestrator::simulation::{JobRun, SimOptions, Simulation};
 use capmesh_protocol::messages::robot_to_observer::{JobRecord, JobStatus, RobotState};
@@ -1450,7 +1450,7 @@ fn differences(plain: &[(Row, Option<String>)], secure: &[(Row, Option<String>)]
 async fn the_paper_scenario_decides_the_same_over_mtls_and_access_control() {
     let s = paper();
     let ids: Vec<String> = s.robots.iter().map(|r| r.id.clone()).collect();
-    let dir = capmesh_orchestrator::certs::temporary("paper-secure", &ids).unwrap();
+    let dir = capmesh_orchestrator::credentials::temporary("paper-secure", &ids).unwrap();
     let plain = scenario_outcomes(None).await;
     assert_eq!(plain.len(), s.injections.len());
     assert!(

@@ -5,8 +5,8 @@
 
 use capmesh_agent::robot::Timing;
 
-use capmesh_orchestrator::cases;
-use capmesh_orchestrator::fleet::{Fleet, FleetOptions, Member};
+use capmesh_orchestrator::local_fleet::{Fleet, FleetOptions, Member};
+use capmesh_orchestrator::paper_cases as cases;
 use capmesh_protocol::messages::robot_to_observer::JobStatus;
 use capmesh_protocol::Method;
 use capmesh_tests::{ask_raw, forged_accept, forged_ask, grants, member, paper, workspace_file};
@@ -391,7 +391,7 @@ async fn a_helper_whose_agent_vanished_is_free_again() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_peer_mesh_decides_too() {
     let (members, mut opts) = three_ms(0, "peers");
-    opts.mesh = capmesh_orchestrator::fleet::Mesh::Peers;
+    opts.mesh = capmesh_orchestrator::local_fleet::Mesh::Peers;
     let fleet = within("start", Fleet::start(members, &opts)).await.unwrap();
     let job = paper().job("job2").unwrap().clone();
     let record = within("job2", fleet.offer(&job, "M2", Method::Active))
@@ -959,8 +959,8 @@ async fn a_burst_of_200_offers_is_answered() {
 // ---- a secure fleet: mutual TLS and access control (issue 11) ----
 
 use capmesh_mesh::secure::{self, Credentials};
-use capmesh_orchestrator::certs;
-use capmesh_orchestrator::fleet::Mesh;
+use capmesh_orchestrator::credentials as certs;
+use capmesh_orchestrator::local_fleet::Mesh;
 use capmesh_protocol::messages::neighbour_to_agent::AcceptAck;
 use capmesh_protocol::messages::robot_to_observer::JobRecord;
 use std::sync::atomic::{AtomicU64, Ordering};

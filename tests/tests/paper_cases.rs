@@ -3,7 +3,7 @@
 //! reaches with its neighbourhood is the one the case file states.
 
 use capmesh_agent::spec::load_scenario;
-use capmesh_orchestrator::cases;
+use capmesh_orchestrator::paper_cases as cases;
 use capmesh_tests::workspace_file;
 use std::collections::BTreeSet;
 

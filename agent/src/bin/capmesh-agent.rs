@@ -34,6 +34,7 @@
 use anyhow::anyhow;
 use capmesh_agent::driver::{self, DriverOptions, DryRun};
 use capmesh_agent::robot::{self, RobotConfig, Scopes, Timing};
+use capmesh_agent::shutdown::Signals;
 use capmesh_agent::{spec, DecideOptions};
 use capmesh_mesh::{tidy, MeshArgs, Mode};
 use capmesh_protocol::keys::{check_chunk, Keys};
@@ -149,48 +150,6 @@ fn prepare(cli: &Cli) -> Result<Prepared, Failure> {
             options: DecideOptions::default(),
         },
     })
-}
-
-/// SIGINT and SIGTERM, registered before the session opens so that neither is missed.
-struct Signals {
-    #[cfg(unix)]
-    interrupt: tokio::signal::unix::Signal,
-    #[cfg(unix)]
-    terminate: tokio::signal::unix::Signal,
-}
-
-impl Signals {
-    fn new() -> std::io::Result<Self> {
-        #[cfg(unix)]
-        {
-            use tokio::signal::unix::{signal, SignalKind};
-            Ok(Self {
-                interrupt: signal(SignalKind::interrupt())?,
-                terminate: signal(SignalKind::terminate())?,
-            })
-        }
-        #[cfg(not(unix))]
-        Ok(Self {})
-    }
-
-    /// The next signal's name.
-    async fn recv(&mut self) -> &'static str {
-        #[cfg(unix)]
-        {
-            tokio::select! {
-                Some(()) = self.interrupt.recv() => "SIGINT",
-                Some(()) = self.terminate.recv() => "SIGTERM",
-                else => std::future::pending().await,
-            }
-        }
-        #[cfg(not(unix))]
-        {
-            match tokio::signal::ctrl_c().await {
-                Ok(()) => "Ctrl-C",
-                Err(_) => std::future::pending().await,
-            }
-        }
-    }
 }
 
 /// Opens the session and runs the robot until a signal.

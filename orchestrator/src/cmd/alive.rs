@@ -8,21 +8,27 @@
 //!               [--connect ENDPOINT]... [--multicast]
 //! ```
 //!
-//! Without `--robots` it asks once (for up to `--timeout-ms`) and prints every robot seen.
-//! With it, it asks again every 500 ms until every robot named is seen or `--timeout-ms`
-//! (default 10000) has passed. It prints the robots seen (one a line, or with `--json` one
+//! It subscribes once to the fleet's liveliness tokens, with history
+//! ([`capmesh_client::Client::live_robot_ids`]). Without `--robots` it prints every robot
+//! seen once the tokens stop arriving (for up to `--timeout-ms`). With it, it waits until
+//! every robot named is seen or `--timeout-ms` (default 10000) has passed. It prints the robots seen (one a line, or with `--json` one
 //! object: `alive`, `missing`, `waited_ms`).
 //!
 //! Exit codes: **0** every robot named was seen (or, without `--robots`, the question was
 //! asked); **1** some were not seen in time, or the session did not open; **2** bad input (a
 //! bad fleet or robot name, a zenoh configuration zenoh refuses, nothing to connect to).
 
-use crate::cmd::inject::InjectError;
+use crate::cmd::{input, mesh, CliError};
 use anyhow::anyhow;
-use capmesh_mesh::{tidy, MeshArgs, Mode};
+use capmesh_client::Client;
+use capmesh_mesh::{MeshArgs, Mode};
 use capmesh_protocol::keys::{check_chunk, Keys};
 use std::collections::BTreeSet;
 use std::time::{Duration, Instant};
+
+/// Without `--robots`: the tokens are taken to have all arrived once none came for this
+/// long.
+const QUIET: Duration = Duration::from_millis(300);
 
 /// Arguments of `capmesh alive`.
 #[derive(clap::Args, Debug)]
@@ -68,7 +74,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     if seen.missing.is_empty() {
         Ok(())
     } else {
-        Err(InjectError::Mesh(anyhow!(
+        Err(mesh(anyhow!(
             "not on the mesh within {} ms: {}",
             args.timeout_ms,
             seen.missing.join(", ")
@@ -77,88 +83,38 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     }
 }
 
-/// Asks for the fleet's liveliness tokens until every robot of `--robots` is seen or the
+/// Watches the fleet's liveliness tokens until every robot of `--robots` is seen or the
 /// timeout passes.
-pub async fn alive(args: &Args) -> Result<Seen, InjectError> {
-    let keys = Keys::new(&args.fleet).map_err(|e| InjectError::Input(anyhow!("--fleet: {e}")))?;
+pub async fn alive(args: &Args) -> Result<Seen, CliError> {
+    let keys = Keys::new(&args.fleet).map_err(|e| input(anyhow!("--fleet: {e}")))?;
     for id in &args.robots {
-        check_chunk(id).map_err(|e| InjectError::Input(anyhow!("--robots: {e}")))?;
+        check_chunk(id).map_err(|e| input(anyhow!("--robots: {e}")))?;
     }
     if args.timeout_ms == 0 {
-        return Err(InjectError::Input(anyhow!(
-            "--timeout-ms: must be at least 1"
-        )));
+        return Err(input(anyhow!("--timeout-ms: must be at least 1")));
     }
     if args.mesh.reaches_nothing() {
-        return Err(InjectError::Input(anyhow!(
+        return Err(input(anyhow!(
             "nothing to reach the fleet through: give --connect ENDPOINT, --zenoh-config FILE \
              or --multicast"
         )));
     }
-    let config = args
-        .mesh
-        .zenoh_config(Mode::Peer)
-        .map_err(|e| InjectError::Input(e.into()))?;
+    let config = args.mesh.zenoh_config(Mode::Peer).map_err(input)?;
     let started = Instant::now();
     let timeout = Duration::from_millis(args.timeout_ms);
-    let deadline = started + timeout;
-    let session = tokio::time::timeout(timeout, zenoh::open(config))
-        .await
-        .map_err(|_| {
-            InjectError::Mesh(anyhow!("the zenoh session did not open within {timeout:?}"))
-        })?
-        .map_err(|e| {
-            InjectError::Mesh(anyhow!(
-                "cannot open the zenoh session: {}",
-                tidy(&e.to_string())
-            ))
-        })?;
+    let client = Client::open(config, keys, timeout).await.map_err(mesh)?;
+    let left = timeout.saturating_sub(started.elapsed());
     let want: BTreeSet<String> = args.robots.iter().cloned().collect();
-    let mut seen = BTreeSet::new();
-    loop {
-        let left = deadline.saturating_duration_since(Instant::now());
-        if left.is_zero() {
-            break;
-        }
-        let step = left.min(Duration::from_secs(2));
-        seen = ask(&session, &keys, step).await;
-        if want.is_empty() || want.is_subset(&seen) {
-            break;
-        }
-        tokio::time::sleep(left.min(Duration::from_millis(500))).await;
-    }
-    let _ = tokio::time::timeout(Duration::from_secs(2), session.close()).await;
+    let seen = if want.is_empty() {
+        client.presence().wait_until_settled(QUIET, left).await
+    } else {
+        let _ = client.wait_until_live(&want, left).await;
+        client.live_robot_ids()
+    };
+    client.close(Duration::from_secs(2)).await;
     Ok(Seen {
         missing: want.difference(&seen).cloned().collect(),
         alive: seen.into_iter().collect(),
         waited_ms: started.elapsed().as_millis() as u64,
     })
-}
-
-/// One liveliness query: the robots that answered within `step`.
-async fn ask(session: &zenoh::Session, keys: &Keys, step: Duration) -> BTreeSet<String> {
-    let mut seen = BTreeSet::new();
-    let Ok(Ok(replies)) = tokio::time::timeout(
-        step,
-        session.liveliness().get(keys.all_alive()).timeout(step),
-    )
-    .await
-    else {
-        return seen;
-    };
-    let until = Instant::now() + step;
-    loop {
-        let left = until.saturating_duration_since(Instant::now());
-        match tokio::time::timeout(left, replies.recv_async()).await {
-            Ok(Ok(reply)) => {
-                if let Ok(sample) = reply.result() {
-                    if let Some(id) = keys.robot_of(sample.key_expr().as_str()) {
-                        seen.insert(id.to_string());
-                    }
-                }
-            }
-            _ => break,
-        }
-    }
-    seen
 }

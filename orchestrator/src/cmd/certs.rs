@@ -1,5 +1,5 @@
 //! `capmesh certs`: a fleet's CA, certificates and zenoh configurations with mutual TLS and
-//! access control, written into a fleet directory ([`crate::certs`]).
+//! access control, written into a fleet directory ([`crate::credentials`]).
 //!
 //! ```text
 //! capmesh certs --dir DIR [--fleet NAME] [--scenario FILE | --robot ID...]
@@ -11,7 +11,7 @@
 //! Prints which files it wrote (never a key). A re-run keeps the CA and every certificate
 //! already there (unless `--new-ca` or `--reissue`) and adds the members it names.
 
-use crate::certs::{self, Plan};
+use crate::credentials::{self, Plan};
 use anyhow::Result;
 use capmesh_mesh::secure::{Member, Role};
 use std::path::PathBuf;
@@ -109,7 +109,7 @@ pub fn run(args: Args) -> Result<()> {
         listen: args.listen.clone(),
         connect: args.connect.clone(),
     };
-    let w = certs::write(&args.dir, &plan)?;
+    let w = credentials::write(&args.dir, &plan)?;
     let dir = args.dir.display();
     println!(
         "{dir}/ca.pem: {}",

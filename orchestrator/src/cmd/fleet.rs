@@ -19,11 +19,11 @@
 //! `rss_mb` (this process's resident memory then). It runs until SIGINT or SIGTERM, then
 //! stops every robot. Exit codes: 0 after a signal; 2 bad input; 1 the mesh failed.
 
-use crate::cmd::inject::InjectError;
-use crate::cmd::signals::Signals;
-use crate::fleet::{Fleet, FleetOptions, Mesh};
+use crate::cmd::{input, mesh};
+use crate::local_fleet::{Fleet, FleetOptions, Mesh};
 use crate::placement::{self, Layout};
 use anyhow::anyhow;
+use capmesh_agent::shutdown::Signals;
 use capmesh_agent::spec::load_scenario;
 use capmesh_protocol::keys::Keys;
 use std::path::PathBuf;
@@ -76,19 +76,19 @@ pub fn rss_mb() -> f64 {
 
 /// Runs it until a signal.
 pub async fn run(args: Args) -> anyhow::Result<()> {
-    let input = |e: anyhow::Error| anyhow::Error::from(InjectError::Input(e));
     if args.robots == 0 {
-        return Err(input(anyhow!("--robots: must be at least 1")));
+        return Err(input(anyhow!("--robots: must be at least 1")).into());
     }
     if args.hosts == 0 || args.host >= args.hosts {
         return Err(input(anyhow!(
             "--host {} of --hosts {}: expected 0 <= host < hosts",
             args.host,
             args.hosts
-        )));
+        ))
+        .into());
     }
     Keys::new(&args.fleet).map_err(|e| input(anyhow!("--fleet: {e}")))?;
-    let scenario = load_scenario(&args.scenario).map_err(|e| input(e.into()))?;
+    let scenario = load_scenario(&args.scenario).map_err(input)?;
     let layout = Layout {
         seed: args.seed,
         ..Layout::default()
@@ -111,7 +111,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     let started = Instant::now();
     let fleet = tokio::select! {
         fleet = Fleet::start(members, &opts) => fleet
-            .map_err(|e| anyhow::Error::from(InjectError::Mesh(e)))?,
+            .map_err(mesh)?,
         signal = signals.recv() => {
             eprintln!("capmesh fleet: {signal} before every robot was on the mesh");
             return Ok(());

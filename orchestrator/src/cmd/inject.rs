@@ -18,18 +18,19 @@
 //! robot runs the favor round over its own session.
 //!
 //! It waits (within `--timeout-ms`) until the robot's liveliness token is visible, offers the
-//! job on the robot's `offer` key ([`crate::fleet::offer`]) with the time that is left, and
+//! job on the robot's `offer` key ([`capmesh_client::Client::offer`]) with the time that is
+//! left, and
 //! prints the outcome: `mode`, `members`, `stack`, `phase1_ms`, `status` and `reason`, or with
 //! `--json` the whole `JobRecord` as one JSON object. A reply that does not decode, of another
 //! kind, or that is not the robot's record of this offer is skipped, not taken for the answer.
 //!
 //! With `--follow` it then follows a committed job to its final record
-//! ([`crate::follow`]), within `--job-timeout-ms`: when the agent is lost and no member of
+//! ([`capmesh_client::follow`]), within `--job-timeout-ms`: when the agent is lost and no member of
 //! its team takes the job over, it re-offers the job (same offer id) to another live robot,
 //! lowest id first, and prints the final record (its `history` says what happened).
 //!
 //! With `--site`, the job is executed in the world on this mesh (`capmesh world`,
-//! [`crate::cmd::world`]): the world lays out the job's site near the robot (a
+//! [`crate::cmd::world`]; [`capmesh_client::Client::lay_site`]): the world lays out the job's site near the robot (a
 //! [`capmesh_protocol::messages::to_world::LaySite`] on its `site` key), the offer carries it,
 //! and once the team is committed `inject` waits (`--done-timeout-ms`, default 300000) for
 //! the job's final record on the robot's `decision` key (`done` or `failed`, with
@@ -41,27 +42,20 @@
 //! bad input (unreadable or invalid scenario, unknown job, bad fleet or robot name, a zenoh
 //! configuration or endpoint zenoh refuses, nothing to connect to); **1** when the mesh does
 //! not deliver: the session cannot open, the robot is not seen within the timeout, or it does
-//! not answer the offer. [`run`] returns an [`InjectError`] for either; `capmesh` turns it
-//! into the exit code with [`InjectError::exit_code`].
+//! not answer the offer. [`run`] returns a [`CliError`] for either; `capmesh` turns it into
+//! the exit code with [`CliError::exit_code`].
 
-use crate::fleet;
-use crate::follow::{self, FollowOptions};
+use crate::cmd::{input, mesh, CliError};
 use anyhow::{anyhow, Result};
 use capmesh_agent::spec;
-use capmesh_mesh::{tidy, MeshArgs, Mode};
+use capmesh_client::{new_offer, AnyLiveRobot, Client, FollowOptions};
+use capmesh_mesh::{MeshArgs, Mode};
 use capmesh_protocol::keys::{check_chunk, Keys};
 use capmesh_protocol::messages::robot_to_observer::{JobRecord, JobStatus};
-use capmesh_protocol::messages::to_robot::JobOffer;
 use capmesh_protocol::{JobSpec, Method};
+use std::collections::BTreeSet;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
-use zenoh::Session;
-
-/// The exit code when the robot is not reached or does not answer.
-pub const EXIT_NO_ANSWER: u8 = 1;
-
-/// The exit code on bad input.
-pub const EXIT_BAD_INPUT: u8 = 2;
 
 /// Without `--mode` and `--zenoh-config`, the injecting session is a peer (it connects to the
 /// robot directly).
@@ -116,45 +110,8 @@ pub struct Args {
     pub done_timeout_ms: u64,
 }
 
-/// Why an injection did not produce an outcome.
-#[derive(Debug)]
-pub enum InjectError {
-    /// Bad arguments or files (exit code [`EXIT_BAD_INPUT`]).
-    Input(anyhow::Error),
-    /// The mesh did not deliver (exit code [`EXIT_NO_ANSWER`]).
-    Mesh(anyhow::Error),
-}
-
-impl std::fmt::Display for InjectError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            InjectError::Input(e) | InjectError::Mesh(e) => write!(f, "{e:#}"),
-        }
-    }
-}
-
-impl std::error::Error for InjectError {}
-
-impl InjectError {
-    /// The exit code for this error: [`EXIT_BAD_INPUT`] or [`EXIT_NO_ANSWER`].
-    pub fn exit_code(&self) -> u8 {
-        match self {
-            InjectError::Input(_) => EXIT_BAD_INPUT,
-            InjectError::Mesh(_) => EXIT_NO_ANSWER,
-        }
-    }
-}
-
-fn input(e: impl Into<anyhow::Error>) -> InjectError {
-    InjectError::Input(e.into())
-}
-
-fn mesh(e: impl Into<anyhow::Error>) -> InjectError {
-    InjectError::Mesh(e.into())
-}
-
-/// Runs it: prints the outcome, or returns the error. An [`InjectError`] stays one inside the
-/// `anyhow::Error` (downcast it for [`InjectError::exit_code`]).
+/// Runs it: prints the outcome, or returns the error. A [`CliError`] stays one inside the
+/// `anyhow::Error` (downcast it for [`CliError::exit_code`]).
 pub async fn run(args: Args) -> Result<()> {
     let record = inject(&args).await?;
     if args.json {
@@ -167,7 +124,7 @@ pub async fn run(args: Args) -> Result<()> {
 
 /// Sends the job and returns the robot's Phase 1 outcome (for callers that handle the
 /// errors themselves).
-pub async fn inject(args: &Args) -> Result<JobRecord, InjectError> {
+pub async fn inject(args: &Args) -> Result<JobRecord, CliError> {
     let scenario = spec::load_scenario(&args.scenario).map_err(input)?;
     let job = scenario
         .require_job(&args.job, &args.scenario)
@@ -194,29 +151,23 @@ pub async fn inject(args: &Args) -> Result<JobRecord, InjectError> {
 
     let timeout = Duration::from_millis(args.timeout_ms);
     let deadline = Instant::now() + timeout;
-    let session = tokio::time::timeout(timeout, zenoh::open(config))
-        .await
-        .map_err(|_| mesh(anyhow!("the zenoh session did not open within {timeout:?}")))?
-        .map_err(|e| {
-            mesh(anyhow!(
-                "cannot open the zenoh session: {}",
-                tidy(&e.to_string())
-            ))
-        })?;
-    let result = offer(&session, &keys, args, job, deadline).await;
-    let _ = tokio::time::timeout(Duration::from_secs(2), session.close()).await;
+    let client = Client::open(config, keys, timeout).await.map_err(mesh)?;
+    let result = offer(&client, args, job, deadline).await;
+    client.close(Duration::from_secs(2)).await;
     result
 }
 
 async fn offer(
-    session: &Session,
-    keys: &Keys,
+    client: &Client,
     args: &Args,
     job: &JobSpec,
     deadline: Instant,
-) -> Result<JobRecord, InjectError> {
+) -> Result<JobRecord, CliError> {
+    let keys = client.keys();
     let alive = keys.alive(&args.to);
-    if !wait_alive(session, &alive, deadline).await {
+    let left = deadline.saturating_duration_since(Instant::now());
+    let robot = BTreeSet::from([args.to.clone()]);
+    if client.wait_until_live(&robot, left).await.is_err() {
         return Err(mesh(anyhow!(
             "no robot `{}` on fleet `{}`: its liveliness token ({alive}) was not seen within {} ms \
              (is capmesh-agent running with --fleet {}, and can this session reach it?)",
@@ -230,9 +181,7 @@ async fn offer(
     // the robot's `decision` key (subscribed before the offer, so it cannot slip by).
     let site = if args.site {
         let left = deadline.saturating_duration_since(Instant::now());
-        let laid = crate::cmd::world::lay_site(session, keys, job, &args.to, left)
-            .await
-            .map_err(mesh)?;
+        let laid = client.lay_site(job, &args.to, left).await.map_err(mesh)?;
         match (laid.site, laid.error) {
             (Some(site), _) => Some((laid.prefix, site)),
             (None, error) => {
@@ -247,17 +196,11 @@ async fn offer(
         None
     };
     let finals = match &site {
-        Some(_) => Some(
-            session
-                .declare_subscriber(keys.decision(&args.to))
-                .await
-                .map_err(|e| mesh(anyhow!("decision subscriber: {e}")))?,
-        ),
+        Some(_) => Some(client.subscribe_decisions(&args.to).await.map_err(mesh)?),
         None => None,
     };
     let record = offer_job(
-        session,
-        keys,
+        client,
         args,
         job,
         site.as_ref().map(|s| s.1.clone()),
@@ -270,10 +213,10 @@ async fn offer(
     let record = match record {
         Ok(r) if r.status == JobStatus::Committed => {
             let timeout = Duration::from_millis(args.done_timeout_ms);
-            crate::cmd::world::final_record(finals, &job.id, timeout)
+            capmesh_client::final_record(finals, &job.id, timeout)
                 .await
                 .map_err(|e| {
-                    mesh(e.context(format!(
+                    mesh(anyhow::Error::from(e).context(format!(
                         "robot `{}` committed a team for `{}` but did not finish it",
                         args.to, job.id
                     )))
@@ -281,53 +224,36 @@ async fn offer(
         }
         other => other,
     };
-    crate::cmd::world::clear_site(session, keys, prefix, Duration::from_secs(2)).await;
+    client.clear_site(prefix, Duration::from_secs(2)).await;
     record
 }
 
 /// Offers the job (with its site, if any) and waits for the Phase 1 outcome.
 async fn offer_job(
-    session: &Session,
-    keys: &Keys,
+    client: &Client,
     args: &Args,
     job: &JobSpec,
     site: Option<capmesh_protocol::messages::to_robot::Site>,
     deadline: Instant,
-) -> Result<JobRecord, InjectError> {
+) -> Result<JobRecord, CliError> {
     let left = deadline.saturating_duration_since(Instant::now());
     let offer_id = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_nanos() as u64)
         .unwrap_or(1);
-    let job_offer = JobOffer {
-        offer_id,
-        job: job.clone(),
-        method: args.method,
-        chain: args.chain,
-        mode: None,
-        site,
-        handed_over_by: None,
-        history: Vec::new(),
-    };
+    let mut job_offer = new_offer(offer_id, job.clone(), args.method);
+    job_offer.chain = args.chain;
+    job_offer.site = site;
     // Declared before the offer, so that no record of it slips by.
     let records = if args.follow {
-        let sub = tokio::time::timeout(
-            Duration::from_secs(5),
-            session
-                .declare_subscriber(keys.all_decisions())
-                .with(flume::unbounded()),
-        )
-        .await
-        .map_err(|_| mesh(anyhow!("the records subscriber was not declared in time")))?
-        .map_err(|e| mesh(anyhow!("records subscriber: {}", tidy(&e.to_string()))))?;
-        Some(sub)
+        Some(client.subscribe_records().await.map_err(mesh)?)
     } else {
         None
     };
-    // `fleet::offer` is bounded by its own timeout; the outer one is a backstop.
+    // `Client::offer` is bounded by its own timeout; the outer one is a backstop.
     let answer = tokio::time::timeout(
         left + Duration::from_millis(500),
-        fleet::offer(session, keys, &args.to, &job_offer, left),
+        client.offer(&args.to, &job_offer, left),
     )
     .await;
     match answer {
@@ -337,21 +263,21 @@ async fn offer_job(
                 ..FollowOptions::default()
             };
             let records = records.as_ref().expect("declared with --follow");
-            follow::follow(
-                session,
-                keys,
-                records,
-                &job_offer,
-                record,
-                &opts,
-                &follow::AnyLiveRobot,
-            )
-            .await
-            .map(|f| f.record)
-            .map_err(mesh)
+            client
+                .follow(
+                    records,
+                    &job_offer,
+                    record,
+                    &opts,
+                    &AnyLiveRobot,
+                    std::future::pending(),
+                )
+                .await
+                .map(|f| f.record)
+                .map_err(mesh)
         }
         Ok(Ok(record)) => Ok(record),
-        Ok(Err(e)) => Err(mesh(e.context(format!(
+        Ok(Err(e)) => Err(mesh(anyhow::Error::from(e).context(format!(
             "robot `{}` is on the mesh but gave no Phase 1 outcome within {} ms",
             args.to, args.timeout_ms
         )))),
@@ -360,33 +286,6 @@ async fn offer_job(
             args.to,
             args.timeout_ms
         ))),
-    }
-}
-
-/// Polls the robot's liveliness token until it is seen or the deadline passes.
-async fn wait_alive(session: &Session, key: &str, deadline: Instant) -> bool {
-    loop {
-        let left = deadline.saturating_duration_since(Instant::now());
-        if left.is_zero() {
-            return false;
-        }
-        let step = left.min(Duration::from_secs(1));
-        let seen = tokio::time::timeout(step, async {
-            let Ok(replies) = session.liveliness().get(key).timeout(step).await else {
-                return false;
-            };
-            while let Ok(reply) = replies.recv_async().await {
-                if reply.result().is_ok() {
-                    return true;
-                }
-            }
-            false
-        })
-        .await;
-        if matches!(seen, Ok(true)) {
-            return true;
-        }
-        tokio::time::sleep(left.min(Duration::from_millis(100))).await;
     }
 }
 

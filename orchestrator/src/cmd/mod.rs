@@ -1,16 +1,61 @@
-//! The subcommands of `capmesh` that run on the mesh, one module each, each with its clap
-//! arguments and an async `run` (and `signals`, the stop signals of the long-running ones).
+//! The subcommands of `capmesh`, one module each (a subcommand with subcommands of its own
+//! is a folder: `experiment/`, `bench/`, `soak/`), each with its clap arguments and a `run`.
+//! `bin/capmesh.rs` only parses the command line and dispatches here.
+//!
+//! Every subcommand fails with one error type for its exit code, [`CliError`]: bad input
+//! (exit code [`EXIT_BAD_INPUT`]) or a mesh that did not deliver ([`EXIT_NO_ANSWER`]).
+//! What the operator's side does on the mesh is `capmesh_client`'s; the in-process fleets,
+//! certificates and bundles are library modules of this crate, not commands.
 
 pub mod alive;
 pub mod bench;
+pub mod cases;
 pub mod certs;
-pub mod chain;
 pub mod experiment;
 pub mod fleet;
 pub mod inject;
+pub mod matching;
 pub mod provision;
-pub mod signals;
 pub mod sim;
 pub mod soak;
 pub mod viz;
 pub mod world;
+
+/// The exit code when the mesh does not deliver (a session that does not open, a robot not
+/// seen or not answering, a world that fails).
+pub const EXIT_NO_ANSWER: u8 = 1;
+
+/// The exit code on bad input, and on every error that is not a [`CliError`].
+pub const EXIT_BAD_INPUT: u8 = 2;
+
+/// Why a subcommand stopped with an error; `capmesh` turns it into the exit code with
+/// [`CliError::exit_code`] (it stays one inside an `anyhow::Error`: downcast it).
+#[derive(Debug, thiserror::Error)]
+pub enum CliError {
+    /// Bad arguments or files (exit code [`EXIT_BAD_INPUT`]).
+    #[error("{0:#}")]
+    Input(anyhow::Error),
+    /// The mesh did not deliver (exit code [`EXIT_NO_ANSWER`]).
+    #[error("{0:#}")]
+    Mesh(anyhow::Error),
+}
+
+impl CliError {
+    /// The exit code for this error: [`EXIT_BAD_INPUT`] or [`EXIT_NO_ANSWER`].
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            CliError::Input(_) => EXIT_BAD_INPUT,
+            CliError::Mesh(_) => EXIT_NO_ANSWER,
+        }
+    }
+}
+
+/// Bad input.
+pub fn input(e: impl Into<anyhow::Error>) -> CliError {
+    CliError::Input(e.into())
+}
+
+/// The mesh did not deliver.
+pub fn mesh(e: impl Into<anyhow::Error>) -> CliError {
+    CliError::Mesh(e.into())
+}

@@ -1,5 +1,5 @@
 //! `capmesh provision`: one robot's provisioning bundle, to unpack into a Pi's
-//! `/etc/capmesh` beside the `capmesh-agent` package ([`crate::provision`]).
+//! `/etc/capmesh` beside the `capmesh-agent` package ([`crate::bundle`]).
 //!
 //! ```text
 //! capmesh provision --robot ID (--fleet-dir DIR | --zenoh-config FILE)
@@ -10,7 +10,7 @@
 //! Prints what the bundle holds (never a key's contents). Exit codes: 0 written, 2 bad input
 //! (naming the file or flag).
 
-use crate::provision::{self, Mesh, Request};
+use crate::bundle::{self, Mesh, Request};
 use anyhow::{bail, Result};
 use std::path::PathBuf;
 
@@ -41,7 +41,7 @@ pub struct Args {
     #[arg(long, value_name = "NAME", default_value = "lab")]
     pub scope: String,
     /// Where the unit's credentials are on the robot (a secure zenoh.json5's TLS paths).
-    #[arg(long, value_name = "PATH", default_value = provision::CREDENTIALS_DIR)]
+    #[arg(long, value_name = "PATH", default_value = bundle::CREDENTIALS_DIR)]
     pub credentials_dir: String,
     /// The bundle to write (a .tar.gz, mode 0600).
     #[arg(long, value_name = "FILE")]
@@ -91,7 +91,7 @@ pub fn run(args: Args) -> Result<()> {
             (spec.clone(), None)
         }
     };
-    let bundle = provision::bundle(&Request {
+    let bundle = bundle::bundle(&Request {
         robot,
         robot_text,
         mesh,
@@ -99,7 +99,7 @@ pub fn run(args: Args) -> Result<()> {
         scope: args.scope.clone(),
         credentials_dir: args.credentials_dir.clone(),
     })?;
-    provision::write(&bundle, &args.out)?;
+    bundle::write(&bundle, &args.out)?;
     println!(
         "{}: robot {} of fleet {} ({}), for /etc/capmesh:",
         args.out.display(),

@@ -2,7 +2,7 @@
 //! session), the physics stub on one more session, the scenario's jobs injected one after
 //! the other and run to done (or failed), and a summary.
 
-use crate::fleet::{FleetOptions, Mesh};
+use crate::local_fleet::{FleetOptions, Mesh};
 use crate::placement::{self, Layout};
 use crate::simulation::{JobRun, SimOptions, Simulation};
 use anyhow::{Context, Result};
@@ -108,7 +108,7 @@ pub async fn run(args: Args) -> Result<()> {
     let members = placement::place(placement::fill(&scenario.robots, n), &layout);
     let fleet_dir = if args.secure {
         let ids: Vec<String> = members.iter().map(|m| m.spec.id.clone()).collect();
-        Some(crate::certs::temporary(&scenario.name, &ids)?)
+        Some(crate::credentials::temporary(&scenario.name, &ids)?)
     } else {
         None
     };
@@ -247,7 +247,7 @@ pub async fn run(args: Args) -> Result<()> {
     write_outputs(&args, &records)?;
     if let Some(web) = web {
         // Registered before saying so, so that a signal sent on reading it is not missed.
-        let mut stop = super::signals::Signals::new().context("registering Ctrl-C")?;
+        let mut stop = capmesh_agent::shutdown::Signals::new().context("registering Ctrl-C")?;
         eprintln!(
             "rerun: the run is over; its recording stays served at {} until Ctrl-C",
             web.url()

@@ -44,13 +44,12 @@
 mod hosts;
 mod observer;
 
-use hosts::{open_client, open_router, reopen_router, set_mode, wait_alive, Filters, Procs};
+use hosts::{open_client, open_router, reopen_router, set_mode, Filters, Procs};
 use observer::{Observer, Seen};
 
-use crate::fleet;
-use crate::follow::{self, FollowOptions};
 use anyhow::{anyhow, bail, Context, Result};
 use capmesh_agent::spec;
+use capmesh_client::{new_offer, AnyLiveRobot, Client, FollowOptions, Records};
 use capmesh_protocol::keys::Keys;
 use capmesh_protocol::messages::robot_to_observer::{JobRecord, JobStatus};
 use capmesh_protocol::messages::to_robot::JobOffer;
@@ -60,7 +59,6 @@ use serde::Serialize;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
-use zenoh::Session;
 
 /// The uid host B's robots run as.
 pub const HOST_B_UID: u32 = 60_001;
@@ -265,10 +263,12 @@ pub async fn run(args: Args) -> Result<u8> {
     for (id, (file, host_b)) in &robot_files {
         procs.spawn_robot(&bin, id, file, *host_b, &fleet, &router_at)?;
     }
-    let client = open_client(&router_at).await?;
-    let observer = Observer::start(&client, &keys).await?;
+    let client = Client::new(open_client(&router_at).await?, keys.clone()).await?;
+    let observer = Observer::start(client.session(), &keys).await?;
     let ids: BTreeSet<String> = robot_files.keys().cloned().collect();
-    wait_alive(&client, &keys, &ids, Duration::from_secs(60)).await?;
+    client
+        .wait_until_live(&ids, Duration::from_secs(60))
+        .await?;
     tracing::info!(robots = ids.len(), "soak: every robot is on the mesh");
 
     let mut summary = Summary {
@@ -294,7 +294,7 @@ pub async fn run(args: Args) -> Result<u8> {
     let injections = scenario.injections.clone();
     let mut next_injection = 0usize;
     let mut offer_seq: u64 = 1;
-    let mut stop = super::signals::Signals::new().context("registering Ctrl-C")?;
+    let mut stop = capmesh_agent::shutdown::Signals::new().context("registering Ctrl-C")?;
     loop {
         let now = Instant::now();
         let elapsed = now - t0;
@@ -393,10 +393,10 @@ pub async fn run(args: Args) -> Result<u8> {
                 job: job.id.clone(),
                 level,
             });
-            let (session, keys, observer) = (client.clone(), keys.clone(), observer.clone());
+            let (client, observer) = (client.clone(), observer.clone());
             jobs.spawn(async move {
                 let t = Instant::now();
-                let r = one_job(&session, &keys, &observer, job, inj, offer_id).await;
+                let r = one_job(&client, &observer, job, inj, offer_id).await;
                 (offer_id, t.elapsed(), r)
             });
         }
@@ -437,7 +437,7 @@ pub async fn run(args: Args) -> Result<u8> {
     // Records still in flight.
     tokio::time::sleep(Duration::from_secs(2)).await;
     procs.terminate_all();
-    let _ = tokio::time::timeout(Duration::from_secs(5), client.close()).await;
+    client.close(Duration::from_secs(5)).await;
     if let Some(r) = router.take() {
         let _ = tokio::time::timeout(Duration::from_secs(5), r.close()).await;
     }
@@ -475,8 +475,7 @@ pub(super) type InjectorFinal = (u64, Duration, Result<JobRecord>);
 /// Lays out the job's site, waits (bounded) for its robot to be idle, offers it and follows
 /// it to its final record; clears the site.
 async fn one_job(
-    session: &Session,
-    keys: &Keys,
+    client: &Client,
     observer: &Observer,
     job: capmesh_protocol::JobSpec,
     inj: spec::Injection,
@@ -486,38 +485,30 @@ async fn one_job(
     while Instant::now() < queued_until && !observer.is_idle(&inj.agent) {
         tokio::time::sleep(Duration::from_millis(250)).await;
     }
-    let laid =
-        crate::cmd::world::lay_site(session, keys, &job, &inj.agent, Duration::from_secs(20))
-            .await?;
+    let laid = client
+        .lay_site(&job, &inj.agent, Duration::from_secs(20))
+        .await?;
     let site = laid.site.ok_or_else(|| {
         anyhow!(
             "the world refused the site: {}",
             laid.error.unwrap_or_default()
         )
     })?;
-    let records = session
-        .declare_subscriber(keys.all_decisions())
-        .with(flume::unbounded())
-        .await
-        .map_err(|e| anyhow!("records subscriber: {e}"))?;
-    let offer = JobOffer {
-        offer_id,
-        job: job.clone(),
-        method: inj.method,
-        chain: inj.chain,
-        mode: inj.mode,
-        site: Some(site),
-        handed_over_by: None,
-        history: Vec::new(),
-    };
+    let records = client.subscribe_records().await?;
+    let mut offer = new_offer(offer_id, job.clone(), inj.method);
+    offer.chain = inj.chain;
+    offer.mode = inj.mode;
+    offer.site = Some(site);
     observer.offered(offer_id);
-    let first = match fleet::offer(session, keys, &inj.agent, &offer, Duration::from_secs(30)).await
+    let first = match client
+        .offer(&inj.agent, &offer, Duration::from_secs(30))
+        .await
     {
         Ok(r) => Ok(r),
         // The reply may be what was lost: a record of the offer says the robot has it.
         Err(e) => match next_record(&records, offer_id, UNANSWERED_GRACE).await {
             Some(r) => Ok(r),
-            None => Ok(unanswered(&offer, &inj.agent, &format!("{e:#}"))),
+            None => Ok(unanswered(&offer, &inj.agent, &e.to_string())),
         },
     };
     let result = match first {
@@ -526,21 +517,24 @@ async fn one_job(
                 job_timeout: Duration::from_secs(240),
                 ..FollowOptions::default()
             };
-            follow::follow(
-                session,
-                keys,
-                &records,
-                &offer,
-                r,
-                &opts,
-                &follow::AnyLiveRobot,
-            )
-            .await
-            .map(|f| f.record)
+            client
+                .follow(
+                    &records,
+                    &offer,
+                    r,
+                    &opts,
+                    &AnyLiveRobot,
+                    std::future::pending(),
+                )
+                .await
+                .map(|f| f.record)
+                .map_err(anyhow::Error::from)
         }
         other => other,
     };
-    crate::cmd::world::clear_site(session, keys, &laid.prefix, Duration::from_secs(2)).await;
+    client
+        .clear_site(&laid.prefix, Duration::from_secs(2))
+        .await;
     result
 }
 
@@ -548,11 +542,7 @@ async fn one_job(
 pub const UNANSWERED_GRACE: Duration = Duration::from_secs(10);
 
 /// The next record of `offer_id` on `records`, within `within`.
-async fn next_record(
-    records: &follow::Records,
-    offer_id: u64,
-    within: Duration,
-) -> Option<JobRecord> {
+async fn next_record(records: &Records, offer_id: u64, within: Duration) -> Option<JobRecord> {
     let deadline = tokio::time::Instant::now() + within;
     loop {
         let sample = tokio::time::timeout_at(deadline, records.recv_async())

@@ -16,7 +16,8 @@
 //! is printed.
 
 use anyhow::{anyhow, bail, Context, Result};
-use capmesh_mesh::{tidy, MeshArgs, Mode};
+use capmesh_client::Client;
+use capmesh_mesh::{MeshArgs, Mode};
 use capmesh_protocol::keys::Keys;
 use capmesh_viz::blueprint::{self, Tab};
 use capmesh_viz::{rrd, Bridge, Logger, RerunTarget};
@@ -50,9 +51,12 @@ pub struct Args {
     pub mesh: MeshArgs,
 }
 
+/// How long the session may take to open, and to close.
+const OPEN_TIMEOUT: Duration = Duration::from_secs(30);
+
 /// Runs `capmesh viz` until Ctrl-C (or SIGTERM).
 pub async fn run(args: Args) -> Result<()> {
-    let mut stop = super::signals::Signals::new().context("registering Ctrl-C")?;
+    let mut stop = capmesh_agent::shutdown::Signals::new().context("registering Ctrl-C")?;
     if let Some(file) = &args.open {
         return open_saved(file, &args.rerun, args.tab, args.as_recorded, &mut stop).await;
     }
@@ -73,10 +77,8 @@ pub async fn run(args: Args) -> Result<()> {
     };
     let logger = Logger::new(sink.stream.clone()).context("rerun recording")?;
     send_tab(&sink.stream, args.tab)?;
-    let session = zenoh::open(config)
-        .await
-        .map_err(|e| anyhow!("cannot open the zenoh session: {}", tidy(&e.to_string())))?;
-    let bridge = Bridge::start(session.clone(), keys, logger)
+    let client = Client::open(config, keys.clone(), OPEN_TIMEOUT).await?;
+    let bridge = Bridge::start(client.session().clone(), keys, logger)
         .await
         .context("viewer bridge")?;
     match &sink.web {
@@ -92,7 +94,7 @@ pub async fn run(args: Args) -> Result<()> {
     }
     stop.recv().await;
     let stats = bridge.stop().await;
-    let _ = session.close().await;
+    client.close(OPEN_TIMEOUT).await;
     drop(sink.web);
     eprintln!(
         "capmesh viz: {} message(s) logged, {} bad",
@@ -118,7 +120,7 @@ async fn open_saved(
     target: &RerunTarget,
     tab: Tab,
     as_recorded: bool,
-    stop: &mut super::signals::Signals,
+    stop: &mut capmesh_agent::shutdown::Signals,
 ) -> Result<()> {
     if matches!(target, RerunTarget::Off | RerunTarget::Save(_)) {
         bail!("--open needs a viewer: --rerun web[=[HOST:]PORT], spawn or connect[=URL]");

@@ -21,23 +21,20 @@
 //! endpoint zenoh refuses, nothing to reach the world through); **1** when the mesh fails
 //! (the session cannot open, e.g. the listen port is taken; a declaration fails).
 //!
-//! [`lay_site`], [`clear_site`] and [`final_record`] are the injector's side (`capmesh
-//! inject --site`).
+//! The injector's side of job sites (`capmesh inject --site`) is
+//! [`capmesh_client::Client::lay_site`] and [`capmesh_client::Client::clear_site`].
 
+use crate::cmd::{input, mesh, CliError};
 use crate::placement::{self, Layout};
-use anyhow::{anyhow, Context};
+use anyhow::anyhow;
 use capmesh_agent::spec::load_scenario;
 use capmesh_mesh::{tidy, MeshArgs, Mode};
 use capmesh_protocol::keys::{check_chunk, Keys};
-use capmesh_protocol::messages::robot_to_observer::{JobRecord, JobStatus};
-use capmesh_protocol::messages::to_world::{ClearSite, LaySite, SiteLaid};
-use capmesh_protocol::{JobSpec, Message};
 use capmesh_world::physics::{World, WorldConfig};
 use capmesh_world::service::{Clock, WorldService};
 use capmesh_world::sites::SiteRules;
 use std::path::PathBuf;
 use std::time::Duration;
-use zenoh::Session;
 
 /// Without `--mode` and `--zenoh-config`, the world is a peer (robots connect to it, or it
 /// connects to them or to a router).
@@ -69,44 +66,6 @@ pub struct Args {
     pub mesh: MeshArgs,
 }
 
-/// Why `capmesh world` stopped with an error; `capmesh` turns it into the exit code with
-/// [`WorldCmdError::exit_code`].
-#[derive(Debug)]
-pub enum WorldCmdError {
-    /// Bad arguments or files: exit code 2.
-    Input(anyhow::Error),
-    /// The mesh failed: exit code 1.
-    Mesh(anyhow::Error),
-}
-
-impl std::fmt::Display for WorldCmdError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            WorldCmdError::Input(e) | WorldCmdError::Mesh(e) => write!(f, "{e:#}"),
-        }
-    }
-}
-
-impl std::error::Error for WorldCmdError {}
-
-impl WorldCmdError {
-    /// 2 for bad input, 1 for a mesh failure.
-    pub fn exit_code(&self) -> u8 {
-        match self {
-            WorldCmdError::Input(_) => 2,
-            WorldCmdError::Mesh(_) => 1,
-        }
-    }
-}
-
-fn input(e: impl Into<anyhow::Error>) -> WorldCmdError {
-    WorldCmdError::Input(e.into())
-}
-
-fn mesh(e: impl Into<anyhow::Error>) -> WorldCmdError {
-    WorldCmdError::Mesh(e.into())
-}
-
 /// The world and its rules, built from the arguments before anything touches the network.
 struct Prepared {
     keys: Keys,
@@ -117,7 +76,7 @@ struct Prepared {
     ids: Vec<String>,
 }
 
-fn prepare(args: &Args) -> Result<Prepared, WorldCmdError> {
+fn prepare(args: &Args) -> Result<Prepared, CliError> {
     let scenario = load_scenario(&args.scenario).map_err(input)?;
     let keys = Keys::new(&args.fleet).map_err(|e| input(anyhow!("--fleet: {e}")))?;
     if !(args.time_scale.is_finite() && args.time_scale >= 0.0) {
@@ -193,7 +152,7 @@ fn prepare(args: &Args) -> Result<Prepared, WorldCmdError> {
 /// Runs `capmesh world` until SIGINT or SIGTERM.
 pub async fn run(args: Args) -> anyhow::Result<()> {
     let prepared = prepare(&args)?;
-    let mut signals = crate::cmd::signals::Signals::new()
+    let mut signals = capmesh_agent::shutdown::Signals::new()
         .map_err(|e| mesh(anyhow!("cannot install signal handlers: {e}")))?;
     let session = tokio::select! {
         opened = zenoh::open(prepared.config) => opened.map_err(|e| {
@@ -239,113 +198,4 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         stats.served, stats.sites_laid
     );
     Ok(())
-}
-
-/// Asks the world on this mesh to lay out `job`'s site near robot `near`, within `timeout`.
-pub async fn lay_site(
-    session: &Session,
-    keys: &Keys,
-    job: &JobSpec,
-    near: &str,
-    timeout: Duration,
-) -> anyhow::Result<SiteLaid> {
-    let key = keys.world_site();
-    let deadline = tokio::time::Instant::now() + timeout;
-    // A site request is not idempotent (it lays out the next site): ask once, when the
-    // world's queryable is known to this session.
-    if !wait_for_queryable(session, &key, deadline).await {
-        anyhow::bail!(
-            "no world serves {key}: nothing answered within {} ms (is `capmesh world --fleet {}` on this mesh?)",
-            timeout.as_millis(),
-            keys.fleet()
-        );
-    }
-    let left = deadline.saturating_duration_since(tokio::time::Instant::now());
-    let request = Message::LaySite(LaySite {
-        job: job.clone(),
-        near: Some(near.to_string()),
-    });
-    let mut replies =
-        capmesh_mesh::call(session, &key, &request, left.max(Duration::from_millis(1)))
-            .await
-            .map_err(|e| anyhow!("cannot ask the world on {key}: {e}"))?;
-    let drops = capmesh_mesh::DropCounter::default();
-    replies
-        .first(&drops, |m| match m {
-            Message::SiteLaid(laid) => Some(laid),
-            _ => None,
-        })
-        .await
-        .with_context(|| {
-            format!(
-                "no world answered on {key} within {} ms (is `capmesh world --fleet {}` on \
-                 this mesh?)",
-                timeout.as_millis(),
-                keys.fleet()
-            )
-        })
-}
-
-/// Polls a querier's matching status until some queryable serves `key`, or the deadline.
-async fn wait_for_queryable(session: &Session, key: &str, deadline: tokio::time::Instant) -> bool {
-    let querier =
-        match tokio::time::timeout_at(deadline, session.declare_querier(key.to_string())).await {
-            Ok(Ok(q)) => q,
-            _ => return false,
-        };
-    loop {
-        if let Ok(Ok(status)) = tokio::time::timeout_at(deadline, querier.matching_status()).await {
-            if status.matching() {
-                return true;
-            }
-        }
-        if tokio::time::Instant::now() >= deadline {
-            return false;
-        }
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-}
-
-/// Asks the world to clear a site (best effort: a world that is gone has no site to clear).
-pub async fn clear_site(session: &Session, keys: &Keys, prefix: &str, timeout: Duration) -> bool {
-    let request = Message::ClearSite(ClearSite {
-        prefix: prefix.to_string(),
-    });
-    let Ok(mut replies) = capmesh_mesh::call(session, &keys.world_site(), &request, timeout).await
-    else {
-        return false;
-    };
-    let drops = capmesh_mesh::DropCounter::default();
-    replies
-        .first(&drops, |m| matches!(m, Message::Ack).then_some(()))
-        .await
-        .is_some()
-}
-
-/// Waits on `finals` (a subscriber on the agent's `decision` key, declared before the offer)
-/// for `job`'s final record: `done` or `failed`, within `timeout`.
-pub async fn final_record(
-    finals: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
-    job: &str,
-    timeout: Duration,
-) -> anyhow::Result<JobRecord> {
-    let deadline = tokio::time::Instant::now() + timeout;
-    loop {
-        let sample = tokio::time::timeout_at(deadline, finals.recv_async())
-            .await
-            .map_err(|_| {
-                anyhow!(
-                    "no final record for {job} within {} ms",
-                    timeout.as_millis()
-                )
-            })?
-            .map_err(|e| anyhow!("decision subscriber: {e}"))?;
-        if let Ok(Message::JobRecord(r)) =
-            capmesh_protocol::wire::decode(&sample.payload().to_bytes())
-        {
-            if r.job == job && r.status != JobStatus::Committed {
-                return Ok(r);
-            }
-        }
-    }
 }

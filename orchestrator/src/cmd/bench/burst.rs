@@ -10,8 +10,8 @@
 //! resident set (`VmRSS`). A bound on memory shows as an RSS that stops growing: the figure
 //! is the growth from the end of the second burst to the end of the last.
 
-use super::memory_mb;
-use crate::fleet::{Fleet, FleetOptions, Member};
+use super::summary::memory_mb;
+use crate::local_fleet::{Fleet, FleetOptions, Member};
 use anyhow::{anyhow, bail, Result};
 use capmesh_agent::robot::Scopes;
 use capmesh_agent::spec;

@@ -17,10 +17,10 @@
 //! competing for the same floor and the same helpers), and the jobs that did not end done,
 //! by reason. It writes `throughput.csv` (one row per job), `throughput.md` and
 //! `throughput.svg` (completion time per mode, one panel per job, drawn by
-//! [`super::chart`]).
+//! [`super::cells::chart`]).
 
-use super::{chart, Cell};
-use crate::fleet::FleetOptions;
+use super::cells::{cells, chart, write_csv};
+use crate::local_fleet::FleetOptions;
 use crate::placement::{self, Layout};
 use crate::simulation::{JobRun, SimOptions, Simulation};
 use anyhow::{Context, Result};
@@ -28,7 +28,7 @@ use capmesh_agent::spec::{load_scenario, Injection, Scenario};
 use capmesh_protocol::messages::robot_to_observer::{JobStatus, RobotState};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -435,39 +435,7 @@ async fn run_once(
     ))
 }
 
-fn write_csv(path: &Path, rows: &[Row]) -> Result<()> {
-    let mut w = csv::Writer::from_path(path)
-        .with_context(|| format!("{}: cannot write", path.display()))?;
-    for r in rows {
-        w.serialize(r)
-            .with_context(|| format!("{}: cannot write a row", path.display()))?;
-    }
-    w.flush()
-        .with_context(|| format!("{}: cannot write", path.display()))?;
-    Ok(())
-}
-
-/// Completion times by job (in the order jobs first appear) and decided mode.
-pub fn cells(rows: &[Row]) -> Vec<(String, BTreeMap<String, Cell>)> {
-    let mut out: Vec<(String, BTreeMap<String, Cell>)> = Vec::new();
-    for r in rows {
-        if !out.iter().any(|(j, _)| j == &r.job) {
-            out.push((r.job.clone(), BTreeMap::new()));
-        }
-        let (_, modes) = out.iter_mut().find(|(j, _)| j == &r.job).expect("pushed");
-        let cell = modes.entry(r.mode.clone()).or_default();
-        match (r.status.as_str(), r.completion_s) {
-            ("done", Some(c)) => cell.done_s.push(c),
-            _ => {
-                cell.not_done += 1;
-                if cell.first_reason.is_none() {
-                    cell.first_reason = Some(format!("{}: {}", r.status, r.reason));
-                }
-            }
-        }
-    }
-    out
-}
+crate::outcome_from_fields!(Row);
 
 /// A reason with the robots, objects and numbers in it taken out, so that jobs that did
 /// not end done for the same reason count together.

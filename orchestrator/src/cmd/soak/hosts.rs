@@ -3,8 +3,6 @@
 
 use super::{Args, HOST_B_UID};
 use anyhow::{anyhow, bail, Context, Result};
-use capmesh_protocol::keys::Keys;
-use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -51,26 +49,6 @@ pub(super) async fn open_client(router: &str) -> Result<Session> {
         .await
         .map_err(|_| anyhow!("the observer session did not open within 10 s"))?
         .map_err(|e| anyhow!("the observer session: {e}"))
-}
-
-pub(super) async fn wait_alive(
-    session: &Session,
-    keys: &Keys,
-    ids: &BTreeSet<String>,
-    within: Duration,
-) -> Result<()> {
-    let deadline = Instant::now() + within;
-    loop {
-        let live = crate::follow::live_robots(session, keys).await;
-        if ids.is_subset(&live) {
-            return Ok(());
-        }
-        if Instant::now() >= deadline {
-            let missing: Vec<&String> = ids.difference(&live).collect();
-            bail!("robots {missing:?} not on the mesh within {within:?}");
-        }
-        tokio::time::sleep(Duration::from_millis(500)).await;
-    }
 }
 
 /// The processes the soak started: killed on drop.

@@ -1,7 +1,3 @@
-//! `capmesh bench`: benchmarks on the mesh, and of the physics stub alone
-//! (`capmesh bench physics`, [`physics`]); bursts of offers and memory (`capmesh bench
-//! burst`, [`burst`]).
-//!
 //! `capmesh bench phase1 --robots N` starts a fleet of N in this process (an embedded zenoh
 //! router on loopback, one client session per robot, placed on a floor that grows with N so
 //! that each robot hears the 3 x 3 cells around it), then repeats Phase 1: a job offered to
@@ -27,7 +23,9 @@
 //! put before the query is dropped), and `--watch-status` subscribes to every robot's status
 //! as a viewer would. The figures and findings are in `docs/benchmarks.md`.
 
-use crate::fleet::{Fleet, FleetOptions, Member};
+use super::echo::{declare_echoes, raw_round, Echo};
+use super::summary::{memory_mb, round3, summarize};
+use crate::local_fleet::{Fleet, FleetOptions, Member};
 use crate::placement::{self, Layout};
 use anyhow::{anyhow, bail, Context, Result};
 use capmesh_agent::spec;
@@ -45,25 +43,6 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
-use zenoh::query::{ConsolidationMode, QueryTarget, Queryable};
-use zenoh::{Session, Wait};
-
-pub mod burst;
-pub mod physics;
-
-/// Benchmarks on the mesh.
-#[derive(clap::Subcommand)]
-pub enum Command {
-    /// Phase 1 on a fleet of N in one process, beside a raw zenoh round over the same
-    /// neighbours: p50/p99 in ms and the process's peak RSS.
-    Phase1(Phase1Args),
-    /// The physics stub alone: wall time per step with many robots driving at once on a
-    /// large floor.
-    Physics(physics::PhysicsArgs),
-    /// Bursts of job offers on one fleet, again and again: every offer answered, no robot in
-    /// two teams, and whether memory stays bounded.
-    Burst(burst::BurstArgs),
-}
 
 /// Arguments of `capmesh bench phase1`.
 #[derive(clap::Args, Debug, Clone)]
@@ -122,90 +101,8 @@ pub struct Phase1Args {
     pub json: bool,
 }
 
-/// Runs one benchmark.
-pub async fn run(command: Command) -> Result<()> {
-    match command {
-        Command::Phase1(args) => phase1(args).await,
-        Command::Physics(args) => physics::run(args),
-        Command::Burst(args) => burst::run(args).await,
-    }
-}
-
-/// What a raw round's request carries: about the size of a favor request.
-const RAW_REQUEST_BYTES: usize = 100;
-/// About the size of an encoded status message.
-const STATUS_BYTES: usize = 64;
-/// The longest a raw round may take (a lost echo shows up as a round this long).
-const RAW_TIMEOUT: Duration = Duration::from_secs(2);
 /// The longest the bench waits for the fleet to be idle again before a round.
 const SETTLE_LIMIT: Duration = Duration::from_secs(5);
-
-/// Percentiles and extremes of a series, in ms.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-struct Summary {
-    p50: f64,
-    p99: f64,
-    mean: f64,
-    min: f64,
-    max: f64,
-}
-
-/// Nearest-rank percentiles (p50 of 200 samples is the 100th smallest, p99 the 198th).
-fn summarize(values: &[f64]) -> Summary {
-    if values.is_empty() {
-        return Summary::default();
-    }
-    let mut v = values.to_vec();
-    v.sort_by(f64::total_cmp);
-    let rank = |p: f64| {
-        let r = (p / 100.0 * v.len() as f64).ceil() as usize;
-        v[r.clamp(1, v.len()) - 1]
-    };
-    Summary {
-        p50: rank(50.0),
-        p99: rank(99.0),
-        mean: v.iter().sum::<f64>() / v.len() as f64,
-        min: v[0],
-        max: v[v.len() - 1],
-    }
-}
-
-fn round3(x: f64) -> f64 {
-    (x * 1000.0).round() / 1000.0
-}
-
-impl Summary {
-    fn json(&self) -> serde_json::Value {
-        json!({
-            "p50_ms": round3(self.p50),
-            "p99_ms": round3(self.p99),
-            "mean_ms": round3(self.mean),
-            "min_ms": round3(self.min),
-            "max_ms": round3(self.max),
-        })
-    }
-}
-
-/// Peak and current resident set of this process, in MB (`VmHWM`, `VmRSS`).
-fn memory_mb() -> (Option<f64>, Option<f64>) {
-    let Ok(status) = std::fs::read_to_string("/proc/self/status") else {
-        return (None, None);
-    };
-    let field = |name: &str| {
-        status
-            .lines()
-            .find_map(|l| l.strip_prefix(name))
-            .and_then(|rest| {
-                rest.trim()
-                    .trim_end_matches("kB")
-                    .trim()
-                    .parse::<f64>()
-                    .ok()
-            })
-            .map(|kb| kb / 1024.0)
-    };
-    (field("VmHWM:"), field("VmRSS:"))
-}
 
 /// Robots that listen on `scope`, the one asking excluded.
 fn listeners(members: &[Member], scope: &str, asking: &str) -> usize {
@@ -260,124 +157,6 @@ fn agents(
     }
     ids.shuffle(&mut StdRng::seed_from_u64(seed ^ 0x5eed_a6e7));
     ids
-}
-
-/// How the raw echo answers.
-#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Echo {
-    /// From zenoh's callback, at once: the floor.
-    Callback,
-    /// As a robot's favor queryable does: a tokio task per queryable, a task per query,
-    /// the reply awaited.
-    Task,
-    /// As `task`, then a put of about a status message's size to an undeclared key under
-    /// the robot's status key before the query is dropped (and so before zenoh's final
-    /// reply), as a robot that grants a favor publishes its status today.
-    TaskPut,
-}
-
-impl Echo {
-    fn name(self) -> &'static str {
-        match self {
-            Echo::Callback => "callback",
-            Echo::Task => "task",
-            Echo::TaskPut => "task-put",
-        }
-    }
-}
-
-/// The raw echoes: undeclared when dropped.
-struct Echoes {
-    callbacks: Vec<Queryable<()>>,
-    tasks: Vec<tokio::task::JoinHandle<()>>,
-}
-
-impl Drop for Echoes {
-    fn drop(&mut self) {
-        for t in &self.tasks {
-            t.abort();
-        }
-        self.callbacks.clear();
-    }
-}
-
-/// On every robot's session, one queryable on `Keys::raw_of(scope, id)` per scope it listens
-/// to (asked on `Keys::raw(scope)`), answering the robot's id on that key.
-async fn declare_echoes(fleet: &Fleet, echo: Echo) -> Result<Echoes> {
-    let mut echoes = Echoes {
-        callbacks: Vec::new(),
-        tasks: Vec::new(),
-    };
-    for robot in fleet.robots().values() {
-        for scope in &robot.scopes().listen {
-            // Each echo declares and answers on its own key, as a robot's favor queryable.
-            let key = fleet.keys().raw_of(scope, robot.id());
-            let reply_key = key.clone();
-            let id = robot.id().as_bytes().to_vec();
-            let declared =
-                |e: zenoh::Error| anyhow!("robot {}: cannot declare {key}: {e}", robot.id());
-            if echo == Echo::Callback {
-                let queryable = robot
-                    .session()
-                    .declare_queryable(&key)
-                    .callback(move |query| {
-                        if let Err(e) = query.reply(reply_key.clone(), id.clone()).wait() {
-                            tracing::debug!(error = %e, "raw echo not sent");
-                        }
-                    })
-                    .await
-                    .map_err(declared)?;
-                echoes.callbacks.push(queryable);
-                continue;
-            }
-            let queryable = robot
-                .session()
-                .declare_queryable(&key)
-                .await
-                .map_err(declared)?;
-            let session = robot.session().clone();
-            let put_key = (echo == Echo::TaskPut)
-                .then(|| format!("{}/bench", fleet.keys().status(robot.id())));
-            echoes.tasks.push(tokio::spawn(async move {
-                while let Ok(query) = queryable.recv_async().await {
-                    let (id, session, put_key) = (id.clone(), session.clone(), put_key.clone());
-                    let reply_key = reply_key.clone();
-                    tokio::spawn(async move {
-                        if let Err(e) = query.reply(reply_key, id).await {
-                            tracing::debug!(error = %e, "raw echo not sent");
-                        }
-                        if let Some(key) = put_key {
-                            let _ = session.put(key, vec![0u8; STATUS_BYTES]).await;
-                        }
-                    });
-                }
-            }));
-        }
-    }
-    Ok(echoes)
-}
-
-/// One raw round: a `get` to every echo on `key`; the time until the last reply (zenoh's
-/// final reply) and how many robots other than `me` answered.
-async fn raw_round(session: &Session, key: &str, me: &str) -> Result<(f64, usize)> {
-    let started = Instant::now();
-    let replies = session
-        .get(key)
-        .payload(vec![0u8; RAW_REQUEST_BYTES])
-        .target(QueryTarget::All)
-        .consolidation(ConsolidationMode::None)
-        .timeout(RAW_TIMEOUT)
-        .await
-        .map_err(|e| anyhow!("raw round on {key}: {e}"))?;
-    let mut answered = 0;
-    while let Ok(reply) = replies.recv_async().await {
-        if let Ok(sample) = reply.result() {
-            if sample.payload().to_bytes().as_ref() != me.as_bytes() {
-                answered += 1;
-            }
-        }
-    }
-    Ok((started.elapsed().as_secs_f64() * 1e3, answered))
 }
 
 /// Waits until no robot is held, seeking help, an agent or busy; false if that took longer
@@ -594,7 +373,7 @@ async fn with_security(
 ) -> Result<Secured> {
     let ids: Vec<String> = members.iter().map(|m| m.spec.id.clone()).collect();
     let name = FleetOptions::default().name;
-    let dir = crate::certs::temporary(&name, &ids)?;
+    let dir = crate::credentials::temporary(&name, &ids)?;
     let opened = Instant::now();
     let fleet = Fleet::start(
         members.to_vec(),
@@ -671,7 +450,8 @@ fn progress(len: u64, hidden: bool) -> ProgressBar {
     bar
 }
 
-async fn phase1(args: Phase1Args) -> Result<()> {
+/// Runs `capmesh bench phase1`.
+pub async fn run(args: Phase1Args) -> Result<()> {
     if args.robots == 0 {
         bail!("--robots: a fleet needs at least one robot");
     }
@@ -1034,26 +814,4 @@ async fn phase1(args: Phase1Args) -> Result<()> {
         mb(rss_end)
     );
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn nearest_rank_percentiles() {
-        let v: Vec<f64> = (1..=200).map(f64::from).collect();
-        let s = summarize(&v);
-        assert_eq!((s.p50, s.p99, s.min, s.max), (100.0, 198.0, 1.0, 200.0));
-        assert_eq!(summarize(&[3.0]).p99, 3.0);
-        assert_eq!(summarize(&[]), Summary::default());
-    }
-
-    #[test]
-    fn peak_rss_is_read() {
-        let (peak, now) = memory_mb();
-        if cfg!(target_os = "linux") {
-            assert!(peak.unwrap() >= now.unwrap() && now.unwrap() > 0.0);
-        }
-    }
 }

@@ -398,7 +398,7 @@ mod tests {
     #[test]
     fn a_secure_bundle_has_the_robots_own_files_and_no_other_key() {
         let fleet = tempfile::tempdir().unwrap();
-        let plan = crate::certs::Plan {
+        let plan = crate::credentials::Plan {
             fleet: "lab7".into(),
             members: vec![
                 capmesh_mesh::secure::Member::new("S1", capmesh_mesh::secure::Role::Robot),
@@ -412,7 +412,7 @@ mod tests {
             listen: vec!["quic/0.0.0.0:7447".into()],
             connect: vec!["quic/192.168.1.10:7447".into()],
         };
-        crate::certs::write(fleet.path(), &plan).unwrap();
+        crate::credentials::write(fleet.path(), &plan).unwrap();
         let b = bundle(&request(
             "S1",
             Mesh::Secure {

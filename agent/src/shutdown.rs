@@ -1,5 +1,6 @@
-//! SIGINT and SIGTERM for the long-running mesh commands (`capmesh world`), registered
-//! before the session opens so that neither is missed (as `capmesh-agent` does).
+//! SIGINT and SIGTERM for long-running processes (`capmesh-agent`, and `capmesh world`,
+//! `fleet`, `sim`, `soak`, `viz`), registered before the session opens so that neither is
+//! missed. One copy for every binary of the workspace.
 
 /// The two stop signals.
 pub struct Signals {

@@ -5,10 +5,9 @@
 //! N` does), through the same simulation as `capmesh sim`. It writes a CSV of every run, a
 //! markdown report (completion time per job and mode, and whether the paper's ordering
 //! holds) and an SVG chart of completion time per mode.
-//!
-//! `capmesh experiment throughput` ([`throughput`]): many jobs at once on a large floor.
 
-use crate::fleet::FleetOptions;
+use super::cells::{cells, chart, write_csv, Cell};
+use crate::local_fleet::FleetOptions;
 use crate::placement::{self, Layout};
 use crate::simulation::{JobRun, SimOptions, Simulation};
 use anyhow::{Context, Result};
@@ -16,12 +15,9 @@ use capmesh_agent::spec::{load_scenario, Injection, Scenario};
 use capmesh_protocol::messages::robot_to_observer::JobRecord;
 use capmesh_protocol::WorkingMode;
 use indicatif::{ProgressBar, ProgressStyle};
-use plotters::prelude::*;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
-
-pub mod throughput;
+use std::path::PathBuf;
 
 /// Arguments of `capmesh experiment efficiency`.
 #[derive(clap::Args)]
@@ -42,19 +38,6 @@ pub struct EfficiencyArgs {
     /// Where the CSV, the report and the chart go.
     #[arg(long, default_value = "docs/experiments")]
     out: PathBuf,
-}
-
-/// The experiments of `capmesh experiment`.
-#[derive(clap::Subcommand)]
-pub enum Experiment {
-    /// Completion time of each job under each working mode that can do it (Fig. 16).
-    Efficiency(EfficiencyArgs),
-    /// Method 1's chained favor (capmesh's extension) beside Method 1 and Method 2: jobs
-    /// made feasible, team sizes, decision cost, offline on the paper's and random fleets.
-    Chain(super::chain::ChainArgs),
-    /// Many jobs at once on a large floor: jobs per simulated minute, completion time per
-    /// mode, jobs not done by reason.
-    Throughput(throughput::ThroughputArgs),
 }
 
 /// One run's outcome, a row of the CSV.
@@ -110,54 +93,7 @@ fn mode_name(mode: Option<WorkingMode>) -> String {
     mode.map(|m| m.to_string()).unwrap_or_else(|| "any".into())
 }
 
-/// Completion times of one job in one mode.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct Cell {
-    /// Completion times of the runs that ended done.
-    pub done_s: Vec<f64>,
-    /// Runs that did not end done.
-    pub not_done: usize,
-    /// The first reason a run did not end done.
-    pub first_reason: Option<String>,
-}
-
-impl Cell {
-    /// Mean completion time of the done runs.
-    pub fn mean(&self) -> Option<f64> {
-        (!self.done_s.is_empty())
-            .then(|| self.done_s.iter().sum::<f64>() / self.done_s.len() as f64)
-    }
-
-    fn min(&self) -> Option<f64> {
-        self.done_s.iter().copied().reduce(f64::min)
-    }
-
-    fn max(&self) -> Option<f64> {
-        self.done_s.iter().copied().reduce(f64::max)
-    }
-}
-
-/// Rows grouped by job (in scenario order) and mode.
-pub fn cells(rows: &[Row]) -> Vec<(String, BTreeMap<String, Cell>)> {
-    let mut out: Vec<(String, BTreeMap<String, Cell>)> = Vec::new();
-    for r in rows {
-        if !out.iter().any(|(j, _)| j == &r.job) {
-            out.push((r.job.clone(), BTreeMap::new()));
-        }
-        let (_, modes) = out.iter_mut().find(|(j, _)| j == &r.job).expect("pushed");
-        let cell = modes.entry(r.mode.clone()).or_default();
-        match (r.status.as_str(), r.completion_s) {
-            ("done", Some(c)) => cell.done_s.push(c),
-            _ => {
-                cell.not_done += 1;
-                if cell.first_reason.is_none() {
-                    cell.first_reason = Some(format!("{}: {}", r.status, r.reason));
-                }
-            }
-        }
-    }
-    out
-}
+crate::outcome_from_fields!(Row);
 
 /// The paper's orderings (Sec. VII-C), checked on the means: a line per claim that could be
 /// checked, saying whether it holds.
@@ -254,16 +190,8 @@ pub fn orderings(cells: &[(String, BTreeMap<String, Cell>)]) -> Vec<(String, boo
     out
 }
 
-/// Runs `capmesh experiment ...`.
-pub async fn run(experiment: Experiment) -> Result<()> {
-    match experiment {
-        Experiment::Efficiency(args) => efficiency(args).await,
-        Experiment::Chain(args) => super::chain::run(args),
-        Experiment::Throughput(args) => throughput::run(args).await,
-    }
-}
-
-async fn efficiency(args: EfficiencyArgs) -> Result<()> {
+/// Runs `capmesh experiment efficiency`.
+pub async fn run(args: EfficiencyArgs) -> Result<()> {
     let scenario = load_scenario(&args.scenario)?;
     if scenario.efficiency.is_empty() {
         anyhow::bail!(
@@ -382,18 +310,6 @@ pub async fn run_once(
     record
 }
 
-fn write_csv(path: &Path, rows: &[Row]) -> Result<()> {
-    let mut w = csv::Writer::from_path(path)
-        .with_context(|| format!("{}: cannot write", path.display()))?;
-    for r in rows {
-        w.serialize(r)
-            .with_context(|| format!("{}: cannot write a row", path.display()))?;
-    }
-    w.flush()
-        .with_context(|| format!("{}: cannot write", path.display()))?;
-    Ok(())
-}
-
 /// The markdown report.
 pub fn report(
     cells: &[(String, BTreeMap<String, Cell>)],
@@ -459,73 +375,6 @@ pub fn report(
          times its planned way's time (stuck), fails its job."
     );
     out
-}
-
-/// Completion time per mode, one panel per job: every run as a dot, the range as a bar
-/// (Fig. 16's shaded band), the mean as a ring.
-pub fn chart(path: &Path, cells: &[(String, BTreeMap<String, Cell>)]) -> Result<()> {
-    const MODES: [&str; 4] = ["solo", "partnership", "assembly", "subcontract"];
-    let panels = cells.len().max(1);
-    let root = SVGBackend::new(path, (320 * panels as u32, 380)).into_drawing_area();
-    let draw = || -> Result<(), Box<dyn std::error::Error>> {
-        root.fill(&WHITE)?;
-        let top = cells
-            .iter()
-            .flat_map(|(_, m)| m.values().flat_map(|c| c.done_s.iter().copied()))
-            .fold(1.0_f64, f64::max)
-            * 1.1;
-        for ((job, modes), area) in cells.iter().zip(root.split_evenly((1, panels))) {
-            let mut chart = ChartBuilder::on(&area)
-                .caption(job, ("sans-serif", 16))
-                .margin(8)
-                .x_label_area_size(40)
-                .y_label_area_size(44)
-                .build_cartesian_2d(-0.5_f64..3.5_f64, 0.0_f64..top)?;
-            chart
-                .configure_mesh()
-                .disable_x_mesh()
-                .light_line_style(WHITE)
-                .y_labels(8)
-                .x_labels(4)
-                .x_label_style(("sans-serif", 10))
-                .x_label_formatter(&|x| {
-                    let i = x.round() as i64;
-                    if (0..4).contains(&i) && (x - i as f64).abs() < 0.01 {
-                        MODES[i as usize].to_string()
-                    } else {
-                        String::new()
-                    }
-                })
-                .y_desc("completion (simulated s)")
-                .draw()?;
-            for (i, mode) in MODES.iter().enumerate() {
-                let Some(c) = modes.get(*mode) else { continue };
-                let x = i as f64;
-                let colour = Palette99::pick(i).to_rgba();
-                if let (Some(lo), Some(hi)) = (c.min(), c.max()) {
-                    chart.draw_series(std::iter::once(Rectangle::new(
-                        [(x - 0.2, lo), (x + 0.2, hi)],
-                        colour.mix(0.25).filled(),
-                    )))?;
-                }
-                chart.draw_series(
-                    c.done_s
-                        .iter()
-                        .map(|&v| Circle::new((x, v), 2, colour.filled())),
-                )?;
-                if let Some(m) = c.mean() {
-                    chart.draw_series(std::iter::once(Circle::new(
-                        (x, m),
-                        5,
-                        colour.stroke_width(2),
-                    )))?;
-                }
-            }
-        }
-        root.present()?;
-        Ok(())
-    };
-    draw().map_err(|e| anyhow::anyhow!("{}: cannot draw the chart: {e}", path.display()))
 }
 
 #[cfg(test)]

@@ -11,7 +11,7 @@
 //!
 //! Phase 1 on the mesh with the chain is `capmesh bench phase1 --chain`.
 
-use crate::fleet::Member;
+use crate::local_fleet::Member;
 use crate::placement::{self, Layout};
 use anyhow::{Context, Result};
 use capmesh_agent::spec::{load_scenario, Scenario};

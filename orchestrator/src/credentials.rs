@@ -334,7 +334,7 @@ pub fn write(dir: &Path, plan: &Plan) -> Result<Written> {
 }
 
 /// A temporary fleet directory for an in-process fleet (`capmesh sim --secure`, benches,
-/// tests): `robots`, and [`crate::fleet`]'s `operator`, `viewer`, `world` and `router`,
+/// tests): `robots`, and [`crate::local_fleet`]'s `operator`, `viewer`, `world` and `router`,
 /// valid for a day. Removed when the returned directory is dropped.
 pub fn temporary(fleet: &str, robots: &[String]) -> Result<tempfile::TempDir> {
     let tmp = tempfile::Builder::new()
@@ -342,10 +342,10 @@ pub fn temporary(fleet: &str, robots: &[String]) -> Result<tempfile::TempDir> {
         .tempdir()
         .context("cannot make a temporary fleet directory")?;
     let mut members: Vec<Member> = robots.iter().map(|r| Member::new(r, Role::Robot)).collect();
-    members.push(Member::new(crate::fleet::OPERATOR, Role::Operator));
-    members.push(Member::new(crate::fleet::VIEWER, Role::Viewer));
-    members.push(Member::new(crate::fleet::WORLD, Role::World));
-    members.push(Member::new(crate::fleet::ROUTER, Role::Router));
+    members.push(Member::new(crate::local_fleet::OPERATOR, Role::Operator));
+    members.push(Member::new(crate::local_fleet::VIEWER, Role::Viewer));
+    members.push(Member::new(crate::local_fleet::WORLD, Role::World));
+    members.push(Member::new(crate::local_fleet::ROUTER, Role::Router));
     write(
         tmp.path(),
         &Plan {

@@ -1,16 +1,18 @@
 //! A fleet in one process: an embedded zenoh router (or a peer mesh), one zenoh session per
-//! robot, and a client session to offer jobs and watch. Used by `capmesh sim`, by
-//! `capmesh bench` and by the end-to-end tests, so all three run the same mesh.
+//! robot, and an operator's [`Client`] to offer jobs and watch. Used by `capmesh sim`,
+//! `capmesh fleet`, `capmesh bench` and by the end-to-end tests, so all of them run the same
+//! mesh.
 
 use anyhow::{anyhow, Context, Result};
 use capmesh_agent::robot::{Robot, RobotConfig, Scopes, Timing};
 use capmesh_agent::DecideOptions;
+use capmesh_client::{new_offer, Client};
 use capmesh_mesh::secure::{FleetDir, SecureLink};
 use capmesh_mesh::{self as mesh, Topology};
 use capmesh_protocol::keys::Keys;
 use capmesh_protocol::messages::robot_to_observer::JobRecord;
 use capmesh_protocol::messages::to_robot::JobOffer;
-use capmesh_protocol::{JobSpec, Message, Method, RobotSpec};
+use capmesh_protocol::{JobSpec, Method, RobotSpec};
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
@@ -83,7 +85,7 @@ impl Default for FleetOptions {
 pub struct Fleet {
     keys: Keys,
     router: Option<Session>,
-    client: Session,
+    operator: Client,
     robots: BTreeMap<String, Robot>,
     next_offer: AtomicU64,
     offer_timeout: Duration,
@@ -209,7 +211,10 @@ impl Fleet {
                 (None, topologies, peer(0), observer)
             }
         };
-        let client = open(&client_topology, secure.as_ref(), OPERATOR)
+        let session = open(&client_topology, secure.as_ref(), OPERATOR)
+            .await
+            .context("fleet client")?;
+        let operator = Client::new(session, keys.clone())
             .await
             .context("fleet client")?;
         let mut robots = BTreeMap::new();
@@ -251,36 +256,31 @@ impl Fleet {
         // reaches nobody is asked again, `offer`).
         if opts.wait_until_visible {
             let ids: std::collections::BTreeSet<String> = robots.keys().cloned().collect();
-            let deadline = tokio::time::Instant::now() + VISIBLE_TIMEOUT;
-            loop {
-                let live = crate::follow::live_robots(&client, &keys).await;
-                let missing: Vec<&String> = ids.difference(&live).collect();
-                if missing.is_empty() {
-                    break;
-                }
-                if tokio::time::Instant::now() >= deadline {
-                    let shown: Vec<&str> = missing.iter().take(5).map(|s| s.as_str()).collect();
-                    return Err(anyhow!(
-                        "{} of {} robot(s) not seen by the fleet's client {} s after they started \
-                         (their liveliness tokens: {}{})",
-                        missing.len(),
-                        ids.len(),
-                        VISIBLE_TIMEOUT.as_secs(),
-                        shown.join(", "),
-                        if missing.len() > shown.len() {
-                            ", ..."
-                        } else {
-                            ""
-                        }
-                    ));
-                }
-                tokio::time::sleep(Duration::from_millis(50)).await;
+            let waited = operator
+                .presence()
+                .wait_until_live(&ids, VISIBLE_TIMEOUT)
+                .await;
+            if let Err(missing) = waited {
+                let shown: Vec<&str> = missing.iter().take(5).map(|s| s.as_str()).collect();
+                return Err(anyhow!(
+                    "{} of {} robot(s) not seen by the fleet's client {} s after they started \
+                     (their liveliness tokens: {}{})",
+                    missing.len(),
+                    ids.len(),
+                    VISIBLE_TIMEOUT.as_secs(),
+                    shown.join(", "),
+                    if missing.len() > shown.len() {
+                        ", ..."
+                    } else {
+                        ""
+                    }
+                ));
             }
         }
         Ok(Fleet {
             keys,
             router,
-            client,
+            operator,
             robots,
             next_offer: AtomicU64::new(1),
             offer_timeout: Duration::from_secs(30),
@@ -294,9 +294,14 @@ impl Fleet {
         &self.keys
     }
 
-    /// The session that offers jobs and watches (not a robot).
+    /// The session that offers jobs and watches (not a robot): [`Fleet::operator`]'s.
     pub fn client(&self) -> &Session {
-        &self.client
+        self.operator.session()
+    }
+
+    /// The operator's client that offers jobs and watches (not a robot).
+    pub fn operator(&self) -> &Client {
+        &self.operator
     }
 
     /// A running robot.
@@ -322,20 +327,9 @@ impl Fleet {
         method: Method,
         chain: bool,
     ) -> Result<JobRecord> {
-        self.offer_job(
-            agent,
-            JobOffer {
-                offer_id: 0,
-                job: job.clone(),
-                method,
-                chain,
-                mode: None,
-                site: None,
-                handed_over_by: None,
-                history: Vec::new(),
-            },
-        )
-        .await
+        let mut job_offer = new_offer(0, job.clone(), method);
+        job_offer.chain = chain;
+        self.offer_job(agent, job_offer).await
     }
 
     /// Offers `job_offer` (its id replaced by the fleet's next) to `agent` and waits for its
@@ -353,14 +347,10 @@ impl Fleet {
     /// Offers `job_offer` as it is (its id kept) to `agent` and waits for its Phase 1
     /// outcome.
     pub async fn offer_exactly(&self, agent: &str, job_offer: &JobOffer) -> Result<JobRecord> {
-        offer(
-            &self.client,
-            &self.keys,
-            agent,
-            job_offer,
-            self.offer_timeout,
-        )
-        .await
+        Ok(self
+            .operator
+            .offer(agent, job_offer, self.offer_timeout)
+            .await?)
     }
 
     /// Where another process connects to reach this mesh (`capmesh viz --connect ...`).
@@ -405,77 +395,9 @@ impl Fleet {
         for (_, robot) in self.robots {
             robot.stop().await;
         }
-        let _ = self.client.close().await;
+        self.operator.close(Duration::from_secs(10)).await;
         if let Some(router) = self.router {
             let _ = router.close().await;
         }
     }
 }
-
-/// Offers a job to a robot over any session and waits for the Phase 1 outcome: the first
-/// reply that is `agent`'s record of this offer. Replies that do not decode, of another kind,
-/// or from another robot or offer (a forger answering on the robot's key) are skipped and
-/// counted; the offer fails only when no such record comes within `timeout`.
-///
-/// An offer that reaches nobody (the query ends at once with no reply: no queryable on the
-/// robot's offer key is known yet where the query was routed, as just after the robot
-/// joined) is asked again every [`OFFER_RETRY`] until `timeout`. A robot that gets an offer
-/// always answers it, so an offer that ended with no reply was not received, and asking
-/// again cannot hand it over twice.
-pub async fn offer(
-    session: &Session,
-    keys: &Keys,
-    agent: &str,
-    job_offer: &JobOffer,
-    timeout: Duration,
-) -> Result<JobRecord> {
-    let message = Message::JobOffer(job_offer.clone());
-    let deadline = tokio::time::Instant::now() + timeout;
-    let mut skipped = Vec::new();
-    let mut asked = 0u32;
-    loop {
-        let left = deadline.saturating_duration_since(tokio::time::Instant::now());
-        asked += 1;
-        let mut replies = mesh::call(session, &keys.offer(agent), &message, left)
-            .await
-            .map_err(|e| anyhow!("offer to {agent}: {e}"))?;
-        let mut answered = false;
-        while let Some(reply) = replies.recv_raw().await {
-            answered = true;
-            match reply.message {
-                Ok(Message::JobRecord(r))
-                    if r.agent == agent && r.offer_id == job_offer.offer_id =>
-                {
-                    return Ok(r)
-                }
-                Ok(Message::JobRecord(r)) => {
-                    skipped.push(format!("a record of {} for offer {}", r.agent, r.offer_id))
-                }
-                Ok(other) => skipped.push(format!("a {} message", other.kind())),
-                Err(e) => skipped.push(format!("bytes that do not decode ({e})")),
-            }
-        }
-        if answered || tokio::time::Instant::now() + OFFER_RETRY >= deadline {
-            break;
-        }
-        tokio::time::sleep(OFFER_RETRY).await;
-    }
-    let skipped = if skipped.is_empty() {
-        String::new()
-    } else {
-        skipped.truncate(4);
-        format!(" (skipped: {})", skipped.join("; "))
-    };
-    let tries = if asked > 1 {
-        format!(", asked {asked} times")
-    } else {
-        String::new()
-    };
-    Err(anyhow!(
-        "no robot `{agent}` answered within {} ms{tries}{skipped}",
-        timeout.as_millis()
-    ))
-}
-
-/// How soon an offer that reached nobody is asked again ([`offer`]).
-pub const OFFER_RETRY: Duration = Duration::from_millis(100);
