@@ -1,0 +1,273 @@
+//! `capmesh match` and `capmesh cases` offline: every reference case through `capmesh match
+//! --json`, the report in `docs/paper-cases.md` kept current, and bad input (scenario files,
+//! ids, files that cannot be read) turned into a clear error with exit code 2.
+
+use crate::support::*;
+use capmesh_orchestrator::paper_cases as cases;
+use serde_json::Value;
+
+#[test]
+fn every_paper_case_through_capmesh_match() {
+    let file = cases::load(&root().join("orchestrator/scenarios/paper-cases.toml")).unwrap();
+    for case in &file.cases {
+        let mut args: Vec<String> = [
+            "match",
+            "--json",
+            "--job",
+            &case.job,
+            "--agent",
+            &case.agent,
+        ]
+        .map(String::from)
+        .to_vec();
+        args.extend(["--method".into(), case.method.to_string()]);
+        if case.chain {
+            args.push("--chain".into());
+        }
+        if let Some(n) = &case.neighbours {
+            args.extend(["--neighbours".into(), n.join(",")]);
+        }
+        for (id, pct) in &case.battery {
+            args.extend(["--battery".into(), format!("{id}={pct}")]);
+        }
+        let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+        let out = capmesh(&refs);
+        assert!(out.status.success(), "{}: {}", case.id, stderr(&out));
+        let v: Value = serde_json::from_str(&stdout(&out)).unwrap();
+        let e = &case.expect;
+        assert_eq!(v["feasible"], Value::Bool(e.feasible), "{}", case.id);
+        let mode = e
+            .mode
+            .map(|m| Value::String(m.to_string()))
+            .unwrap_or(Value::Null);
+        assert_eq!(v["mode"], mode, "{}", case.id);
+        assert_eq!(strings(&v["helpers"]), e.helpers, "{}", case.id);
+        assert_eq!(strings(&v["stack"]), e.stack, "{}", case.id);
+        assert_eq!(v["agent"], Value::String(case.agent.clone()), "{}", case.id);
+        assert!(v["scores"].is_object(), "{}", case.id);
+        if e.feasible {
+            assert!(v["reason"].is_null(), "{}", case.id);
+        } else {
+            let reason = v["reason"].as_str().unwrap_or_default();
+            assert!(
+                reason.contains("cannot do"),
+                "{}: reason {reason:?}",
+                case.id
+            );
+        }
+        match case.method {
+            capmesh_agent::Method::Passive => {
+                let rows = v["c_req"].as_array().expect("Method 1 prints C_req");
+                assert!(rows
+                    .iter()
+                    .all(|r| r.as_array().is_some_and(|r| r.len() == 5)));
+            }
+            capmesh_agent::Method::Active => assert!(v["c_req"].is_null()),
+        }
+    }
+}
+
+#[test]
+fn c_req_and_table_for_job1_to_m1() {
+    let out = capmesh(&[
+        "match", "--json", "--job", "job1", "--agent", "M1", "--method", "passive",
+    ]);
+    let v: Value = serde_json::from_str(&stdout(&out)).unwrap();
+    // Default structure: levels 1..3 per domain. M1 lacks level 2 and 3 perception (eq. 11:
+    // whole rows, since r_min = 0 there); nothing else.
+    let rows: Vec<Vec<i64>> = v["c_req"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| {
+            r.as_array()
+                .unwrap()
+                .iter()
+                .map(|x| x.as_i64().unwrap())
+                .collect()
+        })
+        .collect();
+    let expected: Vec<Vec<i64>> = vec![
+        vec![1, 0, 0, 0, 0],
+        vec![2, 1, 1, 1, 1],
+        vec![3, 1, 1, 1, 1],
+        vec![1, 0, 0, 0, 0],
+        vec![2, 0, 0, 0, 0],
+        vec![3, 0, 0, 0, 0],
+        vec![1, 0, 0, 0, 0],
+        vec![2, 0, 0, 0, 0],
+        vec![3, 0, 0, 0, 0],
+    ];
+    assert_eq!(rows, expected);
+
+    let table = capmesh(&["match", "--job", "job1", "--agent", "M1"]);
+    let text = stdout(&table);
+    assert!(text.contains("decision: assembly, tower M1 / O1"), "{text}");
+    assert!(text.contains("C_req = [s q P]"), "{text}");
+}
+
+#[test]
+fn docs_paper_cases_is_current() {
+    let out = capmesh(&["cases", "--markdown"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let committed = std::fs::read_to_string(root().join("docs/paper-cases.md")).unwrap();
+    assert!(
+        stdout(&out) == committed,
+        "docs/paper-cases.md is stale: regenerate it with \
+         `cargo run -p capmesh-orchestrator --bin capmesh -- cases --markdown > docs/paper-cases.md`"
+    );
+    let summary = capmesh(&["cases"]);
+    assert!(summary.status.success(), "{}", stderr(&summary));
+}
+
+/// Writes the paper scenario with one edit, runs `capmesh match` on it, and returns stderr
+/// after checking the exit code is 2 and the message names the file.
+fn bad_scenario(edit: impl Fn(&str) -> String) -> String {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("scenario.toml");
+    let text = std::fs::read_to_string(root().join("orchestrator/scenarios/paper.toml")).unwrap();
+    std::fs::write(&path, edit(&text)).unwrap();
+    let out = capmesh(&[
+        "match",
+        "--scenario",
+        path.to_str().unwrap(),
+        "--job",
+        "job1",
+        "--agent",
+        "M1",
+    ]);
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains(path.to_str().unwrap()),
+        "names the file: {err}"
+    );
+    assert!(!err.contains("panicked"), "{err}");
+    err
+}
+
+#[test]
+fn missing_field_is_named() {
+    let err = bad_scenario(|t| t.replacen("height_units = 4\n", "", 1));
+    assert!(
+        err.contains("models[0]") && err.contains("missing field `height_units`"),
+        "{err}"
+    );
+}
+
+#[test]
+fn unknown_domain_is_named() {
+    let err = bad_scenario(|t| t.replacen("domain = \"perception\"", "domain = \"sight\"", 1));
+    assert!(err.contains("models[0].components[0].domain"), "{err}");
+    assert!(err.contains("unknown variant `sight`"), "{err}");
+}
+
+#[test]
+fn negative_level_is_named() {
+    let err = bad_scenario(|t| t.replacen("level = 1,", "level = -1,", 1));
+    assert!(err.contains("models[0].components[0].level"), "{err}");
+}
+
+#[test]
+fn zero_level_is_named() {
+    let err = bad_scenario(|t| t.replacen("level = 1,", "level = 0,", 1));
+    assert!(
+        err.contains("models[0].components[0].level: must be >= 1"),
+        "{err}"
+    );
+}
+
+#[test]
+fn duplicate_robot_id_is_named() {
+    let err = bad_scenario(|t| t.replacen("id = \"B2\"", "id = \"B1\"", 1));
+    assert!(err.contains("robots[1].id: duplicate id `B1`"), "{err}");
+}
+
+#[test]
+fn unknown_model_is_named() {
+    let err = bad_scenario(|t| t.replacen("model = \"O4\"", "model = \"O5\"", 1));
+    assert!(
+        err.contains("robots[11].model: unknown model `O5`"),
+        "{err}"
+    );
+}
+
+/// Numbers TOML accepts but no robot or job can be are refused before any decision code runs
+/// (a requirement count of 2^32 - 1 once made `match --method active` allocate 51 GB), and
+/// a huge line is quoted as a short excerpt.
+#[test]
+fn absurd_numbers_are_named_and_long_lines_excerpted() {
+    let err = bad_scenario(|t| t.replacen("height_units = 5", "height_units = 4294967295", 1));
+    assert!(err.contains(".height_units: must be at most 1024"), "{err}");
+    let err = bad_scenario(|t| {
+        let job1 = t.find("id = \"job1\"").unwrap();
+        let count = job1 + t[job1..].find("type = 1,").unwrap() + "type = 1,".len();
+        format!("{} count = 4294967295,{}", &t[..count], &t[count..])
+    });
+    assert!(
+        err.contains("jobs[0].requirements[1].count: must be at most 64"),
+        "{err}"
+    );
+    let err = bad_scenario(|t| format!("{t}\nbad = \"{}\" x\n", "y".repeat(10_000_000)));
+    assert!(err.len() < 2_000, "{} bytes", err.len());
+}
+
+#[test]
+fn not_toml_is_an_error() {
+    let err = bad_scenario(|t| format!("{t}\n[[robots]\n"));
+    assert!(err.contains("TOML parse error"), "{err}");
+}
+
+#[test]
+fn unknown_ids_and_unreadable_files() {
+    fails_with(
+        &["match", "--job", "job9", "--agent", "M1"],
+        "--job: no job `job9`",
+    );
+    fails_with(
+        &["match", "--job", "job1", "--agent", "X1"],
+        "--agent: no robot `X1`",
+    );
+    fails_with(
+        &[
+            "match",
+            "--job",
+            "job1",
+            "--agent",
+            "M1",
+            "--neighbours",
+            "O1,Z9",
+        ],
+        "--neighbours: unknown robot `Z9`",
+    );
+    fails_with(
+        &[
+            "match",
+            "--job",
+            "job1",
+            "--agent",
+            "M1",
+            "--battery",
+            "Q1=20",
+        ],
+        "--battery: unknown robot `Q1`",
+    );
+    fails_with(
+        &[
+            "match", "--job", "job1", "--agent", "M1", "--method", "greedy",
+        ],
+        "greedy",
+    );
+    fails_with(
+        &[
+            "match",
+            "--scenario",
+            "no/such/file.toml",
+            "--job",
+            "job1",
+            "--agent",
+            "M1",
+        ],
+        "no/such/file.toml: cannot read",
+    );
+}
