@@ -72,15 +72,24 @@ async fn main() -> anyhow::Result<()> {
     client
         .wait_until_live(&BTreeSet::from([args.to.clone()]), timeout)
         .await?;
-    println!("alive: {:?}", client.live_robot_ids());
+    let alive: Vec<String> = client.live_robot_ids().into_iter().collect();
+    println!("alive:   {}", alive.join(", "));
 
     // Every record of this job carries its offer id: any number unique to this dispatcher.
     let offer_id = SystemTime::now().duration_since(UNIX_EPOCH)?.as_nanos() as u64;
     let offer = new_offer(offer_id, move_a_box(), Method::Passive);
     // The records subscriber is declared before the offer, so that none slips by.
     let records = client.subscribe_records().await?;
-    let mut record = client.offer(&args.to, &offer, timeout).await?;
-    println!("phase 1: {}", serde_json::to_string(&record)?);
+    let record = client.offer(&args.to, &offer, timeout).await?;
+    let mode = record.mode.map_or("-".to_string(), |m| m.to_string());
+    println!(
+        "phase 1: {} -> {}: {}, mode {mode}, helpers [{}], {:.1} ms",
+        record.job,
+        record.agent,
+        record.status,
+        record.helpers.join(", "),
+        record.phase1_ms
+    );
 
     if args.follow && record.status == JobStatus::Committed {
         let options = FollowOptions::default();
@@ -90,13 +99,13 @@ async fn main() -> anyhow::Result<()> {
         let followed = client
             .follow(&records, &offer, record, &options, &AnyLiveRobot, shutdown)
             .await?;
-        record = followed.record;
-        println!("final:   {}", serde_json::to_string(&record)?);
+        let last = followed.record;
+        let reason = last.reason.as_deref().unwrap_or("-");
+        println!(
+            "final:   {} -> {}: {} (reason: {reason}, re-offered {} time(s))",
+            last.job, last.agent, last.status, followed.reoffers
+        );
     }
-    println!(
-        "{} -> {}: {}, helpers {:?}",
-        record.job, record.agent, record.status, record.helpers
-    );
     client.close(Duration::from_secs(2)).await;
     Ok(())
 }

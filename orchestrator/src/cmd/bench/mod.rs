@@ -7,6 +7,7 @@
 
 use anyhow::Result;
 
+pub mod agents;
 pub mod burst;
 pub mod echo;
 pub mod phase1;

@@ -23,19 +23,16 @@
 //! put before the query is dropped), and `--watch-status` subscribes to every robot's status
 //! as a viewer would. The figures and findings are in `docs/benchmarks.md`.
 
+use super::agents::{agents, listeners};
 use super::echo::{declare_echoes, raw_round, Echo};
 use super::summary::{memory_mb, round3, summarize};
 use crate::local_fleet::{Fleet, FleetOptions, Member};
 use crate::placement::{self, Layout};
 use anyhow::{anyhow, bail, Context, Result};
 use capmesh_agent::spec;
-use capmesh_core::{decide, DecideOptions};
 use capmesh_protocol::messages::robot_to_observer::{JobRecord, JobStatus, RobotState};
 use capmesh_protocol::{wire, JobSpec, Message, Method, RobotSpec};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-use rand::rngs::StdRng;
-use rand::seq::SliceRandom;
-use rand::SeedableRng;
 use serde_json::json;
 use std::collections::BTreeMap;
 use std::io::IsTerminal;
@@ -103,61 +100,6 @@ pub struct Phase1Args {
 
 /// The longest the bench waits for the fleet to be idle again before a round.
 const SETTLE_LIMIT: Duration = Duration::from_secs(5);
-
-/// Robots that listen on `scope`, the one asking excluded.
-fn listeners(members: &[Member], scope: &str, asking: &str) -> usize {
-    members
-        .iter()
-        .filter(|m| m.spec.id != asking && m.scopes.listen.iter().any(|s| s == scope))
-        .count()
-}
-
-/// The agents, in the order they are offered the job, shuffled by the seed. When some idle
-/// robots could do the job alone, those (so every sample ends in a committed team, solo at
-/// worst, unless the messaging fails: the figures of job2 and the like measure the same
-/// thing as ever). When none could (assembly and subcontract jobs: job1, job3c, job5), every
-/// idle robot whose neighbourhood (the robots listening on its scope) makes the job
-/// feasible offline, so Phase 1 includes recruiting and accepting every helper of the team.
-fn agents(
-    members: &[Member],
-    job: &JobSpec,
-    method: Method,
-    chain: bool,
-    seed: u64,
-) -> Vec<String> {
-    let options = DecideOptions {
-        chain,
-        ..DecideOptions::default()
-    };
-    let idle: Vec<&Member> = members
-        .iter()
-        .filter(|m| m.spec.has_idle_battery())
-        .collect();
-    let feasible = |m: &Member, neighbours: &[&RobotSpec]| {
-        decide(method, &m.spec, neighbours, job, &options).feasible
-    };
-    let mut ids: Vec<String> = idle
-        .iter()
-        .filter(|m| feasible(m, &[]))
-        .map(|m| m.spec.id.clone())
-        .collect();
-    if ids.is_empty() {
-        ids = idle
-            .iter()
-            .filter(|m| {
-                let hood: Vec<&RobotSpec> = members
-                    .iter()
-                    .filter(|n| n.spec.id != m.spec.id && n.scopes.listen.contains(&m.scopes.ask))
-                    .map(|n| &n.spec)
-                    .collect();
-                feasible(m, &hood)
-            })
-            .map(|m| m.spec.id.clone())
-            .collect();
-    }
-    ids.shuffle(&mut StdRng::seed_from_u64(seed ^ 0x5eed_a6e7));
-    ids
-}
 
 /// Waits until no robot is held, seeking help, an agent or busy; false if that took longer
 /// than [`SETTLE_LIMIT`]. Then pauses `gap`.
