@@ -91,3 +91,83 @@ impl Client {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use capmesh_mesh::Topology;
+    use capmesh_protocol::keys::Keys;
+    use capmesh_protocol::{Component, Domain};
+
+    fn job() -> JobSpec {
+        JobSpec {
+            id: "job2".into(),
+            description: String::new(),
+            levels: Default::default(),
+            requirements: vec![Component {
+                domain: Domain::Locomotion,
+                level: 1,
+                kind: 1,
+                count: 1,
+                position: [1, 1, 1],
+            }],
+            task: None,
+        }
+    }
+
+    /// A robot `R1` that answers every offer with a forged record first (another robot's),
+    /// then its own: the client skips the first and takes the second; an offer to a robot
+    /// that is not there is no answer, within its timeout.
+    #[tokio::test(flavor = "multi_thread")]
+    async fn the_robots_own_record_is_taken_and_a_missing_robot_is_no_answer() {
+        let keys = Keys::new("client-test").unwrap();
+        let endpoint = format!("tcp/127.0.0.1:{}", capmesh_mesh::free_local_port().unwrap());
+        let robot_topology = Topology::Peer {
+            listen: vec![endpoint.clone()],
+            connect: Vec::new(),
+            multicast: false,
+        };
+        let robot = zenoh::open(robot_topology.config().unwrap()).await.unwrap();
+        let queryable = robot.declare_queryable(keys.offer("R1")).await.unwrap();
+        let _token = robot.liveliness().declare_token(keys.alive("R1")).await;
+        tokio::spawn(async move {
+            while let Ok(query) = queryable.recv_async().await {
+                let bytes = query.payload().map(|p| p.to_bytes().to_vec());
+                let Some(Ok(Message::JobOffer(offer))) =
+                    bytes.map(|b| capmesh_protocol::wire::decode(&b))
+                else {
+                    continue;
+                };
+                let forged = Message::JobRecord(JobRecord::failed_offer(&offer, "X1"));
+                let own = Message::JobRecord(JobRecord::failed_offer(&offer, "R1"));
+                capmesh_mesh::reply(&query, &forged).await.unwrap();
+                capmesh_mesh::reply(&query, &own).await.unwrap();
+            }
+        });
+        let operator_topology = Topology::Peer {
+            listen: Vec::new(),
+            connect: vec![endpoint],
+            multicast: false,
+        };
+        let within = Duration::from_secs(10);
+        let client = Client::open(operator_topology.config().unwrap(), keys, within)
+            .await
+            .unwrap();
+        client
+            .wait_until_live(&["R1".to_string()].into(), within)
+            .await
+            .unwrap();
+        let offer = new_offer(7, job(), Method::Passive);
+        let record = client.offer("R1", &offer, within).await.unwrap();
+        assert_eq!((record.agent.as_str(), record.offer_id), ("R1", 7));
+        let missing = client
+            .offer("R9", &offer, Duration::from_millis(300))
+            .await
+            .unwrap_err();
+        assert!(
+            matches!(&missing, ClientError::NoAnswer { agent, .. } if agent == "R9"),
+            "{missing}"
+        );
+        client.close(within).await;
+    }
+}

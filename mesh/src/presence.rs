@@ -144,3 +144,68 @@ impl Presence {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Topology;
+
+    /// Two peer sessions on loopback, the second connected to the first.
+    async fn two_peers() -> (Session, Session) {
+        let endpoint = format!("tcp/127.0.0.1:{}", crate::free_local_port().unwrap());
+        let listening = Topology::Peer {
+            listen: vec![endpoint.clone()],
+            connect: Vec::new(),
+            multicast: false,
+        };
+        let connecting = Topology::Peer {
+            listen: Vec::new(),
+            connect: vec![endpoint],
+            multicast: false,
+        };
+        let first = zenoh::open(listening.config().unwrap()).await.unwrap();
+        let second = zenoh::open(connecting.config().unwrap()).await.unwrap();
+        (first, second)
+    }
+
+    fn ids(names: &[&str]) -> BTreeSet<String> {
+        names.iter().map(|n| n.to_string()).collect()
+    }
+
+    /// A token there before the subscriber (its history), one declared after, one that goes;
+    /// a robot never seen is named as missing.
+    #[tokio::test(flavor = "multi_thread")]
+    async fn tokens_there_before_coming_and_going_are_seen() {
+        let keys = Keys::new("presence-test").unwrap();
+        let within = Duration::from_secs(10);
+        let (robots, watcher) = two_peers().await;
+        let r1 = robots.liveliness().declare_token(keys.alive("R1")).await;
+        let r1 = r1.unwrap();
+        let presence = Presence::declare(&watcher, &keys).await.unwrap();
+        presence
+            .wait_until_live(&ids(&["R1"]), within)
+            .await
+            .unwrap();
+        let r2 = robots.liveliness().declare_token(keys.alive("R2")).await;
+        let _r2 = r2.unwrap();
+        presence
+            .wait_until_live(&ids(&["R1", "R2"]), within)
+            .await
+            .unwrap();
+        assert_eq!(presence.live_robot_ids(), ids(&["R1", "R2"]));
+        r1.undeclare().await.unwrap();
+        tokio::time::timeout(within, presence.wait_until_gone("R1"))
+            .await
+            .unwrap();
+        assert!(presence.is_live("R2") && !presence.is_live("R1"));
+        let missing = presence
+            .wait_until_live(&ids(&["R2", "R3"]), Duration::from_millis(200))
+            .await
+            .unwrap_err();
+        assert_eq!(missing, ids(&["R3"]));
+        let settled = presence
+            .wait_until_settled(Duration::from_millis(100), within)
+            .await;
+        assert_eq!(settled, ids(&["R2"]));
+    }
+}

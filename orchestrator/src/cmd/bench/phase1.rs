@@ -31,7 +31,7 @@ use crate::placement::{self, Layout};
 use anyhow::{anyhow, bail, Context, Result};
 use capmesh_agent::spec;
 use capmesh_protocol::messages::robot_to_observer::{JobRecord, JobStatus, RobotState};
-use capmesh_protocol::{wire, JobSpec, Message, Method, RobotSpec};
+use capmesh_protocol::{wire, JobSpec, Message, Method};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde_json::json;
 use std::collections::BTreeMap;
