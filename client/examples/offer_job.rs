@@ -10,10 +10,11 @@
 //! `docs/client.md` shows it run against a robot started with `capmesh-agent`.
 
 use anyhow::Context;
-use capmesh_client::{new_offer, AnyLiveRobot, Client, FollowOptions};
+use capmesh_client::{AnyLiveRobot, Client, FollowOptions};
 use capmesh_mesh::{MeshArgs, Mode};
 use capmesh_protocol::keys::Keys;
 use capmesh_protocol::messages::robot_to_observer::JobStatus;
+use capmesh_protocol::messages::to_robot::JobOffer;
 use capmesh_protocol::{Component, Domain, JobSpec, Method};
 use clap::Parser;
 use std::collections::BTreeSet;
@@ -77,7 +78,7 @@ async fn main() -> anyhow::Result<()> {
 
     // Every record of this job carries its offer id: any number unique to this dispatcher.
     let offer_id = SystemTime::now().duration_since(UNIX_EPOCH)?.as_nanos() as u64;
-    let offer = new_offer(offer_id, move_a_box(), Method::Passive);
+    let offer = JobOffer::new(offer_id, move_a_box(), Method::Passive);
     // The records subscriber is declared before the offer, so that none slips by.
     let records = client.subscribe_records().await?;
     let record = client.offer(&args.to, &offer, timeout).await?;

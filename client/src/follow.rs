@@ -141,20 +141,28 @@ impl Client {
         reoffer: &dyn Reoffer,
         shutdown: impl Future<Output = ()>,
     ) -> Result<Followed, ClientError> {
+        let job = Following {
+            records,
+            opts,
+            reoffer,
+        };
         tokio::select! {
-            followed = self.follow_to_the_end(records, offer, first, opts, reoffer) => followed,
+            followed = self.follow_to_the_end(job, offer, first) => followed,
             () = shutdown => Err(ClientError::Shutdown),
         }
     }
 
     async fn follow_to_the_end(
         &self,
-        records: &Records,
+        job: Following<'_>,
         offer: &JobOffer,
         first: JobRecord,
-        opts: &FollowOptions,
-        reoffer: &dyn Reoffer,
     ) -> Result<Followed, ClientError> {
+        let Following {
+            records,
+            opts,
+            reoffer,
+        } = job;
         let deadline = tokio::time::Instant::now() + opts.job_timeout;
         let mut responsible = first.agent.clone();
         let mut lost: Vec<String> = Vec::new();
@@ -393,6 +401,13 @@ impl Client {
 /// How long a robot that is not in the presence's set may take to appear before it is taken
 /// for lost.
 const APPEAR_WITHIN: Duration = Duration::from_millis(500);
+
+/// What [`Client::follow`] follows a job with.
+struct Following<'a> {
+    records: &'a Records,
+    opts: &'a FollowOptions,
+    reoffer: &'a dyn Reoffer,
+}
 
 enum Event {
     Record(Option<Box<JobRecord>>),

@@ -38,7 +38,7 @@ mod site;
 
 pub use error::ClientError;
 pub use follow::{AnyLiveRobot, FollowOptions, Followed, Records, Reoffer};
-pub use offer::{new_offer, OFFER_RETRY};
+pub use offer::OFFER_RETRY;
 pub use site::{final_record, Decisions};
 
 use capmesh_mesh::presence::Presence;

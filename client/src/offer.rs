@@ -3,26 +3,11 @@
 use crate::{Client, ClientError};
 use capmesh_protocol::messages::robot_to_observer::JobRecord;
 use capmesh_protocol::messages::to_robot::JobOffer;
-use capmesh_protocol::{JobSpec, Message, Method};
+use capmesh_protocol::Message;
 use std::time::Duration;
 
 /// How soon an offer that reached nobody is asked again ([`Client::offer`]).
 pub const OFFER_RETRY: Duration = Duration::from_millis(100);
-
-/// A first offer of `job` by `method` (no site, no history) under `offer_id`, which every
-/// record of the job will carry.
-pub fn new_offer(offer_id: u64, job: JobSpec, method: Method) -> JobOffer {
-    JobOffer {
-        offer_id,
-        job,
-        method,
-        chain: false,
-        mode: None,
-        site: None,
-        handed_over_by: None,
-        history: Vec::new(),
-    }
-}
 
 impl Client {
     /// Offers a job to robot `agent` and waits for the Phase 1 outcome: the first reply
@@ -97,7 +82,7 @@ mod tests {
     use super::*;
     use capmesh_mesh::Topology;
     use capmesh_protocol::keys::Keys;
-    use capmesh_protocol::{Component, Domain};
+    use capmesh_protocol::{Component, Domain, JobSpec, Method};
 
     fn job() -> JobSpec {
         JobSpec {
@@ -157,7 +142,7 @@ mod tests {
             .wait_until_live(&["R1".to_string()].into(), within)
             .await
             .unwrap();
-        let offer = new_offer(7, job(), Method::Passive);
+        let offer = JobOffer::new(7, job(), Method::Passive);
         let record = client.offer("R1", &offer, within).await.unwrap();
         assert_eq!((record.agent.as_str(), record.offer_id), ("R1", 7));
         let missing = client

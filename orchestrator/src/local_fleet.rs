@@ -6,7 +6,7 @@
 use anyhow::{anyhow, Context, Result};
 use capmesh_agent::robot::{Robot, RobotConfig, Scopes, Timing};
 use capmesh_agent::DecideOptions;
-use capmesh_client::{new_offer, Client};
+use capmesh_client::Client;
 use capmesh_mesh::secure::{FleetDir, SecureLink};
 use capmesh_mesh::{self as mesh, Topology};
 use capmesh_protocol::keys::Keys;
@@ -327,7 +327,7 @@ impl Fleet {
         method: Method,
         chain: bool,
     ) -> Result<JobRecord> {
-        let mut job_offer = new_offer(0, job.clone(), method);
+        let mut job_offer = JobOffer::new(0, job.clone(), method);
         job_offer.chain = chain;
         self.offer_job(agent, job_offer).await
     }

@@ -48,10 +48,11 @@
 use crate::cmd::{input, mesh, CliError};
 use anyhow::{anyhow, Result};
 use capmesh_agent::spec;
-use capmesh_client::{new_offer, AnyLiveRobot, Client, FollowOptions};
+use capmesh_client::{AnyLiveRobot, Client, FollowOptions};
 use capmesh_mesh::{MeshArgs, Mode};
 use capmesh_protocol::keys::{check_chunk, Keys};
 use capmesh_protocol::messages::robot_to_observer::{JobRecord, JobStatus};
+use capmesh_protocol::messages::to_robot::JobOffer;
 use capmesh_protocol::{JobSpec, Method};
 use std::collections::BTreeSet;
 use std::path::PathBuf;
@@ -241,7 +242,7 @@ async fn offer_job(
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_nanos() as u64)
         .unwrap_or(1);
-    let mut job_offer = new_offer(offer_id, job.clone(), args.method);
+    let mut job_offer = JobOffer::new(offer_id, job.clone(), args.method);
     job_offer.chain = args.chain;
     job_offer.site = site;
     // Declared before the offer, so that no record of it slips by.

@@ -49,7 +49,7 @@ use observer::{Observer, Seen};
 
 use anyhow::{anyhow, bail, Context, Result};
 use capmesh_agent::spec;
-use capmesh_client::{new_offer, AnyLiveRobot, Client, FollowOptions, Records};
+use capmesh_client::{AnyLiveRobot, Client, FollowOptions, Records};
 use capmesh_protocol::keys::Keys;
 use capmesh_protocol::messages::robot_to_observer::{JobRecord, JobStatus};
 use capmesh_protocol::messages::to_robot::JobOffer;
@@ -495,7 +495,7 @@ async fn one_job(
         )
     })?;
     let records = client.subscribe_records().await?;
-    let mut offer = new_offer(offer_id, job.clone(), inj.method);
+    let mut offer = JobOffer::new(offer_id, job.clone(), inj.method);
     offer.chain = inj.chain;
     offer.mode = inj.mode;
     offer.site = Some(site);
