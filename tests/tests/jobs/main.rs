@@ -12,7 +12,7 @@ use capmesh_agent::robot::Timing;
 use capmesh_agent::spec::Scenario;
 use capmesh_core::odkg::{Canonical, Layer, Node, Observation, Odkg};
 use capmesh_core::plan;
-use capmesh_orchestrator::fleet::FleetOptions;
+use capmesh_orchestrator::local_fleet::FleetOptions;
 use capmesh_orchestrator::placement::{fill, floor_side_units, place, Layout};
 use capmesh_orchestrator::simulation::{JobRun, SimOptions, Simulation};
 use capmesh_protocol::messages::robot_to_observer::{JobRecord, JobStatus, RobotState};

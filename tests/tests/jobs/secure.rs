@@ -88,7 +88,7 @@ fn differences(plain: &[(Row, Option<String>)], secure: &[(Row, Option<String>)]
 async fn the_paper_scenario_decides_the_same_over_mtls_and_access_control() {
     let s = paper();
     let ids: Vec<String> = s.robots.iter().map(|r| r.id.clone()).collect();
-    let dir = capmesh_orchestrator::certs::temporary("paper-secure", &ids).unwrap();
+    let dir = capmesh_orchestrator::credentials::temporary("paper-secure", &ids).unwrap();
     let plain = scenario_outcomes(None).await;
     assert_eq!(plain.len(), s.injections.len());
     assert!(

@@ -60,7 +60,7 @@ async fn paper_cases_decide_the_same_on_the_mesh() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_peer_mesh_decides_too() {
     let (members, mut opts) = three_ms(0, "peers");
-    opts.mesh = capmesh_orchestrator::fleet::Mesh::Peers;
+    opts.mesh = capmesh_orchestrator::local_fleet::Mesh::Peers;
     let fleet = within("start", Fleet::start(members, &opts)).await.unwrap();
     let job = paper().job("job2").unwrap().clone();
     let record = within("job2", fleet.offer(&job, "M2", Method::Active))

@@ -4,8 +4,8 @@
 use super::*;
 
 use capmesh_mesh::secure::{self, Credentials};
-use capmesh_orchestrator::certs;
-use capmesh_orchestrator::fleet::Mesh;
+use capmesh_orchestrator::credentials as certs;
+use capmesh_orchestrator::local_fleet::Mesh;
 use capmesh_protocol::messages::neighbour_to_agent::AcceptAck;
 use capmesh_protocol::messages::robot_to_observer::JobRecord;
 use std::sync::atomic::{AtomicU64, Ordering};
