@@ -145,6 +145,34 @@ impl Presence {
     }
 }
 
+/// The robots whose liveliness tokens match `key` now (a robot's `alive(id)`, or a wildcard),
+/// by one liveliness `get` that gathers replies for `timeout` (plus half a second for the
+/// last ones in flight); `None` when the `get` could not be asked. For a one-off question
+/// (is this robot still there? which of these members are?); a program that keeps asking
+/// subscribes once with [`Presence::declare`] instead.
+pub async fn live_now(
+    session: &Session,
+    keys: &Keys,
+    key: &str,
+    timeout: Duration,
+) -> Option<BTreeSet<String>> {
+    let asked = session.liveliness().get(key).timeout(timeout);
+    let replies = match tokio::time::timeout(crate::SEND_TIMEOUT, asked).await {
+        Ok(Ok(r)) => r,
+        _ => return None,
+    };
+    let mut live_robot_ids = BTreeSet::new();
+    let deadline = tokio::time::Instant::now() + timeout + Duration::from_millis(500);
+    while let Ok(Ok(reply)) = tokio::time::timeout_at(deadline, replies.recv_async()).await {
+        if let Ok(sample) = reply.result() {
+            if let Some(id) = keys.robot_of(sample.key_expr().as_str()) {
+                live_robot_ids.insert(id.to_string());
+            }
+        }
+    }
+    Some(live_robot_ids)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

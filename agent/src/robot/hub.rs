@@ -36,7 +36,7 @@ use capmesh_protocol::messages::robot_to_observer::{
 use capmesh_protocol::messages::team::Shared;
 use capmesh_protocol::messages::to_robot::JobOffer;
 use capmesh_protocol::{Message, RobotSpec};
-use std::collections::HashSet;
+use std::collections::BTreeSet;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
@@ -494,25 +494,11 @@ impl Hub {
             .is_some_and(|alive| alive.contains(robot))
     }
 
-    /// The robots whose liveliness tokens match `key` now; `None` when the liveliness
-    /// `get` could not be asked.
-    pub async fn alive_among(&self, key: &str) -> Option<HashSet<String>> {
+    /// The robots whose liveliness tokens match `key` now ([`mesh::presence::live_now`],
+    /// gathering for `rpc_timeout_ms`); `None` when the liveliness `get` could not be asked.
+    pub async fn alive_among(&self, key: &str) -> Option<BTreeSet<String>> {
         let timeout = Duration::from_millis(self.cfg.timing.rpc_timeout_ms);
-        let asked = self.session.liveliness().get(key).timeout(timeout);
-        let replies = match tokio::time::timeout(mesh::SEND_TIMEOUT, asked).await {
-            Ok(Ok(r)) => r,
-            _ => return None,
-        };
-        let mut alive = HashSet::new();
-        let deadline = tokio::time::Instant::now() + timeout + Duration::from_millis(500);
-        while let Ok(Ok(reply)) = tokio::time::timeout_at(deadline, replies.recv_async()).await {
-            if let Ok(sample) = reply.result() {
-                if let Some(id) = self.cfg.keys.robot_of(sample.key_expr().as_str()) {
-                    alive.insert(id.to_string());
-                }
-            }
-        }
-        Some(alive)
+        mesh::presence::live_now(&self.session, &self.cfg.keys, key, timeout).await
     }
 
     /// Follows `robot`'s liveliness token (with history: a token already there shows as a

@@ -7,8 +7,8 @@
 //! `capmesh_tests`, the tests by what they check in the modules below.
 
 use capmesh_agent::robot::Timing;
-use capmesh_orchestrator::paper_cases as cases;
 use capmesh_orchestrator::local_fleet::{Fleet, FleetOptions, Member};
+use capmesh_orchestrator::paper_cases as cases;
 use capmesh_protocol::messages::agent_to_neighbour::Release;
 use capmesh_protocol::messages::neighbour_to_agent::Response;
 use capmesh_protocol::messages::robot_to_observer::{JobStatus, RobotState};

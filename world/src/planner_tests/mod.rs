@@ -14,7 +14,7 @@ use capmesh_core::odkg::{
 };
 use capmesh_core::plan::{
     goal, hot_boxes, initial_observations, observations, site_graph, LaneStep, Phase, PlanError,
-    Planner, Step, Roster, DOCK_WITHIN_UNITS,
+    Planner, Roster, Step, DOCK_WITHIN_UNITS,
 };
 use capmesh_core::{decide, DecideOptions, Method, WorkingMode};
 use capmesh_protocol::messages::driver_to_robot::{Body, Outcome, Seen};
