@@ -38,8 +38,19 @@ pub struct PresenceError {
 /// when dropped.
 pub struct Presence {
     live_robot_ids: watch::Receiver<BTreeSet<String>>,
+    /// For [`Presence::wait_until_live`]'s asking again (see there).
+    found: watch::Sender<BTreeSet<String>>,
+    session: Session,
+    keys: Keys,
     _subscriber: zenoh::pubsub::Subscriber<()>,
 }
+
+/// How often [`Presence::wait_until_live`] asks again for the robots still missing.
+const ASK_AGAIN_EVERY: Duration = Duration::from_secs(1);
+
+/// Up to this many missing robots are asked for by their own keys; more, by one wildcard
+/// `get`.
+const ASK_BY_KEY_UP_TO: usize = 32;
 
 impl std::fmt::Debug for Presence {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -54,6 +65,7 @@ impl Presence {
     pub async fn declare(session: &Session, keys: &Keys) -> Result<Presence, PresenceError> {
         let key = keys.all_alive();
         let (sender, live_robot_ids) = watch::channel(BTreeSet::new());
+        let found = sender.clone();
         let fleet = keys.clone();
         let subscriber = session
             .liveliness()
@@ -79,6 +91,9 @@ impl Presence {
             })?;
         Ok(Presence {
             live_robot_ids,
+            found,
+            session: session.clone(),
+            keys: keys.clone(),
             _subscriber: subscriber,
         })
     }
@@ -100,20 +115,68 @@ impl Presence {
 
     /// Waits until every robot of `robot_ids` is live, up to `timeout`; the ones still
     /// missing then as the error.
+    ///
+    /// The subscriber's history can miss a token: a subscriber declared while the session's
+    /// links are still coming up (a peer reached over QUIC a moment later) was seen here to
+    /// get neither the history nor the token, for 30 s and more. So while robots are missing
+    /// it asks again every [`ASK_AGAIN_EVERY`] with one liveliness `get` ([`live_now`]): by
+    /// their own keys for a few, one wildcard for many. It asks only while it waits for
+    /// someone, and never when the subscriber has everyone.
     pub async fn wait_until_live(
         &self,
         robot_ids: &BTreeSet<String>,
         timeout: Duration,
     ) -> Result<(), BTreeSet<String>> {
+        let deadline = tokio::time::Instant::now() + timeout;
         let mut changes = self.changes();
-        let waited =
-            tokio::time::timeout(timeout, changes.wait_for(|live| robot_ids.is_subset(live))).await;
-        match waited {
-            Ok(Ok(_)) => Ok(()),
-            _ => Err(robot_ids
+        loop {
+            let missing: BTreeSet<String> = robot_ids
                 .difference(&self.live_robot_ids.borrow())
                 .cloned()
-                .collect()),
+                .collect();
+            if missing.is_empty() {
+                return Ok(());
+            }
+            let until = (tokio::time::Instant::now() + ASK_AGAIN_EVERY).min(deadline);
+            // The guard `wait_for` returns is dropped here, before the next await.
+            let waited =
+                tokio::time::timeout_at(until, changes.wait_for(|live| robot_ids.is_subset(live)))
+                    .await
+                    .map(|everyone| everyone.is_ok());
+            match waited {
+                Ok(true) => return Ok(()),
+                Ok(false) => return Err(missing),
+                Err(_) if tokio::time::Instant::now() >= deadline => return Err(missing),
+                Err(_) => self.ask_again(&missing).await,
+            }
+        }
+    }
+
+    /// Liveliness `get`s for `missing`, at once; the ones found join the set.
+    async fn ask_again(&self, missing: &BTreeSet<String>) {
+        let keys: Vec<String> = if missing.len() <= ASK_BY_KEY_UP_TO {
+            missing.iter().map(|id| self.keys.alive(id)).collect()
+        } else {
+            vec![self.keys.all_alive()]
+        };
+        let mut asks = tokio::task::JoinSet::new();
+        for key in keys {
+            let (session, fleet) = (self.session.clone(), self.keys.clone());
+            asks.spawn(async move { live_now(&session, &fleet, &key, ASK_AGAIN_EVERY).await });
+        }
+        let mut found = BTreeSet::new();
+        while let Some(asked) = asks.join_next().await {
+            if let Ok(Some(ids)) = asked {
+                found.extend(ids.intersection(missing).cloned());
+            }
+        }
+        if !found.is_empty() {
+            tracing::debug!(?found, "liveliness tokens the subscriber had not delivered");
+            self.found.send_if_modified(|live| {
+                let before = live.len();
+                live.extend(found);
+                live.len() != before
+            });
         }
     }
 
