@@ -3,16 +3,23 @@
 //! [`capmesh_core::exchange`] and [`capmesh_core::plan`]; the robot only moves their
 //! messages.
 //!
-//! What a robot declares (key expressions from [`capmesh_protocol::keys`]):
-//! - a queryable on `favor_of(scope, id)` for every scope it listens to: Phase 1 requests
-//!   (asked on `favor(scope)`, every listener's key), answered on that key of its own;
-//! - a queryable on `offer(id)`: job offers (from operators);
-//! - a queryable on `rpc(id)`: what robots say to each other (acceptances, renewals,
-//!   releases, leaves, steps to perform, a subcontract handed over by its own agent), an
-//!   observer's hello;
+//! What a robot declares (key expressions from [`capmesh_protocol::keys`]), four entities
+//! whatever its neighbourhood ([`Robot::declarations`] counts them):
+//! - one queryable on `favor_of(own scope, id)`: Phase 1 requests (an agent asks
+//!   `favor(scope)` on every scope of its neighbourhood, so it reaches every robot whose own
+//!   scope is among them), answered on that key of its own;
+//! - one queryable on `addressed(id)` (`robot/<id>/*/*`) for what is addressed to it, by the
+//!   key's kind chunk: `offer/*`, job offers (from operators); `rpc/<from>`, what robots say
+//!   to each other (acceptances, renewals, releases, leaves, steps to perform, a subcontract
+//!   handed over by its own agent), an observer's hello;
 //! - a subscriber on `body(id)`: its body's pose and battery;
-//! - a liveliness token `alive(id)`, and publications on `status(id)`, `decision(id)` and
-//!   `event(id)`.
+//! - a liveliness token `alive(id)`.
+//!
+//! Its `status(id)`, `decision(id)` and `event(id)` are plain puts (no declared publisher,
+//! so no subscriber interest for the routers to answer). While it works in a team it adds
+//! what the team needs, counted too and gone with the team: the team graph's subscriber,
+//! liveliness subscribers on its agent (a helper) or its helpers (an agent), a subcontract's
+//! decision subscriber.
 //!
 //! # Rooms: a hub with spokes
 //! One robot keeps switching roles, so its rooms are built as zenoh's routing `hat` is:
@@ -21,11 +28,11 @@
 //! the roles and this file; each role imports the hub and never another role.
 //! Following a job offer, the rooms in the order it meets them:
 //! 1. **here**: [`Robot::start`] declares the keys; `handle_offer` takes a `JobOffer` on
-//!    `offer(id)` to the agent;
+//!    `offer(id)` (the `offer` kind of `addressed(id)`) to the agent;
 //! 2. **`agent`**: the robot becomes the agent, recruits in Phase 1 (`agent/recruit`, on its
-//!    own scope), answers with the Phase 1 record, then supervises the committed team
+//!    neighbourhood's scopes), answers with the Phase 1 record, then supervises the committed team
 //!    (`agent/supervise`) while it works through Phases 2 and 3 (`agent/execute`);
-//! 3. **`neighbour`** (every other robot on that scope): answers the favor, is held, joins
+//! 3. **`neighbour`** (every other robot whose own scope was asked): answers the favor, is held, joins
 //!    the team on an acceptance or is released;
 //! 4. **`helper`** (a member): performs the steps its agent hands it, watches its agent.
 //!
@@ -34,9 +41,10 @@
 //! team follows its agent as a helper; a helper whose agent is lost and that is its
 //! successor ([`hub::Succession`]) takes the job over as the agent.
 //!
-//! Every queryable handles at most `Timing::max_in_flight` queries at once (each in a task
-//! of its own); one more is refused at once ([`shed`]) and counted as `overloaded`, so a
-//! burst of requests costs bounded memory and every job offer still gets an answer.
+//! Every kind of query (favors, offers, rpc) is handled at most `Timing::max_in_flight` at
+//! once (each in a task of its own); one more is refused at once ([`shed`]) and counted as
+//! `overloaded`, so a burst of requests costs bounded memory and every job offer still gets
+//! an answer (a burst of rpc does not take the offers' slots).
 
 mod agent;
 mod helper;
@@ -47,7 +55,7 @@ pub use hub::{RobotConfig, RobotError, RobotStats, Scopes, Timing};
 
 use capmesh_protocol::messages::robot_to_observer::RobotState;
 use capmesh_protocol::Message;
-use hub::{declare_error, Hub, Joined};
+use hub::{declare_error, Declared, Hub, Joined};
 use std::sync::Arc;
 use std::time::Instant;
 use zenoh::query::Query;
@@ -57,42 +65,43 @@ use zenoh::Session;
 pub struct Robot {
     hub: Arc<Hub>,
     tasks: Vec<tokio::task::JoinHandle<()>>,
-    _token: zenoh::liveliness::LivelinessToken,
+    _token: (zenoh::liveliness::LivelinessToken, Declared),
 }
 
 impl Robot {
     /// Declares the robot on `session` and starts its handlers.
     pub async fn start(session: Session, cfg: RobotConfig) -> Result<Robot, RobotError> {
-        let hub = Hub::declare(session.clone(), cfg).await?;
+        let hub = Hub::new(session.clone(), cfg);
         let declare = |what: String| declare_error(hub.id(), what);
         let mut tasks = Vec::new();
-        for scope in hub.cfg().scopes.listen.clone() {
-            let key = hub.keys().favor_of(&scope, hub.id());
-            let queryable = session
-                .declare_queryable(&key)
-                .await
-                .map_err(declare(key.clone()))?;
-            tasks.push(serve(&hub, queryable, neighbour::handle_ask));
-        }
-        let rpc_key = hub.keys().rpc_of(hub.id());
-        let rpc = session
-            .declare_queryable(&rpc_key)
+        let favor_key = hub.keys().favor_of(&hub.cfg().scopes.own, hub.id());
+        let favors = session
+            .declare_queryable(&favor_key)
             .await
-            .map_err(declare(rpc_key.clone()))?;
-        tasks.push(serve(&hub, rpc, handle_rpc));
-        let offer_key = hub.keys().offer(hub.id());
-        let offers = session
-            .declare_queryable(&offer_key)
+            .map_err(declare(favor_key.clone()))?;
+        tasks.push(serve(&hub, favors, |_| Some(Kind::Favor)));
+        let addressed_key = hub.keys().addressed(hub.id());
+        let addressed = session
+            .declare_queryable(&addressed_key)
             .await
-            .map_err(declare(offer_key.clone()))?;
-        tasks.push(serve(&hub, offers, handle_offer));
+            .map_err(declare(addressed_key.clone()))?;
+        let keys = hub.keys().clone();
+        tasks.push(serve(&hub, addressed, move |key| {
+            match keys.addressed_kind(key) {
+                Some("offer") => Some(Kind::Offer),
+                Some("rpc") => Some(Kind::Rpc),
+                _ => None,
+            }
+        }));
         let body_key = hub.keys().body(hub.id());
         let bodies = session
             .declare_subscriber(&body_key)
             .await
             .map_err(declare(body_key))?;
         let body_hub = hub.clone();
+        let counted = hub.declared();
         tasks.push(tokio::spawn(async move {
+            let _counted = counted;
             while let Ok(sample) = bodies.recv_async().await {
                 let key = sample.key_expr().as_str().to_string();
                 match body_hub.drops().decode(&key, &sample.payload().to_bytes()) {
@@ -111,12 +120,23 @@ impl Robot {
             .declare_token(&alive_key)
             .await
             .map_err(declare(alive_key))?;
+        let token = (token, hub.declared());
         hub.publish_status().await;
         Ok(Robot {
             hub,
             tasks,
             _token: token,
         })
+    }
+
+    /// How many entities the robot has declared on the mesh right now (queryables,
+    /// subscribers, liveliness tokens and subscribers): 4 when it is not in a team (its
+    /// favor queryable, the queryable of what is addressed to it, its body's subscriber, its
+    /// liveliness token), more while a team it is in works (the team graph's subscriber, the
+    /// liveliness subscribers that watch its agent or helpers), counted as each is declared
+    /// and undeclared. What it publishes is plain puts and declares nothing.
+    pub fn declarations(&self) -> usize {
+        self.hub.declarations()
     }
 
     /// The robot's id.
@@ -180,27 +200,58 @@ impl Robot {
     }
 }
 
+/// What a query asks, by its key: its handler and its own `max_in_flight` slots.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Kind {
+    /// A Phase 1 request on the robot's own scope.
+    Favor,
+    /// A job offer (`offer` under `addressed(id)`).
+    Offer,
+    /// A robot's request or an observer's hello (`rpc` under `addressed(id)`).
+    Rpc,
+}
+
+impl Kind {
+    const ALL: [Kind; 3] = [Kind::Favor, Kind::Offer, Kind::Rpc];
+
+    async fn handle(self, hub: Arc<Hub>, query: Query) {
+        match self {
+            Kind::Favor => neighbour::handle_ask(hub, query).await,
+            Kind::Offer => handle_offer(hub, query).await,
+            Kind::Rpc => handle_rpc(hub, query).await,
+        }
+    }
+}
+
 /// Handles every query of `queryable` in a task of its own, so a slow one (a forward, a job
-/// offer that runs a whole Phase 1) never holds up the next; at most
-/// `Timing::max_in_flight` at once, the rest refused at once ([`shed`]).
-fn serve<F, Fut>(
+/// offer that runs a whole Phase 1) never holds up the next; `kind_of` tells each query's
+/// [`Kind`] from its key (`None`: nothing of the robot's, counted as unexpected). At most
+/// `Timing::max_in_flight` of each kind at once, the rest refused at once ([`shed`]). The
+/// queryable counts in [`Robot::declarations`] while the task runs.
+fn serve(
     hub: &Arc<Hub>,
     queryable: zenoh::query::Queryable<zenoh::handlers::FifoChannelHandler<Query>>,
-    handler: F,
-) -> tokio::task::JoinHandle<()>
-where
-    F: Fn(Arc<Hub>, Query) -> Fut + Send + Copy + 'static,
-    Fut: std::future::Future<Output = ()> + Send + 'static,
-{
+    kind_of: impl Fn(&str) -> Option<Kind> + Send + 'static,
+) -> tokio::task::JoinHandle<()> {
     let hub = hub.clone();
-    let slots = Arc::new(tokio::sync::Semaphore::new(
-        hub.timing().max_in_flight.max(1),
-    ));
+    let counted = hub.declared();
+    let slots = Kind::ALL.map(|_| {
+        Arc::new(tokio::sync::Semaphore::new(
+            hub.timing().max_in_flight.max(1),
+        ))
+    });
     tokio::spawn(async move {
+        let _counted = counted;
         while let Ok(query) = queryable.recv_async().await {
-            match slots.clone().try_acquire_owned() {
+            let Some(kind) = kind_of(query.key_expr().as_str()) else {
+                hub.drops()
+                    .unexpected_kind(query.key_expr().as_str(), "query");
+                continue;
+            };
+            let slot = slots[Kind::ALL.iter().position(|k| *k == kind).unwrap_or(0)].clone();
+            match slot.try_acquire_owned() {
                 Ok(slot) => {
-                    let work = handler(hub.clone(), query);
+                    let work = kind.handle(hub.clone(), query);
                     tokio::spawn(async move {
                         work.await;
                         drop(slot);
@@ -255,7 +306,7 @@ pub async fn run(
     Ok(stats)
 }
 
-/// A job offer on this robot's `offer` key (an operator's: `capmesh inject`, `capmesh sim`):
+/// A job offer on this robot's `offer` key (`offer(id)`, under `addressed(id)`) (an operator's: `capmesh inject`, `capmesh sim`):
 /// the agent's Phase 1, then (in the background) its team's work. A hand-over is not taken
 /// here (it comes from the robot's own agent on `rpc`).
 async fn handle_offer(hub: Arc<Hub>, query: Query) {
@@ -271,7 +322,7 @@ async fn handle_offer(hub: Arc<Hub>, query: Query) {
     }
 }
 
-/// Everything asked on this robot's `rpc` key, each to the room it belongs to; a message
+/// Everything asked on this robot's `rpc` keys (`rpc(id, from)`, under `addressed(id)`), each to the room it belongs to; a message
 /// that speaks for another robot than the one that asked is dropped ([`Hub::decode_proven`]).
 async fn handle_rpc(hub: Arc<Hub>, query: Query) {
     let Some(message) = hub.decode_proven(&query) else {

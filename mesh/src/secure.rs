@@ -17,8 +17,8 @@
 //! | role | may |
 //! |---|---|
 //! | every member | declare subscribers and liveliness subscribers, ask liveliness, on the fleet's keys |
-//! | robot `X` | publish on `robot/X/**` (its team's graph `robot/X/odkg` too, when it is an agent); serve and answer `robot/X/rpc/*`, `robot/X/offer`, `robot/X/act`, `scope/*/favor/X/*` (and `scope/*/raw/X`, `capmesh bench`'s echo); the token `alive/X`; ask as itself, `robot/*/rpc/X` and `scope/*/favor/*/X`, and ask `scope/*/raw/*` and its own `robot/X/act` |
-//! | operator | ask `robot/*/offer` (offer jobs), `robot/*/act`, `world/site`, `world/snapshot` |
+//! | robot `X` | publish on `robot/X/**` (its team's graph `robot/X/odkg` too, when it is an agent); serve and answer `robot/X/*/*` (its one queryable for what is addressed to it: `robot/X/rpc/<from>` and `robot/X/offer/*`), `robot/X/act`, `scope/*/favor/X/*` (and `scope/*/raw/X`, `capmesh bench`'s echo); the token `alive/X`; ask as itself, `robot/*/rpc/X` and `scope/*/favor/*/X`, and ask `scope/*/raw/*` and its own `robot/X/act` |
+//! | operator | ask `robot/*/offer/*` (offer jobs), `robot/*/act`, `world/site`, `world/snapshot` |
 //! | viewer | nothing more: it watches |
 //! | world (physics stub) | serve and answer `robot/*/act`, `world/site`, `world/snapshot`; publish `robot/*/body`, `world/snapshot` |
 //! | router | anything on the fleet's keys (it forwards everyone's traffic and enforces these rules itself) |
@@ -201,7 +201,7 @@ pub fn access_control(fleet: &str, members: &[Member]) -> Value {
                 "operators-ask".into(),
                 &["query"],
                 vec![
-                    format!("{p}/robot/*/offer"),
+                    format!("{p}/robot/*/offer/*"),
                     format!("{p}/robot/*/act"),
                     format!("{p}/world/site"),
                     format!("{p}/world/snapshot"),
@@ -258,9 +258,12 @@ pub fn access_control(fleet: &str, members: &[Member]) -> Value {
             rule(
                 format!("robot-{x}-serve"),
                 &["declare_queryable", "reply"],
+                // One queryable for what is addressed to X (`Keys::addressed`): robots' rpc
+                // on `robot/X/rpc/<from>`, operators' offers on `robot/X/offer/*`. Who may
+                // ask which kind is said by the asking rules (robots: `rpc/<self>` only;
+                // operators: `offer/*`), and the robot dispatches by the kind chunk.
                 vec![
-                    format!("{p}/robot/{x}/rpc/*"),
-                    format!("{p}/robot/{x}/offer"),
+                    format!("{p}/robot/{x}/*/*"),
                     format!("{p}/robot/{x}/act"),
                     format!("{p}/scope/*/favor/{x}/*"),
                     format!("{p}/scope/*/raw/{x}"),
@@ -659,7 +662,13 @@ mod tests {
         assert!(!acl.to_string().contains("team/"), "{acl}");
         assert_eq!(
             rule("operators-ask")["key_exprs"][0],
-            "capmesh/lab/robot/*/offer"
+            "capmesh/lab/robot/*/offer/*"
+        );
+        // One queryable serves what is addressed to a robot; only the asking rules tell an
+        // operator's offer from a robot's rpc.
+        assert_eq!(
+            rule("robot-M1-serve")["key_exprs"][0],
+            "capmesh/lab/robot/M1/*/*"
         );
         // No robot rule lets a robot ask an offer key; the viewer has only the shared ones.
         for r in acl["rules"].as_array().unwrap() {

@@ -24,7 +24,6 @@
 use crate::DropCounter;
 use capmesh_protocol::wire::{self, Message, WireError};
 use std::time::{Duration, Instant};
-use zenoh::handlers::FifoChannelHandler;
 use zenoh::pubsub::Publisher;
 use zenoh::query::{ConsolidationMode, Query, QueryTarget, Reply};
 use zenoh::Session;
@@ -116,7 +115,11 @@ pub async fn publish(publisher: &Publisher<'_>, message: &Message) -> Result<(),
     sent(publisher.key_expr().as_str(), publisher.put(bytes)).await
 }
 
-/// Puts `message` on `key` (no declared publisher).
+/// Puts `message` on `key` (no declared publisher): it declares nothing and sends no
+/// subscriber interest (zenoh 1.10.2, `Session::resolve_put`: the sample goes to the router,
+/// which routes it), with a declared publisher's default settings (congestion control
+/// `Drop`, priority `Data`, reliable, not express). What a robot publishes goes this way, so
+/// a robot costs the router mesh no publisher declarations.
 pub async fn put(session: &Session, key: &str, message: &Message) -> Result<(), SendError> {
     let bytes = encode(message)?;
     sent(key, session.put(key, bytes)).await
@@ -131,22 +134,63 @@ pub async fn call(
     message: &Message,
     timeout: Duration,
 ) -> Result<Replies, SendError> {
+    call_all(
+        session,
+        std::slice::from_ref(&key.to_string()),
+        message,
+        timeout,
+    )
+    .await
+}
+
+/// [`call`] on each of `keys` at once (one `get` per key, each with the same `timeout`), the
+/// replies merged in arrival order; over when every `get` is (an agent's round on the scopes
+/// of its neighbourhood). A key zenoh refuses fails the whole call (the `get`s already asked
+/// end on their own).
+pub async fn call_all(
+    session: &Session,
+    keys: &[String],
+    message: &Message,
+    timeout: Duration,
+) -> Result<Replies, SendError> {
     let bytes = encode(message)?;
     let asked_at = Instant::now();
-    let receiver = session
-        .get(key)
-        .payload(bytes)
-        .target(QueryTarget::All)
-        .consolidation(ConsolidationMode::None)
-        .timeout(timeout)
-        .await
-        .map_err(|e| zenoh_error(key, e))?;
+    let receiver = get_all(session, keys, bytes, timeout).await?;
     Ok(Replies {
         receiver,
-        key: key.to_string(),
+        key: keys.join(" "),
         asked_at,
         timeout,
     })
+}
+
+/// The `get`s of a [`call_all`] with raw `bytes` as the payload (`capmesh bench`'s raw
+/// rounds): every reply of every key, in arrival order, on one channel that closes once
+/// every `get` is over.
+pub async fn get_all(
+    session: &Session,
+    keys: &[String],
+    bytes: Vec<u8>,
+    timeout: Duration,
+) -> Result<tokio::sync::mpsc::UnboundedReceiver<Reply>, SendError> {
+    let (tx, receiver) = tokio::sync::mpsc::unbounded_channel();
+    for key in keys {
+        let tx = tx.clone();
+        // The callback (and its sender) is dropped when zenoh ends the query: the channel
+        // closes once every get is over.
+        session
+            .get(key)
+            .payload(bytes.clone())
+            .target(QueryTarget::All)
+            .consolidation(ConsolidationMode::None)
+            .timeout(timeout)
+            .callback(move |reply| {
+                let _ = tx.send(reply);
+            })
+            .await
+            .map_err(|e| zenoh_error(key, e))?;
+    }
+    Ok(receiver)
 }
 
 /// One reply of a [`call`], decoded or not.
@@ -161,14 +205,14 @@ pub struct Received {
 /// The replies of a [`call`], in arrival order, until the query ends.
 #[derive(Debug)]
 pub struct Replies {
-    receiver: FifoChannelHandler<Reply>,
+    receiver: tokio::sync::mpsc::UnboundedReceiver<Reply>,
     key: String,
     asked_at: Instant,
     timeout: Duration,
 }
 
 impl Replies {
-    /// The key that was asked.
+    /// The key that was asked (the keys, space-separated, of a [`call_all`]).
     pub fn key(&self) -> &str {
         &self.key
     }
@@ -184,9 +228,9 @@ impl Replies {
     pub async fn recv_raw(&mut self) -> Option<Received> {
         let deadline = tokio::time::Instant::from_std(self.asked_at + self.timeout + END_GRACE);
         loop {
-            let reply = match tokio::time::timeout_at(deadline, self.receiver.recv_async()).await {
-                Ok(Ok(reply)) => reply,
-                Ok(Err(_)) | Err(_) => return None,
+            let reply = match tokio::time::timeout_at(deadline, self.receiver.recv()).await {
+                Ok(Some(reply)) => reply,
+                Ok(None) | Err(_) => return None,
             };
             match reply.result() {
                 Ok(sample) => {

@@ -3,13 +3,13 @@
 //!
 //! The floor grows with the fleet so that density stays the same
 //! (`area_per_robot_units2`), and the communication range is the cell size of
-//! [`capmesh_protocol::keys`]' scope grid: a robot hears requests asked in its own cell and
-//! the eight around it, so its neighbourhood is the 3 x 3 cells around it, whatever the
-//! fleet's size.
+//! [`capmesh_protocol::keys`]' scope grid: a robot listens on its own cell and asks its own
+//! cell and the eight around it ([`Scopes::cell`]), so it hears, and is heard by, exactly the
+//! robots of the 3 x 3 cells around it, whatever the fleet's size.
 
 use crate::local_fleet::Member;
 use capmesh_agent::robot::Scopes;
-use capmesh_protocol::keys::{cell_of, cell_scope, listening_scopes};
+use capmesh_protocol::keys::cell_of;
 use capmesh_protocol::RobotSpec;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -73,10 +73,7 @@ pub fn place(robots: Vec<RobotSpec>, layout: &Layout) -> Vec<Member> {
             let (cx, cy) = cell_of(x, y, layout.comm_range_units);
             Member {
                 spec,
-                scopes: Scopes {
-                    ask: cell_scope(cx, cy),
-                    listen: listening_scopes(cx, cy),
-                },
+                scopes: Scopes::cell(cx, cy),
                 pose: [x, y, heading],
             }
         })
@@ -111,7 +108,9 @@ mod tests {
         let side = floor_side_units(30, &Layout::default());
         for m in &a {
             assert!((0.0..side).contains(&m.pose[0]) && (0.0..side).contains(&m.pose[1]));
-            assert!(m.scopes.listen.contains(&m.scopes.ask));
+            assert!(m.scopes.ask.contains(&m.scopes.own));
+            assert_eq!(m.scopes.ask.len(), 9);
+            assert!(m.scopes.hears(&m.scopes));
         }
     }
 }

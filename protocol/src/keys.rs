@@ -2,11 +2,12 @@
 //!
 //! | key expression | kind | carries |
 //! |---|---|---|
-//! | `capmesh/<fleet>/scope/<scope>/favor/<id>/<from>` | queryable of robot `<id>` (`.../favor/<id>/*`), for each scope it listens to; robot `<from>` asks as `.../favor/*/<from>` | favor and capability requests (Phase 1 rounds); the answer comes back on `.../favor/<id>/<from>` |
-//! | `capmesh/<fleet>/robot/<id>/offer` | queryable of robot `<id>` | job offers from operators (`capmesh inject`, `capmesh sim`) |
-//! | `capmesh/<fleet>/robot/<id>/rpc/<from>` | queryable of robot `<id>` (`.../rpc/*`); robot `<from>` asks on its own chunk | what robots say to each other: acceptances, renewals, releases, leaves, steps, a subcontract handed over |
-//! | `capmesh/<fleet>/robot/<id>/status` | publication of robot `<id>` | state, LED, pose, battery |
-//! | `capmesh/<fleet>/robot/<id>/decision` | publication of robot `<id>` | each Phase 1 outcome it reached as an agent |
+//! | `capmesh/<fleet>/scope/<scope>/favor/<id>/<from>` | queryable of robot `<id>` on its own scope (`.../scope/<own>/favor/<id>/*`); robot `<from>` asks as `.../favor/*/<from>` on each scope of its neighbourhood | favor and capability requests (Phase 1 rounds); the answer comes back on `.../favor/<id>/<from>` |
+//! | `capmesh/<fleet>/robot/<id>/offer/*` | robot `<id>`'s one queryable for what is addressed to it (`.../robot/<id>/*/*`, [`Keys::addressed`]), kind chunk `offer` | job offers from operators (`capmesh inject`, `capmesh sim`) |
+//! | `capmesh/<fleet>/robot/<id>/rpc/<from>` | the same queryable (`.../robot/<id>/*/*`), kind chunk `rpc`; robot `<from>` asks on its own chunk | what robots say to each other: acceptances, renewals, releases, leaves, steps, a subcontract handed over |
+//! | `capmesh/<fleet>/robot/<id>/status` | put of robot `<id>` (no declared publisher) | state, LED, pose, battery |
+//! | `capmesh/<fleet>/robot/<id>/decision` | put of robot `<id>` | each Phase 1 outcome it reached as an agent |
+//! | `capmesh/<fleet>/robot/<id>/event` | put of robot `<id>` | favor traffic and actions, for the viewer |
 //! | `capmesh/<fleet>/alive/<id>` | liveliness token of robot `<id>` | presence |
 //! | `capmesh/<fleet>/robot/<id>/act` | queryable of robot `<id>`'s body (physics stub or driver) | actions, answered with their outcome |
 //! | `capmesh/<fleet>/robot/<id>/body` | publication of robot `<id>`'s body | pose, battery, tower, what it holds |
@@ -15,11 +16,20 @@
 //! | `capmesh/<fleet>/robot/<agent>/odkg` | publication of the team's agent | the ODKG updates of `<agent>`'s team |
 //!
 //! *Scopes* are how a favor request reaches only the agent's neighbourhood: a robot answers
-//! requests on the scopes it listens to, and an agent asks on its own scope only. In a
-//! simulation the scopes are cells of a grid as wide as the communication range, and a robot
-//! listens to the 3 x 3 cells around its own, so every robot within range hears the agent
-//! (the router routes the query to those queryables and no others). On a real network the
-//! scope is configured (`"lab"`, say), and whoever listens on it is a neighbour.
+//! requests on one scope, its own, and an agent asks on every scope of its neighbourhood
+//! (one `get` per scope, at once, the answers merged). In a simulation the scopes are cells
+//! of a grid as wide as the communication range: a robot listens on its own cell and asks
+//! the 3 x 3 cells around it ([`neighbourhood`]), so every robot within range hears the agent
+//! (a robot answers an agent exactly when their cells are equal or adjacent; the router
+//! routes each query to the queryables of that cell and no others). Zenoh's key expressions
+//! cannot name three consecutive cells in one chunk, hence one `get` per cell. On a real
+//! network the scope is configured (`"lab"`, say: asked and listened on), and whoever
+//! listens on it is a neighbour.
+//!
+//! So a robot declares one favor queryable, whatever its neighbourhood, and one queryable
+//! for everything addressed to it ([`Keys::addressed`]: the kind chunk, `offer` or `rpc`,
+//! says which; nothing else is asked on `robot/<id>/*/*`); the rest of its traffic is plain
+//! puts, which declare nothing.
 //!
 //! Every key a robot serves or publishes on names the robot, and job offers have a key of
 //! their own: so a fleet's access control can say per robot what it may say (robot X only on
@@ -101,9 +111,27 @@ impl Keys {
     }
 
     /// Where a robot takes job offers (from operators; robots hand a subcontract over on
-    /// [`Keys::rpc`]).
+    /// [`Keys::rpc`]): `.../robot/<robot>/offer/*`, under the robot's [`Keys::addressed`]
+    /// queryable. An offer names no sender (access control lets only operators ask there).
     pub fn offer(&self, robot: &str) -> String {
-        format!("{ROOT}/{}/robot/{robot}/offer", self.fleet)
+        format!("{ROOT}/{}/robot/{robot}/offer/*", self.fleet)
+    }
+
+    /// Everything addressed to `robot`, its one queryable: `.../robot/<robot>/*/*`, the
+    /// kind chunk saying what it is ([`Keys::addressed_kind`]: `offer` or `rpc`). No other
+    /// capmesh key has two chunks after the robot's id.
+    pub fn addressed(&self, robot: &str) -> String {
+        format!("{ROOT}/{}/robot/{robot}/*/*", self.fleet)
+    }
+
+    /// The kind chunk of a key addressed to a robot (`.../robot/<id>/<kind>/<x>`): `offer`,
+    /// `rpc`, or whatever else was asked there; `None` for a key of another shape.
+    pub fn addressed_kind<'k>(&self, key: &'k str) -> Option<&'k str> {
+        let parts: Vec<&str> = self.chunks(key)?.collect();
+        match parts.as_slice() {
+            ["robot", _, kind, _] => Some(*kind),
+            _ => None,
+        }
     }
 
     /// Where robot `from` asks `robot` (acceptances, renewals, releases, leaves, steps,
@@ -113,7 +141,8 @@ impl Keys {
         format!("{ROOT}/{}/robot/{robot}/rpc/{from}", self.fleet)
     }
 
-    /// `robot`'s request/reply endpoint, from anyone (its queryable, `.../rpc/*`).
+    /// `robot`'s request/reply endpoint, from anyone (`.../rpc/*`; the robot's queryable is
+    /// [`Keys::addressed`], which holds it).
     pub fn rpc_of(&self, robot: &str) -> String {
         format!("{ROOT}/{}/robot/{robot}/rpc/*", self.fleet)
     }
@@ -231,14 +260,14 @@ impl Keys {
     }
 
     /// The key robot `me` answers a request asked on `asked` with: the one of its own keys
-    /// the request reaches (`.../robot/<me>/offer`, `.../robot/<me>/rpc/<from>`,
+    /// the request reaches (`.../robot/<me>/offer/<x>`, `.../robot/<me>/rpc/<from>`,
     /// `.../scope/<scope>/favor/<me>/<from>`), never the request's wildcard, so an answer
     /// always names who sent it (what access control checks). `None` for a key of none of
     /// those kinds.
     pub fn answer_key(&self, asked: &str, me: &str) -> Option<String> {
         let parts: Vec<&str> = self.chunks(asked)?.collect();
         match parts.as_slice() {
-            ["robot", _, "offer"] => Some(self.offer(me)),
+            ["robot", _, "offer", x] => Some(format!("{ROOT}/{}/robot/{me}/offer/{x}", self.fleet)),
             ["robot", _, "rpc", from] => Some(self.rpc(me, from)),
             ["scope", scope, "favor", _, from] => Some(self.favor_answer(scope, me, from)),
             _ => None,
@@ -274,8 +303,9 @@ pub fn cell_of(x_units: f64, y_units: f64, cell_units: f64) -> (i64, i64) {
     )
 }
 
-/// The 3 x 3 cells a robot in cell `(cx, cy)` listens to.
-pub fn listening_scopes(cx: i64, cy: i64) -> Vec<String> {
+/// The 3 x 3 cells around cell `(cx, cy)`, its own included: the scopes a robot in that
+/// cell asks (it listens on its own cell only).
+pub fn neighbourhood(cx: i64, cy: i64) -> Vec<String> {
     let mut out = Vec::with_capacity(9);
     for dy in -1..=1 {
         for dx in -1..=1 {
@@ -302,7 +332,17 @@ mod tests {
         assert_eq!(k.sender_of(&answer), Some("S1"));
         assert_eq!(k.sender_of(&k.favor("c3_4", "S1")), Some("S1"));
         assert_eq!(k.robot_of("capmesh/paper/scope/c3_4/favor/M1"), None);
-        assert_eq!(k.offer("M1"), "capmesh/paper/robot/M1/offer");
+        assert_eq!(k.offer("M1"), "capmesh/paper/robot/M1/offer/*");
+        assert_eq!(k.addressed("M1"), "capmesh/paper/robot/M1/*/*");
+        assert_eq!(k.addressed_kind(&k.offer("M1")), Some("offer"));
+        assert_eq!(k.addressed_kind(&k.rpc("M1", "S1")), Some("rpc"));
+        assert_eq!(k.addressed_kind(&k.status("M1")), None);
+        assert_eq!(k.addressed_kind(&k.act("M1")), None);
+        assert_eq!(
+            k.sender_of(&k.offer("M1")),
+            None,
+            "an offer names no sender"
+        );
         assert_eq!(k.rpc("M1", "S1"), "capmesh/paper/robot/M1/rpc/S1");
         assert_eq!(k.rpc_of("M1"), "capmesh/paper/robot/M1/rpc/*");
         assert_eq!(k.sender_of(&k.rpc("M1", "S1")), Some("S1"));
@@ -337,7 +377,7 @@ mod tests {
     fn cells_and_their_neighbourhood() {
         assert_eq!(cell_of(25.0, -0.5, 10.0), (2, -1));
         assert_eq!(cell_scope(2, -1), "c2_m1");
-        let scopes = listening_scopes(0, 0);
+        let scopes = neighbourhood(0, 0);
         assert_eq!(scopes.len(), 9);
         assert!(scopes.contains(&"c0_0".to_string()) && scopes.contains(&"cm1_1".to_string()));
         for s in &scopes {

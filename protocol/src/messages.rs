@@ -368,8 +368,9 @@ pub mod agent_to_neighbour {
         pub budget_ms: u32,
         /// The robots it passed through, agent first.
         pub path: Vec<String>,
-        /// The scopes it was already asked on: a robot whose own scope is among them does
-        /// not forward (its neighbours have heard the request already).
+        /// The scopes it was already asked on (every scope of each round's neighbourhood):
+        /// a robot whose whole neighbourhood is among them does not forward (its neighbours
+        /// have heard the request already).
         pub asked: Vec<String>,
     }
 

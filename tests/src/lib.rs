@@ -41,28 +41,30 @@ pub async fn within_a_minute<T>(what: &str, f: impl Future<Output = T>) -> T {
     within(Duration::from_secs(60), what, f).await
 }
 
-/// A fleet member of `spec` that asks on scope `ask` and answers on `listen`, at the origin.
-pub fn member(spec: &RobotSpec, ask: &str, listen: &[&str]) -> Member {
+/// A fleet member of `spec` that asks on the scopes `ask` and answers on its own scope
+/// `own`, at the origin.
+pub fn member(spec: &RobotSpec, ask: &[&str], own: &str) -> Member {
     Member {
         spec: spec.clone(),
         scopes: Scopes {
-            ask: ask.to_string(),
-            listen: listen.iter().map(|s| s.to_string()).collect(),
+            ask: ask.iter().map(|s| s.to_string()).collect(),
+            own: own.to_string(),
         },
         pose: [0.0, 0.0, 0.0],
     }
 }
 
-/// The paper's robots `[agent, relay, far]` on two scopes, the fleet of the tests of favors
-/// that travel two hops: `agent` asks and listens on `a`; `relay` listens on `a` and `b` and
-/// asks on `b`; `far` is only on `b`, out of the agent's range (a favor reaches it only
-/// through the relay).
+/// The paper's robots `[agent, relay, far]` on three scopes, the fleet of the tests of favors
+/// that travel two hops: `agent` is on `a` and asks `a` and the relay's `r`; `relay` is on
+/// `r` and asks `r` and `b`; `far` is on `b` and asks `b` and `r`. So the agent and the relay
+/// hear each other, the relay and `far` too, and `far` is out of the agent's range (a favor
+/// reaches it only through the relay).
 pub fn two_scope_members([agent, relay, far]: [&str; 3]) -> Vec<Member> {
     let s = paper();
     vec![
-        member(s.robot(agent).unwrap(), "a", &["a"]),
-        member(s.robot(relay).unwrap(), "b", &["a", "b"]),
-        member(s.robot(far).unwrap(), "b", &["b"]),
+        member(s.robot(agent).unwrap(), &["a", "r"], "a"),
+        member(s.robot(relay).unwrap(), &["r", "b"], "r"),
+        member(s.robot(far).unwrap(), &["b", "r"], "b"),
     ]
 }
 
@@ -75,7 +77,7 @@ pub fn paper_fleet_copies(copies: usize) -> Vec<Member> {
         for r in &s.robots {
             let mut spec = r.clone();
             spec.id = format!("{}-{copy}", r.id);
-            members.push(member(&spec, "all", &["all"]));
+            members.push(member(&spec, &["all"], "all"));
         }
     }
     members

@@ -284,7 +284,7 @@ async fn a_router_link_that_claims_another_routers_id_is_refused() {
 
 /// Robot `id` of the paper, asking and answering on one scope, `all`.
 fn member(id: &str) -> Member {
-    capmesh_tests::member(paper().robot(id).unwrap(), "all", &["all"])
+    capmesh_tests::member(paper().robot(id).unwrap(), &["all"], "all")
 }
 
 /// Offer `offer_id` of job2 handed over in M2's name with a guessed token (1): what a

@@ -63,7 +63,8 @@ struct Cli {
     /// The fleet: `capmesh/<fleet>/...` in every key expression.
     #[arg(long, value_name = "NAME", default_value = "capmesh")]
     fleet: String,
-    /// The neighbourhood scope this robot asks on and listens to.
+    /// The neighbourhood scope this robot asks on and listens to (one scope, both: its
+    /// favor queryable and its rounds are on it; `Scopes::single`).
     #[arg(long, value_name = "NAME", default_value = "lab")]
     scope: String,
     /// The robot's body: `none` (served by another process: `capmesh world`, or the
@@ -164,7 +165,7 @@ async fn serve(prepared: Prepared, mut signals: Signals) -> Result<(), Failure> 
     tracing::info!(
         robot = %id,
         fleet = cfg.keys.fleet(),
-        scope = %cfg.scopes.ask,
+        scope = %cfg.scopes.own,
         "opening the zenoh session"
     );
     let session = tokio::select! {

@@ -3,7 +3,7 @@
 //! team in Phase 1, reports the outcome as a [`JobRecord`] ([`lead`]) and hands a committed
 //! team to its supervisor, which runs the team's work to the final record. Its rooms read
 //! in that order, each importing only the ones after it and the hub:
-//! - `agent/recruit`: Phase 1 rounds on the agent's scope, the commit (acceptances,
+//! - `agent/recruit`: Phase 1 rounds on the agent's neighbourhood, the commit (acceptances,
 //!   releases); the one recruiting routine, for the first round and for a replacement;
 //! - `agent/supervise`: the committed team at work: leases, lost helpers and their
 //!   replacement, the hand-over of a subcontract, the final record;

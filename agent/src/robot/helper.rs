@@ -48,7 +48,7 @@ pub(super) async fn handle_perform(hub: Arc<Hub>, query: Query, perform: Perform
 pub(super) async fn watch_agent(hub: &Arc<Hub>, agent: &str, token: u64) -> Option<Succession> {
     let sub = hub.watch_alive(agent).await;
     let tick = Duration::from_millis((hub.timing().lease_ms / 4).clamp(20, 500));
-    let mut gone = !present(hub, agent, sub.as_ref()).await;
+    let mut gone = !present(hub, agent, sub.as_deref()).await;
     let why = loop {
         if gone {
             break format!("{agent} vanished");
@@ -148,7 +148,10 @@ async fn successor(hub: &Hub, lost: &str, graph: &GraphHandle) -> Option<String>
     if !members.iter().any(|m| m == hub.id()) {
         return None;
     }
-    let alive = hub.alive_among(&hub.keys().all_alive()).await?;
+    // Only the team's tokens (its members', the lost agent's): never the whole fleet's.
+    let mut asked = members.clone();
+    asked.push(lost.to_string());
+    let alive = hub.alive_among(&asked).await?;
     if !alive.contains(hub.id()) || alive.contains(lost) {
         return None;
     }

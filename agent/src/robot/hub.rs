@@ -37,7 +37,7 @@ use capmesh_protocol::messages::team::Shared;
 use capmesh_protocol::messages::to_robot::JobOffer;
 use capmesh_protocol::{Message, RobotSpec};
 use std::collections::BTreeSet;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 use zenoh::query::Query;
@@ -50,14 +50,12 @@ pub(super) struct Hub {
     state: Mutex<State>,
     drops: DropCounter,
     next_request: AtomicU64,
-    /// Declared once: a put on a declared publisher costs the router far less than a put
-    /// on a bare key (measured: 4.4 vs 6.5 ms Phase 1 p50 at 1000 robots).
-    status_pub: zenoh::pubsub::Publisher<'static>,
-    decision_pub: zenoh::pubsub::Publisher<'static>,
-    event_pub: zenoh::pubsub::Publisher<'static>,
-    /// Somebody subscribes to this robot's events (zenoh's matching status): events are
-    /// only encoded and sent when someone watches, so they cost Phase 1 nothing otherwise.
-    events_watched: Arc<AtomicBool>,
+    /// What the robot has declared on the mesh right now (queryables, subscribers,
+    /// liveliness tokens and subscribers), counted up by each [`Declared`] and down when it
+    /// drops: [`Hub::declarations`]. Its status, decisions and events are plain puts, which
+    /// declare nothing (a declared publisher sends a subscriber interest that every router
+    /// answers by scanning its subscribers; issue 20).
+    declared: Arc<AtomicUsize>,
     /// Ids of the actions this robot (as an agent) hands out.
     next_action: AtomicU64,
     /// While this robot's team works: where lost helpers are reported.
@@ -97,39 +95,11 @@ pub(super) struct Succession {
 }
 
 impl Hub {
-    /// Declares the robot's publishers on `session` (status, decision, event, and the
-    /// listener that tells whether anyone watches the events).
-    pub async fn declare(session: Session, cfg: RobotConfig) -> Result<Arc<Hub>, RobotError> {
-        let id = cfg.spec.id.clone();
-        let declare = |what: String| declare_error(&id, what);
-        let status_key = cfg.keys.status(&cfg.spec.id);
-        let status_pub = session
-            .declare_publisher(status_key.clone())
-            .await
-            .map_err(declare(status_key))?;
-        let decision_key = cfg.keys.decision(&cfg.spec.id);
-        let decision_pub = session
-            .declare_publisher(decision_key.clone())
-            .await
-            .map_err(declare(decision_key))?;
-        let event_key = cfg.keys.event(&cfg.spec.id);
-        let event_pub = session
-            .declare_publisher(event_key.clone())
-            .await
-            .map_err(declare(event_key.clone()))?;
-        let events_watched = Arc::new(AtomicBool::new(false));
-        let watched = events_watched.clone();
-        event_pub
-            .matching_listener()
-            .callback(move |status| watched.store(status.matching(), Ordering::Relaxed))
-            .background()
-            .await
-            .map_err(declare(format!("matching listener of {event_key}")))?;
-        Ok(Arc::new(Hub {
-            status_pub,
-            decision_pub,
-            event_pub,
-            events_watched,
+    /// The robot's hub on `session` (it declares nothing yet: `Robot::start` declares the
+    /// robot's entities, each counted with [`Hub::declared`]).
+    pub fn new(session: Session, cfg: RobotConfig) -> Arc<Hub> {
+        Arc::new(Hub {
+            declared: Arc::new(AtomicUsize::new(0)),
             next_action: AtomicU64::new(1),
             state: Mutex::new(State::new(&cfg)),
             drops: DropCounter::default(),
@@ -139,7 +109,19 @@ impl Hub {
             next_request: AtomicU64::new(seed_request_ids(&cfg.spec.id)),
             session,
             cfg,
-        }))
+        })
+    }
+
+    /// Counts one entity declared on the mesh while the [`Declared`] lives (keep it with
+    /// the entity: in the task that owns a subscriber, next to a token).
+    pub fn declared(&self) -> Declared {
+        self.declared.fetch_add(1, Ordering::SeqCst);
+        Declared(self.declared.clone())
+    }
+
+    /// How many entities the robot has declared on the mesh now.
+    pub fn declarations(&self) -> usize {
+        self.declared.load(Ordering::SeqCst)
     }
 
     /// The state, locked. Hold the guard briefly and never across an await.
@@ -216,7 +198,8 @@ impl Hub {
 
     pub async fn publish_status(&self) {
         let status = self.status();
-        if let Err(e) = mesh::publish(&self.status_pub, &Message::Status(status)).await {
+        let key = self.keys().status(self.id());
+        if let Err(e) = mesh::put(&self.session, &key, &Message::Status(status)).await {
             tracing::debug!(robot = self.id(), error = %e, "status not published");
         }
     }
@@ -224,7 +207,8 @@ impl Hub {
     /// Publishes a job record on `decision(id)`.
     pub async fn publish_record(&self, record: &JobRecord) {
         let message = Message::JobRecord(record.clone());
-        if let Err(e) = mesh::publish(&self.decision_pub, &message).await {
+        let key = self.keys().decision(self.id());
+        if let Err(e) = mesh::put(&self.session, &key, &message).await {
             tracing::debug!(robot = self.id(), error = %e, "decision not published");
         }
     }
@@ -233,11 +217,9 @@ impl Hub {
         self.state().mode = mode;
     }
 
-    /// Publishes an event for the viewer, when anyone watches.
+    /// Publishes an event for the viewer (a plain put: without a declared publisher the
+    /// robot cannot know whether anyone watches, so the router drops it when nobody does).
     pub async fn event(&self, kind: EventKind, job: &str, peer: Option<&str>, detail: String) {
-        if !self.events_watched.load(Ordering::Relaxed) {
-            return;
-        }
         let event = Event {
             robot: self.id().to_string(),
             job: job.to_string(),
@@ -245,7 +227,8 @@ impl Hub {
             peer: peer.map(str::to_string),
             detail,
         };
-        if let Err(e) = mesh::publish(&self.event_pub, &Message::Event(event)).await {
+        let key = self.keys().event(self.id());
+        if let Err(e) = mesh::put(&self.session, &key, &Message::Event(event)).await {
             tracing::debug!(robot = self.id(), error = %e, "event not published");
         }
     }
@@ -363,7 +346,9 @@ impl Hub {
         let task = match self.session.declare_subscriber(&key).await {
             Ok(sub) => {
                 let (hub, graph, agent) = (self.clone(), graph.clone(), agent.to_string());
+                let counted = self.declared();
                 tokio::spawn(async move {
+                    let _counted = counted;
                     while let Ok(sample) = sub.recv_async().await {
                         let key = sample.key_expr().as_str();
                         match hub.drops.decode(key, &sample.payload().to_bytes()) {
@@ -489,21 +474,34 @@ impl Hub {
     /// True when `robot`'s liveliness token is on the mesh now (a liveliness `get`; false
     /// when nothing answers within `rpc_timeout_ms`).
     pub async fn is_alive(&self, robot: &str) -> bool {
-        self.alive_among(&self.cfg.keys.alive(robot))
+        self.alive_among(&[robot.to_string()])
             .await
             .is_some_and(|alive| alive.contains(robot))
     }
 
-    /// The robots whose liveliness tokens match `key` now ([`mesh::presence::live_now`],
-    /// gathering for `rpc_timeout_ms`); `None` when the liveliness `get` could not be asked.
-    pub async fn alive_among(&self, key: &str) -> Option<BTreeSet<String>> {
+    /// Which of `robots` have their liveliness tokens on the mesh now: one liveliness `get`
+    /// per robot's own key, at once ([`mesh::presence::live_now`], gathering for
+    /// `rpc_timeout_ms`), never one on `alive/*`, which would pull the whole fleet's tokens
+    /// (and cost the router tokens x tokens). `None` when some `get` could not be asked.
+    pub async fn alive_among(&self, robots: &[String]) -> Option<BTreeSet<String>> {
         let timeout = Duration::from_millis(self.cfg.timing.rpc_timeout_ms);
-        mesh::presence::live_now(&self.session, &self.cfg.keys, key, timeout).await
+        let asks =
+            robots.iter().map(|robot| {
+                let key = self.cfg.keys.alive(robot);
+                async move {
+                    mesh::presence::live_now(&self.session, &self.cfg.keys, &key, timeout).await
+                }
+            });
+        let mut alive = BTreeSet::new();
+        for answer in futures_join_all(asks).await {
+            alive.extend(answer?);
+        }
+        Some(alive)
     }
 
     /// Follows `robot`'s liveliness token (with history: a token already there shows as a
     /// first `Put`); `None` (logged) when zenoh refuses.
-    pub async fn watch_alive(&self, robot: &str) -> Option<AliveSubscriber> {
+    pub async fn watch_alive(&self, robot: &str) -> Option<Counted<AliveSubscriber>> {
         let key = self.cfg.keys.alive(robot);
         let declared = self
             .session
@@ -511,7 +509,10 @@ impl Hub {
             .declare_subscriber(&key)
             .history(true);
         match tokio::time::timeout(mesh::SEND_TIMEOUT, declared).await {
-            Ok(Ok(sub)) => Some(sub),
+            Ok(Ok(sub)) => Some(Counted {
+                inner: sub,
+                _declared: self.declared(),
+            }),
             Ok(Err(e)) => {
                 tracing::warn!(robot = self.id(), %key, error = %e, "cannot follow a liveliness token");
                 None
@@ -559,13 +560,21 @@ impl Hub {
         }
     }
 
-    /// One round on this robot's own scope: every answer that arrives before it closes, and
-    /// whether it closed only when `timeout` ran out (someone did not answer).
+    /// One round on the scopes of this robot's neighbourhood (`Scopes::ask`: one `get` per
+    /// scope, at once, within the same `timeout`, the answers merged): every answer that
+    /// arrives before they close, and whether one closed only when `timeout` ran out
+    /// (someone did not answer).
     pub async fn ask_scope(&self, routed: &Routed, timeout: Duration) -> (Vec<Response>, bool) {
-        let key = self.cfg.keys.favor(&self.cfg.scopes.ask, self.id());
+        let keys: Vec<String> = (self.cfg.scopes.ask.iter())
+            .map(|scope| self.cfg.keys.favor(scope, self.id()))
+            .collect();
         let message = Message::Ask(routed.clone());
-        let Some(mut replies) = self.call(&key, &message, timeout).await else {
-            return (Vec::new(), false);
+        let mut replies = match mesh::call_all(&self.session, &keys, &message, timeout).await {
+            Ok(r) => r,
+            Err(e) => {
+                tracing::warn!(robot = self.id(), keys = ?keys, error = %e, "favor round not sent");
+                return (Vec::new(), false);
+            }
         };
         // An answer comes on its answerer's own key (`favor_of`), which access control lets
         // only that robot answer on. One that names another robot is a relay, believed only
@@ -664,6 +673,54 @@ impl Drop for Performing<'_> {
     fn drop(&mut self) {
         self.0.fetch_sub(1, Ordering::SeqCst);
     }
+}
+
+/// An entity declared on the mesh, counted in [`Hub::declarations`] while this lives.
+pub(super) struct Declared(Arc<AtomicUsize>);
+
+impl Drop for Declared {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::SeqCst);
+    }
+}
+
+/// A declared entity with its count ([`Declared`]): it derefs to the entity.
+pub(super) struct Counted<T> {
+    inner: T,
+    _declared: Declared,
+}
+
+impl<T> std::ops::Deref for Counted<T> {
+    type Target = T;
+    fn deref(&self) -> &T {
+        &self.inner
+    }
+}
+
+/// Awaits every future of `futures` at once, their outputs in order.
+async fn futures_join_all<F: std::future::Future>(
+    futures: impl IntoIterator<Item = F>,
+) -> Vec<F::Output> {
+    let mut pinned: Vec<std::pin::Pin<Box<F>>> = futures.into_iter().map(Box::pin).collect();
+    let mut out: Vec<Option<F::Output>> = pinned.iter().map(|_| None).collect();
+    std::future::poll_fn(|cx| {
+        let mut pending = false;
+        for (f, slot) in pinned.iter_mut().zip(out.iter_mut()) {
+            if slot.is_none() {
+                match f.as_mut().poll(cx) {
+                    std::task::Poll::Ready(v) => *slot = Some(v),
+                    std::task::Poll::Pending => pending = true,
+                }
+            }
+        }
+        if pending {
+            std::task::Poll::Pending
+        } else {
+            std::task::Poll::Ready(())
+        }
+    })
+    .await;
+    out.into_iter().flatten().collect()
 }
 
 /// A subscriber to a robot's liveliness token.

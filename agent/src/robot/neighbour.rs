@@ -2,7 +2,8 @@
 //! capability request on a scope it listens to ([`handle_ask`]), is then *held* for that
 //! agent until the agent's round closes plus `hold_ms` ([`hold_for`]; a hold that runs out
 //! frees it: "a timeout approach is used to indicate favor rejection"), forwards a Method 1
-//! request it cannot help with to its own scope while hops are left ([`forward`]), takes an
+//! request it cannot help with to its neighbourhood (the scopes it asks) while hops are left
+//! and some scope of its neighbourhood was not asked yet ([`forward`]), takes an
 //! acceptance into the agent's team ([`handle_accept`]: it tells the dispatcher it
 //! [`Joined`], and the dispatcher has the `helper` watch the agent) or a release out of it
 //! ([`handle_release`]), and renews its membership when the agent says so
@@ -15,7 +16,7 @@
 //! fresh random token that only the asking agent learns (it travels in the answer); an
 //! acceptance or release is believed only when it echoes the token, so a replayed or
 //! forged one changes nothing. With capmesh's chained favor, a Method 1 neighbour that
-//! grants part of `C_req` also asks its own scope for the rest and relays those grants
+//! grants part of `C_req` also asks its neighbourhood for the rest and relays those grants
 //! ([`chain_on`]).
 
 use super::hub::{fresh_token, GraphHandle, Hold, Hub, Joined, Membership, Timing};
@@ -35,7 +36,8 @@ enum Verdict {
     Forward,
 }
 
-/// A Phase 1 request heard on one of this robot's scopes.
+/// A Phase 1 request heard on this robot's own scope (asked by an agent whose neighbourhood
+/// holds it).
 pub(super) async fn handle_ask(hub: Arc<Hub>, query: Query) {
     let started = Instant::now();
     let Some(message) = hub.decode_proven(&query) else {
@@ -56,12 +58,13 @@ pub(super) async fn handle_ask(hub: Arc<Hub>, query: Query) {
     hub.drop_orphan_hold(Some(&agent)).await;
     let me = hub.spec_now();
     // Method 2's wider ring: every robot that hears a capability request with hops left
-    // passes it on to its own scope (unless that scope was asked already) and relays the
+    // passes it on to its neighbourhood (unless every scope of it was asked already:
+    // `Routed::asked` holds every scope asked on the request's way) and relays the
     // configurations it gathers, besides answering for itself. (A Method 1 neighbour
     // forwards only when it cannot help: it judges the favor itself.)
     let relay = matches!(routed.ask, Ask::Capability(_))
         && routed.hops_left > 0
-        && !routed.asked.contains(&hub.cfg().scopes.ask);
+        && !hub.cfg().scopes.not_asked(&routed.asked).is_empty();
     let verdict = {
         let mut s = hub.state();
         s.expire(Instant::now());
@@ -98,7 +101,7 @@ pub(super) async fn handle_ask(hub: Arc<Hub>, query: Query) {
             Verdict::Help(answer, token)
         } else if matches!(routed.ask, Ask::Favor(_))
             && routed.hops_left > 0
-            && !routed.asked.contains(&hub.cfg().scopes.ask)
+            && !hub.cfg().scopes.not_asked(&routed.asked).is_empty()
         {
             Verdict::Forward
         } else {
@@ -107,7 +110,7 @@ pub(super) async fn handle_ask(hub: Arc<Hub>, query: Query) {
     };
     let duplicate = matches!(verdict, Verdict::Decline(DeclineReason::Duplicate));
     if relay && !duplicate {
-        let detail = format!("passes {agent}'s request {request_id} on to its scope");
+        let detail = format!("passes {agent}'s request {request_id} on to its neighbourhood");
         relay_configurations(&hub, &query, routed.clone(), started).await;
         hub.event(EventKind::FavorForwarded, "", Some(&agent), detail)
             .await;
@@ -119,7 +122,7 @@ pub(super) async fn handle_ask(hub: Arc<Hub>, query: Query) {
             let response = Response { answer, token };
             hub.reply(&query, &Message::Answer(response)).await;
             if let Some(rest) = rest {
-                let detail = format!("asks its scope for the rest of {agent}'s C_req");
+                let detail = format!("asks its neighbourhood for the rest of {agent}'s C_req");
                 pass_on(&hub, &query, rest, started, |a| {
                     matches!(a, Answer::Grant(_))
                 })
@@ -206,12 +209,15 @@ fn expire_hold_later(hub: Arc<Hub>, agent: String, token: u64, hold: Duration) {
 
 /// The chained favor to pass on after granting part of `C_req` (capmesh's extension of
 /// Method 1): the request narrowed to what this robot leaves of `C_req`, while hops are left
-/// and its scope was not asked yet.
+/// and some scope of its neighbourhood was not asked yet.
 fn chain_on(hub: &Hub, routed: &Routed, answer: &Answer, me: &RobotSpec) -> Option<Routed> {
     let (Ask::Favor(request), Answer::Grant(grant)) = (&routed.ask, answer) else {
         return None;
     };
-    if !grant.covers_part || routed.hops_left == 0 || routed.asked.contains(&hub.cfg().scopes.ask) {
+    if !grant.covers_part
+        || routed.hops_left == 0
+        || hub.cfg().scopes.not_asked(&routed.asked).is_empty()
+    {
         return None;
     }
     let rest = capmesh_core::passive::residual_request(request, me)?;
@@ -226,7 +232,9 @@ fn help(me: &RobotSpec, routed: &Routed) -> Option<Answer> {
     exchange::answer(&routed.ask, me)
 }
 
-/// Passes a request on to this robot's own scope (one hop fewer, the budget, already bounded
+/// Passes a request on to this robot's neighbourhood (every scope it asks, the robots of the
+/// ones asked already declining it as a duplicate; those not yet in `Routed::asked` are
+/// added; one hop fewer, the budget, already bounded
 /// by this robot's own, less what is spent and a margin for relaying) and relays to the
 /// asker every answer it gathers that `relayed` keeps, with the token of its hold. Nothing is
 /// passed on when too little of the budget is left.
@@ -246,7 +254,8 @@ async fn pass_on(
     routed.hops_left -= 1;
     routed.budget_ms = budget as u32;
     routed.path.push(hub.id().to_string());
-    routed.asked.push(hub.cfg().scopes.ask.clone());
+    let fresh = hub.cfg().scopes.not_asked(&routed.asked);
+    routed.asked.extend(fresh);
     hub.state().stats.forwarded += 1;
     let (answers, _) = hub.ask_scope(&routed, Duration::from_millis(budget)).await;
     for response in answers.into_iter().filter(|r| relayed(&r.answer)) {

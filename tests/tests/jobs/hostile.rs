@@ -92,7 +92,7 @@ async fn hostile_session_during_a_job() {
         .fleet()
         .robots()
         .values()
-        .flat_map(|r| r.scopes().listen.clone())
+        .map(|r| r.scopes().own.clone())
         .collect();
     let forger = within("hostile session", sim.fleet().open_session())
         .await

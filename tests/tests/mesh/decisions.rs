@@ -25,9 +25,9 @@ async fn paper_cases_decide_the_same_on_the_mesh() {
             .iter()
             .map(|r| {
                 if r.id == case.agent || neighbourhood.contains(&r.id.as_str()) {
-                    member(r, "near", &["near"])
+                    member(r, &["near"], "near")
                 } else {
-                    member(r, "far", &["far"])
+                    member(r, &["far"], "far")
                 }
             })
             .collect();
@@ -83,7 +83,7 @@ async fn every_robot_answers_a_late_observer_with_its_status() {
     let s = paper();
     let members = ["M1", "M2", "S1"]
         .iter()
-        .map(|id| member(s.robot(id).unwrap(), "all", &["all"]))
+        .map(|id| member(s.robot(id).unwrap(), &["all"], "all"))
         .collect();
     let fleet = within("start", Fleet::start(members, &options("hello")))
         .await

@@ -10,8 +10,8 @@ use super::*;
 async fn bad_messages_are_dropped_and_counted() {
     let s = paper();
     let members = vec![
-        member(s.robot("M2").unwrap(), "all", &["all"]),
-        member(s.robot("M1").unwrap(), "all", &["all"]),
+        member(s.robot("M2").unwrap(), &["all"], "all"),
+        member(s.robot("M1").unwrap(), &["all"], "all"),
     ];
     let fleet = within("start", Fleet::start(members, &options("bad")))
         .await
@@ -66,11 +66,11 @@ async fn a_forged_budget_cannot_pin_a_robot() {
     let mut opts = options("forged-budget");
     opts.timing.round_timeout_ms = 1_000;
     opts.timing.hold_ms = 300;
-    // M1 can do job2 (it grants and is held); O1 cannot (it forwards to its scope "b",
+    // M1 can do job2 (it grants and is held); O1 cannot (it forwards to its neighbourhood "b",
     // where nobody listens).
     let members = vec![
-        member(s.robot("M1").unwrap(), "all", &["all"]),
-        member(s.robot("O1").unwrap(), "b", &["all"]),
+        member(s.robot("M1").unwrap(), &["all"], "all"),
+        member(s.robot("O1").unwrap(), &["b"], "all"),
     ];
     let fleet = within("start", Fleet::start(members, &opts)).await.unwrap();
     let forger = within("forger", fleet.open_session()).await.unwrap();

@@ -40,7 +40,7 @@ fn options(name: &str) -> FleetOptions {
 
 /// A fleet of the paper's M1 alone (asking and listening on `all`) with `opts`, started.
 async fn m1_alone(opts: &FleetOptions) -> Fleet {
-    let m1 = member(paper().robot("M1").unwrap(), "all", &["all"]);
+    let m1 = member(paper().robot("M1").unwrap(), &["all"], "all");
     within("start", Fleet::start(vec![m1], opts)).await.unwrap()
 }
 
@@ -50,7 +50,7 @@ fn three_ms(work_ms: u64, name: &str) -> (Vec<Member>, FleetOptions) {
     let s = paper();
     let members = ["M2", "M1", "M3"]
         .iter()
-        .map(|id| member(s.robot(id).unwrap(), "all", &["all"]))
+        .map(|id| member(s.robot(id).unwrap(), &["all"], "all"))
         .collect();
     let mut opts = options(name);
     opts.timing.work_ms = work_ms;

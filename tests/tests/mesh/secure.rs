@@ -116,7 +116,7 @@ async fn a_secure_fleet_links_to_no_stranger() {
     let other = certs::temporary("strangers", &ids).unwrap();
     let members = ids
         .iter()
-        .map(|id| member(s.robot(id).unwrap(), "all", &["all"]))
+        .map(|id| member(s.robot(id).unwrap(), &["all"], "all"))
         .collect();
     let fleet = within(
         "start",
@@ -215,13 +215,14 @@ async fn impersonate_m1(
     let reached_m1 = Arc::new(AtomicU64::new(0));
     let mut tasks = Vec::new();
     // A favor asked on `favor/*/<from>` reaches S1's session for its own (allowed) queryable, and
-    // the session hands it to its forged M1 queryable too: only the rpc and offer keys,
-    // which nobody asks S1 on, tell whether a forged declaration got through.
+    // the session hands it to its forged M1 queryable too: only the rpc and offer keys (and
+    // M1's one queryable for both, `addressed`), which nobody asks S1 on, tell whether a forged declaration got through.
     let queryables = [
         (keys.favor_of("all", "M1"), "M1", false),
         (keys.favor_of("all", "S1"), "S1", false),
         (keys.rpc_of("M1"), "M1", true),
         (keys.offer("M1"), "M1", true),
+        (keys.addressed("M1"), "M1", true),
     ];
     for (key, owner, is_m1) in queryables {
         let q = within("forger's queryable", async {
@@ -325,7 +326,7 @@ fn m2_and_o1() -> Vec<Member> {
     let s = paper();
     ["M2", "O1"]
         .iter()
-        .map(|id| member(s.robot(id).unwrap(), "all", &["all"]))
+        .map(|id| member(s.robot(id).unwrap(), &["all"], "all"))
         .collect()
 }
 

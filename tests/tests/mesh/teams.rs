@@ -351,3 +351,32 @@ async fn a_burst_of_200_offers_is_answered() {
     };
     within("stop", fleet.stop()).await;
 }
+
+/// A robot declares four entities on the mesh (issue 20: its favor queryable, the queryable
+/// of what is addressed to it, its body's subscriber, its liveliness token); a team adds
+/// what it needs while it works (the helper watches its agent, the agent its helper) and
+/// takes it away when the job is over.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_robot_declares_four_entities_and_a_team_more_while_it_works() {
+    let (members, opts) = three_ms(2_000, "declarations");
+    let fleet = within("start", Fleet::start(members, &opts)).await.unwrap();
+    let declarations = |id: &str| fleet.robot(id).unwrap().declarations();
+    for id in ["M1", "M2", "M3"] {
+        assert_eq!(declarations(id), 4, "{id}");
+    }
+    job2_to_m2_with_m1(&fleet).await;
+    within("the team's declarations", async {
+        while declarations("M1") <= 4 || declarations("M2") <= 4 {
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    })
+    .await;
+    assert_eq!(declarations("M3"), 4, "not in the team");
+    within("four again after the job", async {
+        while ["M1", "M2"].iter().any(|id| declarations(id) != 4) {
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    })
+    .await;
+    within("stop", fleet.stop()).await;
+}

@@ -1,8 +1,9 @@
 //! The agent's Phase 1: [`recruit`], the one recruiting routine for the first Phase 1 of
-//! a job and for replacing a lost helper. A round ([`phase_one_round`]) asks the agent's own
-//! scope once: a [`Routed`] favor request (Method 1) or capability request (Method 2) built by
-//! the method's [`Exchange`], gathered by one `get` that ends when every queryable has
-//! answered (or the round's budget runs out), and decided by the same [`Exchange`] as
+//! a job and for replacing a lost helper. A round ([`phase_one_round`]) asks the agent's
+//! neighbourhood once: a [`Routed`] favor request (Method 1) or capability request (Method 2)
+//! built by the method's [`Exchange`], gathered by one `get` per scope of the neighbourhood,
+//! at once, which end when every queryable has answered (or the round's budget runs out),
+//! and decided by the same [`Exchange`] as
 //! offline. [`commit`] then sends an acceptance to each chosen helper (echoing the token of
 //! its hold) and releases every other robot that answered with help (with the token of its
 //! hold). It imports only the hub.
@@ -137,13 +138,15 @@ struct Round {
     contended: bool,
 }
 
-/// One favor round: ask the agent's own scope, gather, decide. A member of the team
+/// One favor round: ask the agent's neighbourhood, gather, decide. A member of the team
 /// (`members`) answers without a token: its token is the membership's.
 async fn phase_one_round(hub: &Arc<Hub>, offer: &JobOffer, hops: u8, members: &Answered) -> Round {
     let me = hub.spec_now();
     let request_id = hub.next_request_id();
     let timing = hub.timing();
-    let scope = &hub.cfg().scopes.ask;
+    // The round asks every scope of the neighbourhood and records them in `asked` (a
+    // neighbour whose neighbourhood holds no other scope does not pass the request on).
+    let scope = &hub.cfg().scopes.own;
     let chain = offer.chain || hub.cfg().options.chain;
     let exchange = Exchange::new(offer.method, &me, &offer.job).chained(chain);
     let ask = exchange.request(request_id);
@@ -152,7 +155,7 @@ async fn phase_one_round(hub: &Arc<Hub>, offer: &JobOffer, hops: u8, members: &A
         hops_left: hops,
         budget_ms: timing.round_timeout_ms.min(u64::from(u32::MAX)) as u32,
         path: vec![me.id.clone()],
-        asked: vec![scope.clone()],
+        asked: hub.cfg().scopes.ask.clone(),
     };
     tracing::debug!(robot = %me.id, job = %offer.job.id, request_id, hops, "favor round");
     hub.set_mode(RobotState::SeekingHelp);
@@ -162,7 +165,7 @@ async fn phase_one_round(hub: &Arc<Hub>, offer: &JobOffer, hops: u8, members: &A
         &offer.job.id,
         None,
         format!(
-            "{} asks scope {scope} for {} ({}, request {request_id}, {hops} hop(s))",
+            "{} asks the scopes around {scope} for {} ({}, request {request_id}, {hops} hop(s))",
             me.id, offer.job.id, offer.method
         ),
     )

@@ -206,9 +206,10 @@ async fn do_work(
         .map(Some)
 }
 
-/// The first of `helpers` whose liveliness token is not on the mesh (a liveliness `get`).
+/// The first of `helpers` whose liveliness token is not on the mesh (a liveliness `get` on
+/// each helper's own key).
 async fn first_gone(hub: &Hub, helpers: &[String]) -> Option<String> {
-    let alive = hub.alive_among(&hub.keys().all_alive()).await?;
+    let alive = hub.alive_among(helpers).await?;
     helpers.iter().find(|h| !alive.contains(*h)).cloned()
 }
 
@@ -327,6 +328,7 @@ async fn hand_over(
     };
     let key = hub.keys().decision(&helper);
     let finals = hub.session().declare_subscriber(&key).await;
+    let _finals_counted = finals.is_ok().then(|| hub.declared());
     let (tx, mut lost_rx) = tokio::sync::mpsc::unbounded_channel();
     let watchers = watch_helpers(&hub, std::slice::from_ref(&helper), &tx).await;
     // An offer id of its own: the offer's records stay this robot's (its final record relays

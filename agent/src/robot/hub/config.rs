@@ -65,22 +65,56 @@ impl Default for Timing {
     }
 }
 
-/// Where a robot asks and listens (see [`capmesh_protocol::keys`]).
+/// Where a robot asks and listens (see [`capmesh_protocol::keys`]): it listens on one scope,
+/// its own (one favor queryable), and asks every scope of its neighbourhood (one `get` per
+/// scope, at once). Robot `R` hears agent `A` when `A.ask` holds `R.own` ([`Scopes::hears`]).
+/// On a grid (`capmesh fleet`, `capmesh sim`) `own` is the robot's cell and `ask` the 3 x 3
+/// cells around it ([`Scopes::cell`]); elsewhere one scope is both (`Scopes::single`, the
+/// `capmesh-agent --scope NAME` of a robot's unit).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Scopes {
-    /// The scope its own requests go to.
-    pub ask: String,
-    /// The scopes whose requests it answers.
-    pub listen: Vec<String>,
+    /// The scopes its own requests go to: its neighbourhood (its own scope among them, as a
+    /// rule). A round records them in `Routed::asked`, and a neighbour passes a request on
+    /// (Method 1's forward, Method 2's wider ring, the chained favor) only while some scope
+    /// of its own neighbourhood is not there yet ([`Scopes::not_asked`]).
+    pub ask: Vec<String>,
+    /// The one scope whose requests it answers, its own (its one favor queryable).
+    pub own: String,
 }
 
 impl Scopes {
     /// One scope for everything: every robot on the network is a neighbour.
     pub fn single(name: &str) -> Self {
         Self {
-            ask: name.to_string(),
-            listen: vec![name.to_string()],
+            ask: vec![name.to_string()],
+            own: name.to_string(),
         }
+    }
+
+    /// A robot in grid cell `(cx, cy)`: it listens on its cell and asks the 3 x 3 cells
+    /// around it ([`capmesh_protocol::keys::neighbourhood`]).
+    pub fn cell(cx: i64, cy: i64) -> Self {
+        Self {
+            ask: capmesh_protocol::keys::neighbourhood(cx, cy),
+            own: capmesh_protocol::keys::cell_scope(cx, cy),
+        }
+    }
+
+    /// The scopes of its neighbourhood that `asked` (a request's `Routed::asked`) does not
+    /// hold yet: empty when every robot it would reach was asked already on the request's
+    /// way. On a grid a neighbour in cell `f` of an agent in cell `a` finds some exactly when
+    /// `f != a`, as when each round recorded only its centre.
+    pub fn not_asked(&self, asked: &[String]) -> Vec<String> {
+        (self.ask.iter())
+            .filter(|s| !asked.contains(s))
+            .cloned()
+            .collect()
+    }
+
+    /// True when a robot with these scopes answers the requests of `asker` (they reach its
+    /// own scope).
+    pub fn hears(&self, asker: &Scopes) -> bool {
+        asker.ask.contains(&self.own)
     }
 }
 

@@ -1,17 +1,19 @@
 //! Which robots `capmesh bench phase1` offers its job to, and how many hear each of them.
 
 use crate::local_fleet::Member;
+use capmesh_agent::robot::Scopes;
 use capmesh_core::{decide, DecideOptions};
 use capmesh_protocol::{JobSpec, Method, RobotSpec};
 use rand::rngs::StdRng;
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 
-/// Robots that listen on `scope`, the one asking excluded.
-pub fn listeners(members: &[Member], scope: &str, asking: &str) -> usize {
+/// Robots that hear a robot of `asker`'s scopes (their own scope is one it asks), the one
+/// asking excluded.
+pub fn listeners(members: &[Member], asker: &Scopes, asking: &str) -> usize {
     members
         .iter()
-        .filter(|m| m.spec.id != asking && m.scopes.listen.iter().any(|s| s == scope))
+        .filter(|m| m.spec.id != asking && m.scopes.hears(asker))
         .count()
 }
 
@@ -19,7 +21,7 @@ pub fn listeners(members: &[Member], scope: &str, asking: &str) -> usize {
 /// robots could do the job alone, those (so every sample ends in a committed team, solo at
 /// worst, unless the messaging fails: the figures of job2 and the like measure the same
 /// thing as ever). When none could (assembly and subcontract jobs: job1, job3c, job5), every
-/// idle robot whose neighbourhood (the robots listening on its scope) makes the job
+/// idle robot whose neighbourhood (the robots whose own scope it asks) makes the job
 /// feasible offline, so Phase 1 includes recruiting and accepting every helper of the team.
 pub fn agents(
     members: &[Member],
@@ -50,7 +52,7 @@ pub fn agents(
             .filter(|m| {
                 let hood: Vec<&RobotSpec> = members
                     .iter()
-                    .filter(|n| n.spec.id != m.spec.id && n.scopes.listen.contains(&m.scopes.ask))
+                    .filter(|n| n.spec.id != m.spec.id && n.scopes.hears(&m.scopes))
                     .map(|n| &n.spec)
                     .collect();
                 feasible(m, &hood)

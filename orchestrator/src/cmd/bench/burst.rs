@@ -67,10 +67,7 @@ pub async fn run(args: BurstArgs) -> Result<()> {
             }
             Member {
                 spec,
-                scopes: Scopes {
-                    ask: "all".into(),
-                    listen: vec!["all".into()],
-                },
+                scopes: Scopes::single("all"),
                 pose: [0.0; 3],
             }
         })

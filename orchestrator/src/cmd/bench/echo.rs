@@ -1,11 +1,12 @@
 //! The raw round `capmesh bench phase1` times beside Phase 1: one `get` on
-//! `Keys::raw(ask scope)` that every robot listening on that scope answers at once with its
-//! id ([`Echo`] says how), the floor for one broadcast and one reply round.
+//! `Keys::raw(scope)` per scope the agent asks (at once, as a favor round), that every robot
+//! whose own scope it is answers at once with its id ([`Echo`] says how), the floor for one
+//! broadcast and one reply round.
 
 use crate::local_fleet::Fleet;
 use anyhow::{anyhow, Result};
 use std::time::{Duration, Instant};
-use zenoh::query::{ConsolidationMode, QueryTarget, Queryable};
+use zenoh::query::Queryable;
 use zenoh::{Session, Wait};
 
 /// What a raw round's request carries: about the size of a favor request.
@@ -54,15 +55,15 @@ impl Drop for Echoes {
     }
 }
 
-/// On every robot's session, one queryable on `Keys::raw_of(scope, id)` per scope it listens
-/// to (asked on `Keys::raw(scope)`), answering the robot's id on that key.
+/// On every robot's session, one queryable on `Keys::raw_of(own scope, id)` (asked on
+/// `Keys::raw(scope)`), answering the robot's id on that key.
 pub async fn declare_echoes(fleet: &Fleet, echo: Echo) -> Result<Echoes> {
     let mut echoes = Echoes {
         callbacks: Vec::new(),
         tasks: Vec::new(),
     };
     for robot in fleet.robots().values() {
-        for scope in &robot.scopes().listen {
+        for scope in [&robot.scopes().own] {
             // Each echo declares and answers on its own key, as a robot's favor queryable.
             let key = fleet.keys().raw_of(scope, robot.id());
             let reply_key = key.clone();
@@ -110,20 +111,17 @@ pub async fn declare_echoes(fleet: &Fleet, echo: Echo) -> Result<Echoes> {
     Ok(echoes)
 }
 
-/// One raw round: a `get` to every echo on `key`; the time until the last reply (zenoh's
-/// final reply) and how many robots other than `me` answered.
-pub async fn raw_round(session: &Session, key: &str, me: &str) -> Result<(f64, usize)> {
+/// One raw round: a `get` to every echo on each of `keys` (at once); the time until the
+/// last reply (zenoh's final reply of the last `get`) and how many robots other than `me`
+/// answered.
+pub async fn raw_round(session: &Session, keys: &[String], me: &str) -> Result<(f64, usize)> {
     let started = Instant::now();
-    let replies = session
-        .get(key)
-        .payload(vec![0u8; RAW_REQUEST_BYTES])
-        .target(QueryTarget::All)
-        .consolidation(ConsolidationMode::None)
-        .timeout(RAW_TIMEOUT)
+    let bytes = vec![0u8; RAW_REQUEST_BYTES];
+    let mut replies = capmesh_mesh::get_all(session, keys, bytes, RAW_TIMEOUT)
         .await
-        .map_err(|e| anyhow!("raw round on {key}: {e}"))?;
+        .map_err(|e| anyhow!("raw round: {e}"))?;
     let mut answered = 0;
-    while let Ok(reply) = replies.recv_async().await {
+    while let Some(reply) = replies.recv().await {
         if let Ok(sample) = reply.result() {
             if sample.payload().to_bytes().as_ref() != me.as_bytes() {
                 answered += 1;

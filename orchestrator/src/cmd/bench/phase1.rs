@@ -4,8 +4,8 @@
 //! an agent, timed from the job received to the team committed (acceptances included, the
 //! agent's own `phase1_ms`). In the same run, after each Phase 1 sample, it times a *raw*
 //! round from the same agent's session over the same neighbours: one `get` on
-//! `Keys::raw(ask scope)` (all queryables, no consolidation) that every robot listening on
-//! that scope answers at once with its id, from a zenoh callback. That raw round is the floor
+//! `Keys::raw(scope)` per scope the agent asks, at once (all queryables, no consolidation),
+//! that every robot whose own scope it is answers at once with its id, from a zenoh callback. That raw round is the floor
 //! for one broadcast and one reply round on this machine; Phase 1 needs that round plus the
 //! acceptances, so it cannot beat it and should not be far above it.
 //!
@@ -29,6 +29,7 @@ use super::summary::{memory_mb, round3, summarize};
 use crate::local_fleet::{Fleet, FleetOptions, Member};
 use crate::placement::{self, Layout};
 use anyhow::{anyhow, bail, Context, Result};
+use capmesh_agent::robot::Scopes;
 use capmesh_agent::spec;
 use capmesh_protocol::messages::robot_to_observer::{JobRecord, JobStatus, RobotState};
 use capmesh_protocol::{wire, JobSpec, Message, Method};
@@ -164,8 +165,10 @@ async fn rounds(
         let robot = fleet
             .robot(agent)
             .with_context(|| format!("robot {agent} is not running"))?;
-        let key = fleet.keys().raw(&robot.scopes().ask);
-        let raw = raw_round(robot.session(), &key, agent).await;
+        let keys: Vec<String> = (robot.scopes().ask.iter())
+            .map(|scope| fleet.keys().raw(scope))
+            .collect();
+        let raw = raw_round(robot.session(), &keys, agent).await;
 
         if !timed {
             bar.inc(1);
@@ -434,13 +437,13 @@ pub async fn run(args: Phase1Args) -> Result<()> {
             job.id
         );
     }
-    let ask_scope: BTreeMap<String, String> = members
+    let scopes: BTreeMap<String, Scopes> = members
         .iter()
-        .map(|m| (m.spec.id.clone(), m.scopes.ask.clone()))
+        .map(|m| (m.spec.id.clone(), m.scopes.clone()))
         .collect();
     let neighbours: BTreeMap<String, usize> = agents
         .iter()
-        .map(|a| (a.clone(), listeners(&members, &ask_scope[a], a)))
+        .map(|a| (a.clone(), listeners(&members, &scopes[a], a)))
         .collect();
 
     let bar = progress((args.warmup + args.rounds) as u64, args.json);

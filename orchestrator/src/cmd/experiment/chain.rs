@@ -115,7 +115,7 @@ fn floor_fleet(name: &str, members: Vec<Member>) -> Fleet {
             members
                 .iter()
                 .enumerate()
-                .filter(|&(j, n)| j != i && n.scopes.listen.contains(&m.scopes.ask))
+                .filter(|&(j, n)| j != i && n.scopes.hears(&m.scopes))
                 .map(|(j, _)| j)
                 .collect()
         })
