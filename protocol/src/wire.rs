@@ -10,7 +10,11 @@ use crate::messages::{
 };
 use serde::{Deserialize, Serialize};
 
-/// Bumped on every incompatible change of [`Message`].
+/// Bumped on every incompatible change of [`Message`]'s encoding, not of the key layout.
+/// Issue 20 (a lean robot: offers on `robot/<id>/offer/*`, favor rounds asked on every scope
+/// of the neighbourhood, `Routed::asked` holding every scope asked) changed keys only: the
+/// messages encode as before, and a robot of an older layout cannot reach a newer one
+/// anyway (their keys do not meet), so the version stays, and so do the fuzz corpus's bytes.
 pub const PROTOCOL_VERSION: u16 = 5;
 
 /// The first two bytes of every capmesh message.

@@ -4,9 +4,10 @@
 //! events for the viewer, its job records, the team graph it follows and shares, the
 //! actions of its own body ([`Hub::perform`]: the agent's own steps and a helper's alike),
 //! and the request/reply calls it makes (its `rpc` to another robot, which takes only the
-//! reply of the kind and sender it expects; its round on a scope). The roles above it
+//! reply of the kind and sender it expects; its round on the scopes of its neighbourhood),
+//! and the count of what the robot declares on the mesh ([`Hub::declared`]). The roles above it
 //! (`neighbour`, `helper`, `agent`) go through this API and never through each other; none
-//! touches the session, the publishers or the counters directly. The contracts between the
+//! touches the session or the counters directly. The contracts between the
 //! roles and the dispatcher (`robot.rs`) live here too: [`Lost`], [`Joined`],
 //! [`Succession`].
 //!

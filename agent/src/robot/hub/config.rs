@@ -41,7 +41,7 @@ pub struct Timing {
     /// for this long (the agent renews every quarter of it, and every step it hands the
     /// helper renews it too).
     pub lease_ms: u64,
-    /// The most queries of one key (a scope's favor requests, the robot's `rpc`) handled at
+    /// The most queries of one kind (favor requests, job offers, the robot's `rpc`) handled at
     /// once; more are answered at once with a refusal (a job offer: a failed record naming
     /// the overload; a favor request: a `Busy` decline) and counted as `overloaded`.
     pub max_in_flight: usize,
