@@ -181,3 +181,41 @@ pub(crate) fn declare_error(
         message: e.to_string(),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::Scopes;
+
+    /// On a grid, listening on one's own cell and asking the 3 x 3 around it gives the same
+    /// neighbours as listening on the 3 x 3 and asking one's own cell (the layout before
+    /// issue 20): a robot hears an agent exactly when their cells are equal or adjacent. And
+    /// a neighbour passes a request on exactly when its cell is not the agent's (before:
+    /// when its own cell was not asked yet).
+    #[test]
+    fn a_grid_robot_hears_the_same_neighbours_and_forwards_as_before() {
+        let cells: Vec<(i64, i64)> = (-3..=3)
+            .flat_map(|x| (-3..=3).map(move |y| (x, y)))
+            .collect();
+        for &(ax, ay) in &cells {
+            let agent = Scopes::cell(ax, ay);
+            for &(rx, ry) in &cells {
+                let robot = Scopes::cell(rx, ry);
+                let adjacent = (ax - rx).abs() <= 1 && (ay - ry).abs() <= 1;
+                assert_eq!(
+                    robot.hears(&agent),
+                    adjacent,
+                    "{:?} {:?}",
+                    (ax, ay),
+                    (rx, ry)
+                );
+                if adjacent {
+                    let forwards = !robot.not_asked(&agent.ask).is_empty();
+                    assert_eq!(forwards, (rx, ry) != (ax, ay));
+                }
+            }
+        }
+        let lab = Scopes::single("lab");
+        assert!(lab.hears(&lab));
+        assert!(lab.not_asked(&lab.ask).is_empty());
+    }
+}
