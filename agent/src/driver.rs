@@ -4,16 +4,17 @@
 //! the same ones in a simulation, `capmesh world` across processes):
 //! - `capmesh/<fleet>/robot/<id>/act`: an [`Act`] to perform, answered with an [`Outcome`]
 //!   once the action is over;
-//! - `capmesh/<fleet>/robot/<id>/body`: [`Body`] publications (pose, battery, tower, what
-//!   it holds); the robot takes its battery from them.
+//! - `capmesh/<fleet>/robot/<id>/body/<id>`: [`Body`] reports (pose, battery, tower, what
+//!   it holds), told to the robot's addressed queryable ([`capmesh_mesh::tell`]); the robot
+//!   takes its battery from them.
 //!
 //! Wiring a real robot is writing a [`Driver`]: [`Driver::perform`] does one [`Command`] with
 //! the motors and sensors and returns when it is over (what a `Detect` saw, or why it
 //! failed), and [`Driver::body`] says where the body is now. [`serve`] does the rest: the
-//! queryable and the publisher, decoding and checking every `Act` (one for another robot, or
+//! queryable and the body reports, decoding and checking every `Act` (one for another robot, or
 //! bytes that are not one, never reach the driver), `Report` answered from [`Driver::body`]
 //! without a call to `perform`, each action bounded by [`DriverOptions::action_timeout`],
-//! the outcome's clock, and the body published after every action and every
+//! the outcome's clock, and the body told after every action and every
 //! [`DriverOptions::body_every`] (so a robot that starts after its driver learns its
 //! battery). Actions run one at a time, in the order they arrive; a query that comes while
 //! one runs waits for it.
@@ -108,8 +109,8 @@ pub struct DriverStats {
     pub misaddressed: u64,
     /// Queries that were not an `Act` (not answered).
     pub dropped: u64,
-    /// Body messages published.
-    pub bodies_published: u64,
+    /// Body reports told to the robot.
+    pub bodies_told: u64,
 }
 
 /// A driver on the mesh; [`DriverService::stop`] takes it off.
@@ -133,6 +134,9 @@ impl DriverService {
 }
 
 const DECLARE_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// How long a body report may wait for the robot's queryable to take it.
+const BODY_TELL_TIMEOUT: Duration = Duration::from_secs(5);
 
 /// Serves `driver` as robot `robot`'s body on `session` (see the module documentation).
 pub async fn serve<D: Driver>(
@@ -161,25 +165,7 @@ pub async fn serve<D: Driver>(
                 ))
             }
         };
-    let body_key = keys.body(robot);
-    let publisher =
-        match tokio::time::timeout(DECLARE_TIMEOUT, session.declare_publisher(body_key.clone()))
-            .await
-        {
-            Ok(Ok(p)) => p,
-            Ok(Err(e)) => {
-                return Err(declare_error(
-                    format!("publisher {body_key}"),
-                    e.to_string(),
-                ))
-            }
-            Err(_) => {
-                return Err(declare_error(
-                    format!("publisher {body_key}"),
-                    "timed out".into(),
-                ))
-            }
-        };
+    let body_key = keys.body(robot, robot);
     let stats = Arc::new(Mutex::new(DriverStats::default()));
     let count = {
         let stats = stats.clone();
@@ -188,6 +174,7 @@ pub async fn serve<D: Driver>(
     let robot = robot.to_string();
     let started = Instant::now();
     let drops = capmesh_mesh::DropCounter::default();
+    let session = session.clone();
     let task = tokio::spawn(async move {
         let mut tick = tokio::time::interval(options.body_every.max(Duration::from_millis(10)));
         loop {
@@ -197,9 +184,9 @@ pub async fn serve<D: Driver>(
                     Err(_) => break,
                 },
                 _ = tick.tick() => {
-                    let published = capmesh_mesh::publish(&publisher, &Message::Body(driver.body())).await;
-                    if published.is_ok() {
-                        count(&|s| s.bodies_published += 1);
+                    let told = capmesh_mesh::tell(&session, &body_key, &Message::Body(driver.body()), BODY_TELL_TIMEOUT).await;
+                    if told.is_ok() {
+                        count(&|s| s.bodies_told += 1);
                     }
                     continue;
                 }
@@ -279,11 +266,16 @@ pub async fn serve<D: Driver>(
                 tracing::warn!(robot = %robot, error = %e, "driver: outcome not sent");
             }
             if is_action
-                && capmesh_mesh::publish(&publisher, &Message::Body(driver.body()))
-                    .await
-                    .is_ok()
+                && capmesh_mesh::tell(
+                    &session,
+                    &body_key,
+                    &Message::Body(driver.body()),
+                    BODY_TELL_TIMEOUT,
+                )
+                .await
+                .is_ok()
             {
-                count(&|s| s.bodies_published += 1);
+                count(&|s| s.bodies_told += 1);
             }
         }
     });
@@ -480,7 +472,11 @@ mod tests {
             let spec = crate::spec::load_robot(&path).unwrap();
             let mut driver = DryRun::new(&spec, [1.0, 1.0, 0.0]);
             driver.time_scale = 20.0;
-            let bodies = session.declare_subscriber(keys.body("S1")).await.unwrap();
+            // S1's body reports, as S1's addressed queryable takes them.
+            let bodies = session
+                .declare_queryable(keys.body("S1", "S1"))
+                .await
+                .unwrap();
             let service = serve(&session, &keys, "S1", driver, DriverOptions::default())
                 .await
                 .unwrap();
@@ -501,11 +497,12 @@ mod tests {
             // The body after the move is published (the first publication is the tick's at
             // start).
             let moved = loop {
-                let sample = tokio::time::timeout(Duration::from_secs(5), bodies.recv_async())
+                let query = tokio::time::timeout(Duration::from_secs(5), bodies.recv_async())
                     .await
-                    .expect("a body publication")
+                    .expect("a body report")
                     .unwrap();
-                match capmesh_protocol::decode(&sample.payload().to_bytes()).unwrap() {
+                let bytes = query.payload().map(|p| p.to_bytes().into_owned());
+                match capmesh_protocol::decode(&bytes.unwrap_or_default()).unwrap() {
                     Message::Body(b) if b.pose[0] > 1.0 => break b,
                     Message::Body(_) => continue,
                     other => panic!("not a body: {other:?}"),
@@ -557,7 +554,7 @@ mod tests {
                 ),
                 (5, 2, 1, 1, 1)
             );
-            assert!(stats.bodies_published >= 5, "{stats:?}");
+            assert!(stats.bodies_told >= 5, "{stats:?}");
             service.stop().await;
             let _ = session.close().await;
         };

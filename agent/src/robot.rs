@@ -11,15 +11,16 @@
 //! - one queryable on `addressed(id)` (`robot/<id>/*/*`) for what is addressed to it, by the
 //!   key's kind chunk: `offer/*`, job offers (from operators); `rpc/<from>`, what robots say
 //!   to each other (acceptances, renewals, releases, leaves, steps to perform, a subcontract
-//!   handed over by its own agent), an observer's hello;
-//! - a subscriber on `body(id)`: its body's pose and battery;
+//!   handed over by its own agent), an observer's hello; `body/<from>`, its body's pose and
+//!   battery (told by the physics stub or its driver, taken in order);
+//! - one publisher on `telemetry(id)`: its status and events, which zenoh sends only when
+//!   someone subscribes;
 //! - a liveliness token `alive(id)`.
 //!
-//! Its `status(id)`, `decision(id)` and `event(id)` are plain puts (no declared publisher,
-//! so no subscriber interest for the routers to answer). While it works in a team it adds
-//! what the team needs, counted too and gone with the team: the team graph's subscriber,
-//! liveliness subscribers on its agent (a helper) or its helpers (an agent), a subcontract's
-//! decision subscriber.
+//! Its `decision(id)` is a plain put (an operator always waits for it). While it works in a
+//! team it adds what the team needs, counted too and gone with the team: the team graph's
+//! subscriber, liveliness subscribers on its agent (a helper) or its helpers (an agent), a
+//! subcontract's decision subscriber.
 //!
 //! # Rooms: a hub with spokes
 //! One robot keeps switching roles, so its rooms are built as zenoh's routing `hat` is:
@@ -71,7 +72,7 @@ pub struct Robot {
 impl Robot {
     /// Declares the robot on `session` and starts its handlers.
     pub async fn start(session: Session, cfg: RobotConfig) -> Result<Robot, RobotError> {
-        let hub = Hub::new(session.clone(), cfg);
+        let hub = Hub::new(session.clone(), cfg).await?;
         let declare = |what: String| declare_error(hub.id(), what);
         let mut tasks = Vec::new();
         let favor_key = hub.keys().favor_of(&hub.cfg().scopes.own, hub.id());
@@ -90,28 +91,8 @@ impl Robot {
             match keys.addressed_kind(key) {
                 Some("offer") => Some(Kind::Offer),
                 Some("rpc") => Some(Kind::Rpc),
+                Some("body") => Some(Kind::Body),
                 _ => None,
-            }
-        }));
-        let body_key = hub.keys().body(hub.id());
-        let bodies = session
-            .declare_subscriber(&body_key)
-            .await
-            .map_err(declare(body_key))?;
-        let body_hub = hub.clone();
-        let counted = hub.declared();
-        tasks.push(tokio::spawn(async move {
-            let _counted = counted;
-            while let Ok(sample) = bodies.recv_async().await {
-                let key = sample.key_expr().as_str().to_string();
-                match body_hub.drops().decode(&key, &sample.payload().to_bytes()) {
-                    Some(Message::Body(body)) if body.robot == body_hub.id() => {
-                        body_hub.take_body(&body);
-                        body_hub.set_battery(body.battery_pct).await;
-                    }
-                    Some(other) => body_hub.drops().unexpected(&key, &other),
-                    None => {}
-                }
             }
         }));
         let alive_key = hub.keys().alive(hub.id());
@@ -129,12 +110,12 @@ impl Robot {
         })
     }
 
-    /// How many entities the robot has declared on the mesh right now (queryables,
-    /// subscribers, liveliness tokens and subscribers): 4 when it is not in a team (its
-    /// favor queryable, the queryable of what is addressed to it, its body's subscriber, its
-    /// liveliness token), more while a team it is in works (the team graph's subscriber, the
-    /// liveliness subscribers that watch its agent or helpers), counted as each is declared
-    /// and undeclared. What it publishes is plain puts and declares nothing.
+    /// How many entities the robot has declared on the mesh right now (queryables, its
+    /// publisher, subscribers, liveliness tokens and subscribers): 4 when it is not in a team
+    /// (its favor queryable, the queryable of what is addressed to it, its telemetry
+    /// publisher, its liveliness token), more while a team it is in works (the team graph's
+    /// subscriber, the liveliness subscribers that watch its agent or helpers), counted as
+    /// each is declared and undeclared. Its decisions are plain puts and declare nothing.
     pub fn declarations(&self) -> usize {
         self.hub.declarations()
     }
@@ -209,16 +190,20 @@ enum Kind {
     Offer,
     /// A robot's request or an observer's hello (`rpc` under `addressed(id)`).
     Rpc,
+    /// Its body's state, from the physics stub or its driver (`body` under
+    /// `addressed(id)`): taken in the order it comes, before the next query.
+    Body,
 }
 
 impl Kind {
-    const ALL: [Kind; 3] = [Kind::Favor, Kind::Offer, Kind::Rpc];
+    const ALL: [Kind; 4] = [Kind::Favor, Kind::Offer, Kind::Rpc, Kind::Body];
 
     async fn handle(self, hub: Arc<Hub>, query: Query) {
         match self {
             Kind::Favor => neighbour::handle_ask(hub, query).await,
             Kind::Offer => handle_offer(hub, query).await,
             Kind::Rpc => handle_rpc(hub, query).await,
+            Kind::Body => take_body(&hub, &query).await,
         }
     }
 }
@@ -248,6 +233,11 @@ fn serve(
                     .unexpected_kind(query.key_expr().as_str(), "query");
                 continue;
             };
+            if kind == Kind::Body {
+                // In order, before the next query: a body's reports overwrite each other.
+                take_body(&hub, &query).await;
+                continue;
+            }
             let slot = slots[Kind::ALL.iter().position(|k| *k == kind).unwrap_or(0)].clone();
             match slot.try_acquire_owned() {
                 Ok(slot) => {
@@ -304,6 +294,20 @@ pub async fn run(
     let stats = robot.stats();
     robot.stop().await;
     Ok(stats)
+}
+
+/// Its body's state, asked on `body(id, from)` by the physics stub or its driver: the pose
+/// and battery taken, nothing answered (the query ends when it is dropped).
+async fn take_body(hub: &Arc<Hub>, query: &Query) {
+    let key = query.key_expr().as_str();
+    match hub.decode(query) {
+        Some(Message::Body(body)) if body.robot == hub.id() => {
+            hub.take_body(&body);
+            hub.set_battery(body.battery_pct).await;
+        }
+        Some(other) => hub.drops().unexpected(key, &other),
+        None => {}
+    }
 }
 
 /// A job offer on this robot's `offer` key (`offer(id)`, under `addressed(id)`) (an operator's: `capmesh inject`, `capmesh sim`):

@@ -28,8 +28,8 @@ pub mod secure;
 mod send;
 
 pub use send::{
-    call, call_all, encode, get_all, publish, put, reply, reply_on, Received, Replies, SendError,
-    SEND_TIMEOUT,
+    call, call_all, encode, get_all, publish, put, reply, reply_on, tell, Received, Replies,
+    SendError, SEND_TIMEOUT,
 };
 
 use capmesh_protocol::wire::{self, Message, WireError};

@@ -17,10 +17,10 @@
 //! | role | may |
 //! |---|---|
 //! | every member | declare subscribers and liveliness subscribers, ask liveliness, on the fleet's keys |
-//! | robot `X` | publish on `robot/X/**` (its team's graph `robot/X/odkg` too, when it is an agent); serve and answer `robot/X/*/*` (its one queryable for what is addressed to it: `robot/X/rpc/<from>` and `robot/X/offer/*`), `robot/X/act`, `scope/*/favor/X/*` (and `scope/*/raw/X`, `capmesh bench`'s echo); the token `alive/X`; ask as itself, `robot/*/rpc/X` and `scope/*/favor/*/X`, and ask `scope/*/raw/*` and its own `robot/X/act` |
+//! | robot `X` | publish on `robot/X/**` (its team's graph `robot/X/odkg` too, when it is an agent); serve and answer `robot/X/*/*` (its one queryable for what is addressed to it: `robot/X/rpc/<from>`, `robot/X/offer/*`, `robot/X/body/<from>`), `robot/X/act`, `scope/*/favor/X/*` (and `scope/*/raw/X`, `capmesh bench`'s echo); the token `alive/X`; ask as itself, `robot/*/rpc/X` and `scope/*/favor/*/X`, and ask `scope/*/raw/*`, its own `robot/X/act` and, as its own driver, `robot/X/body/X` |
 //! | operator | ask `robot/*/offer/*` (offer jobs), `robot/*/act`, `world/site`, `world/snapshot` |
 //! | viewer | nothing more: it watches |
-//! | world (physics stub) | serve and answer `robot/*/act`, `world/site`, `world/snapshot`; publish `robot/*/body`, `world/snapshot` |
+//! | world (physics stub) | serve and answer `robot/*/act`, `world/site`, `world/snapshot`; publish `world/snapshot`; tell each robot its body, `robot/*/body/world` |
 //! | router | anything on the fleet's keys (it forwards everyone's traffic and enforces these rules itself) |
 //!
 //! In a peer mesh every peer enforces the rules on its own links (scouted peers connect
@@ -220,7 +220,13 @@ pub fn access_control(fleet: &str, members: &[Member]) -> Value {
                 rule(
                     "world-publish".into(),
                     &["put"],
-                    vec![format!("{p}/robot/*/body"), format!("{p}/world/snapshot")],
+                    vec![format!("{p}/world/snapshot")],
+                ),
+                // Each robot's body, told to the robot's addressed queryable as `world`.
+                rule(
+                    "world-tell".into(),
+                    &["query"],
+                    vec![format!("{p}/robot/*/body/world")],
                 ),
             ],
             Role::Router => vec![rule(
@@ -259,9 +265,11 @@ pub fn access_control(fleet: &str, members: &[Member]) -> Value {
                 format!("robot-{x}-serve"),
                 &["declare_queryable", "reply"],
                 // One queryable for what is addressed to X (`Keys::addressed`): robots' rpc
-                // on `robot/X/rpc/<from>`, operators' offers on `robot/X/offer/*`. Who may
-                // ask which kind is said by the asking rules (robots: `rpc/<self>` only;
-                // operators: `offer/*`), and the robot dispatches by the kind chunk.
+                // on `robot/X/rpc/<from>`, operators' offers on `robot/X/offer/*`, its
+                // body's reports on `robot/X/body/<from>`. Who may ask which kind is said by
+                // the asking rules (robots: `rpc/<self>` only; operators: `offer/*`; the
+                // world: `body/world`; X's own driver: `body/X`), and the robot dispatches
+                // by the kind chunk.
                 vec![
                     format!("{p}/robot/{x}/*/*"),
                     format!("{p}/robot/{x}/act"),
@@ -287,7 +295,10 @@ pub fn access_control(fleet: &str, members: &[Member]) -> Value {
             rule(
                 format!("robot-{x}-body"),
                 &["query"],
-                vec![format!("{p}/robot/{x}/act")],
+                vec![
+                    format!("{p}/robot/{x}/act"),
+                    format!("{p}/robot/{x}/body/{x}"),
+                ],
             ),
         ];
         let ids: Vec<Value> = own.iter().map(|r| r["id"].clone()).collect();

@@ -125,6 +125,30 @@ pub async fn put(session: &Session, key: &str, message: &Message) -> Result<(), 
     sent(key, session.put(key, bytes)).await
 }
 
+/// Tells `message` to the queryable on `key` and does not wait for an answer (one `get`
+/// whose replies, none expected, are dropped; zenoh ends it after `timeout` or once the
+/// queryable has dropped the query). What the physics stub and a driver send a robot about
+/// its body goes this way, on the robot's one queryable for what is addressed to it, so
+/// the robot declares no subscriber for it. Queries from one session on one key reach the
+/// queryable in the order they were asked, as a publisher's samples do.
+pub async fn tell(
+    session: &Session,
+    key: &str,
+    message: &Message,
+    timeout: Duration,
+) -> Result<(), SendError> {
+    let bytes = encode(message)?;
+    session
+        .get(key)
+        .payload(bytes)
+        .target(QueryTarget::All)
+        .consolidation(ConsolidationMode::None)
+        .timeout(timeout)
+        .callback(|_| {})
+        .await
+        .map_err(|e| zenoh_error(key, e))
+}
+
 /// Asks every queryable on `key` with `message` (no consolidation: every answer counts) and
 /// returns the replies as they come; zenoh ends the query after `timeout`, or earlier once
 /// every queryable has answered.

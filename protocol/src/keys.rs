@@ -5,12 +5,11 @@
 //! | `capmesh/<fleet>/scope/<scope>/favor/<id>/<from>` | queryable of robot `<id>` on its own scope (`.../scope/<own>/favor/<id>/*`); robot `<from>` asks as `.../favor/*/<from>` on each scope of its neighbourhood | favor and capability requests (Phase 1 rounds); the answer comes back on `.../favor/<id>/<from>` |
 //! | `capmesh/<fleet>/robot/<id>/offer/*` | robot `<id>`'s one queryable for what is addressed to it (`.../robot/<id>/*/*`, [`Keys::addressed`]), kind chunk `offer` | job offers from operators (`capmesh inject`, `capmesh sim`) |
 //! | `capmesh/<fleet>/robot/<id>/rpc/<from>` | the same queryable (`.../robot/<id>/*/*`), kind chunk `rpc`; robot `<from>` asks on its own chunk | what robots say to each other: acceptances, renewals, releases, leaves, steps, a subcontract handed over |
-//! | `capmesh/<fleet>/robot/<id>/status` | put of robot `<id>` (no declared publisher) | state, LED, pose, battery |
-//! | `capmesh/<fleet>/robot/<id>/decision` | put of robot `<id>` | each Phase 1 outcome it reached as an agent |
-//! | `capmesh/<fleet>/robot/<id>/event` | put of robot `<id>` | favor traffic and actions, for the viewer |
+//! | `capmesh/<fleet>/robot/<id>/telemetry` | robot `<id>`'s one declared publisher (sent only when someone subscribes) | its status (state, LED, pose, battery) and its events (favor traffic, actions, for the viewer) |
+//! | `capmesh/<fleet>/robot/<id>/decision` | put of robot `<id>` (no declared publisher: an operator always waits for it) | each Phase 1 outcome it reached as an agent |
 //! | `capmesh/<fleet>/alive/<id>` | liveliness token of robot `<id>` | presence |
 //! | `capmesh/<fleet>/robot/<id>/act` | queryable of robot `<id>`'s body (physics stub or driver) | actions, answered with their outcome |
-//! | `capmesh/<fleet>/robot/<id>/body` | publication of robot `<id>`'s body | pose, battery, tower, what it holds |
+//! | `capmesh/<fleet>/robot/<id>/body/<from>` | the robot's addressed queryable, kind chunk `body`; the physics stub asks as `world`, a driver as the robot | its body's pose, battery, tower, what it holds |
 //! | `capmesh/<fleet>/world/snapshot` | publication and queryable of the physics stub | the world, for observers |
 //! | `capmesh/<fleet>/world/site` | queryable of the physics stub (`capmesh world`) | job sites laid out and cleared |
 //! | `capmesh/<fleet>/robot/<agent>/odkg` | publication of the team's agent | the ODKG updates of `<agent>`'s team |
@@ -26,10 +25,10 @@
 //! network the scope is configured (`"lab"`, say: asked and listened on), and whoever
 //! listens on it is a neighbour.
 //!
-//! So a robot declares one favor queryable, whatever its neighbourhood, and one queryable
-//! for everything addressed to it ([`Keys::addressed`]: the kind chunk, `offer` or `rpc`,
-//! says which; nothing else is asked on `robot/<id>/*/*`); the rest of its traffic is plain
-//! puts, which declare nothing.
+//! So a robot declares one favor queryable, whatever its neighbourhood, one queryable for
+//! everything addressed to it ([`Keys::addressed`]: the kind chunk, `offer`, `rpc` or
+//! `body`, says which; nothing else is asked on `robot/<id>/*/*`), one publisher for its
+//! telemetry and its liveliness token; its decisions are plain puts, which declare nothing.
 //!
 //! Every key a robot serves or publishes on names the robot, and job offers have a key of
 //! their own: so a fleet's access control can say per robot what it may say (robot X only on
@@ -118,7 +117,7 @@ impl Keys {
     }
 
     /// Everything addressed to `robot`, its one queryable: `.../robot/<robot>/*/*`, the
-    /// kind chunk saying what it is ([`Keys::addressed_kind`]: `offer` or `rpc`). No other
+    /// kind chunk saying what it is ([`Keys::addressed_kind`]: `offer`, `rpc` or `body`). No other
     /// capmesh key has two chunks after the robot's id.
     pub fn addressed(&self, robot: &str) -> String {
         format!("{ROOT}/{}/robot/{robot}/*/*", self.fleet)
@@ -147,14 +146,16 @@ impl Keys {
         format!("{ROOT}/{}/robot/{robot}/rpc/*", self.fleet)
     }
 
-    /// A robot's status publications.
-    pub fn status(&self, robot: &str) -> String {
-        format!("{ROOT}/{}/robot/{robot}/status", self.fleet)
+    /// A robot's telemetry: its [`crate::Message::Status`] (state, LED, pose, battery) and
+    /// its [`crate::Message::Event`]s (favor traffic, actions), on one declared publisher so
+    /// that the robot sends neither when nobody subscribes (zenoh's writer-side filtering).
+    pub fn telemetry(&self, robot: &str) -> String {
+        format!("{ROOT}/{}/robot/{robot}/telemetry", self.fleet)
     }
 
-    /// Every robot's status.
-    pub fn all_status(&self) -> String {
-        format!("{ROOT}/{}/robot/*/status", self.fleet)
+    /// Every robot's telemetry.
+    pub fn all_telemetry(&self) -> String {
+        format!("{ROOT}/{}/robot/*/telemetry", self.fleet)
     }
 
     /// A robot's Phase 1 outcomes.
@@ -165,21 +166,6 @@ impl Keys {
     /// Every robot's Phase 1 outcomes.
     pub fn all_decisions(&self) -> String {
         format!("{ROOT}/{}/robot/*/decision", self.fleet)
-    }
-
-    /// A robot's events (favor traffic, actions), for the viewer.
-    pub fn event(&self, robot: &str) -> String {
-        format!("{ROOT}/{}/robot/{robot}/event", self.fleet)
-    }
-
-    /// Every robot's events.
-    pub fn all_events(&self) -> String {
-        format!("{ROOT}/{}/robot/*/event", self.fleet)
-    }
-
-    /// Every robot's body state.
-    pub fn all_bodies(&self) -> String {
-        format!("{ROOT}/{}/robot/*/body", self.fleet)
     }
 
     /// A robot's liveliness token.
@@ -202,9 +188,12 @@ impl Keys {
         format!("{ROOT}/{}/robot/*/act", self.fleet)
     }
 
-    /// A robot's body state (battery, pose), published by its driver.
-    pub fn body(&self, robot: &str) -> String {
-        format!("{ROOT}/{}/robot/{robot}/body", self.fleet)
+    /// Where `from` (the physics stub, `world`, or the robot's own driver, as the robot's
+    /// id) tells `robot` the state of its body (battery, pose, tower, what it holds):
+    /// `.../robot/<robot>/body/<from>`, a query to the robot's [`Keys::addressed`] queryable
+    /// (so the robot declares no subscriber for it), answered with nothing.
+    pub fn body(&self, robot: &str, from: &str) -> String {
+        format!("{ROOT}/{}/robot/{robot}/body/{from}", self.fleet)
     }
 
     /// The world as observers see it (the physics stub's [`crate::messages::driver_to_robot::Snapshot`]s).
@@ -336,7 +325,8 @@ mod tests {
         assert_eq!(k.addressed("M1"), "capmesh/paper/robot/M1/*/*");
         assert_eq!(k.addressed_kind(&k.offer("M1")), Some("offer"));
         assert_eq!(k.addressed_kind(&k.rpc("M1", "S1")), Some("rpc"));
-        assert_eq!(k.addressed_kind(&k.status("M1")), None);
+        assert_eq!(k.addressed_kind(&k.body("M1", "world")), Some("body"));
+        assert_eq!(k.addressed_kind(&k.telemetry("M1")), None);
         assert_eq!(k.addressed_kind(&k.act("M1")), None);
         assert_eq!(
             k.sender_of(&k.offer("M1")),
@@ -352,7 +342,7 @@ mod tests {
             "an observer names nobody"
         );
         assert_eq!(k.sender_of(&k.rpc_of("M1")), None);
-        assert_eq!(k.sender_of(&k.status("M1")), None);
+        assert_eq!(k.sender_of(&k.telemetry("M1")), None);
         assert_eq!(k.robot_of(&k.team_odkg("M2")), Some("M2"));
         assert_eq!(
             k.answer_key(&k.favor("c3_4", "S1"), "M1"),
@@ -363,9 +353,9 @@ mod tests {
             Some(k.rpc("M1", "S1"))
         );
         assert_eq!(k.answer_key(&k.offer("*"), "M1"), Some(k.offer("M1")));
-        assert_eq!(k.answer_key(&k.status("M1"), "M1"), None);
+        assert_eq!(k.answer_key(&k.telemetry("M1"), "M1"), None);
         assert_eq!(k.world_site(), "capmesh/paper/world/site");
-        assert_eq!(k.robot_of("capmesh/paper/robot/M1/status"), Some("M1"));
+        assert_eq!(k.robot_of("capmesh/paper/robot/M1/telemetry"), Some("M1"));
         assert_eq!(k.robot_of("capmesh/paper/alive/O4"), Some("O4"));
         assert_eq!(k.robot_of("capmesh/other/alive/O4"), None);
         assert!(Keys::new("a/b").is_err());

@@ -114,16 +114,16 @@ async fn status_heard(
     robot: &str,
 ) -> Vec<Vec<u8>> {
     let sub = within("subscribe", async {
-        listener.declare_subscriber(keys.status(robot)).await
+        listener.declare_subscriber(keys.telemetry(robot)).await
     })
     .await
     .unwrap();
     // The forger's handshake, refused or not, and the subscription's propagation.
     tokio::time::sleep(Duration::from_millis(1_500)).await;
     for _ in 0..5 {
-        let _ = forger.put(keys.status(robot), b"forged".to_vec()).await;
+        let _ = forger.put(keys.telemetry(robot), b"forged".to_vec()).await;
         if let Some(real) = real {
-            let _ = real.put(keys.status(robot), b"real".to_vec()).await;
+            let _ = real.put(keys.telemetry(robot), b"real".to_vec()).await;
         }
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
@@ -544,13 +544,13 @@ impl Drop for Zenohd {
 /// is up).
 async fn hears(listener: &zenoh::Session, speaker: &zenoh::Session, keys: &Keys) {
     let sub = within("subscribe", async {
-        listener.declare_subscriber(keys.status("M1")).await
+        listener.declare_subscriber(keys.telemetry("M1")).await
     })
     .await
     .unwrap();
     within("the mesh links up", async {
         loop {
-            let _ = speaker.put(keys.status("M1"), b"real".to_vec()).await;
+            let _ = speaker.put(keys.telemetry("M1"), b"real".to_vec()).await;
             tokio::time::sleep(Duration::from_millis(200)).await;
             if let Ok(Some(_)) = sub.try_recv() {
                 return;

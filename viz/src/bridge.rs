@@ -4,11 +4,11 @@
 //! [`Logger`] on a thread of its own.
 //!
 //! ```text
-//!  robot/*/status ─┐
-//!  robot/*/decision├─ one task per subscriber: decode ─▶ bounded queue ─▶ logger thread
-//!  robot/*/event   │                                                     (Logger::log, then
-//!  world/snapshot  │                                                      flush_pending when
-//!  robot/*/odkg   ─┘                                                      the queue runs dry)
+//!  robot/*/telemetry ─┐ (status and events)
+//!  robot/*/decision  ├─ one task per subscriber: decode ─▶ bounded queue ─▶ logger thread
+//!  world/snapshot    │                                                     (Logger::log, then
+//!  robot/*/odkg     ─┘                                                      flush_pending when
+//!                                                                           the queue runs dry)
 //! ```
 //!
 //! The logger never shares a thread with an `.await`: rerun keeps its current time per
@@ -70,8 +70,8 @@ pub struct Bridge {
 }
 
 impl Bridge {
-    /// Subscribes on `session` to the observers' keys of `keys`' fleet (status, decisions,
-    /// events, world snapshots, team ODKG updates) and starts logging into `logger`. Needs a
+    /// Subscribes on `session` to the observers' keys of `keys`' fleet (telemetry, decisions,
+    /// world snapshots, team ODKG updates) and starts logging into `logger`. Needs a
     /// tokio runtime (the subscribers are tasks; the logger is a thread of its own).
     pub async fn start(
         session: zenoh::Session,
@@ -79,9 +79,8 @@ impl Bridge {
         logger: Logger,
     ) -> Result<Bridge, VizError> {
         let subscribed = vec![
-            keys.all_status(),
+            keys.all_telemetry(),
             keys.all_decisions(),
-            keys.all_events(),
             keys.world_snapshot(),
             keys.all_team_odkg(),
         ];

@@ -15,9 +15,10 @@
 //!   With [`Clock::time_scale`] > 0 each wall tick ([`Clock::tick_ms`]) advances
 //!   `time_scale * tick` of simulated time (in `dt_s` steps); with 0 the world steps as fast
 //!   as it can, yielding to tokio every [`FAST_BATCH_STEPS`] steps.
-//! - **Publications** (publishers declared once): `Message::Body` on [`Keys::body`] after
+//! - **What it sends**: `Message::Body` told to each robot on [`Keys::body`] (a query to the
+//!   robot's addressed queryable, [`capmesh_mesh::tell`]: nothing declared per robot) after
 //!   each action ends (for the acting robot and the robots standing on it) and whenever a
-//!   robot's battery crossed a whole percent; `Message::Snapshot`s on
+//!   robot's battery crossed a whole percent; on one declared publisher, `Message::Snapshot`s on
 //!   [`Keys::world_snapshot`] once at start, then every [`Clock::snapshot_every_s`] of
 //!   simulated time while anything changes, and whenever the clock stops with changes not yet
 //!   shown (at most [`BODIES_PER_SNAPSHOT`] bodies per message).
@@ -56,6 +57,12 @@ pub const NET_TIMEOUT: Duration = Duration::from_secs(5);
 
 /// Steps taken between yields to tokio when the clock runs as fast as it can.
 pub const FAST_BATCH_STEPS: usize = 200;
+
+/// The sender chunk of the world's body reports (`Keys::body(robot, "world")`).
+pub const WORLD_SENDER: &str = "world";
+
+/// How long a body report may wait for the robot's queryable to take it.
+const BODY_TELL_TIMEOUT: Duration = Duration::from_secs(5);
 
 /// The most bodies in one snapshot message.
 pub const BODIES_PER_SNAPSHOT: usize = 200;
@@ -118,8 +125,8 @@ pub struct ServiceStats {
     pub failed_at_once: u64,
     /// Queries whose payload was not an Act (not answered).
     pub dropped: u64,
-    /// Body messages published.
-    pub bodies_published: u64,
+    /// Body reports told to their robots.
+    pub bodies_told: u64,
     /// Snapshot messages published.
     pub snapshots_published: u64,
     /// Job sites laid out on request ([`WorldService::serve_sites`]).
@@ -193,6 +200,27 @@ async fn reply(query: Query, message: &Message) -> bool {
     }
 }
 
+/// Tells a robot its body (`body(robot, "world")`, a query to the robot's addressed
+/// queryable: the world declares nothing per robot, and the robot no subscriber). True when
+/// it was sent.
+async fn tell_body(inner: &Inner, body: Body) -> bool {
+    let key = inner.keys.body(&body.robot, WORLD_SENDER);
+    match capmesh_mesh::tell(
+        &inner.session,
+        &key,
+        &Message::Body(body),
+        BODY_TELL_TIMEOUT,
+    )
+    .await
+    {
+        Ok(()) => true,
+        Err(e) => {
+            tracing::warn!(error = %e, "world: body not sent");
+            false
+        }
+    }
+}
+
 /// Publishes `message` (the mesh's one send path). True when it was published.
 async fn put(publisher: &Publisher<'static>, message: &Message) -> bool {
     match capmesh_mesh::publish(publisher, message).await {
@@ -219,16 +247,6 @@ impl WorldService {
             session.declare_publisher(snapshot_key.clone()),
         )
         .await?;
-        let mut bodies = BTreeMap::new();
-        for id in world.robot_ids() {
-            let key = keys.body(&id);
-            let p = within(
-                format!("publisher {key}"),
-                session.declare_publisher(key.clone()),
-            )
-            .await?;
-            bodies.insert(id, p);
-        }
         let hello = within(
             format!("queryable {snapshot_key}"),
             session.declare_queryable(snapshot_key.clone()),
@@ -272,14 +290,12 @@ impl WorldService {
             published.0 += u64::from(put(&inner.snapshot_pub, &Message::Snapshot(s)).await);
         }
         for b in first_bodies {
-            if let Some(p) = bodies.get(&b.robot) {
-                published.1 += u64::from(put(p, &Message::Body(b)).await);
-            }
+            published.1 += u64::from(tell_body(&inner, b).await);
         }
         {
             let mut st = inner.state();
             st.stats.snapshots_published += published.0;
-            st.stats.bodies_published += published.1;
+            st.stats.bodies_told += published.1;
         }
         let serve = {
             let inner = inner.clone();
@@ -330,7 +346,7 @@ impl WorldService {
                 }
             })
         };
-        let clock = tokio::spawn(run_clock(inner.clone(), bodies));
+        let clock = tokio::spawn(run_clock(inner.clone()));
         Ok(WorldService {
             inner,
             tasks: vec![serve, greet, watch, clock],
@@ -674,7 +690,7 @@ fn gather(
     batch
 }
 
-async fn run_clock(inner: Arc<Inner>, mut bodies: BTreeMap<String, Publisher<'static>>) {
+async fn run_clock(inner: Arc<Inner>) {
     let clock = inner.clock.clone();
     let tick = Duration::from_millis(clock.tick_ms.max(1));
     let settle = Duration::from_millis(clock.settle_ms);
@@ -713,7 +729,7 @@ async fn run_clock(inner: Arc<Inner>, mut bodies: BTreeMap<String, Publisher<'st
                 true,
                 &mut last_snapshot_s,
             );
-            publish(&inner, &mut bodies, batch).await;
+            publish(&inner, batch).await;
             let _ = tokio::time::timeout(wait, inner.wake.notified()).await;
             debt_s = 0.0;
             next_tick = tokio::time::Instant::now() + tick;
@@ -746,7 +762,7 @@ async fn run_clock(inner: Arc<Inner>, mut bodies: BTreeMap<String, Publisher<'st
             let wanted = snapshot_due || !st.world.busy();
             gather(&mut st, ended, settle, wanted, &mut last_snapshot_s)
         };
-        publish(&inner, &mut bodies, batch).await;
+        publish(&inner, batch).await;
         if scaled {
             tokio::time::sleep_until(next_tick).await;
             next_tick += tick;
@@ -760,7 +776,7 @@ async fn run_clock(inner: Arc<Inner>, mut bodies: BTreeMap<String, Publisher<'st
     }
 }
 
-async fn publish(inner: &Inner, bodies: &mut BTreeMap<String, Publisher<'static>>, batch: Batch) {
+async fn publish(inner: &Inner, batch: Batch) {
     if batch.replies.is_empty() && batch.bodies.is_empty() && batch.snapshots.is_empty() {
         return;
     }
@@ -769,32 +785,13 @@ async fn publish(inner: &Inner, bodies: &mut BTreeMap<String, Publisher<'static>
     }
     let mut published = (0u64, 0u64);
     for body in batch.bodies {
-        if !bodies.contains_key(&body.robot) {
-            let key = inner.keys.body(&body.robot);
-            match within(
-                format!("publisher {key}"),
-                inner.session.declare_publisher(key.clone()),
-            )
-            .await
-            {
-                Ok(p) => {
-                    bodies.insert(body.robot.clone(), p);
-                }
-                Err(e) => {
-                    tracing::warn!(error = %e, "world: body not published");
-                    continue;
-                }
-            }
-        }
-        if let Some(p) = bodies.get(&body.robot) {
-            published.0 += u64::from(put(p, &Message::Body(body)).await);
-        }
+        published.0 += u64::from(tell_body(inner, body).await);
     }
     for s in batch.snapshots {
         published.1 += u64::from(put(&inner.snapshot_pub, &Message::Snapshot(s)).await);
     }
     let mut st = inner.state();
-    st.stats.bodies_published += published.0;
+    st.stats.bodies_told += published.0;
     st.stats.snapshots_published += published.1;
 }
 
@@ -902,7 +899,11 @@ mod tests {
             let service = WorldService::start(world_session, keys.clone(), world, Clock::default())
                 .await
                 .unwrap();
-            let bodies = client.declare_subscriber(keys.body("R1")).await.unwrap();
+            // R1's body reports, as R1's addressed queryable takes them.
+            let bodies = client
+                .declare_queryable(keys.body("R1", WORLD_SENDER))
+                .await
+                .unwrap();
 
             // Until the queryable is known to the router, a get has nobody to ask: retry.
             let probe = act("nobody", 1, Command::Detect { component: 0 });
@@ -957,10 +958,11 @@ mod tests {
             );
             assert!(o.sim_time_s > 2.5 && (service.now_s() - o.sim_time_s).abs() < 1e-9);
 
-            // Its body is published when the action ends.
+            // Its body is told to R1 when the action ends.
             loop {
-                let sample = bodies.recv_async().await.unwrap();
-                match wire::decode(&sample.payload().to_bytes()).unwrap() {
+                let query = bodies.recv_async().await.unwrap();
+                let bytes = query.payload().map(|p| p.to_bytes().into_owned());
+                match wire::decode(&bytes.unwrap_or_default()).unwrap() {
                     Message::Body(b) if b.pose[0] > 2.8 => break,
                     Message::Body(_) => continue,
                     other => panic!("not a body: {other:?}"),

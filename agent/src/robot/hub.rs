@@ -51,12 +51,16 @@ pub(super) struct Hub {
     state: Mutex<State>,
     drops: DropCounter,
     next_request: AtomicU64,
-    /// What the robot has declared on the mesh right now (queryables, subscribers,
-    /// liveliness tokens and subscribers), counted up by each [`Declared`] and down when it
-    /// drops: [`Hub::declarations`]. Its status, decisions and events are plain puts, which
-    /// declare nothing (a declared publisher sends a subscriber interest that every router
-    /// answers by scanning its subscribers; issue 20).
+    /// What the robot has declared on the mesh right now (queryables, its publisher,
+    /// subscribers, liveliness tokens and subscribers), counted up by each [`Declared`] and
+    /// down when it drops: [`Hub::declarations`].
     declared: Arc<AtomicUsize>,
+    /// The one publisher of the robot's status and events (`telemetry(id)`): declared, so
+    /// zenoh sends nothing when nobody subscribes (a plain put goes to the router whether
+    /// anyone listens or not, which doubled Phase 1's time at 200 robots: every neighbour
+    /// reports each favor it forwards, grants or declines). Its decisions are plain puts:
+    /// the operator that offered the job always waits for them.
+    telemetry: (zenoh::pubsub::Publisher<'static>, Declared),
     /// Ids of the actions this robot (as an agent) hands out.
     next_action: AtomicU64,
     /// While this robot's team works: where lost helpers are reported.
@@ -96,11 +100,19 @@ pub(super) struct Succession {
 }
 
 impl Hub {
-    /// The robot's hub on `session` (it declares nothing yet: `Robot::start` declares the
-    /// robot's entities, each counted with [`Hub::declared`]).
-    pub fn new(session: Session, cfg: RobotConfig) -> Arc<Hub> {
-        Arc::new(Hub {
-            declared: Arc::new(AtomicUsize::new(0)),
+    /// The robot's hub on `session`, with its telemetry publisher declared (`Robot::start`
+    /// declares the robot's other entities, each counted with [`Hub::declared`]).
+    pub async fn new(session: Session, cfg: RobotConfig) -> Result<Arc<Hub>, RobotError> {
+        let key = cfg.keys.telemetry(&cfg.spec.id);
+        let publisher = session
+            .declare_publisher(key.clone())
+            .await
+            .map_err(declare_error(&cfg.spec.id, format!("publisher {key}")))?;
+        let declared = Arc::new(AtomicUsize::new(1));
+        let telemetry = (publisher, Declared(declared.clone()));
+        Ok(Arc::new(Hub {
+            declared,
+            telemetry,
             next_action: AtomicU64::new(1),
             state: Mutex::new(State::new(&cfg)),
             drops: DropCounter::default(),
@@ -110,7 +122,7 @@ impl Hub {
             next_request: AtomicU64::new(seed_request_ids(&cfg.spec.id)),
             session,
             cfg,
-        })
+        }))
     }
 
     /// Counts one entity declared on the mesh while the [`Declared`] lives (keep it with
@@ -199,8 +211,7 @@ impl Hub {
 
     pub async fn publish_status(&self) {
         let status = self.status();
-        let key = self.keys().status(self.id());
-        if let Err(e) = mesh::put(&self.session, &key, &Message::Status(status)).await {
+        if let Err(e) = mesh::publish(&self.telemetry.0, &Message::Status(status)).await {
             tracing::debug!(robot = self.id(), error = %e, "status not published");
         }
     }
@@ -218,8 +229,8 @@ impl Hub {
         self.state().mode = mode;
     }
 
-    /// Publishes an event for the viewer (a plain put: without a declared publisher the
-    /// robot cannot know whether anyone watches, so the router drops it when nobody does).
+    /// Publishes an event for the viewer on the telemetry publisher (sent only when someone
+    /// subscribes).
     pub async fn event(&self, kind: EventKind, job: &str, peer: Option<&str>, detail: String) {
         let event = Event {
             robot: self.id().to_string(),
@@ -228,8 +239,7 @@ impl Hub {
             peer: peer.map(str::to_string),
             detail,
         };
-        let key = self.keys().event(self.id());
-        if let Err(e) = mesh::put(&self.session, &key, &Message::Event(event)).await {
+        if let Err(e) = mesh::publish(&self.telemetry.0, &Message::Event(event)).await {
             tracing::debug!(robot = self.id(), error = %e, "event not published");
         }
     }

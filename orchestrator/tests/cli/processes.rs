@@ -225,7 +225,7 @@ fn pi_binary_under_qemu_helps_x86_robots_with_a_body() {
             .unwrap();
         let counts = done_by.clone();
         let events = session
-            .declare_subscriber(keys.all_events())
+            .declare_subscriber(keys.all_telemetry())
             .callback(move |sample| {
                 if let Ok(capmesh_protocol::Message::Event(e)) =
                     capmesh_protocol::decode(&sample.payload().to_bytes())

@@ -208,13 +208,21 @@ async fn hostile_session_during_a_job() {
                     drop(replies);
                 }
             }
-            // Puts: on the body of a robot, and on the teams' graphs (replayed, newest
-            // first, and mangled).
+            // A body told to a robot as the world would (a query on its addressed
+            // queryable), for another robot and mangled.
             let body = Message::Body(Body::unknown("NOBODY"));
             for bytes in h.variants(&body) {
                 sent += 1;
-                let _ = forger.put(keys.body(&robot), bytes).await;
+                if let Ok(replies) = forger
+                    .get(keys.body(&robot, "world"))
+                    .payload(bytes)
+                    .timeout(Duration::from_millis(500))
+                    .await
+                {
+                    drop(replies);
+                }
             }
+            // Puts on the teams' graphs (replayed, newest first, and mangled).
             let replays: Vec<(String, Vec<u8>)> = h.heard.iter().rev().take(8).cloned().collect();
             for (key, bytes) in replays {
                 sent += 2;

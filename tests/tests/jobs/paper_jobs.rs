@@ -407,7 +407,7 @@ async fn a_robot_drained_below_30_pct_is_not_idle_after_its_job() {
     assert_eq!(record.mode, Some(WorkingMode::Solo), "{record:?}");
     let pct = battery(&sim, "S2");
     assert!(pct <= IDLE_BATTERY_PCT, "S2 drained only to {pct}%");
-    // The body's reports reach the robot on robot/S2/body; its state follows.
+    // The body's reports reach the robot on robot/S2/body/world; its state follows.
     let s2 = sim.fleet().robot("S2").unwrap();
     let deadline = tokio::time::Instant::now() + Duration::from_secs(5);
     while s2.state() != RobotState::LowBattery && tokio::time::Instant::now() < deadline {

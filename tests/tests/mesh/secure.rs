@@ -315,8 +315,10 @@ async fn fleet_peer(
 /// Publishes the forger's marks: `forged-M1` on M1's status key, `own-S1` on S1's.
 async fn forger_publishes(session: &zenoh::Session, keys: &capmesh_protocol::keys::Keys) {
     for _ in 0..3 {
-        let _ = session.put(keys.status("M1"), b"forged-M1".to_vec()).await;
-        let _ = session.put(keys.status("S1"), b"own-S1".to_vec()).await;
+        let _ = session
+            .put(keys.telemetry("M1"), b"forged-M1".to_vec())
+            .await;
+        let _ = session.put(keys.telemetry("S1"), b"own-S1".to_vec()).await;
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
 }
@@ -348,7 +350,7 @@ async fn m2_and_o1_following_statuses(
             .robot("M2")
             .unwrap()
             .session()
-            .declare_subscriber(keys.all_status())
+            .declare_subscriber(keys.all_telemetry())
             .await
     })
     .await
@@ -481,7 +483,7 @@ async fn a_robots_certificate_speaks_only_for_that_robot() {
     assert!(
         heard
             .iter()
-            .any(|(k, b)| k == &keys.status("S1") && b == b"own-S1"),
+            .any(|(k, b)| k == &keys.telemetry("S1") && b == b"own-S1"),
         "S1's own status"
     );
     let mut m2_heard = Vec::new();
@@ -496,7 +498,7 @@ async fn a_robots_certificate_speaks_only_for_that_robot() {
         "M2 heard S1's own status"
     );
     assert!(
-        m2_heard.iter().all(|(k, _)| k != &keys.status("M1")),
+        m2_heard.iter().all(|(k, _)| k != &keys.telemetry("M1")),
         "M2 heard a status of M1"
     );
     assert!(

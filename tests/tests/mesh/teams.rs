@@ -150,7 +150,10 @@ async fn an_unanswered_grant_times_out_and_the_helper_is_free() {
     let fleet = m1_alone(&opts).await;
     let keys = fleet.keys().clone();
     let events = within("events", async {
-        fleet.client().declare_subscriber(keys.event("M1")).await
+        fleet
+            .client()
+            .declare_subscriber(keys.telemetry("M1"))
+            .await
     })
     .await
     .unwrap();

@@ -21,7 +21,7 @@ async fn the_bridge_logs_what_the_mesh_publishes_and_counts_bad_bytes() {
     let bridge = Bridge::start(session.clone(), keys.clone(), Logger::new(rec).unwrap())
         .await
         .unwrap();
-    assert_eq!(bridge.subscribed().len(), 5);
+    assert_eq!(bridge.subscribed().len(), 4);
     let put = |key: String, bytes: Vec<u8>| {
         let session = session.clone();
         async move {
@@ -33,7 +33,7 @@ async fn the_bridge_logs_what_the_mesh_publishes_and_counts_bad_bytes() {
     };
     let enc = |m: &Message| capmesh_protocol::encode(m).unwrap();
     put(
-        keys.status("L1"),
+        keys.telemetry("L1"),
         enc(&status("L1", RobotState::Idle, [0.0, 0.0, 0.0])),
     )
     .await;
@@ -48,15 +48,15 @@ async fn the_bridge_logs_what_the_mesh_publishes_and_counts_bad_bytes() {
     .await;
     put(keys.decision("L1"), enc(&record(JobStatus::Committed))).await;
     put(
-        keys.event("L1"),
+        keys.telemetry("L1"),
         enc(&event(EventKind::FavorRequested, None)),
     )
     .await;
     put(keys.team_odkg("L1"), enc(&shared(shared_updates().0))).await;
     // Bytes that are not capmesh, twice on one key, once on another.
-    put(keys.status("X9"), b"hello".to_vec()).await;
-    put(keys.status("X9"), b"hello again".to_vec()).await;
-    put(keys.event("X9"), vec![b'C', b'M', 99, 0, 1, 2]).await;
+    put(keys.telemetry("X9"), b"hello".to_vec()).await;
+    put(keys.telemetry("X9"), b"hello again".to_vec()).await;
+    put(keys.decision("X9"), vec![b'C', b'M', 99, 0, 1, 2]).await;
     // Give the subscribers a moment; stop logs whatever they already received anyway.
     tokio::time::sleep(Duration::from_millis(200)).await;
     let stats = tokio::time::timeout(Duration::from_secs(30), bridge.stop())

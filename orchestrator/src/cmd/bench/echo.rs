@@ -91,7 +91,7 @@ pub async fn declare_echoes(fleet: &Fleet, echo: Echo) -> Result<Echoes> {
                 .map_err(declared)?;
             let session = robot.session().clone();
             let put_key = (echo == Echo::TaskPut)
-                .then(|| format!("{}/bench", fleet.keys().status(robot.id())));
+                .then(|| format!("{}/bench", fleet.keys().telemetry(robot.id())));
             echoes.tasks.push(tokio::spawn(async move {
                 while let Ok(query) = queryable.recv_async().await {
                     let (id, session, put_key) = (id.clone(), session.clone(), put_key.clone());

@@ -464,9 +464,11 @@ pub async fn run(args: Phase1Args) -> Result<()> {
         Some(
             fleet
                 .client()
-                .declare_subscriber(fleet.keys().all_status())
-                .callback(move |_| {
-                    statuses.fetch_add(1, Ordering::Relaxed);
+                .declare_subscriber(fleet.keys().all_telemetry())
+                .callback(move |sample| {
+                    if let Ok(Message::Status(_)) = wire::decode(&sample.payload().to_bytes()) {
+                        statuses.fetch_add(1, Ordering::Relaxed);
+                    }
                 })
                 .await
                 .map_err(|e| anyhow!("cannot watch the statuses: {e}"))?,

@@ -34,7 +34,8 @@ pub(super) struct ObserverState {
     injector: BTreeMap<u64, (Duration, std::result::Result<JobRecord, String>)>,
 }
 
-/// Watches the robots' `status`, `decision` and liveliness streams.
+/// Watches the robots' telemetry (their statuses; their events are skipped), decisions and
+/// liveliness.
 #[derive(Clone)]
 pub(super) struct Observer {
     state: Arc<Mutex<ObserverState>>,
@@ -45,9 +46,9 @@ impl Observer {
     pub(super) async fn start(session: &Session, keys: &Keys) -> Result<Observer> {
         let state = Arc::new(Mutex::new(ObserverState::default()));
         let statuses = session
-            .declare_subscriber(keys.all_status())
+            .declare_subscriber(keys.all_telemetry())
             .await
-            .map_err(|e| anyhow!("status subscriber: {e}"))?;
+            .map_err(|e| anyhow!("telemetry subscriber: {e}"))?;
         let decisions = session
             .declare_subscriber(keys.all_decisions())
             .await
