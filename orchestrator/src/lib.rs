@@ -12,6 +12,8 @@
 //!     `capmesh provision`);
 //!   - [`credentials`]: a fleet's CA, certificates and secure zenoh configurations (used by
 //!     `capmesh certs`, and by the secure in-process fleets);
+//!   - [`declarations`]: the zenoh entities each robot costs its router, as the router's
+//!     admin space counts them (used by `capmesh fleet` and `capmesh bench router`);
 //!   - [`local_fleet`]: a whole fleet in this process, every robot its own zenoh session, and
 //!     an operator's client (used by `capmesh sim`, `fleet`, `bench`, `experiment` and the
 //!     end-to-end tests);
@@ -28,6 +30,7 @@
 pub mod bundle;
 pub mod cmd;
 pub mod credentials;
+pub mod declarations;
 pub mod local_fleet;
 pub mod paper_cases;
 pub mod placement;

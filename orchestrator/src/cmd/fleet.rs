@@ -15,19 +15,25 @@
 //! committed (Phase 1), then fails at its first action (nothing serves `act`).
 //!
 //! Once every robot is on the mesh it prints one line (with `--json`, one object): `robots`,
-//! `sessions_open_s` (from the first session opening to the last robot declared) and
-//! `rss_mb` (this process's resident memory then). It runs until SIGINT or SIGTERM, then
+//! `sessions_open_s` (from the first session opening to the last robot declared),
+//! `rss_mb` (this process's resident memory then) and `declarations_per_robot`: the zenoh
+//! entities each of its robots declared, as the router counts them in its admin space
+//! ([`crate::declarations`]; the robots its client sees within 10 s; `null` when the
+//! router's admin space is off; `declarations` has them by kind). It runs until SIGINT or SIGTERM, then
 //! stops every robot. Exit codes: 0 after a signal; 2 bad input; 1 the mesh failed.
 
 use crate::cmd::{input, mesh};
-use crate::local_fleet::{Fleet, FleetOptions, Mesh};
+use crate::declarations::{self, Declarations};
+use crate::local_fleet::{Fleet, FleetOptions, Member, Mesh};
 use crate::placement::{self, Layout};
 use anyhow::anyhow;
 use capmesh_agent::shutdown::Signals;
 use capmesh_agent::spec::load_scenario;
 use capmesh_protocol::keys::Keys;
+use capmesh_protocol::RobotSpec;
+use std::collections::BTreeSet;
 use std::path::PathBuf;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 /// Arguments of `capmesh fleet`.
 #[derive(clap::Args, Debug)]
@@ -74,6 +80,37 @@ pub fn rss_mb() -> f64 {
         .map_or(0.0, |kb| kb / 1024.0)
 }
 
+/// The floor of `robots` robots: `models`, then more of the same (`<id>-<k>`), placed at
+/// random from `seed`, each with its neighbourhood scope.
+pub fn floor(models: &[RobotSpec], robots: usize, seed: u64) -> Vec<Member> {
+    let layout = Layout {
+        seed,
+        ..Layout::default()
+    };
+    placement::place(placement::fill(models, robots), &layout)
+}
+
+/// How long `capmesh fleet` waits for its client to see its robots' liveliness tokens before
+/// it counts their declarations (a robot declares its token last, so a robot seen is one
+/// whose every declaration the router has).
+const COUNT_WAIT: Duration = Duration::from_secs(10);
+
+/// The declarations of `fleet`'s robots that its client sees, as their router's admin space
+/// counts them ([`crate::declarations`]); `None` when no admin space answers.
+pub async fn declarations(fleet: &Fleet, wait: Duration) -> Option<Declarations> {
+    let ids: BTreeSet<String> = fleet.robots().keys().cloned().collect();
+    let _ = fleet.operator().wait_until_live(&ids, wait).await;
+    let live = fleet.operator().live_robot_ids();
+    let zids: Vec<String> = fleet
+        .robots()
+        .values()
+        .filter(|r| live.contains(r.id()))
+        .map(|r| r.session().zid().to_string())
+        .collect();
+    let tally = declarations::ask_routers(fleet.client(), Duration::from_secs(10)).await;
+    declarations::of_robots(&tally, zids.iter().map(String::as_str))
+}
+
 /// Runs it until a signal.
 pub async fn run(args: Args) -> anyhow::Result<()> {
     if args.robots == 0 {
@@ -89,11 +126,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     }
     Keys::new(&args.fleet).map_err(|e| input(anyhow!("--fleet: {e}")))?;
     let scenario = load_scenario(&args.scenario).map_err(input)?;
-    let layout = Layout {
-        seed: args.seed,
-        ..Layout::default()
-    };
-    let members: Vec<_> = placement::place(placement::fill(&scenario.robots, args.robots), &layout)
+    let members: Vec<_> = floor(&scenario.robots, args.robots, args.seed)
         .into_iter()
         .enumerate()
         .filter(|(i, _)| i % args.hosts == args.host)
@@ -119,6 +152,14 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     };
     let open_s = started.elapsed().as_secs_f64();
     let rss = rss_mb();
+    let counted = declarations(&fleet, COUNT_WAIT).await;
+    if counted.is_none() {
+        eprintln!(
+            "capmesh fleet: declarations_per_robot: no router's admin space answered \
+             (zenohd --cfg adminspace/enabled:true --adminspace-permissions r)"
+        );
+    }
+    let per_robot = counted.as_ref().map(|d| d.per_robot);
     if args.json {
         println!(
             "{}",
@@ -128,11 +169,18 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
                 "rss_mb": rss.round(),
                 "host": args.host,
                 "hosts": args.hosts,
+                "declarations_per_robot": per_robot,
+                "declarations": counted,
             })
         );
     } else {
+        let declared = per_robot.map_or_else(
+            || "declarations not counted".to_string(),
+            |d| format!("{d} declarations per robot"),
+        );
         println!(
-            "capmesh fleet: {count} robots on the mesh in {open_s:.2} s, {rss:.0} MB resident"
+            "capmesh fleet: {count} robots on the mesh in {open_s:.2} s, {rss:.0} MB \
+             resident, {declared}"
         );
     }
     let signal = signals.recv().await;

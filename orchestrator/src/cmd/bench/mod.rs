@@ -1,7 +1,8 @@
 //! `capmesh bench`: benchmarks on the mesh, and of the physics stub alone, one module per
 //! benchmark: `capmesh bench phase1` ([`phase1`]: Phase 1 on the mesh beside a raw zenoh
 //! round), `capmesh bench physics` ([`physics`]: the physics stub's cost per step) and
-//! `capmesh bench burst` ([`burst`]: bursts of offers and memory). [`summary`] holds the
+//! `capmesh bench burst` ([`burst`]: bursts of offers and memory) and `capmesh bench router`
+//! ([`router`]: what robots cost the zenohd they are clients of, beside bare clients). [`summary`] holds the
 //! percentiles and the memory figures they share; [`echo`] the raw round phase 1 compares
 //! against. The figures and findings are in `docs/benchmarks.md`.
 
@@ -12,6 +13,7 @@ pub mod burst;
 pub mod echo;
 pub mod phase1;
 pub mod physics;
+pub mod router;
 pub mod summary;
 
 /// Benchmarks on the mesh.
@@ -26,6 +28,9 @@ pub enum Command {
     /// Bursts of job offers on one fleet, again and again: every offer answered, no robot in
     /// two teams, and whether memory stays bounded.
     Burst(burst::BurstArgs),
+    /// What N robots cost the one zenohd they are clients of (CPU s, wall s, peak RSS,
+    /// declarations), beside N bare clients with one queryable and one token each.
+    Router(router::RouterArgs),
 }
 
 /// Runs one benchmark.
@@ -34,5 +39,6 @@ pub async fn run(command: Command) -> Result<()> {
         Command::Phase1(args) => phase1::run(args).await,
         Command::Physics(args) => physics::run(args),
         Command::Burst(args) => burst::run(args).await,
+        Command::Router(args) => router::run(args).await,
     }
 }

@@ -58,7 +58,13 @@ impl Summary {
 
 /// Peak and current resident set of this process, in MB (`VmHWM`, `VmRSS`).
 pub fn memory_mb() -> (Option<f64>, Option<f64>) {
-    let Ok(status) = std::fs::read_to_string("/proc/self/status") else {
+    memory_mb_of("self")
+}
+
+/// Peak and current resident set of process `pid` (a number, or `self`), in MB (`VmHWM`,
+/// `VmRSS` of `/proc/<pid>/status`).
+pub fn memory_mb_of(pid: &str) -> (Option<f64>, Option<f64>) {
+    let Ok(status) = std::fs::read_to_string(format!("/proc/{pid}/status")) else {
         return (None, None);
     };
     let field = |name: &str| {
@@ -95,6 +101,9 @@ mod tests {
         let (peak, now) = memory_mb();
         if cfg!(target_os = "linux") {
             assert!(peak.unwrap() >= now.unwrap() && now.unwrap() > 0.0);
+            let pid = std::process::id().to_string();
+            assert!(memory_mb_of(&pid).0.unwrap() > 0.0);
         }
+        assert_eq!(memory_mb_of("no-such-process"), (None, None));
     }
 }
