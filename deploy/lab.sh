@@ -511,9 +511,12 @@ if [ "$scenario" = fleet ]; then
   for h in $(seq 0 "$pis"); do
     links=()
     for o in $(seq 0 $((h - 1))); do links+=(-e "tcp/$(ip_of "$o"):7447"); done
-    # router.json5 admits 1000 sessions; a host's share of a large floor needs more.
+    # router.json5 admits 1000 sessions; a host's share of a large floor needs more. Its
+    # admin space, read-only, is where `capmesh fleet` counts its robots' declarations
+    # (`declarations_per_robot`, orchestrator/src/declarations.rs).
     start "zenohd-h$h" "$h" RUST_LOG=warn -- "$zenohd" --config "$repo/deploy/zenoh/router.json5" \
-      --cfg "transport/unicast/max_sessions:$((fleet_robots / hosts + 100))" "${links[@]}"
+      --cfg "transport/unicast/max_sessions:$((fleet_robots / hosts + 100))" \
+      --cfg "adminspace/enabled:true" --adminspace-permissions r "${links[@]}"
   done
   for h in $(seq 0 "$pis"); do
     for _ in $(seq 1 150); do

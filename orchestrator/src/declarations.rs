@@ -66,12 +66,22 @@ pub fn add_reply(tally: &mut Tally, key: &str, payload: &[u8]) {
     }
 }
 
-/// Asks every router reachable from `session` for its entities (one `get` per kind, each
-/// within `timeout`) and tallies them by client. Empty when no router's admin space answers.
+/// Asks the routers `session` is a client of (every router, if none) for their entities
+/// (one `get` per router and kind, each within `timeout`) and tallies them by client. Empty
+/// when no router's admin space answers.
 pub async fn ask_routers(session: &Session, timeout: Duration) -> Tally {
+    let mut routers: Vec<String> = session
+        .info()
+        .routers_zid()
+        .await
+        .map(|z| z.to_string())
+        .collect();
+    if routers.is_empty() {
+        routers.push("*".into());
+    }
     let mut tally = Tally::new();
-    for kind in KINDS {
-        let key = format!("@/*/router/{kind}/**");
+    for (router, kind) in routers.iter().flat_map(|r| KINDS.map(|k| (r, k))) {
+        let key = format!("@/{router}/router/{kind}/**");
         let Ok(replies) = session.get(&key).timeout(timeout).await else {
             continue;
         };

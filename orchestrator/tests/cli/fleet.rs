@@ -6,7 +6,8 @@ use std::path::Path;
 
 /// `capmesh fleet`: bad input is exit code 2 naming the flag; a small floor split over two
 /// processes, both clients of one router, is on the mesh as one fleet (every robot of the
-/// floor seen through the router), prints its start-up figures and exits 0 on SIGTERM.
+/// floor seen through the router), prints its start-up figures (with its robots'
+/// declarations, counted by the router) and exits 0 on SIGTERM.
 #[test]
 fn fleet_runs_a_share_of_a_floor_as_clients_of_a_router() {
     fails_with(
@@ -34,11 +35,13 @@ fn fleet_runs_a_share_of_a_floor_as_clients_of_a_router() {
         .unwrap();
     let endpoint = format!("tcp/127.0.0.1:{}", capmesh_mesh::free_local_port().unwrap());
     let router = runtime.block_on(async {
-        let config = capmesh_mesh::Topology::Router {
+        let mut config = capmesh_mesh::Topology::Router {
             listen: vec![endpoint.clone()],
         }
         .config()
         .unwrap();
+        // `capmesh fleet` counts its robots' declarations in its router's admin space.
+        config.insert_json5("adminspace/enabled", "true").unwrap();
         tokio::time::timeout(std::time::Duration::from_secs(10), zenoh::open(config))
             .await
             .expect("the router opens in time")
@@ -115,6 +118,20 @@ fn fleet_runs_a_share_of_a_floor_as_clients_of_a_router() {
         );
         assert!(
             figures["rss_mb"].as_f64().is_some_and(|m| m > 0.0),
+            "{figures}"
+        );
+        // At least what any robot needs to be reached: a queryable and a token.
+        assert!(
+            figures["declarations_per_robot"]
+                .as_f64()
+                .is_some_and(|d| d >= 2.0),
+            "{figures}"
+        );
+        assert_eq!(figures["declarations"]["robots"], 15, "{figures}");
+        assert!(
+            figures["declarations"]["by_kind"]["token"]
+                .as_f64()
+                .is_some_and(|t| t >= 1.0),
             "{figures}"
         );
     }

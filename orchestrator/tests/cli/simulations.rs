@@ -1,5 +1,5 @@
 //! The commands that run a fleet in this process: `capmesh sim`, `capmesh experiment
-//! efficiency`, `capmesh bench phase1`, and the exit codes of `capmesh inject`, `viz` and
+//! efficiency`, `capmesh bench phase1`, `capmesh bench router` (with a zenohd), and the exit codes of `capmesh inject`, `viz` and
 //! `experiment` on bad input.
 use crate::support::*;
 use serde_json::Value;
@@ -177,6 +177,73 @@ fn bench_phase1_runs_an_assembly_job() {
     let sizes = v["team_sizes"].as_object().unwrap();
     assert!(
         sizes.keys().all(|k| k.parse::<usize>().unwrap() >= 2),
+        "{v}"
+    );
+}
+
+/// `capmesh bench router` without a zenohd it can start fails, naming it.
+#[test]
+fn bench_router_needs_a_zenohd() {
+    let out = capmesh(&[
+        "bench",
+        "router",
+        "--robots",
+        "2",
+        "--zenohd",
+        "/nonexistent/zenohd",
+        "--json",
+    ]);
+    assert_ne!(out.status.code(), Some(0));
+    assert!(
+        stderr(&out).contains("/nonexistent/zenohd"),
+        "{}",
+        stderr(&out)
+    );
+}
+
+/// `capmesh bench router --robots 20` against a real zenohd: both sides measured, every
+/// robot answering, the floor's clients declaring exactly their queryable and token as the
+/// router counts them, a capmesh robot at least as many, and their ratio.
+#[test]
+#[ignore = "needs zenohd: CAPMESH_ZENOHD=\"$(deploy/zenohd.sh --debug)\""]
+fn bench_router_measures_robots_beside_the_floor() {
+    let zenohd = std::env::var("CAPMESH_ZENOHD").expect("CAPMESH_ZENOHD: a zenohd 1.10.2");
+    let out = capmesh(&[
+        "bench",
+        "router",
+        "--robots",
+        "20",
+        "--zenohd",
+        &zenohd,
+        "--timeout-s",
+        "120",
+        "--json",
+    ]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let v: Value = serde_json::from_str(stdout(&out).trim()).unwrap();
+    assert_eq!(v["robots"], 20, "{v}");
+    for side in ["capmesh", "floor"] {
+        let f = &v[side];
+        assert!(f["router_cpu_s"].as_f64().is_some_and(|s| s >= 0.0), "{v}");
+        assert!(f["wall_s"].as_f64().is_some_and(|s| s > 0.0), "{v}");
+        assert!(f["cpu_ms_per_robot"].as_f64().is_some(), "{v}");
+        assert!(
+            f["router_peak_rss_mb"].as_f64().is_some_and(|m| m > 0.0),
+            "{v}"
+        );
+        assert_eq!(f["declarations"]["robots"], 20, "{v}");
+    }
+    assert_eq!(v["floor"]["declarations_per_robot"], 2.0, "{v}");
+    assert_eq!(
+        v["floor"]["declarations"]["by_kind"]["queryable"], 1.0,
+        "{v}"
+    );
+    assert_eq!(v["floor"]["declarations"]["by_kind"]["token"], 1.0, "{v}");
+    let robot = v["capmesh"]["declarations_per_robot"].as_f64().unwrap();
+    assert!(robot >= 2.0, "{v}");
+    assert!(v["capmesh"]["router_cpu_s"].as_f64().unwrap() > 0.0, "{v}");
+    assert!(
+        v["ratio"].is_null() || v["ratio"].as_f64().is_some_and(|r| r > 0.0),
         "{v}"
     );
 }

@@ -71,6 +71,10 @@ pub struct RouterArgs {
     /// The longest each measurement may take, from zenohd's start to every robot answering.
     #[arg(long, value_name = "S", default_value_t = 900)]
     pub timeout_s: u64,
+    /// Give up waiting after this long without one more robot visible or answering (the
+    /// figures are then those up to the last one, `complete: false`, exit code 1).
+    #[arg(long, value_name = "S", default_value_t = 60)]
+    pub stall_s: u64,
     /// Print one JSON object instead of a table.
     #[arg(long)]
     pub json: bool,
@@ -210,10 +214,17 @@ impl Drop for Zenohd {
 /// One measurement's figures.
 #[derive(Debug, Clone, Serialize)]
 pub struct Figures {
+    /// Every robot visible and answering.
+    pub complete: bool,
+    /// How many were.
+    #[serde(flatten)]
+    pub reach: Reach,
     /// The router's CPU seconds, first session opening to every robot answering.
     pub router_cpu_s: f64,
     /// The same window, wall clock.
     pub wall_s: f64,
+    /// From the first session opening to every robot visible (before any answered).
+    pub visible_s: Option<f64>,
     /// Router CPU ms per robot.
     pub cpu_ms_per_robot: f64,
     /// The router's peak resident set (VmHWM), MB.
@@ -295,67 +306,110 @@ async fn open_floor(
     Ok((Reached { observer, zids }, clients))
 }
 
-/// Waits until `reached.observer` sees every robot's token and a `Hello` on each robot's
-/// own key is answered, until `deadline`.
-async fn until_answering(reached: &Reached, deadline: Instant) -> Result<()> {
+/// How far a measurement got: robots visible (their tokens seen by the observer) and
+/// answering (a `Hello` on their own key answered).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct Reach {
+    /// Robots whose liveliness token the observer saw.
+    pub visible: usize,
+    /// Robots that answered on their own key.
+    pub answering: usize,
+}
+
+/// Asks each of `ids` a `Hello` on its own key (64 at a time, 5 s each); the ones that
+/// answered.
+async fn ask_each(observer: &Client, ids: &[String]) -> Result<BTreeSet<String>> {
+    let mut answered = BTreeSet::new();
+    for batch in ids.chunks(64) {
+        let mut asking = tokio::task::JoinSet::new();
+        for id in batch {
+            let (session, key, id) = (
+                observer.session().clone(),
+                observer.keys().rpc(id, "bench"),
+                id.clone(),
+            );
+            asking.spawn(async move {
+                let timeout = Duration::from_secs(5);
+                let mut any = false;
+                if let Ok(mut replies) =
+                    capmesh_mesh::call(&session, &key, &Message::Hello, timeout).await
+                {
+                    while let Some(reply) = replies.recv_raw().await {
+                        any |= reply.message.is_ok();
+                    }
+                }
+                (id, any)
+            });
+        }
+        while let Some(asked) = asking.join_next().await {
+            let (id, any) = asked?;
+            if any {
+                answered.insert(id);
+            }
+        }
+    }
+    Ok(answered)
+}
+
+/// Waits until `reached.observer` sees every robot's token, then until a `Hello` on each
+/// robot's own key is answered; gives up at `deadline`, or after `stall` without one more
+/// robot visible or answering. How far it got, when it last got further and when every
+/// robot was visible.
+async fn until_answering(
+    label: &str,
+    reached: &Reached,
+    deadline: Instant,
+    stall: Duration,
+) -> Result<(Reach, Instant, Option<Instant>)> {
     let ids: BTreeSet<String> = reached.zids.keys().cloned().collect();
     let observer = &reached.observer;
-    let left = deadline.saturating_duration_since(Instant::now());
-    if let Err(e) = observer.wait_until_live(&ids, left).await {
-        let missing = observer.live_robot_ids();
-        bail!(
-            "{} of {} robots not visible within the timeout: {e}",
-            ids.len() - ids.intersection(&missing).count(),
-            ids.len()
-        );
-    }
-    let mut pending: Vec<String> = ids.into_iter().collect();
-    while !pending.is_empty() {
-        if Instant::now() > deadline {
-            bail!(
-                "{} robots visible but not answering on their own key (first: {})",
-                pending.len(),
-                pending[0]
+    let mut changes = observer.presence().changes();
+    let mut reach = Reach::default();
+    let mut progress = Instant::now();
+    loop {
+        let visible = ids.intersection(&changes.borrow_and_update()).count();
+        if visible > reach.visible {
+            reach.visible = visible;
+            progress = Instant::now();
+        }
+        if visible == ids.len() {
+            break;
+        }
+        let now = Instant::now();
+        if now > deadline || now - progress > stall {
+            eprintln!(
+                "capmesh bench router: {label}: {} of {} robots visible; giving up",
+                visible,
+                ids.len()
             );
+            return Ok((reach, progress, None));
         }
-        let mut silent = Vec::new();
-        for batch in pending.chunks(64) {
-            let mut asking = tokio::task::JoinSet::new();
-            for id in batch {
-                let (session, key, id) = (
-                    observer.session().clone(),
-                    observer.keys().rpc(id, "bench"),
-                    id.clone(),
-                );
-                asking.spawn(async move {
-                    let timeout = Duration::from_secs(5);
-                    let answered =
-                        match capmesh_mesh::call(&session, &key, &Message::Hello, timeout).await {
-                            Ok(mut replies) => {
-                                let mut any = false;
-                                while let Some(reply) = replies.recv_raw().await {
-                                    any |= reply.message.is_ok();
-                                }
-                                any
-                            }
-                            Err(_) => false,
-                        };
-                    (id, answered)
-                });
-            }
-            while let Some(asked) = asking.join_next().await {
-                let (id, answered) = asked?;
-                if !answered {
-                    silent.push(id);
-                }
-            }
-        }
-        pending = silent;
-        if !pending.is_empty() {
-            tokio::time::sleep(Duration::from_millis(100)).await;
-        }
+        let _ = tokio::time::timeout(Duration::from_secs(1), changes.changed()).await;
     }
-    Ok(())
+    eprintln!("capmesh bench router: {label}: every robot visible");
+    let visible_at = Some(progress);
+    let mut pending: Vec<String> = ids.iter().cloned().collect();
+    loop {
+        let answered = ask_each(observer, &pending).await?;
+        if !answered.is_empty() {
+            reach.answering += answered.len();
+            progress = Instant::now();
+        }
+        pending.retain(|id| !answered.contains(id));
+        let now = Instant::now();
+        if pending.is_empty() || now > deadline || now - progress > stall {
+            if !pending.is_empty() {
+                eprintln!(
+                    "capmesh bench router: {label}: {} robots visible but not answering \
+                     (first: {}); giving up",
+                    pending.len(),
+                    pending[0]
+                );
+            }
+            return Ok((reach, progress, visible_at));
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
 }
 
 /// Which of the two a measurement is.
@@ -428,18 +482,26 @@ async fn on_router(
             (reached, Running::Floor(clients, observer))
         }
     };
-    let answered = until_answering(&reached, deadline).await;
-    let wall_s = started.elapsed().as_secs_f64();
+    let label = match side {
+        Side::Capmesh => "capmesh",
+        Side::Floor => "floor",
+    };
+    eprintln!(
+        "capmesh bench router: {label}: {} sessions open after {:.1} s",
+        args.robots,
+        started.elapsed().as_secs_f64()
+    );
+    let stall = Duration::from_secs(args.stall_s);
+    let answered = until_answering(label, &reached, deadline, stall).await;
     let router_cpu_s = router.cpu_s()? - cpu_before;
     let counted = match answered {
-        Ok(()) => {
+        Ok((reach, last, visible_at)) => {
             let tally =
                 declarations::ask_routers(reached.observer.session(), Duration::from_secs(30))
                     .await;
-            Ok(declarations::of_robots(
-                &tally,
-                reached.zids.values().map(String::as_str),
-            ))
+            let counted =
+                declarations::of_robots(&tally, reached.zids.values().map(String::as_str));
+            Ok((reach, last, visible_at, counted))
         }
         Err(e) => Err(e),
     };
@@ -459,10 +521,16 @@ async fn on_router(
         }
     };
     let _ = tokio::time::timeout(Duration::from_secs(120), closing).await;
-    let counted = counted?;
+    let (reach, last, visible_at, counted) = counted?;
+    let since = |t: Instant| round3(t.saturating_duration_since(started).as_secs_f64());
+    // When it gave up: the window ends at the last robot that became visible or answered.
+    let wall_s = last.saturating_duration_since(started).as_secs_f64();
     Ok(Figures {
+        complete: reach.answering == args.robots,
+        reach,
         router_cpu_s: round3(router_cpu_s),
         wall_s: round3(wall_s),
+        visible_s: visible_at.map(since),
         cpu_ms_per_robot: round3(router_cpu_s * 1e3 / args.robots as f64),
         router_peak_rss_mb: peak_rss.map(|m| (m * 10.0).round() / 10.0),
         declarations_per_robot: counted.as_ref().map(|d| d.per_robot),
@@ -525,9 +593,29 @@ pub async fn run(args: RouterArgs) -> Result<()> {
         signal = signals.recv() => bail!("{signal}: stopped"),
     };
     let out = report(args.robots, &capmesh, &floor);
+    let incomplete = [("capmesh", &capmesh), ("floor", &floor)]
+        .iter()
+        .filter(|(_, f)| !f.complete)
+        .map(|(name, f)| {
+            format!(
+                "{name}: {} visible, {} answering of {}",
+                f.reach.visible, f.reach.answering, args.robots
+            )
+        })
+        .collect::<Vec<_>>();
+    let done = || {
+        if incomplete.is_empty() {
+            Ok(())
+        } else {
+            Err(anyhow!(
+                "not every robot visible and answering: {}",
+                incomplete.join("; ")
+            ))
+        }
+    };
     if args.json {
         println!("{out}");
-        return Ok(());
+        return done();
     }
     println!(
         "router cost of {} robots, one zenohd ({}), each measurement on a fresh router",
@@ -536,19 +624,28 @@ pub async fn run(args: RouterArgs) -> Result<()> {
     );
     println!();
     println!(
-        "{:<8} {:>13} {:>9} {:>14} {:>12} {:>13}",
-        "", "router CPU s", "wall s", "CPU ms/robot", "peak RSS MB", "decl./robot"
+        "{:<8} {:>13} {:>9} {:>10} {:>14} {:>12} {:>12} {:>10}",
+        "",
+        "router CPU s",
+        "wall s",
+        "visible s",
+        "CPU ms/robot",
+        "peak RSS MB",
+        "decl./robot",
+        "answering"
     );
     let na = |v: Option<f64>| v.map_or_else(|| "n/a".to_string(), |v| format!("{v:.1}"));
     for (name, f) in [("capmesh", &capmesh), ("floor", &floor)] {
         println!(
-            "{name:<8} {:>13.2} {:>9.2} {:>14.3} {:>12} {:>13}",
+            "{name:<8} {:>13.2} {:>9.2} {:>10} {:>14.3} {:>12} {:>12} {:>10}",
             f.router_cpu_s,
             f.wall_s,
+            na(f.visible_s),
             f.cpu_ms_per_robot,
             na(f.router_peak_rss_mb),
             f.declarations_per_robot
-                .map_or_else(|| "n/a".to_string(), |d| format!("{d:.2}"))
+                .map_or_else(|| "n/a".to_string(), |d| format!("{d:.2}")),
+            f.reach.answering
         );
     }
     println!();
@@ -570,7 +667,7 @@ pub async fn run(args: RouterArgs) -> Result<()> {
             d.max
         );
     }
-    Ok(())
+    done()
 }
 
 #[cfg(test)]
@@ -609,8 +706,14 @@ mod tests {
     #[test]
     fn the_json_has_both_sides_and_their_ratio() {
         let side = |cpu: f64| Figures {
+            complete: true,
+            reach: Reach {
+                visible: 20,
+                answering: 20,
+            },
             router_cpu_s: cpu,
             wall_s: 2.0,
+            visible_s: Some(1.0),
             cpu_ms_per_robot: cpu * 1e3 / 20.0,
             router_peak_rss_mb: Some(50.0),
             declarations_per_robot: Some(2.0),
@@ -621,6 +724,9 @@ mod tests {
         assert_eq!(v["ratio"], 2.0);
         for s in ["capmesh", "floor"] {
             for field in [
+                "complete",
+                "visible",
+                "answering",
                 "router_cpu_s",
                 "wall_s",
                 "cpu_ms_per_robot",
