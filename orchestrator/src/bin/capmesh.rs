@@ -16,6 +16,8 @@
 //! - `capmesh experiment throughput`: many jobs at once on a large floor;
 //! - `capmesh bench phase1`: Phase 1 on the mesh against a raw zenoh round;
 //! - `capmesh bench physics`: the physics stub's cost per step with many robots driving;
+//! - `capmesh bench router`: what N robots cost the zenohd they are clients of, beside N
+//!   bare clients (router CPU, wall time, RSS, declarations per robot);
 //! - `capmesh certs`: a fleet's CA, certificates and zenoh configurations (mTLS, ACL);
 //! - `capmesh provision`: one robot's bundle for its Pi's `/etc/capmesh` (robot file, zenoh
 //!   file, its certificate and key).

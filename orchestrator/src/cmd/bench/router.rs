@@ -203,11 +203,18 @@ impl Zenohd {
     }
 }
 
+impl Zenohd {
+    /// Kills it and waits for it (again: nothing).
+    fn kill(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
 impl Drop for Zenohd {
     /// Kills it and waits for it (its log file goes with it).
     fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+        self.kill();
     }
 }
 
@@ -428,7 +435,8 @@ async fn measure(
 ) -> Result<Figures> {
     let timeout = Duration::from_secs(args.timeout_s);
     let router = Zenohd::start(zenohd, &args.router_config, args.robots, timeout).await?;
-    let measured = on_router(side, args, scenario, &router, Instant::now() + timeout).await;
+    let mut router = router;
+    let measured = on_router(side, args, scenario, &mut router, Instant::now() + timeout).await;
     let measured = measured.map_err(|e| anyhow!("{e:#}; zenohd's log ends: {}", router.log_tail()));
     drop(router);
     measured
@@ -444,7 +452,7 @@ async fn on_router(
     side: Side,
     args: &RouterArgs,
     scenario: &spec::Scenario,
-    router: &Zenohd,
+    router: &mut Zenohd,
     deadline: Instant,
 ) -> Result<Figures> {
     let keys = Keys::new("capmesh").map_err(|e| anyhow!("{e}"))?;
@@ -497,7 +505,7 @@ async fn on_router(
     let counted = match answered {
         Ok((reach, last, visible_at)) => {
             let tally =
-                declarations::ask_routers(reached.observer.session(), Duration::from_secs(30))
+                declarations::ask_routers(reached.observer.session(), Duration::from_secs(10))
                     .await;
             let counted =
                 declarations::of_robots(&tally, reached.zids.values().map(String::as_str));
@@ -506,8 +514,10 @@ async fn on_router(
         Err(e) => Err(e),
     };
     let (peak_rss, _) = memory_mb_of(&router.pid.to_string());
+    // The router goes first: a session closes at once without it, where closing 2,000
+    // sessions one by one on a router still busy with their declarations took minutes.
+    router.kill();
     drop(reached);
-    // The sessions close on their own once the router is gone; bounded either way.
     let closing = async {
         match running {
             Running::Fleet(fleet) => fleet.stop().await,
@@ -520,7 +530,7 @@ async fn on_router(
             }
         }
     };
-    let _ = tokio::time::timeout(Duration::from_secs(120), closing).await;
+    let _ = tokio::time::timeout(Duration::from_secs(30), closing).await;
     let (reach, last, visible_at, counted) = counted?;
     let since = |t: Instant| round3(t.saturating_duration_since(started).as_secs_f64());
     // When it gave up: the window ends at the last robot that became visible or answered.
