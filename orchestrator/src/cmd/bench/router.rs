@@ -385,9 +385,10 @@ async fn until_answering(
         let now = Instant::now();
         if now > deadline || now - progress > stall {
             eprintln!(
-                "capmesh bench router: {label}: {} of {} robots visible; giving up",
-                visible,
-                ids.len()
+                "capmesh bench router: {label}: {visible} of {} robots visible now, {} at \
+                 most; giving up",
+                ids.len(),
+                reach.visible
             );
             return Ok((reach, progress, None));
         }
@@ -617,10 +618,11 @@ pub async fn run(args: RouterArgs) -> Result<()> {
         if incomplete.is_empty() {
             Ok(())
         } else {
-            Err(anyhow!(
+            Err(crate::cmd::CliError::Mesh(anyhow!(
                 "not every robot visible and answering: {}",
                 incomplete.join("; ")
             ))
+            .into())
         }
     };
     if args.json {
