@@ -48,8 +48,9 @@ pub struct Presence {
 /// How often [`Presence::wait_until_live`] asks again for the robots still missing.
 const ASK_AGAIN_EVERY: Duration = Duration::from_secs(1);
 
-/// Up to this many missing robots are asked for by their own keys; more, by one wildcard
-/// `get`.
+/// At most this many missing robots are asked for at a time, each by its own key (never a
+/// wildcard: a liveliness `get` on `alive/*` costs the router every token of the fleet,
+/// issue 20); the next ones a second later.
 const ASK_BY_KEY_UP_TO: usize = 32;
 
 impl std::fmt::Debug for Presence {
@@ -119,9 +120,9 @@ impl Presence {
     /// The subscriber's history can miss a token: a subscriber declared while the session's
     /// links are still coming up (a peer reached over QUIC a moment later) was seen here to
     /// get neither the history nor the token, for 30 s and more. So while robots are missing
-    /// it asks again every [`ASK_AGAIN_EVERY`] with one liveliness `get` ([`live_now`]): by
-    /// their own keys for a few, one wildcard for many. It asks only while it waits for
-    /// someone, and never when the subscriber has everyone.
+    /// it asks again every [`ASK_AGAIN_EVERY`], with liveliness `get`s ([`live_now`]) on the
+    /// own keys of up to 32 of them at a time (never on a wildcard). It asks only while it
+    /// waits for someone, and never when the subscriber has everyone.
     pub async fn wait_until_live(
         &self,
         robot_ids: &BTreeSet<String>,
@@ -152,13 +153,12 @@ impl Presence {
         }
     }
 
-    /// Liveliness `get`s for `missing`, at once; the ones found join the set.
+    /// Liveliness `get`s for the first [`ASK_BY_KEY_UP_TO`] of `missing`, at once, each on
+    /// its own key; the ones found join the set.
     async fn ask_again(&self, missing: &BTreeSet<String>) {
-        let keys: Vec<String> = if missing.len() <= ASK_BY_KEY_UP_TO {
-            missing.iter().map(|id| self.keys.alive(id)).collect()
-        } else {
-            vec![self.keys.all_alive()]
-        };
+        let keys: Vec<String> = (missing.iter().take(ASK_BY_KEY_UP_TO))
+            .map(|id| self.keys.alive(id))
+            .collect();
         let mut asks = tokio::task::JoinSet::new();
         for key in keys {
             let (session, fleet) = (self.session.clone(), self.keys.clone());

@@ -104,9 +104,20 @@ fn fleet_runs_a_share_of_a_floor_as_clients_of_a_router() {
     for (name, code) in procs.terminate() {
         assert_eq!(code, Some(0), "{name}\n{}", procs.logs());
     }
-    for host in ["0", "1"] {
-        let log = std::fs::read_to_string(procs.dir.path().join(format!("fleet-{host}.log")))
-            .unwrap_or_default();
+    let logs: Vec<(&str, String)> = ["0", "1"]
+        .into_iter()
+        .map(|host| {
+            let log = procs.dir.path().join(format!("fleet-{host}.log"));
+            (host, std::fs::read_to_string(log).unwrap_or_default())
+        })
+        .collect();
+    // The router goes before any assertion: a panic with its session open (and the runtime
+    // that drives it) would hang the test instead of failing it.
+    runtime.block_on(async {
+        let _ = tokio::time::timeout(std::time::Duration::from_secs(5), router.close()).await;
+    });
+    drop(runtime);
+    for (host, log) in logs {
         let figures: Value = log
             .lines()
             .find_map(|l| serde_json::from_str(l).ok())
@@ -120,24 +131,22 @@ fn fleet_runs_a_share_of_a_floor_as_clients_of_a_router() {
             figures["rss_mb"].as_f64().is_some_and(|m| m > 0.0),
             "{figures}"
         );
-        // At least what any robot needs to be reached: a queryable and a token.
+        // A lean robot (issue 20), as the router counts it: its two queryables (favor, what
+        // is addressed to it) and its telemetry publisher, and at most 4 in all with its
+        // token. (This in-process router lists fewer liveliness tokens than its clients
+        // hold; a zenohd lists every one: `bench_router_measures_robots_beside_the_floor`.)
+        assert_eq!(figures["declarations"]["robots"], 15, "{figures}");
+        let kind = |k: &str| figures["declarations"]["by_kind"][k].as_f64();
+        assert_eq!(kind("queryable"), Some(2.0), "{figures}");
+        assert_eq!(kind("publisher"), Some(1.0), "{figures}");
+        assert_eq!(kind("subscriber"), Some(0.0), "{figures}");
         assert!(
             figures["declarations_per_robot"]
                 .as_f64()
-                .is_some_and(|d| d >= 2.0),
-            "{figures}"
-        );
-        assert_eq!(figures["declarations"]["robots"], 15, "{figures}");
-        assert!(
-            figures["declarations"]["by_kind"]["token"]
-                .as_f64()
-                .is_some_and(|t| t >= 1.0),
+                .is_some_and(|d| (3.0..=4.0).contains(&d)),
             "{figures}"
         );
     }
-    runtime.block_on(async {
-        let _ = tokio::time::timeout(std::time::Duration::from_secs(5), router.close()).await;
-    });
 }
 
 /// `capmesh provision`: a secure robot's bundle holds its own files (never the CA's key) and

@@ -203,7 +203,7 @@ fn bench_router_needs_a_zenohd() {
 
 /// `capmesh bench router --robots 20` against a real zenohd: both sides measured, every
 /// robot answering, the floor's clients declaring exactly their queryable and token as the
-/// router counts them, a capmesh robot at least as many, and their ratio.
+/// router counts them, a capmesh robot its four (issue 20), and their ratio.
 #[test]
 #[ignore = "needs zenohd: CAPMESH_ZENOHD=\"$(deploy/zenohd.sh --debug)\""]
 fn bench_router_measures_robots_beside_the_floor() {
@@ -239,8 +239,14 @@ fn bench_router_measures_robots_beside_the_floor() {
         "{v}"
     );
     assert_eq!(v["floor"]["declarations"]["by_kind"]["token"], 1.0, "{v}");
-    let robot = v["capmesh"]["declarations_per_robot"].as_f64().unwrap();
-    assert!(robot >= 2.0, "{v}");
+    // A lean robot (issue 20): its two queryables, its telemetry publisher, its token.
+    assert_eq!(v["capmesh"]["declarations_per_robot"], 4.0, "{v}");
+    let robot = |k: &str| v["capmesh"]["declarations"]["by_kind"][k].as_f64();
+    assert_eq!(
+        (robot("queryable"), robot("publisher"), robot("token")),
+        (Some(2.0), Some(1.0), Some(1.0)),
+        "{v}"
+    );
     assert!(v["capmesh"]["router_cpu_s"].as_f64().unwrap() > 0.0, "{v}");
     assert!(
         v["ratio"].is_null() || v["ratio"].as_f64().is_some_and(|r| r > 0.0),
