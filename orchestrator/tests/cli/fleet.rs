@@ -6,8 +6,8 @@ use std::path::Path;
 
 /// `capmesh fleet`: bad input is exit code 2 naming the flag; a small floor split over two
 /// processes, both clients of one router, is on the mesh as one fleet (every robot of the
-/// floor seen through the router), prints its start-up figures (with its robots'
-/// declarations, counted by the router) and exits 0 on SIGTERM.
+/// floor seen through the router), prints its start-up figures (its robots' declarations
+/// not counted: the router's admin space is off) and exits 0 on SIGTERM.
 #[test]
 fn fleet_runs_a_share_of_a_floor_as_clients_of_a_router() {
     fails_with(
@@ -35,13 +35,16 @@ fn fleet_runs_a_share_of_a_floor_as_clients_of_a_router() {
         .unwrap();
     let endpoint = format!("tcp/127.0.0.1:{}", capmesh_mesh::free_local_port().unwrap());
     let router = runtime.block_on(async {
-        let mut config = capmesh_mesh::Topology::Router {
+        // The admin space stays off: it would have `capmesh fleet` count its robots'
+        // declarations here, but an in-process router answering it was seen to stall the
+        // other tests' sessions of this process (zenoh's runtime pools are the process's),
+        // and to list fewer tokens than its clients hold. The count is tested against a
+        // zenohd: `bench_router_measures_robots_beside_the_floor`.
+        let config = capmesh_mesh::Topology::Router {
             listen: vec![endpoint.clone()],
         }
         .config()
         .unwrap();
-        // `capmesh fleet` counts its robots' declarations in its router's admin space.
-        config.insert_json5("adminspace/enabled", "true").unwrap();
         tokio::time::timeout(std::time::Duration::from_secs(10), zenoh::open(config))
             .await
             .expect("the router opens in time")
@@ -111,12 +114,9 @@ fn fleet_runs_a_share_of_a_floor_as_clients_of_a_router() {
             (host, std::fs::read_to_string(log).unwrap_or_default())
         })
         .collect();
-    // The router goes before any assertion: a panic with its session open (and the runtime
-    // that drives it) would hang the test instead of failing it.
     runtime.block_on(async {
         let _ = tokio::time::timeout(std::time::Duration::from_secs(5), router.close()).await;
     });
-    drop(runtime);
     for (host, log) in logs {
         let figures: Value = log
             .lines()
@@ -131,21 +131,8 @@ fn fleet_runs_a_share_of_a_floor_as_clients_of_a_router() {
             figures["rss_mb"].as_f64().is_some_and(|m| m > 0.0),
             "{figures}"
         );
-        // A lean robot (issue 20), as the router counts it: its two queryables (favor, what
-        // is addressed to it) and its telemetry publisher, and at most 4 in all with its
-        // token. (This in-process router lists fewer liveliness tokens than its clients
-        // hold; a zenohd lists every one: `bench_router_measures_robots_beside_the_floor`.)
-        assert_eq!(figures["declarations"]["robots"], 15, "{figures}");
-        let kind = |k: &str| figures["declarations"]["by_kind"][k].as_f64();
-        assert_eq!(kind("queryable"), Some(2.0), "{figures}");
-        assert_eq!(kind("publisher"), Some(1.0), "{figures}");
-        assert_eq!(kind("subscriber"), Some(0.0), "{figures}");
-        assert!(
-            figures["declarations_per_robot"]
-                .as_f64()
-                .is_some_and(|d| (3.0..=4.0).contains(&d)),
-            "{figures}"
-        );
+        // Its router's admin space is off: the declarations are not counted, and it says so.
+        assert!(figures["declarations_per_robot"].is_null(), "{figures}");
     }
 }
 
