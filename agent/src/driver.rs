@@ -135,9 +135,6 @@ impl DriverService {
 
 const DECLARE_TIMEOUT: Duration = Duration::from_secs(5);
 
-/// How long a body report may wait for the robot's queryable to take it.
-const BODY_TELL_TIMEOUT: Duration = Duration::from_secs(5);
-
 /// Serves `driver` as robot `robot`'s body on `session` (see the module documentation).
 pub async fn serve<D: Driver>(
     session: &Session,
@@ -184,7 +181,7 @@ pub async fn serve<D: Driver>(
                     Err(_) => break,
                 },
                 _ = tick.tick() => {
-                    let told = capmesh_mesh::tell(&session, &body_key, &Message::Body(driver.body()), BODY_TELL_TIMEOUT).await;
+                    let told = capmesh_mesh::tell(&session, &body_key, &Message::Body(driver.body()), capmesh_mesh::TELL_TIMEOUT).await;
                     if told.is_ok() {
                         count(&|s| s.bodies_told += 1);
                     }
@@ -270,7 +267,7 @@ pub async fn serve<D: Driver>(
                     &session,
                     &body_key,
                     &Message::Body(driver.body()),
-                    BODY_TELL_TIMEOUT,
+                    capmesh_mesh::TELL_TIMEOUT,
                 )
                 .await
                 .is_ok()

@@ -196,7 +196,16 @@ enum Kind {
 }
 
 impl Kind {
-    const ALL: [Kind; 4] = [Kind::Favor, Kind::Offer, Kind::Rpc, Kind::Body];
+    /// Which of a queryable's `max_in_flight` slots the kind takes; `None` for a body's
+    /// report, taken in order in the queryable's own task.
+    fn slot(self) -> Option<usize> {
+        match self {
+            Kind::Favor => Some(0),
+            Kind::Offer => Some(1),
+            Kind::Rpc => Some(2),
+            Kind::Body => None,
+        }
+    }
 
     async fn handle(self, hub: Arc<Hub>, query: Query) {
         match self {
@@ -220,7 +229,7 @@ fn serve(
 ) -> tokio::task::JoinHandle<()> {
     let hub = hub.clone();
     let counted = hub.declared();
-    let slots = Kind::ALL.map(|_| {
+    let slots = [(); 3].map(|_| {
         Arc::new(tokio::sync::Semaphore::new(
             hub.timing().max_in_flight.max(1),
         ))
@@ -233,13 +242,12 @@ fn serve(
                     .unexpected_kind(query.key_expr().as_str(), "query");
                 continue;
             };
-            if kind == Kind::Body {
+            let Some(slot) = kind.slot() else {
                 // In order, before the next query: a body's reports overwrite each other.
-                take_body(&hub, &query).await;
+                kind.handle(hub.clone(), query).await;
                 continue;
-            }
-            let slot = slots[Kind::ALL.iter().position(|k| *k == kind).unwrap_or(0)].clone();
-            match slot.try_acquire_owned() {
+            };
+            match slots[slot].clone().try_acquire_owned() {
                 Ok(slot) => {
                     let work = kind.handle(hub.clone(), query);
                     tokio::spawn(async move {

@@ -29,7 +29,7 @@ mod send;
 
 pub use send::{
     call, call_all, encode, get_all, publish, put, reply, reply_on, tell, Received, Replies,
-    SendError, SEND_TIMEOUT,
+    SendError, SEND_TIMEOUT, TELL_TIMEOUT,
 };
 
 use capmesh_protocol::wire::{self, Message, WireError};

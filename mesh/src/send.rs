@@ -138,16 +138,12 @@ pub async fn tell(
     timeout: Duration,
 ) -> Result<(), SendError> {
     let bytes = encode(message)?;
-    session
-        .get(key)
-        .payload(bytes)
-        .target(QueryTarget::All)
-        .consolidation(ConsolidationMode::None)
-        .timeout(timeout)
-        .callback(|_| {})
-        .await
-        .map_err(|e| zenoh_error(key, e))
+    ask_every(session, key, bytes, timeout, |_| {}).await
 }
+
+/// How long a [`tell`] waits, at most, for its queryable to take it (a body report: the
+/// next one overwrites it anyway).
+pub const TELL_TIMEOUT: Duration = Duration::from_secs(5);
 
 /// Asks every queryable on `key` with `message` (no consolidation: every answer counts) and
 /// returns the replies as they come; zenoh ends the query after `timeout`, or earlier once
@@ -202,19 +198,32 @@ pub async fn get_all(
         let tx = tx.clone();
         // The callback (and its sender) is dropped when zenoh ends the query: the channel
         // closes once every get is over.
-        session
-            .get(key)
-            .payload(bytes.clone())
-            .target(QueryTarget::All)
-            .consolidation(ConsolidationMode::None)
-            .timeout(timeout)
-            .callback(move |reply| {
-                let _ = tx.send(reply);
-            })
-            .await
-            .map_err(|e| zenoh_error(key, e))?;
+        ask_every(session, key, bytes.clone(), timeout, move |reply| {
+            let _ = tx.send(reply);
+        })
+        .await?;
     }
     Ok(receiver)
+}
+
+/// One `get` on `key` that reaches every queryable (no consolidation: every answer counts),
+/// each reply to `callback`; zenoh ends it after `timeout` or once every queryable is done.
+async fn ask_every(
+    session: &Session,
+    key: &str,
+    bytes: Vec<u8>,
+    timeout: Duration,
+    callback: impl Fn(Reply) + Send + Sync + 'static,
+) -> Result<(), SendError> {
+    session
+        .get(key)
+        .payload(bytes)
+        .target(QueryTarget::All)
+        .consolidation(ConsolidationMode::None)
+        .timeout(timeout)
+        .callback(callback)
+        .await
+        .map_err(|e| zenoh_error(key, e))
 }
 
 /// One reply of a [`call`], decoded or not.

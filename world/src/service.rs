@@ -61,9 +61,6 @@ pub const FAST_BATCH_STEPS: usize = 200;
 /// The sender chunk of the world's body reports (`Keys::body(robot, "world")`).
 pub const WORLD_SENDER: &str = "world";
 
-/// How long a body report may wait for the robot's queryable to take it.
-const BODY_TELL_TIMEOUT: Duration = Duration::from_secs(5);
-
 /// The most bodies in one snapshot message.
 pub const BODIES_PER_SNAPSHOT: usize = 200;
 
@@ -209,7 +206,7 @@ async fn tell_body(inner: &Inner, body: Body) -> bool {
         &inner.session,
         &key,
         &Message::Body(body),
-        BODY_TELL_TIMEOUT,
+        capmesh_mesh::TELL_TIMEOUT,
     )
     .await
     {
