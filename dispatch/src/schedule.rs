@@ -23,18 +23,21 @@
 //! `ReasonKind` beside `reason`, a protocol change); the phrases and where they map, with
 //! where the robot writes them:
 //!
+//! The first row that matches, top to bottom, decides (a reason that quotes another, as the
+//! client's own final record quotes every refusal, matches its own row first):
+//!
 //! | status | reason contains | written by | verdict |
 //! |---|---|---|---|
+//! | failed | starts with `job <spec id>: ` (the spec failed validation) | `agent.rs` `become_agent` | final: [`Permanent::InvalidJob`] |
+//! | failed | `takes job offers on` (sent on the wrong key) | `robot.rs` `handle_rpc` | final: [`Final::Misaddressed`] |
+//! | failed | `there is no lane` (a planner bug) | `capmesh_core::plan::planner` | final: [`Final::Bug`] |
+//! | failed | `lost helper`, `vanished`, `did not take the job over`, `did not answer the handover`, `records stopped` | `agent/supervise.rs` | retry: [`Transient::TeamLost`] |
+//! | failed | `was lost and nobody took the job over`, `no final record within` | `capmesh_client::follow` (its own final record) | retry: [`Transient::TeamLost`] |
 //! | failed | `is not idle` | `agent.rs` `become_agent` | retry: [`Transient::Busy`] |
 //! | failed | `is low on battery` | `agent.rs` `become_agent` | retry: [`Transient::Busy`] |
 //! | failed | `is overloaded` | `robot.rs` `shed` | retry: [`Transient::Busy`] |
 //! | failed | `acceptances kept failing` (no team, or no replacement) | `agent.rs` `lead`, `agent/supervise.rs` `no_replacement` | retry: [`Transient::Contention`] |
-//! | failed | `lost helper`, `vanished`, `did not take the job over`, `did not answer the handover`, `records stopped` | `agent/supervise.rs` | retry: [`Transient::TeamLost`] |
-//! | failed | `was lost and nobody took the job over`, `no final record within` | `capmesh_client::follow` (its own final record) | retry: [`Transient::TeamLost`] |
 //! | failed | ` could not ` (a step of the plan failed in the world) | `capmesh_core::plan::planner` | retry: [`Transient::WorkFailed`] |
-//! | failed | starts with `job <spec id>: ` (the spec failed validation) | `agent.rs` `become_agent` | final: [`Permanent::InvalidJob`] |
-//! | failed | `takes job offers on` (sent on the wrong key) | `robot.rs` `handle_rpc` | final: [`Final::Misaddressed`] |
-//! | failed | `there is no lane` (a planner bug) | `capmesh_core::plan::planner` | final: [`Final::Bug`] |
 //! | failed | anything else, or no reason | | retry: [`Transient::Unknown`] (the attempt limit bounds it) |
 //! | infeasible | `lacks` + `all have` (the pool lacks a type), no other job in flight | `capmesh_core::active` | final: [`Permanent::FleetLacks`] |
 //! | infeasible | anything else (`idle neighbour`, `granted`, `asks for solo`, ...) | `capmesh_core::{passive, active, decision}` | retry: [`Transient::NeighboursBusy`] |
@@ -218,10 +221,6 @@ fn classify_failure(spec_id: &str, text: String) -> Verdict {
         Verdict::Final(Final::Misaddressed(text))
     } else if has("there is no lane") {
         Verdict::Final(Final::Bug(text))
-    } else if has("is not idle") || has("is low on battery") || has("is overloaded") {
-        Verdict::Retry(Transient::Busy(text))
-    } else if has("acceptances kept failing") && !has("lost helper") {
-        Verdict::Retry(Transient::Contention(text))
     } else if has("lost helper")
         || has("vanished")
         || has("did not take the job over")
@@ -230,7 +229,13 @@ fn classify_failure(spec_id: &str, text: String) -> Verdict {
         || has("was lost and nobody took the job over")
         || has("no final record within")
     {
+        // Before the busy phrases: these reasons quote others (the client's own final
+        // record lists every refusal of its re-offers: `L1: L1 is not idle (Busy)`).
         Verdict::Retry(Transient::TeamLost(text))
+    } else if has("is not idle") || has("is low on battery") || has("is overloaded") {
+        Verdict::Retry(Transient::Busy(text))
+    } else if has("acceptances kept failing") {
+        Verdict::Retry(Transient::Contention(text))
     } else if has(" could not ") {
         Verdict::Retry(Transient::WorkFailed(text))
     } else {

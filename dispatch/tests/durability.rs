@@ -220,6 +220,7 @@ fn the_store_writes_through_a_wal_with_full_sync() {
     let store = open(&path);
     let d = store.durability().expect("durability");
     assert_eq!(d.journal_mode, "wal");
+    // SQLite's own default is FULL too: this fails when the store asks for less (NORMAL).
     assert_eq!(d.synchronous, 2, "synchronous = FULL");
     crash(store);
     // Every connection sets them, not only the one that created the file.
