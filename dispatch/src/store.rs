@@ -390,7 +390,7 @@ impl Store {
     /// offer may be sent.
     pub fn offer(&mut self, job: JobId, robot: &str, now_ms: i64) -> Result<u64> {
         let mut offer_id = 0;
-        self.change(job, JobState::Offered, now_ms, |tx, _| {
+        self.change(job, JobState::Offered, now_ms, Expect::Any, |tx| {
             tx.execute(
                 "INSERT INTO offers (job_id, robot, responsible, offered_ms) VALUES (?1, ?2, ?2, ?3)",
                 params![job, robot, now_ms],
@@ -416,56 +416,73 @@ impl Store {
         disposition: &Disposition,
         now_ms: i64,
     ) -> Result<JobState> {
+        // Checked here to choose between a take-over and a transition, and again inside the
+        // transaction that writes.
         let current = self.job(job)?;
-        let held = current.offer.as_ref().map(|o| o.offer_id);
-        if held != Some(offer_id) || !current.state.is_in_flight() {
-            return Err(DispatchError::StaleOffer {
-                job,
-                offer_id,
-                current: held.filter(|_| current.state.is_in_flight()),
-            });
-        }
+        let held = current
+            .offer
+            .as_ref()
+            .and_then(|o| i64::try_from(o.offer_id).ok());
+        check_offer(job, current.state, held, Some(offer_id))?;
         match disposition {
             Disposition::Run { responsible } if current.state == JobState::Running => {
                 self.take_over(job, offer_id, responsible, now_ms)?;
                 Ok(JobState::Running)
             }
             Disposition::Run { responsible } => {
-                self.change(job, JobState::Running, now_ms, |tx, _| {
-                    tx.execute(
-                        "UPDATE offers SET responsible = ?2 WHERE offer_id = ?1",
-                        params![row_id(offer_id), responsible],
-                    )?;
-                    Ok(format!("committed, {responsible} responsible"))
-                })?;
+                self.change(
+                    job,
+                    JobState::Running,
+                    now_ms,
+                    Expect::Offer(offer_id),
+                    |tx| {
+                        tx.execute(
+                            "UPDATE offers SET responsible = ?2 WHERE offer_id = ?1",
+                            params![row_id(offer_id), responsible],
+                        )?;
+                        Ok(format!("committed, {responsible} responsible"))
+                    },
+                )?;
                 Ok(JobState::Running)
             }
             Disposition::Requeue {
                 next_try_at_ms,
                 reason,
             } => {
-                self.change(job, JobState::Queued, now_ms, |tx, _| {
-                    end_offer(tx, offer_id, now_ms)?;
-                    tx.execute(
-                        "UPDATE jobs SET offer_id = NULL, next_try_at_ms = ?2 WHERE id = ?1",
-                        params![job, next_try_at_ms],
-                    )?;
-                    Ok(reason.clone())
-                })?;
+                self.change(
+                    job,
+                    JobState::Queued,
+                    now_ms,
+                    Expect::Offer(offer_id),
+                    |tx| {
+                        end_offer(tx, offer_id, now_ms)?;
+                        tx.execute(
+                            "UPDATE jobs SET offer_id = NULL, next_try_at_ms = ?2 WHERE id = ?1",
+                            params![job, next_try_at_ms],
+                        )?;
+                        Ok(reason.clone())
+                    },
+                )?;
                 Ok(JobState::Queued)
             }
             Disposition::Done => {
-                self.change(job, JobState::Done, now_ms, |tx, _| {
+                self.change(job, JobState::Done, now_ms, Expect::Offer(offer_id), |tx| {
                     end_offer(tx, offer_id, now_ms)?;
                     Ok("done".to_string())
                 })?;
                 Ok(JobState::Done)
             }
             Disposition::Fail { reason } => {
-                self.change(job, JobState::Failed, now_ms, |tx, _| {
-                    end_offer(tx, offer_id, now_ms)?;
-                    Ok(reason.clone())
-                })?;
+                self.change(
+                    job,
+                    JobState::Failed,
+                    now_ms,
+                    Expect::Offer(offer_id),
+                    |tx| {
+                        end_offer(tx, offer_id, now_ms)?;
+                        Ok(reason.clone())
+                    },
+                )?;
                 Ok(JobState::Failed)
             }
         }
@@ -520,24 +537,20 @@ impl Store {
 
     /// The queued `job`'s deadline passed: it fails ([`schedule::DEADLINE_PASSED`]).
     pub fn expire(&mut self, job: JobId, now_ms: i64) -> Result<()> {
-        let state = self.job(job)?.state;
-        if state != JobState::Queued {
-            return Err(DispatchError::IllegalTransition {
-                job,
-                from: state,
-                to: JobState::Failed,
-            });
-        }
-        self.change(job, JobState::Failed, now_ms, |_, _| {
-            Ok(schedule::DEADLINE_PASSED.to_string())
-        })
+        self.change(
+            job,
+            JobState::Failed,
+            now_ms,
+            Expect::From(JobState::Queued),
+            |_| Ok(schedule::DEADLINE_PASSED.to_string()),
+        )
     }
 
     /// Cancels `job` (queued, offered or running; its open offer ends). The robot holding it
     /// is not told: the protocol has no cancel message yet, so a running team finishes and
     /// its final record is stale ([`DispatchError::StaleOffer`]).
     pub fn cancel(&mut self, job: JobId, reason: &str, now_ms: i64) -> Result<()> {
-        self.change(job, JobState::Cancelled, now_ms, |tx, _| {
+        self.change(job, JobState::Cancelled, now_ms, Expect::Any, |tx| {
             tx.execute(
                 "UPDATE offers SET ended_ms = ?2 WHERE job_id = ?1 AND ended_ms IS NULL",
                 params![job, now_ms],
@@ -557,6 +570,21 @@ impl Store {
             source,
         };
         let tx = self.begin(what)?;
+        let (state, offer): (String, Option<i64>) = tx
+            .query_row(
+                "SELECT state, offer_id FROM jobs WHERE id = ?1",
+                [job],
+                |r| Ok((r.get(0)?, r.get(1)?)),
+            )
+            .map_err(sql)?;
+        if state != JobState::Running.name() {
+            return Err(DispatchError::StaleOffer {
+                job,
+                offer_id,
+                current: None,
+            });
+        }
+        check_offer(job, JobState::Running, offer, Some(offer_id))?;
         let before: String = tx
             .query_row(
                 "SELECT responsible FROM offers WHERE offer_id = ?1",
@@ -593,9 +621,16 @@ impl Store {
     /// One transition of `job` to `to`, in one transaction: `extra` writes what the
     /// transition needs beside the state and returns the history's reason; the job's state,
     /// reason and `updated_ms` and the history line follow. Illegal: nothing is written.
-    fn change<F>(&mut self, job: JobId, to: JobState, now_ms: i64, extra: F) -> Result<()>
+    fn change<F>(
+        &mut self,
+        job: JobId,
+        to: JobState,
+        now_ms: i64,
+        expect: Expect,
+        extra: F,
+    ) -> Result<()>
     where
-        F: FnOnce(&Transaction<'_>, JobState) -> rusqlite::Result<String>,
+        F: FnOnce(&Transaction<'_>) -> rusqlite::Result<String>,
     {
         let what = "change a job's state";
         let path = self.path.clone();
@@ -605,21 +640,31 @@ impl Store {
             source,
         };
         let tx = self.begin(what)?;
-        let state: Option<String> = tx
-            .query_row("SELECT state FROM jobs WHERE id = ?1", [job], |r| r.get(0))
+        let row: Option<(String, Option<i64>)> = tx
+            .query_row(
+                "SELECT state, offer_id FROM jobs WHERE id = ?1",
+                [job],
+                |r| Ok((r.get(0)?, r.get(1)?)),
+            )
             .optional()
             .map_err(sql)?;
-        let state = state.ok_or(DispatchError::NoSuchJob(job))?;
+        let (state, offer) = row.ok_or(DispatchError::NoSuchJob(job))?;
         let from = JobState::from_name(&state).ok_or_else(|| DispatchError::Corrupt {
             path: path.clone(),
             job,
             field: "state",
             why: format!("unknown state `{state}`"),
         })?;
+        match expect {
+            Expect::Any => {}
+            Expect::Offer(id) => check_offer(job, from, offer, Some(id))?,
+            Expect::From(state) if state == from => {}
+            Expect::From(_) => return Err(DispatchError::IllegalTransition { job, from, to }),
+        }
         if !from.can_go_to(to) {
             return Err(DispatchError::IllegalTransition { job, from, to });
         }
-        let reason = extra(&tx, from).map_err(sql)?;
+        let reason = extra(&tx).map_err(sql)?;
         tx.execute(
             "UPDATE jobs SET state = ?2, reason = ?3, updated_ms = ?4 WHERE id = ?1",
             params![job, to.name(), reason, now_ms],
@@ -633,6 +678,42 @@ impl Store {
 /// An offer id as its row id (ids are 1, 2, ...; one beyond `i64` names no row).
 fn row_id(offer_id: u64) -> i64 {
     i64::try_from(offer_id).unwrap_or(-1)
+}
+
+/// What a transition requires of the job beside its legality.
+#[derive(Debug, Clone, Copy)]
+enum Expect {
+    /// Nothing.
+    Any,
+    /// In flight under this offer ([`DispatchError::StaleOffer`] otherwise).
+    Offer(u64),
+    /// In this state ([`DispatchError::IllegalTransition`] otherwise).
+    From(JobState),
+}
+
+/// A change asked for offer `expected` of `job` (`None`: for no particular offer) is stale
+/// unless the job is in flight under exactly that offer.
+fn check_offer(
+    job: JobId,
+    state: JobState,
+    current: Option<i64>,
+    expected: Option<u64>,
+) -> Result<()> {
+    let Some(offer_id) = expected else {
+        return Ok(());
+    };
+    let current = current
+        .map(i64::unsigned_abs)
+        .filter(|_| state.is_in_flight());
+    if current == Some(offer_id) {
+        Ok(())
+    } else {
+        Err(DispatchError::StaleOffer {
+            job,
+            offer_id,
+            current,
+        })
+    }
 }
 
 fn end_offer(tx: &Transaction<'_>, offer_id: u64, now_ms: i64) -> rusqlite::Result<()> {

@@ -149,6 +149,17 @@ fn an_illegal_transition_is_an_error_that_names_it_and_writes_nothing() {
         store.apply(queued, 1, &Disposition::Done, 102),
         Err(DispatchError::StaleOffer { current: None, .. })
     ));
+    // Only a queued job expires: an offered one past its deadline is the robot's.
+    let (offered, _) = job_in(&mut store, JobState::Offered, &mut t);
+    assert!(matches!(
+        store.expire(offered, 103),
+        Err(DispatchError::IllegalTransition {
+            from: JobState::Offered,
+            to: JobState::Failed,
+            ..
+        })
+    ));
+    assert_eq!(store.job(offered).expect("job").state, JobState::Offered);
     assert!(matches!(store.job(999), Err(DispatchError::NoSuchJob(999))));
     assert!(matches!(
         store.cancel(999, "x", 1),
