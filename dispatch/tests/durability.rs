@@ -19,7 +19,7 @@ enum Step {
     Done(&'static str),
 }
 
-/// Submit, offered to M1, running... no: M1 says busy, re-queued, offered to L1, running, done.
+/// Submitted, offered to M1, declined (M1 busy), re-queued, offered to L1, running, done.
 const LIFE: [Step; 6] = [
     Step::Submit,
     Step::Offer("M1"),
