@@ -1,11 +1,9 @@
 //! Files that are not a dispatch store, or no longer one: an error naming the file, never a
 //! panic, and the file left as it was.
 
-mod support;
-
+use crate::support::{crash, new_job, open, temp_store};
 use capmesh_dispatch::{DispatchError, Store};
 use std::path::Path;
-use support::{crash, new_job, open, temp_store};
 
 /// Opens `path`, which must fail; returns the error after checking it names the file.
 fn refused(path: &Path) -> DispatchError {

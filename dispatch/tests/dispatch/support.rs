@@ -1,7 +1,5 @@
 //! What the tests share: a job, a robot's record of it, a store in a fresh directory.
 
-#![allow(dead_code)]
-
 use capmesh_dispatch::{NewJob, Store};
 use capmesh_protocol::messages::robot_to_observer::{JobRecord, JobStatus};
 use capmesh_protocol::messages::to_robot::{JobOffer, Site};

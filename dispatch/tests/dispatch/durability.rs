@@ -1,13 +1,11 @@
 //! The store survives a kill -9 between any two state changes, and a crash snapshot (the db
 //! and WAL files copied mid-way) opens with everything committed before it.
 
-mod support;
-
+use crate::support::{crash, new_job, new_job_with_site, open, record, temp_store};
 use capmesh_dispatch::{HistoryEntry, JobState, RetryPolicy, Store};
 use capmesh_protocol::messages::robot_to_observer::JobStatus;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use support::{crash, new_job, new_job_with_site, open, record, temp_store};
 
 /// One step of a job's life, as the dispatcher takes it.
 #[derive(Debug, Clone, Copy)]
@@ -97,7 +95,7 @@ fn check(store: &Store, steps: usize) {
     assert_eq!(jobs.len(), 1, "after {steps} step(s)");
     let job = &jobs[0];
     assert_eq!(job.state, STATES[steps - 1], "after {steps} step(s)");
-    assert_eq!(job.spec, support::spec("j"));
+    assert_eq!(job.spec, crate::support::spec("j"));
     assert_eq!(job.site, new_job_with_site("j").site);
     let history = store.history(job.id).expect("history");
     let states: Vec<JobState> = history.iter().map(|h| h.to).collect();

@@ -1,14 +1,12 @@
 //! The scheduler's decisions: backoff and the attempt limit, transient and permanent
 //! infeasible, which job goes next, deadlines, cancelling.
 
-mod support;
-
+use crate::support::{new_job, open, record, temp_store};
 use capmesh_dispatch::{
     after_record, classify, next, Disposition, Final, Job, JobState, Next, Permanent, RetryPolicy,
     Sight, Store, Transient, Verdict,
 };
 use capmesh_protocol::messages::robot_to_observer::JobStatus;
-use support::{new_job, open, record, temp_store};
 
 const NONE_BUSY: Sight = Sight {
     others_in_flight: false,
@@ -241,7 +239,7 @@ fn queued(
 ) -> Job {
     Job {
         id,
-        spec: support::spec("j"),
+        spec: crate::support::spec("j"),
         method: capmesh_protocol::Method::Passive,
         site: None,
         priority,

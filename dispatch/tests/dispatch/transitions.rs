@@ -1,10 +1,8 @@
 //! Every legal transition through the store, and illegal ones refused without a change.
 
-mod support;
-
+use crate::support::{new_job, open, record, temp_store};
 use capmesh_dispatch::{DispatchError, Disposition, JobState, RetryPolicy, Store};
 use capmesh_protocol::messages::robot_to_observer::JobStatus;
-use support::{new_job, open, record, temp_store};
 
 /// A job brought to `state` the legal way; returns its id and current offer id (if any).
 fn job_in(store: &mut Store, state: JobState, t: &mut i64) -> (i64, Option<u64>) {
