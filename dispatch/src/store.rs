@@ -240,12 +240,7 @@ impl Store {
                 source,
             })?;
         let what = "submit a job";
-        let path = self.path.clone();
-        let sql = |source| DispatchError::Sql {
-            path: path.clone(),
-            what,
-            source,
-        };
+        let sql = sql_error(self.path.clone(), what);
         let tx = self.begin(what)?;
         tx.execute(
             "INSERT INTO jobs (spec_id, spec, method, site, priority, deadline_ms, state, \
@@ -261,10 +256,10 @@ impl Store {
                 now_ms
             ],
         )
-        .map_err(sql)?;
+        .map_err(&sql)?;
         let id = tx.last_insert_rowid();
-        append_history(&tx, id, now_ms, None, JobState::Queued, "submitted").map_err(sql)?;
-        tx.commit().map_err(sql)?;
+        append_history(&tx, id, now_ms, None, JobState::Queued, "submitted").map_err(&sql)?;
+        tx.commit().map_err(&sql)?;
         Ok(id)
     }
 
@@ -561,12 +556,7 @@ impl Store {
     /// robot; the history says so in a line from `running` to `running`.
     fn take_over(&mut self, job: JobId, offer_id: u64, robot: &str, now_ms: i64) -> Result<()> {
         let what = "record a take-over";
-        let path = self.path.clone();
-        let sql = |source| DispatchError::Sql {
-            path: path.clone(),
-            what,
-            source,
-        };
+        let sql = sql_error(self.path.clone(), what);
         let tx = self.begin(what)?;
         let (state, offer): (String, Option<i64>) = tx
             .query_row(
@@ -574,7 +564,7 @@ impl Store {
                 [job],
                 |r| Ok((r.get(0)?, r.get(1)?)),
             )
-            .map_err(sql)?;
+            .map_err(&sql)?;
         if state != JobState::Running.name() {
             return Err(DispatchError::StaleOffer {
                 job,
@@ -589,7 +579,7 @@ impl Store {
                 [row_id(offer_id)],
                 |r| r.get(0),
             )
-            .map_err(sql)?;
+            .map_err(&sql)?;
         if before == robot {
             return Ok(());
         }
@@ -597,12 +587,12 @@ impl Store {
             "UPDATE offers SET responsible = ?2 WHERE offer_id = ?1",
             params![row_id(offer_id), robot],
         )
-        .map_err(sql)?;
+        .map_err(&sql)?;
         tx.execute(
             "UPDATE jobs SET updated_ms = ?2 WHERE id = ?1",
             params![job, now_ms],
         )
-        .map_err(sql)?;
+        .map_err(&sql)?;
         let line = format!("{robot} responsible (was {before})");
         append_history(
             &tx,
@@ -612,8 +602,8 @@ impl Store {
             JobState::Running,
             &line,
         )
-        .map_err(sql)?;
-        tx.commit().map_err(sql)
+        .map_err(&sql)?;
+        tx.commit().map_err(&sql)
     }
 
     /// One transition of `job` to `to`, in one transaction: `extra` writes what the
@@ -632,11 +622,7 @@ impl Store {
     {
         let what = "change a job's state";
         let path = self.path.clone();
-        let sql = |source| DispatchError::Sql {
-            path: path.clone(),
-            what,
-            source,
-        };
+        let sql = sql_error(path.clone(), what);
         let tx = self.begin(what)?;
         let row: Option<(String, Option<i64>)> = tx
             .query_row(
@@ -645,7 +631,7 @@ impl Store {
                 |r| Ok((r.get(0)?, r.get(1)?)),
             )
             .optional()
-            .map_err(sql)?;
+            .map_err(&sql)?;
         let (state, offer) = row.ok_or(DispatchError::NoSuchJob(job))?;
         let from = JobState::from_name(&state).ok_or_else(|| DispatchError::Corrupt {
             path: path.clone(),
@@ -662,18 +648,27 @@ impl Store {
         if !from.can_go_to(to) {
             return Err(DispatchError::IllegalTransition { job, from, to });
         }
-        let reason = extra(&tx).map_err(sql)?;
+        let reason = extra(&tx).map_err(&sql)?;
         tx.execute(
             "UPDATE jobs SET state = ?2, reason = ?3, updated_ms = ?4 WHERE id = ?1",
             params![job, to.name(), reason, now_ms],
         )
-        .map_err(sql)?;
-        append_history(&tx, job, now_ms, Some(from), to, &reason).map_err(sql)?;
-        tx.commit().map_err(sql)
+        .map_err(&sql)?;
+        append_history(&tx, job, now_ms, Some(from), to, &reason).map_err(&sql)?;
+        tx.commit().map_err(&sql)
     }
 }
 
 /// An offer id as its row id (ids are 1, 2, ...; one beyond `i64` names no row).
+/// What a failed statement of `what` on the store at `path` becomes.
+fn sql_error(path: PathBuf, what: &'static str) -> impl Fn(rusqlite::Error) -> DispatchError {
+    move |source| DispatchError::Sql {
+        path: path.clone(),
+        what,
+        source,
+    }
+}
+
 fn row_id(offer_id: u64) -> i64 {
     i64::try_from(offer_id).unwrap_or(-1)
 }
