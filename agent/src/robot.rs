@@ -37,7 +37,7 @@
 //!    the team on an acceptance or is released;
 //! 4. **`helper`** (a member): performs the steps its agent hands it, watches its agent.
 //!
-//! This file is the dispatcher above the roles: it routes every query to its role, and where
+//! This file is the switchboard above the roles: it routes every query to its role, and where
 //! one role's outcome starts another it calls the next: a neighbour that [`hub::Joined`] a
 //! team follows its agent as a helper; a helper whose agent is lost and that is its
 //! successor ([`hub::Succession`]) takes the job over as the agent.

@@ -3,7 +3,7 @@
 //! ([`watch_agent`]: the agent's liveliness token and the lease the agent renews). When the
 //! agent is lost the membership ends; the member that is the team's successor (the lowest
 //! id among the live members of the team's shared graph, [`successor`]) returns a
-//! [`Succession`] to the dispatcher, which has it take the job over as the agent; every
+//! [`Succession`] to the switchboard, which has it take the job over as the agent; every
 //! other member is free again. It imports only the hub.
 
 use super::hub::{AliveSubscriber, GraphHandle, Hub, Succession};
@@ -90,7 +90,7 @@ async fn present(hub: &Hub, robot: &str, sub: Option<&AliveSubscriber>) -> bool 
 }
 
 /// The helper's agent is gone (`why`). The membership ends; if the team shares a graph and
-/// this robot is its successor ([`successor`]), the [`Succession`] says so (the dispatcher
+/// this robot is its successor ([`successor`]), the [`Succession`] says so (the switchboard
 /// has the agent role take the job over); every other member is simply free again (and
 /// answers the successor's round like any neighbour).
 async fn agent_lost(hub: &Arc<Hub>, agent: &str, token: u64, why: &str) -> Option<Succession> {

@@ -8,7 +8,7 @@
 //! and the count of what the robot declares on the mesh ([`Hub::declared`]). The roles above it
 //! (`neighbour`, `helper`, `agent`) go through this API and never through each other; none
 //! touches the session or the counters directly. The contracts between the
-//! roles and the dispatcher (`robot.rs`) live here too: [`Lost`], [`Joined`],
+//! roles and the switchboard (`robot.rs`) live here too: [`Lost`], [`Joined`],
 //! [`Succession`].
 //!
 //! It imports only its own rooms below it (`config`: what the robot is told; `state`: the
@@ -80,7 +80,7 @@ pub(super) struct Lost {
     pub token: Option<u64>,
 }
 
-/// A robot newly joined `agent`'s team under `token` (what `neighbour` tells the dispatcher,
+/// A robot newly joined `agent`'s team under `token` (what `neighbour` tells the switchboard,
 /// which has the `helper` follow its agent).
 #[derive(Debug, Clone)]
 pub(super) struct Joined {
@@ -89,7 +89,7 @@ pub(super) struct Joined {
 }
 
 /// The agent of this robot's team is lost and this robot is its successor (what `helper`
-/// tells the dispatcher, which has the `agent` take the job over): the job, the team's
+/// tells the switchboard, which has the `agent` take the job over): the job, the team's
 /// graph as this robot holds it, the lost agent and this robot's token in its team.
 #[derive(Debug)]
 pub(super) struct Succession {

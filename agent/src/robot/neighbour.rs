@@ -4,8 +4,8 @@
 //! frees it: "a timeout approach is used to indicate favor rejection"), forwards a Method 1
 //! request it cannot help with to its neighbourhood (the scopes it asks) while hops are left
 //! and some scope of its neighbourhood was not asked yet ([`forward`]), takes an
-//! acceptance into the agent's team ([`handle_accept`]: it tells the dispatcher it
-//! [`Joined`], and the dispatcher has the `helper` watch the agent) or a release out of it
+//! acceptance into the agent's team ([`handle_accept`]: it tells the switchboard it
+//! [`Joined`], and the switchboard has the `helper` watch the agent) or a release out of it
 //! ([`handle_release`]), and renews its membership when the agent says so
 //! ([`handle_renew`]). A held or busy robot declines every other agent, so no robot is ever
 //! committed to two teams. What it offers is [`capmesh_core::exchange::answer`]'s, the same
@@ -288,7 +288,7 @@ async fn relay_configurations(hub: &Arc<Hub>, query: &Query, routed: Routed, sta
 
 /// An acceptance from an agent: joins its team if held for that round under the token it
 /// echoes (or already in it under that token), following the team's graph first when the
-/// team executes. [`Joined`] when it newly joined (the dispatcher then has the helper watch
+/// team executes. [`Joined`] when it newly joined (the switchboard then has the helper watch
 /// the agent).
 pub(super) async fn handle_accept(hub: &Arc<Hub>, query: &Query, accept: Accept) -> Option<Joined> {
     let (ack, newly) = take_acceptance(hub, &accept);
