@@ -103,7 +103,8 @@ pub struct Followed {
     pub record: JobRecord,
     /// Robots it was re-offered to.
     pub reoffers: u32,
-    /// Robots found lost while they were responsible for it.
+    /// Robots found lost while they were responsible for it: by this session's liveliness,
+    /// or because another robot took the job over (its record names it as the agent).
     pub lost: Vec<String>,
     /// Robots that did not take a re-offer, and why.
     pub refusals: Vec<String>,
@@ -212,6 +213,12 @@ impl Client {
                     }
                     Ok(Event::Record(Some(r))) => {
                         let moved = r.agent != responsible;
+                        if moved && !lost.contains(&responsible) {
+                            // Another robot speaks for this offer: a member took the job
+                            // over, which it does only once it found the agent lost. Its
+                            // record can come before this session sees the agent's token go.
+                            lost.push(responsible.clone());
+                        }
                         responsible = r.agent.clone();
                         latest = *r;
                         if moved {
