@@ -50,7 +50,8 @@
 #                   to the routers of the hosts before it) and `capmesh fleet` with its share
 #                   of a floor of --robots N (default 1000) robots; then the paper's
 #                   injections, Phase 1 only (no world), --fleet-rounds times (default 3).
-#                   Prints per host the fleet's sessions-open time and RSS and zenohd's RSS,
+#                   Prints per host the fleet's sessions-open time and RSS and zenohd's RSS
+#                   and CPU seconds (from its start to the end of the last round),
 #                   and Phase 1 p50/p99 over the offers. No link shaping.
 #                   CAPMESH_LAB_SETTLE_S=S waits S seconds before the first offer.
 #
@@ -562,10 +563,15 @@ if [ "$scenario" = fleet ]; then
     sleep 3
   done
   rss_of() { ps -o rss= -p "$1" 2>/dev/null | awk '{printf "%d", $1 / 1024}'; }
+  # CPU seconds (user + system) a process has used so far: /proc/PID/stat fields 14 and 15,
+  # in clock ticks.
+  cpu_s_of() {
+    awk -v hz="$(getconf CLK_TCK)" '{printf "%.1f", ($14 + $15) / hz}' "/proc/$1/stat" 2>/dev/null || echo null
+  }
   hosts_json="["
   for h in $(seq 0 "$pis"); do
     [ "$h" = 0 ] || hosts_json+=","
-    hosts_json+="{\"host\":$h,\"fleet\":$(cat "$work/fleet-h$h.json"),\"zenohd_rss_mb\":$(rss_of "${pid_of[zenohd-h$h]}"),\"fleet_rss_mb_end\":$(rss_of "${pid_of[fleet-h$h]}")}"
+    hosts_json+="{\"host\":$h,\"fleet\":$(cat "$work/fleet-h$h.json"),\"zenohd_rss_mb\":$(rss_of "${pid_of[zenohd-h$h]}"),\"zenohd_cpu_s\":$(cpu_s_of "${pid_of[zenohd-h$h]}"),\"fleet_rss_mb_end\":$(rss_of "${pid_of[fleet-h$h]}")}"
   done
   hosts_json+="]"
   summary=$(python3 - "$results" "$hosts" "$fleet_robots" "$hosts_json" "$(now)" <<'EOF'
