@@ -13,6 +13,7 @@
 //! | `capmesh/<fleet>/world/snapshot` | publication and queryable of the physics stub | the world, for observers |
 //! | `capmesh/<fleet>/world/site` | queryable of the physics stub (`capmesh world`) | job sites laid out and cleared |
 //! | `capmesh/<fleet>/robot/<agent>/odkg` | publication of the team's agent | the ODKG updates of `<agent>`'s team |
+//! | `capmesh/<fleet>/dispatch/<dispatcher>/<kind>/<from>` | queryable of dispatcher `<dispatcher>` (`.../dispatch/<dispatcher>/*/*`, [`Keys::dispatcher`]); operator `<from>` asks on its own chunk, kind `submit`, `jobs` (list, show) or `cancel` | operators' requests to the dispatcher (`capmesh submit`, `capmesh jobs`), answered with the job(s); the dispatcher offers jobs on the robots' `offer` keys as any operator does |
 //!
 //! *Scopes* are how a favor request reaches only the agent's neighbourhood: a robot answers
 //! requests on one scope, its own, and an agent asks on every scope of its neighbourhood
@@ -219,6 +220,30 @@ impl Keys {
         format!("{ROOT}/{}/robot/*/odkg", self.fleet)
     }
 
+    /// Where operator `from` asks dispatcher `dispatcher` a request of `kind` (`submit`,
+    /// `jobs` or `cancel`: [`crate::messages::operator_to_dispatcher::Request::kind`]):
+    /// `.../dispatch/<dispatcher>/<kind>/<from>`. The kind and the sender are chunks of
+    /// their own so that a secure fleet's access control can let only operators submit and
+    /// cancel, each only as itself.
+    pub fn dispatch(&self, dispatcher: &str, kind: &str, from: &str) -> String {
+        format!("{ROOT}/{}/dispatch/{dispatcher}/{kind}/{from}", self.fleet)
+    }
+
+    /// Dispatcher `dispatcher`'s one queryable: `.../dispatch/<dispatcher>/*/*`.
+    pub fn dispatcher(&self, dispatcher: &str) -> String {
+        format!("{ROOT}/{}/dispatch/{dispatcher}/*/*", self.fleet)
+    }
+
+    /// The kind chunk of a dispatcher key (`.../dispatch/<d>/<kind>/<from>`); `None` for a
+    /// key of another shape.
+    pub fn dispatch_kind<'k>(&self, key: &'k str) -> Option<&'k str> {
+        let parts: Vec<&str> = self.chunks(key)?.collect();
+        match parts.as_slice() {
+            ["dispatch", _, kind, _] => Some(*kind),
+            _ => None,
+        }
+    }
+
     /// The robot id in a key expression of this fleet (`.../robot/<id>/...`,
     /// `.../alive/<id>` or `.../scope/<scope>/favor/<id>/<from>`): whose key it is.
     pub fn robot_of<'k>(&self, key: &'k str) -> Option<&'k str> {
@@ -355,6 +380,17 @@ mod tests {
         assert_eq!(k.answer_key(&k.offer("*"), "M1"), Some(k.offer("M1")));
         assert_eq!(k.answer_key(&k.telemetry("M1"), "M1"), None);
         assert_eq!(k.world_site(), "capmesh/paper/world/site");
+        let submit = k.dispatch("main", "submit", "ops");
+        assert_eq!(submit, "capmesh/paper/dispatch/main/submit/ops");
+        assert_eq!(k.dispatcher("main"), "capmesh/paper/dispatch/main/*/*");
+        assert_eq!(k.dispatch_kind(&submit), Some("submit"));
+        assert_eq!(k.dispatch_kind(&k.offer("M1")), None);
+        assert_eq!(
+            k.robot_of(&submit),
+            None,
+            "a dispatcher's key is no robot's"
+        );
+        assert_eq!(k.sender_of(&submit), None, "operators are not robots");
         assert_eq!(k.robot_of("capmesh/paper/robot/M1/telemetry"), Some("M1"));
         assert_eq!(k.robot_of("capmesh/paper/alive/O4"), Some("O4"));
         assert_eq!(k.robot_of("capmesh/other/alive/O4"), None);

@@ -744,3 +744,144 @@ pub mod robot_to_observer {
         ActionFailed,
     }
 }
+
+/// From an operator (`capmesh submit`, `capmesh jobs`) to a dispatcher (`capmesh dispatch`).
+/// Asked on the dispatcher's keys ([`crate::keys::Keys::dispatch`]: the kind chunk is
+/// [`Request::kind`]); the reply is a [`super::dispatcher_to_operator::Reply`].
+pub mod operator_to_dispatcher {
+    use super::*;
+
+    /// What an operator asks a dispatcher.
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+    pub enum Request {
+        /// Queue a job; answered with its id and state.
+        Submit(Box<Submit>),
+        /// Every job the dispatcher holds, by id.
+        List,
+        /// One job, with its history and its offers.
+        Show {
+            /// The dispatcher's id of the job.
+            job: i64,
+        },
+        /// Cancel a job (queued, offered or running).
+        Cancel {
+            /// The dispatcher's id of the job.
+            job: i64,
+            /// Why, for its history.
+            reason: String,
+        },
+    }
+
+    impl Request {
+        /// The kind chunk of the dispatcher key it is asked on: `submit`, `jobs` (list and
+        /// show: reading) or `cancel`, so that access control can say who may do which.
+        pub fn kind(&self) -> &'static str {
+            match self {
+                Request::Submit(_) => "submit",
+                Request::List | Request::Show { .. } => "jobs",
+                Request::Cancel { .. } => "cancel",
+            }
+        }
+    }
+
+    /// A job to queue.
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+    pub struct Submit {
+        /// What the job requires.
+        pub job: JobSpec,
+        /// Which method its agent matches with.
+        pub method: Method,
+        /// Where the job is (`G^job_initial`, as the world laid it out); `None` for a job
+        /// without a task, or one whose site the robots do not need.
+        pub site: Option<super::to_robot::Site>,
+        /// Higher goes first.
+        pub priority: i32,
+        /// The job must have been offered within this many ms of the dispatcher storing it;
+        /// `None`: no deadline.
+        pub deadline_in_ms: Option<u64>,
+    }
+}
+
+/// From a dispatcher (`capmesh dispatch`) to an operator: the answers to
+/// [`super::operator_to_dispatcher::Request`]s.
+pub mod dispatcher_to_operator {
+    use super::*;
+
+    /// A dispatcher's answer.
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+    pub enum Reply {
+        /// The job as it stands after a submit or a cancel.
+        Job(JobSummary),
+        /// Every job, by id.
+        Jobs(Vec<JobSummary>),
+        /// One job, with its history and offers.
+        Detail(JobDetail),
+        /// The request was refused (no such job, a job that cannot be cancelled, a job
+        /// that is not valid), and why.
+        Refused(String),
+    }
+
+    /// One job as the dispatcher holds it.
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+    pub struct JobSummary {
+        /// The dispatcher's id of the job (not the spec's id, which many jobs share).
+        pub job: i64,
+        /// The spec's id (`job2`).
+        pub spec_id: String,
+        /// Its state: `queued`, `offered`, `running`, `done`, `failed` or `cancelled`.
+        pub state: String,
+        /// Higher goes first.
+        pub priority: i32,
+        /// Offers made of it so far.
+        pub attempts: u32,
+        /// The offer it is in flight under, if any.
+        pub offer_id: Option<u64>,
+        /// The robot responsible for it now (its agent), if it is in flight.
+        pub robot: Option<String>,
+        /// The last reason of its history (why it is where it is).
+        pub reason: Option<String>,
+        /// Unix time in ms: submitted.
+        pub created_ms: i64,
+        /// Unix time in ms: last changed.
+        pub updated_ms: i64,
+        /// Unix time in ms: the deadline, if any.
+        pub deadline_ms: Option<i64>,
+    }
+
+    /// One job with everything that happened to it.
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+    pub struct JobDetail {
+        /// The job.
+        pub summary: JobSummary,
+        /// Its transitions, in order.
+        pub history: Vec<HistoryLine>,
+        /// Its offers, oldest first.
+        pub offers: Vec<OfferLine>,
+    }
+
+    /// One transition of a job.
+    #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+    pub struct HistoryLine {
+        /// Unix time in ms.
+        pub at_ms: i64,
+        /// The state before (`None` for the submission).
+        pub from: Option<String>,
+        /// The state after.
+        pub to: String,
+        /// Why.
+        pub reason: String,
+    }
+
+    /// One offer of a job.
+    #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+    pub struct OfferLine {
+        /// The offer id the robots saw.
+        pub offer_id: u64,
+        /// The robot it went to.
+        pub robot: String,
+        /// Unix time in ms: offered.
+        pub offered_ms: i64,
+        /// Unix time in ms: ended (`None`: still open).
+        pub ended_ms: Option<i64>,
+    }
+}

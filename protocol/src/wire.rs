@@ -5,8 +5,8 @@
 //! length claims.
 
 use crate::messages::{
-    agent_to_neighbour, driver_to_robot, neighbour_to_agent, robot_to_driver, robot_to_observer,
-    team, to_robot, to_world,
+    agent_to_neighbour, dispatcher_to_operator, driver_to_robot, neighbour_to_agent,
+    operator_to_dispatcher, robot_to_driver, robot_to_observer, team, to_robot, to_world,
 };
 use serde::{Deserialize, Serialize};
 
@@ -78,6 +78,12 @@ pub enum Message {
     SiteLaid(to_world::SiteLaid),
     /// Clear a job's site from the world.
     ClearSite(to_world::ClearSite),
+    // Appended after version 5's variants (issue 22, the dispatcher), which keep their
+    // encodings: a peer without them drops these as malformed, so the version stays.
+    /// An operator asks a dispatcher (`capmesh submit`, `capmesh jobs`).
+    DispatchRequest(operator_to_dispatcher::Request),
+    /// A dispatcher's answer to a [`Message::DispatchRequest`].
+    DispatchReply(dispatcher_to_operator::Reply),
 }
 
 impl Message {
@@ -130,6 +136,8 @@ impl Message {
             Message::LaySite(_) => "lay_site",
             Message::SiteLaid(_) => "site_laid",
             Message::ClearSite(_) => "clear_site",
+            Message::DispatchRequest(_) => "dispatch_request",
+            Message::DispatchReply(_) => "dispatch_reply",
         }
     }
 }
@@ -324,6 +332,94 @@ mod tests {
             }),
         ] {
             assert_eq!(decode(&encode(&m).unwrap()).unwrap(), m, "{}", m.kind());
+        }
+    }
+
+    #[test]
+    fn dispatch_messages_round_trip_and_keep_version_5_encodings() {
+        use crate::messages::dispatcher_to_operator::{
+            HistoryLine, JobDetail, JobSummary, OfferLine, Reply,
+        };
+        use crate::messages::operator_to_dispatcher::{Request, Submit};
+        use crate::model::{Component, Domain, JobSpec};
+        // Appended variants: the ones before them encode as they did.
+        assert_eq!(encode(&Message::Hello).unwrap()[4..], [18]);
+        let clear = Message::ClearSite(to_world::ClearSite { prefix: "j".into() });
+        assert_eq!(encode(&clear).unwrap()[4], 22);
+        let job = JobSpec {
+            id: "job2".into(),
+            description: String::new(),
+            requirements: vec![Component {
+                domain: Domain::Locomotion,
+                level: 1,
+                kind: 1,
+                count: 1,
+                position: [1, 1, 1],
+            }],
+            levels: Default::default(),
+            task: None,
+        };
+        let summary = JobSummary {
+            job: 7,
+            spec_id: "job2".into(),
+            state: "running".into(),
+            priority: -3,
+            attempts: 2,
+            offer_id: Some(12),
+            robot: Some("S2".into()),
+            reason: Some("committed, S2 responsible".into()),
+            created_ms: 1_700_000_000_000,
+            updated_ms: 1_700_000_000_500,
+            deadline_ms: None,
+        };
+        let requests = [
+            Request::Submit(Box::new(Submit {
+                job,
+                method: crate::Method::Active,
+                site: None,
+                priority: 5,
+                deadline_in_ms: Some(60_000),
+            })),
+            Request::List,
+            Request::Show { job: 7 },
+            Request::Cancel {
+                job: 7,
+                reason: "operator".into(),
+            },
+        ];
+        let kinds: Vec<&str> = requests.iter().map(Request::kind).collect();
+        assert_eq!(kinds, ["submit", "jobs", "jobs", "cancel"]);
+        let replies = [
+            Reply::Job(summary.clone()),
+            Reply::Jobs(vec![summary.clone(), summary.clone()]),
+            Reply::Detail(JobDetail {
+                summary,
+                history: vec![HistoryLine {
+                    at_ms: 1,
+                    from: None,
+                    to: "queued".into(),
+                    reason: "submitted".into(),
+                }],
+                offers: vec![OfferLine {
+                    offer_id: 12,
+                    robot: "S2".into(),
+                    offered_ms: 2,
+                    ended_ms: None,
+                }],
+            }),
+            Reply::Refused("no job 9".into()),
+        ];
+        let messages = requests
+            .into_iter()
+            .map(Message::DispatchRequest)
+            .chain(replies.into_iter().map(Message::DispatchReply));
+        for m in messages {
+            let bytes = encode(&m).unwrap();
+            assert_eq!(decode(&bytes).unwrap(), m, "{}", m.kind());
+            assert_eq!(m.sender(), None, "anyone may ask; the key says who");
+            // A peer of version 5 without these variants: the variant's tag is past its
+            // last, so it is malformed there, not something else.
+            assert!(bytes[4] >= 23, "{}", m.kind());
         }
     }
 
