@@ -93,6 +93,16 @@ pub enum ClientError {
         timeout: Duration,
     },
     /// The shutdown given to a long call came first.
+    /// No dispatcher answered a request ([`crate::Client::ask_dispatcher`]).
+    #[error("no dispatcher `{dispatcher}` answered within {} ms{detail}", timeout.as_millis())]
+    NoDispatcher {
+        /// The dispatcher asked.
+        dispatcher: String,
+        /// How long it was waited for.
+        timeout: std::time::Duration,
+        /// What was skipped or how often it was asked.
+        detail: String,
+    },
     #[error("stopped by the shutdown")]
     Shutdown,
 }

@@ -14,6 +14,8 @@
 //! - **a job's site** in the world on the mesh (`capmesh world`): [`Client::lay_site`],
 //!   [`Client::clear_site`], and the job's final record on its agent's `decision` key
 //!   ([`Client::subscribe_decisions`], [`final_record`]);
+//! - **a dispatcher** (`capmesh dispatch`): submit, list, show, cancel
+//!   ([`Client::ask_dispatcher`]);
 //! - **snapshots**: the current state of every robot and of the world, asked with a hello
 //!   ([`Client::snapshots`]).
 //!
@@ -31,6 +33,7 @@
 //! let record = client.offer("M1", &offer, Duration::from_secs(10)).await?;
 //! ```
 
+mod dispatch;
 mod error;
 pub mod follow;
 mod offer;

@@ -10,6 +10,8 @@
 //! - `capmesh inject`: one job into a running mesh (with `--site`, laid out in that world and
 //!   run to done);
 //! - `capmesh alive`: which robots are on a mesh, waiting until the ones named are;
+//! - `capmesh dispatch`: the dispatcher, a durable job queue on the mesh that offers jobs
+//!   to robots and follows them; `capmesh submit` and `capmesh jobs list|show|cancel` ask it;
 //! - `capmesh fleet`: many robots in one process, clients of a router elsewhere;
 //! - `capmesh viz`: a running mesh streamed to rerun;
 //! - `capmesh experiment efficiency`: completion time per working mode (Fig. 16);
@@ -35,8 +37,8 @@
 
 use anyhow::{Context, Result};
 use capmesh_orchestrator::cmd::{
-    self, alive, bench, cases, certs, experiment, fleet, inject, matching, provision, sim, soak,
-    viz, world, CliError,
+    self, alive, bench, cases, certs, dispatch, experiment, fleet, inject, matching, provision,
+    sim, soak, viz, world, CliError,
 };
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -66,6 +68,8 @@ enum Command {
     Inject(inject::Args),
     /// List the robots on a mesh, or wait until the ones named are all there.
     Alive(alive::Args),
+    /// Run the dispatcher: a durable job queue on the mesh, offering jobs to robots.
+    Dispatch(dispatch::Args),
     /// Run many robots in this process as clients of a router (zenohd) elsewhere.
     Fleet(fleet::Args),
     /// The fleet under faults (kills, packet loss, a partition, a router restart) for a
@@ -110,6 +114,7 @@ fn main() -> ExitCode {
         Command::World(args) => on_runtime(world::run(args)),
         Command::Inject(args) => on_runtime(inject::run(args)),
         Command::Alive(args) => on_runtime(alive::run(args)),
+        Command::Dispatch(args) => on_runtime(dispatch::run(args)),
         Command::Fleet(args) => on_runtime(fleet::run(args)),
         Command::Viz(args) => on_runtime(viz::run(args)),
         Command::Soak(args) => match on_runtime(soak::run(args)) {

@@ -11,6 +11,7 @@ pub mod alive;
 pub mod bench;
 pub mod cases;
 pub mod certs;
+pub mod dispatch;
 pub mod experiment;
 pub mod fleet;
 pub mod inject;
