@@ -37,8 +37,8 @@
 
 use anyhow::{Context, Result};
 use capmesh_orchestrator::cmd::{
-    self, alive, bench, cases, certs, dispatch, experiment, fleet, inject, matching, provision,
-    sim, soak, viz, world, CliError,
+    self, alive, bench, cases, certs, dispatch, experiment, fleet, inject, jobs, matching,
+    provision, sim, soak, submit, viz, world, CliError,
 };
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -70,6 +70,10 @@ enum Command {
     Alive(alive::Args),
     /// Run the dispatcher: a durable job queue on the mesh, offering jobs to robots.
     Dispatch(dispatch::Args),
+    /// Queue a job with the dispatcher.
+    Submit(submit::Args),
+    /// The dispatcher's jobs: list, show one, cancel one.
+    Jobs(jobs::Args),
     /// Run many robots in this process as clients of a router (zenohd) elsewhere.
     Fleet(fleet::Args),
     /// The fleet under faults (kills, packet loss, a partition, a router restart) for a
@@ -115,6 +119,8 @@ fn main() -> ExitCode {
         Command::Inject(args) => on_runtime(inject::run(args)),
         Command::Alive(args) => on_runtime(alive::run(args)),
         Command::Dispatch(args) => on_runtime(dispatch::run(args)),
+        Command::Submit(args) => on_runtime(submit::run(args)),
+        Command::Jobs(args) => on_runtime(jobs::run(args)),
         Command::Fleet(args) => on_runtime(fleet::run(args)),
         Command::Viz(args) => on_runtime(viz::run(args)),
         Command::Soak(args) => match on_runtime(soak::run(args)) {

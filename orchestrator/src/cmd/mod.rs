@@ -15,10 +15,12 @@ pub mod dispatch;
 pub mod experiment;
 pub mod fleet;
 pub mod inject;
+pub mod jobs;
 pub mod matching;
 pub mod provision;
 pub mod sim;
 pub mod soak;
+pub mod submit;
 pub mod viz;
 pub mod world;
 
