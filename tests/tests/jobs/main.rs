@@ -260,6 +260,7 @@ fn robots_in(g: &Canonical) -> BTreeSet<String> {
         .collect()
 }
 
+mod dispatch;
 mod hostile;
 mod losses;
 mod paper_jobs;
