@@ -57,20 +57,24 @@ pub struct Args {
     /// What to do.
     #[command(subcommand)]
     pub what: What,
-    /// Which dispatcher, as whom, over which mesh.
-    #[command(flatten)]
-    pub target: Target,
 }
 
 /// `capmesh jobs` subcommands.
 #[derive(clap::Subcommand, Debug)]
 pub enum What {
     /// Every job, by id.
-    List,
+    List {
+        /// Which dispatcher, as whom, over which mesh.
+        #[command(flatten)]
+        target: Target,
+    },
     /// One job, with its history and offers.
     Show {
         /// The dispatcher's id of the job (as `submit` printed it).
         id: i64,
+        /// Which dispatcher, as whom, over which mesh.
+        #[command(flatten)]
+        target: Target,
     },
     /// Cancel a job (queued, offered or running; a running team is not stopped).
     Cancel {
@@ -79,21 +83,27 @@ pub enum What {
         /// Why, for the job's history.
         #[arg(long, default_value = "by the operator")]
         reason: String,
+        /// Which dispatcher, as whom, over which mesh.
+        #[command(flatten)]
+        target: Target,
     },
 }
 
 /// Runs `capmesh jobs`.
 pub async fn run(args: Args) -> anyhow::Result<()> {
-    let request = match &args.what {
-        What::List => Request::List,
-        What::Show { id } => Request::Show { job: *id },
-        What::Cancel { id, reason } => Request::Cancel {
-            job: *id,
-            reason: reason.clone(),
-        },
+    let (request, target) = match &args.what {
+        What::List { target } => (Request::List, target),
+        What::Show { id, target } => (Request::Show { job: *id }, target),
+        What::Cancel { id, reason, target } => (
+            Request::Cancel {
+                job: *id,
+                reason: reason.clone(),
+            },
+            target,
+        ),
     };
-    let reply = ask(&args.target, &request).await?;
-    print!("{}", render(&reply, args.target.json)?);
+    let reply = ask(target, &request).await?;
+    print!("{}", render(&reply, target.json)?);
     Ok(())
 }
 

@@ -20,9 +20,9 @@
 //!    failed when out of attempts). A job in flight is never offered again on a restart;
 //! 2. **offers** the next queued job ([`capmesh_dispatch::schedule::next`]: deadline passed
 //!    first, then priority, then age) to one robot, chosen simply: among the robots whose
-//!    liveliness token it sees (only those of `--robots`, if given), those that answer a
-//!    hello as idle first, then those holding no job of this dispatcher, nearest to the
-//!    job's table when it has a site, else by id. No capability check: a robot that cannot
+//!    liveliness token it sees (only those of `--robots`, if given), those offered this job
+//!    the fewest times first, then those that answer a hello as idle, then those holding no
+//!    job of this dispatcher, nearest to the job's table when it has a site, else by id. No capability check: a robot that cannot
 //!    lead the job says so in its record, which re-queues or fails it. The offer is stored
 //!    ([`capmesh_dispatch::Store::offer`], a fresh offer id) **before** it is sent;
 //! 3. **follows** each committed job to its final record with `capmesh_client`'s rules (a

@@ -211,7 +211,11 @@ async fn next_step(client: &Client, store: &Shared, opts: &Options) -> Result<St
                 return Ok(Step::Again);
             };
             let busy_here = in_flight_robots(store)?;
-            let Some(robot) = choose(client, opts, &job, &busy_here).await else {
+            let mut tried = BTreeMap::new();
+            for o in lock(store)?.offers(id)? {
+                *tried.entry(o.robot).or_insert(0u32) += 1;
+            }
+            let Some(robot) = choose(client, opts, &job, &busy_here, &tried).await else {
                 return Ok(Step::Wait(opts.poll));
             };
             // Stored before it is sent: a restart re-attaches to it instead of offering again.
@@ -245,15 +249,18 @@ fn in_flight_robots(store: &Shared) -> Result<BTreeSet<String>> {
     Ok(out)
 }
 
-/// The robot to offer `job` to: among the live robots (of `opts.robots`), those that said
-/// they are idle first, then those not holding a job of this dispatcher; within each, the
-/// nearest to the job's table when it has a site, else by id. A busy robot may still be
-/// chosen when no other is live: its refusal re-queues the job with back-off.
+/// The robot to offer `job` to: among the live robots (of `opts.robots`), those offered
+/// this job the fewest times first (`tried`: a robot that could not lead it is not asked
+/// again before the others), then those that said they are idle, then those not holding a
+/// job of this dispatcher; within each, the nearest to the job's table when it has a site,
+/// else by id. A busy robot may still be chosen: its refusal re-queues the job with
+/// back-off.
 async fn choose(
     client: &Client,
     opts: &Options,
     job: &Job,
     busy_here: &BTreeSet<String>,
+    tried: &BTreeMap<String, u32>,
 ) -> Option<String> {
     let live: Vec<String> = client
         .live_robot_ids()
@@ -270,7 +277,7 @@ async fn choose(
             .map(|t| [t.attributes.location[0], t.attributes.location[2]])
     });
     let statuses = robot_statuses(client).await;
-    let mut ranked: Vec<(bool, bool, u64, String)> = live
+    let mut ranked: Vec<(u32, bool, bool, u64, String)> = live
         .into_iter()
         .map(|id| {
             let status = statuses.get(&id);
@@ -283,11 +290,12 @@ async fn choose(
                 }
                 _ => 0,
             };
-            (!idle, busy_here.contains(&id), distance, id)
+            let tries = tried.get(&id).copied().unwrap_or(0);
+            (tries, !idle, busy_here.contains(&id), distance, id)
         })
         .collect();
     ranked.sort();
-    ranked.into_iter().next().map(|(_, _, _, id)| id)
+    ranked.into_iter().next().map(|(_, _, _, _, id)| id)
 }
 
 /// Every robot's status, as it answers a hello now (state and pose), by id.
