@@ -271,3 +271,68 @@ fn unknown_ids_and_unreadable_files() {
         "no/such/file.toml: cannot read",
     );
 }
+
+/// `capmesh dispatch` on a file that is not a dispatch store (text; another application's
+/// SQLite database) or cannot be created: exit code 2, the error naming the file, before it
+/// touches the mesh; `capmesh submit` and `capmesh jobs` refuse bad input the same way.
+#[test]
+fn dispatch_refuses_a_bad_store_and_operators_bad_input() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = dir.path().join("notes.txt");
+    std::fs::write(&text, "not a database, just words\n").unwrap();
+    let text = text.to_str().unwrap();
+    fails_with(
+        &["dispatch", "--store", text, "--connect", "tcp/127.0.0.1:1"],
+        &format!("{text}: cannot open the dispatch store"),
+    );
+    let other = dir.path().join("other.sqlite");
+    another_applications_database(&other);
+    let other = other.to_str().unwrap();
+    fails_with(
+        &["dispatch", "--store", other, "--connect", "tcp/127.0.0.1:1"],
+        other,
+    );
+    fails_with(
+        &[
+            "dispatch",
+            "--store",
+            "/nonexistent/dir/jobs.sqlite",
+            "--connect",
+            "tcp/127.0.0.1:1",
+        ],
+        "/nonexistent/dir/jobs.sqlite",
+    );
+    fails_with(
+        &["dispatch", "--store", text, "--id", "a/b", "--connect", "x"],
+        "--id",
+    );
+    fails_with(
+        &["submit", "--job", "job9", "--connect", "tcp/127.0.0.1:1"],
+        "no job `job9`",
+    );
+    fails_with(
+        &[
+            "submit",
+            "--job",
+            "job2",
+            "--deadline-s",
+            "0",
+            "--connect",
+            "tcp/127.0.0.1:1",
+        ],
+        "--deadline-s",
+    );
+    fails_with(
+        &["jobs", "list", "--fleet", "a/b", "--connect", "x"],
+        "--fleet",
+    );
+}
+
+/// A SQLite file of another application at `path`: a dispatch store made, closed, and its
+/// header's application id (offset 68, big endian) changed.
+fn another_applications_database(path: &std::path::Path) {
+    drop(capmesh_dispatch::Store::open(path).unwrap());
+    let mut bytes = std::fs::read(path).unwrap();
+    bytes[68..72].copy_from_slice(&0x1234_5678u32.to_be_bytes());
+    std::fs::write(path, bytes).unwrap();
+}
