@@ -1,7 +1,7 @@
 //! Asking a dispatcher (`capmesh dispatch`) on the mesh: submit a job, list the jobs, show
 //! or cancel one ([`crate::Client::ask_dispatcher`]).
 
-use crate::offer::OFFER_RETRY;
+use crate::ask::{ask_until_answered, Unanswered};
 use crate::{Client, ClientError};
 use capmesh_protocol::messages::dispatcher_to_operator::Reply;
 use capmesh_protocol::messages::operator_to_dispatcher::Request;
@@ -13,7 +13,7 @@ impl Client {
     /// `.../dispatch/<dispatcher>/<kind>/<from>`) and returns its answer: the first reply
     /// that is a [`Message::DispatchReply`] (others are skipped). A request that reaches
     /// nobody (no queryable known yet on the key, as just after this session joined) is
-    /// asked again every [`OFFER_RETRY`] until `timeout`; a dispatcher that gets a request
+    /// asked again every [`crate::OFFER_RETRY`] until `timeout`; a dispatcher that gets a request
     /// always answers it, so asking again does not submit a job twice.
     pub async fn ask_dispatcher(
         &self,
@@ -24,41 +24,19 @@ impl Client {
     ) -> Result<Reply, ClientError> {
         let key = self.keys.dispatch(dispatcher, request.kind(), from);
         let message = Message::DispatchRequest(request.clone());
-        let deadline = tokio::time::Instant::now() + timeout;
-        let mut skipped = Vec::new();
-        let mut asked = 0u32;
-        loop {
-            let left = deadline.saturating_duration_since(tokio::time::Instant::now());
-            asked += 1;
-            let mut replies = capmesh_mesh::call(&self.session, &key, &message, left)
-                .await
-                .map_err(|reason| ClientError::Call {
-                    what: format!("ask dispatcher {dispatcher}"),
-                    reason,
-                })?;
-            let mut answered = false;
-            while let Some(reply) = replies.recv_raw().await {
-                answered = true;
-                match reply.message {
-                    Ok(Message::DispatchReply(r)) => return Ok(r),
-                    Ok(other) => skipped.push(format!("a {} message", other.kind())),
-                    Err(e) => skipped.push(format!("bytes that do not decode ({e})")),
-                }
-            }
-            if answered || tokio::time::Instant::now() + OFFER_RETRY >= deadline {
-                break;
-            }
-            tokio::time::sleep(OFFER_RETRY).await;
-        }
-        let mut detail = String::new();
-        if asked > 1 {
-            detail.push_str(&format!(", asked {asked} times"));
-        }
-        if !skipped.is_empty() {
-            skipped.truncate(4);
-            detail.push_str(&format!(" (skipped: {})", skipped.join("; ")));
-        }
-        Err(ClientError::NoDispatcher {
+        let asked = ask_until_answered(
+            &self.session,
+            &key,
+            &message,
+            timeout,
+            || format!("ask dispatcher {dispatcher}"),
+            |m| match m {
+                Message::DispatchReply(r) => Ok(r),
+                other => Err(format!("a {} message", other.kind())),
+            },
+        )
+        .await?;
+        asked.map_err(|Unanswered { detail }| ClientError::NoDispatcher {
             dispatcher: dispatcher.to_string(),
             timeout,
             detail,

@@ -33,6 +33,7 @@
 //! let record = client.offer("M1", &offer, Duration::from_secs(10)).await?;
 //! ```
 
+mod ask;
 mod dispatch;
 mod error;
 pub mod follow;

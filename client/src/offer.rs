@@ -1,5 +1,6 @@
 //! Offering a job to a robot and reading its Phase 1 record ([`crate::Client::offer`]).
 
+use crate::ask::{ask_until_answered, Unanswered};
 use crate::{Client, ClientError};
 use capmesh_protocol::messages::robot_to_observer::JobRecord;
 use capmesh_protocol::messages::to_robot::JobOffer;
@@ -27,49 +28,25 @@ impl Client {
         timeout: Duration,
     ) -> Result<JobRecord, ClientError> {
         let message = Message::JobOffer(job_offer.clone());
-        let deadline = tokio::time::Instant::now() + timeout;
-        let mut skipped = Vec::new();
-        let mut asked = 0u32;
-        loop {
-            let left = deadline.saturating_duration_since(tokio::time::Instant::now());
-            asked += 1;
-            let mut replies =
-                capmesh_mesh::call(&self.session, &self.keys.offer(agent), &message, left)
-                    .await
-                    .map_err(|reason| ClientError::Call {
-                        what: format!("offer to {agent}"),
-                        reason,
-                    })?;
-            let mut answered = false;
-            while let Some(reply) = replies.recv_raw().await {
-                answered = true;
-                match reply.message {
-                    Ok(Message::JobRecord(r))
-                        if r.agent == agent && r.offer_id == job_offer.offer_id =>
-                    {
-                        return Ok(r)
-                    }
-                    Ok(Message::JobRecord(r)) => {
-                        skipped.push(format!("a record of {} for offer {}", r.agent, r.offer_id))
-                    }
-                    Ok(other) => skipped.push(format!("a {} message", other.kind())),
-                    Err(e) => skipped.push(format!("bytes that do not decode ({e})")),
+        let key = self.keys.offer(agent);
+        let asked = ask_until_answered(
+            &self.session,
+            &key,
+            &message,
+            timeout,
+            || format!("offer to {agent}"),
+            |m| match m {
+                Message::JobRecord(r) if r.agent == agent && r.offer_id == job_offer.offer_id => {
+                    Ok(r)
                 }
-            }
-            if answered || tokio::time::Instant::now() + OFFER_RETRY >= deadline {
-                break;
-            }
-            tokio::time::sleep(OFFER_RETRY).await;
-        }
-        let mut detail = String::new();
-        if asked > 1 {
-            detail.push_str(&format!(", asked {asked} times"));
-        }
-        if !skipped.is_empty() {
-            skipped.truncate(4);
-            detail.push_str(&format!(" (skipped: {})", skipped.join("; ")));
-        }
-        Err(ClientError::NoAnswer {
+                Message::JobRecord(r) => {
+                    Err(format!("a record of {} for offer {}", r.agent, r.offer_id))
+                }
+                other => Err(format!("a {} message", other.kind())),
+            },
+        )
+        .await?;
+        asked.map_err(|Unanswered { detail }| ClientError::NoAnswer {
             agent: agent.to_string(),
             timeout,
             detail,
