@@ -25,6 +25,7 @@ use crate::DropCounter;
 use capmesh_protocol::wire::{self, Message, WireError};
 use std::time::{Duration, Instant};
 use zenoh::pubsub::Publisher;
+use zenoh::qos::CongestionControl;
 use zenoh::query::{ConsolidationMode, Query, QueryTarget, Reply};
 use zenoh::Session;
 
@@ -138,7 +139,19 @@ pub async fn tell(
     timeout: Duration,
 ) -> Result<(), SendError> {
     let bytes = encode(message)?;
-    ask_every(session, key, bytes, timeout, |_| {}).await
+    // Dropped, not blocked, where a queue toward the robot is full (a robot cut off): the
+    // next report overwrites it anyway, and a blocked push would hold up the router's
+    // handling of everything else the sender says (the world's sites), as a publisher
+    // with `Drop` never does. Queries block by default.
+    ask_every(
+        session,
+        key,
+        bytes,
+        timeout,
+        CongestionControl::Drop,
+        |_| {},
+    )
+    .await
 }
 
 /// How long a [`tell`] waits, at most, for its queryable to take it (a body report: the
@@ -198,9 +211,16 @@ pub async fn get_all(
         let tx = tx.clone();
         // The callback (and its sender) is dropped when zenoh ends the query: the channel
         // closes once every get is over.
-        ask_every(session, key, bytes.clone(), timeout, move |reply| {
-            let _ = tx.send(reply);
-        })
+        ask_every(
+            session,
+            key,
+            bytes.clone(),
+            timeout,
+            CongestionControl::Block,
+            move |reply| {
+                let _ = tx.send(reply);
+            },
+        )
         .await?;
     }
     Ok(receiver)
@@ -208,11 +228,14 @@ pub async fn get_all(
 
 /// One `get` on `key` that reaches every queryable (no consolidation: every answer counts),
 /// each reply to `callback`; zenoh ends it after `timeout` or once every queryable is done.
+/// `congestion`: what a full queue on the way does with it (`Block` is zenoh's default for
+/// queries).
 async fn ask_every(
     session: &Session,
     key: &str,
     bytes: Vec<u8>,
     timeout: Duration,
+    congestion: CongestionControl,
     callback: impl Fn(Reply) + Send + Sync + 'static,
 ) -> Result<(), SendError> {
     session
@@ -220,6 +243,7 @@ async fn ask_every(
         .payload(bytes)
         .target(QueryTarget::All)
         .consolidation(ConsolidationMode::None)
+        .congestion_control(congestion)
         .timeout(timeout)
         .callback(callback)
         .await
