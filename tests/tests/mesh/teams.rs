@@ -49,7 +49,9 @@ async fn no_robot_joins_two_teams() {
             );
         }
     }
-    assert!(committed >= 4, "only {committed} team(s) formed");
+    // Two teams at once at least, or nothing was contended. How many more commit depends
+    // on who asked whom first (a CI run under load saw 3 of 8): not asserted.
+    assert!(committed >= 2, "only {committed} team(s) formed");
     let Ok(fleet) = Arc::try_unwrap(fleet) else {
         panic!("fleet still shared")
     };
