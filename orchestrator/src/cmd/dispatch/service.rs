@@ -110,18 +110,19 @@ pub async fn serve(
         });
     }
 
+    let follower = || Follower {
+        client: client.clone(),
+        store: store.clone(),
+        opts: opts.clone(),
+        wake: wake.clone(),
+        stop: stop_rx.clone(),
+    };
     // Re-attach first: a job in flight is followed, never offered again.
     let resumes = lock(&store)?.resume().context("the jobs in flight")?;
     stats.resumed = resumes.len();
     for r in resumes {
         let job = lock(&store)?.job(r.job)?;
-        let follower = Follower {
-            client: client.clone(),
-            store: store.clone(),
-            opts: opts.clone(),
-            wake: wake.clone(),
-            stop: stop_rx.clone(),
-        };
+        let follower = follower();
         tasks.spawn(async move { follower.resume(job, r.offer_id, r.robot).await });
     }
 
@@ -136,13 +137,7 @@ pub async fn serve(
                 robot,
             }) => {
                 stats.offers += 1;
-                let follower = Follower {
-                    client: client.clone(),
-                    store: store.clone(),
-                    opts: opts.clone(),
-                    wake: wake.clone(),
-                    stop: stop_rx.clone(),
-                };
+                let follower = follower();
                 tasks.spawn(async move { follower.offer(*job, offer_id, robot).await });
                 continue;
             }
