@@ -9,7 +9,8 @@
 //!   `favor(scope)` on every scope of its neighbourhood, so it reaches every robot whose own
 //!   scope is among them), answered on that key of its own;
 //! - one queryable on `addressed(id)` (`robot/<id>/*/*`) for what is addressed to it, by the
-//!   key's kind chunk: `offer/*`, job offers (from operators); `rpc/<from>`, what robots say
+//!   key's kind chunk: `offer/*`, job offers (from operators) and questions about them (what
+//!   became of an offer); `rpc/<from>`, what robots say
 //!   to each other (acceptances, renewals, releases, leaves, steps to perform, a subcontract
 //!   handed over by its own agent), an observer's hello; `body/<from>`, its body's pose and
 //!   battery (told by the physics stub or its driver, taken in order);
@@ -263,7 +264,8 @@ fn serve(
 
 /// A query beyond `max_in_flight`: counted as `overloaded` and answered at once without
 /// work: a job offer with a failed record that says so, a favor request with a `Busy`
-/// decline; anything else gets no answer (the query ends).
+/// decline, a question about an offer with its answer (a look-up, no work); anything else
+/// gets no answer (the query ends).
 async fn shed(hub: &Arc<Hub>, query: Query) {
     hub.drops().overloaded(query.key_expr().as_str());
     let Some(message) = hub.decode(&query) else {
@@ -271,6 +273,12 @@ async fn shed(hub: &Arc<Hub>, query: Query) {
     };
     let answer = match message {
         Message::JobOffer(offer) => {
+            // One it already holds is answered as it would be without the load (a refusal
+            // would have it re-queued and run twice), unless its Phase 1 is not over.
+            if let Some(record) = hub.held_record(&offer) {
+                hub.reply(&query, &Message::JobRecord(record)).await;
+                return;
+            }
             let mut record = agent::refusal(hub, &offer);
             record.reason = Some(format!(
                 "{} is overloaded: {} requests in flight",
@@ -279,6 +287,7 @@ async fn shed(hub: &Arc<Hub>, query: Query) {
             ));
             Message::JobRecord(record)
         }
+        Message::WhatBecameOf(question) => Message::OfferFate(hub.fate_of(&question)),
         Message::Ask(routed) => neighbour::decline(
             hub.id(),
             routed.ask.request_id(),
@@ -318,9 +327,13 @@ async fn take_body(hub: &Arc<Hub>, query: &Query) {
     }
 }
 
-/// A job offer on this robot's `offer` key (`offer(id)`, under `addressed(id)`) (an operator's: `capmesh inject`, `capmesh sim`):
-/// the agent's Phase 1, then (in the background) its team's work. A hand-over is not taken
-/// here (it comes from the robot's own agent on `rpc`).
+/// A job offer on this robot's `offer` key (`offer(id)`, under `addressed(id)`) (an operator's: `capmesh inject`, `capmesh sim`, a dispatcher):
+/// the agent's Phase 1, then (in the background) its team's work; an offer it already holds
+/// is not started again ([`agent::take_offer`]). A hand-over is not taken here (it comes
+/// from the robot's own agent on `rpc`). Whoever may offer may also ask what became of an
+/// offer ([`Message::WhatBecameOf`], answered with an [`Message::OfferFate`]: never seen,
+/// running, or finished with its final record; a question that is not one is refused in
+/// it, saying why).
 async fn handle_offer(hub: Arc<Hub>, query: Query) {
     let Some(message) = hub.decode(&query) else {
         return;
@@ -329,6 +342,10 @@ async fn handle_offer(hub: Arc<Hub>, query: Query) {
         Message::JobOffer(offer) if offer.handed_over_by.is_none() => {
             let record = agent::take_offer(&hub, offer).await;
             hub.reply(&query, &Message::JobRecord(record)).await;
+        }
+        Message::WhatBecameOf(question) => {
+            let fate = hub.fate_of(&question);
+            hub.reply(&query, &Message::OfferFate(fate)).await;
         }
         other => hub.drops().unexpected(query.key_expr().as_str(), &other),
     }

@@ -56,6 +56,22 @@ pub mod to_robot {
         }
     }
 
+    /// What became of offer `offer_id` of job `job`: asked on the robot's `offer` key (whoever
+    /// may offer a job may ask about it: a dispatcher that restarted, or whose offer got no
+    /// answer in time). The reply is a [`super::robot_to_observer::OfferFate`]: never seen,
+    /// running (this robot its agent), or finished with its final record, while the robot
+    /// still holds it (it remembers the offers it took: the ones running and a bounded window
+    /// of finished ones). The question names an operator's offer (one that came on the
+    /// `offer` key, not a subcontract handed over), as the robot identifies it: the job's id
+    /// and the offer id.
+    #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+    pub struct WhatBecameOf {
+        /// The offer.
+        pub offer_id: u64,
+        /// The job's id (`JobSpec::id`) the offer carried.
+        pub job: String,
+    }
+
     /// Who hands a job over, and the proof that it is that robot's agent: the membership
     /// token the receiver holds in the agent's team, which only the agent and the receiver
     /// know (a hand-over in another agent's name, or with another token, is refused).
@@ -687,6 +703,34 @@ pub mod robot_to_observer {
                 history: offer.history.clone(),
             }
         }
+    }
+
+    /// A robot's answer to a [`super::to_robot::WhatBecameOf`]: what it knows of that offer.
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+    pub struct OfferFate {
+        /// The robot that answers.
+        pub robot: String,
+        /// The offer asked about.
+        pub offer_id: u64,
+        /// Its job's id, as asked.
+        pub job: String,
+        /// What became of it.
+        pub fate: Fate,
+    }
+
+    /// What became of an offer, as the robot asked holds it.
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+    pub enum Fate {
+        /// The robot does not hold it: never offered to it, refused (not taken), or forgotten
+        /// (the robot restarted, or the offer finished so long ago that it left the window).
+        NeverSeen,
+        /// The robot took it and runs it as its agent: its latest record of it (`committed`),
+        /// or `None` while its Phase 1 is not over.
+        Running(Option<Box<JobRecord>>),
+        /// It finished: its final record (done, failed or infeasible), as it was published.
+        Finished(Box<JobRecord>),
+        /// The question was not one the robot can answer (a job id that is not one), and why.
+        Refused(String),
     }
 
     /// `C_job`, `C_self` and `C_req` of one decision.

@@ -208,6 +208,14 @@ impl RobotSpec {
     }
 }
 
+impl crate::messages::to_robot::WhatBecameOf {
+    /// Checks the job's id (as a job's own id is checked): a question about an empty or
+    /// oversized id is answered with a refusal, never looked up.
+    pub fn validate(&self) -> Result<(), SpecError> {
+        check_id("job", &self.job)
+    }
+}
+
 impl JobSpec {
     /// Checks the id, the requirements, and that the level structure is ascending and holds
     /// every level a requirement names (otherwise that requirement would vanish from `C_job`).

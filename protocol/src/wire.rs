@@ -84,6 +84,10 @@ pub enum Message {
     DispatchRequest(operator_to_dispatcher::Request),
     /// A dispatcher's answer to a [`Message::DispatchRequest`].
     DispatchReply(dispatcher_to_operator::Reply),
+    /// What became of an offer (a dispatcher asks the robot it offered a job to).
+    WhatBecameOf(to_robot::WhatBecameOf),
+    /// A robot's answer to a [`Message::WhatBecameOf`].
+    OfferFate(robot_to_observer::OfferFate),
 }
 
 impl Message {
@@ -138,6 +142,8 @@ impl Message {
             Message::ClearSite(_) => "clear_site",
             Message::DispatchRequest(_) => "dispatch_request",
             Message::DispatchReply(_) => "dispatch_reply",
+            Message::WhatBecameOf(_) => "what_became_of",
+            Message::OfferFate(_) => "offer_fate",
         }
     }
 }
@@ -420,6 +426,56 @@ mod tests {
             // A peer of version 5 without these variants: the variant's tag is past its
             // last, so it is malformed there, not something else.
             assert!(bytes[4] >= 23, "{}", m.kind());
+        }
+    }
+
+    #[test]
+    fn offer_questions_round_trip_after_the_dispatch_messages() {
+        use crate::messages::robot_to_observer::{Fate, JobRecord, JobStatus, OfferFate};
+        use crate::messages::to_robot::{JobOffer, WhatBecameOf};
+        use crate::model::JobSpec;
+        let question = WhatBecameOf {
+            offer_id: 12,
+            job: "job2".into(),
+        };
+        assert!(question.validate().is_ok());
+        let empty = WhatBecameOf {
+            offer_id: 12,
+            job: " ".into(),
+        };
+        assert!(empty.validate().is_err());
+        let spec = JobSpec {
+            id: "job2".into(),
+            description: String::new(),
+            requirements: Vec::new(),
+            levels: Default::default(),
+            task: None,
+        };
+        let mut done =
+            JobRecord::failed_offer(&JobOffer::new(12, spec, crate::Method::Passive), "S2");
+        done.status = JobStatus::Done;
+        let fates = [
+            Fate::NeverSeen,
+            Fate::Running(None),
+            Fate::Running(Some(Box::new(done.clone()))),
+            Fate::Finished(Box::new(done)),
+            Fate::Refused("job: must not be empty".into()),
+        ];
+        let messages =
+            std::iter::once(Message::WhatBecameOf(question)).chain(fates.into_iter().map(|fate| {
+                Message::OfferFate(OfferFate {
+                    robot: "S2".into(),
+                    offer_id: 12,
+                    job: "job2".into(),
+                    fate,
+                })
+            }));
+        for m in messages {
+            let bytes = encode(&m).unwrap();
+            assert_eq!(decode(&bytes).unwrap(), m, "{}", m.kind());
+            assert_eq!(m.sender(), None);
+            // Appended after the dispatch messages (tags 23 and 24), which keep theirs.
+            assert!(bytes[4] >= 25, "{}", m.kind());
         }
     }
 

@@ -20,7 +20,7 @@ mod execute;
 mod recruit;
 mod supervise;
 
-use super::hub::{GraphHandle, Hub, Succession};
+use super::hub::{GraphHandle, Hub, OfferKey, Succession};
 use capmesh_core::exchange::Exchange;
 use capmesh_core::{passive, WorkingMode};
 use capmesh_protocol::messages::robot_to_observer::{
@@ -36,16 +36,32 @@ use supervise::supervise;
 /// A job offer (an operator's on this robot's `offer` key, or a subcontract its own agent
 /// hands over on `rpc`): the robot, if idle, becomes the agent, recruits a team and answers
 /// with the Phase 1 record (also published on `decision(id)`); a committed team then works
-/// on in the background ([`supervise`]).
+/// on in the background ([`supervise`]). An offer it already holds (running, or finished
+/// within its window) is not started again, whatever the robot is doing now: it is
+/// answered with the robot's latest record of it, its final record once it finished
+/// ([`Hub::held_again`]).
 pub(super) async fn take_offer(hub: &Arc<Hub>, offer: JobOffer) -> JobRecord {
     let started = Instant::now();
     let mut record = first_record(hub, &offer);
     hub.drop_orphan_hold(None).await;
-    if let Some(reason) = become_agent(hub, &offer) {
-        record.reason = Some(reason);
-        return record;
+    match become_agent(hub, &offer) {
+        Became::Agent => lead(hub, offer, record, started, None).await,
+        Became::Refused(reason) => {
+            record.reason = Some(reason);
+            record
+        }
+        Became::Held => hub.held_again(&offer).await,
     }
-    lead(hub, offer, record, started, None).await
+}
+
+/// What [`become_agent`] made of an offer.
+enum Became {
+    /// This robot is its agent now (the offer is held).
+    Agent,
+    /// It cannot be, and why.
+    Refused(String),
+    /// It already holds the offer (running or finished): not started again.
+    Held,
 }
 
 /// The record of a refused `offer` (its reason still to be said): failed, no team.
@@ -58,27 +74,34 @@ fn first_record(hub: &Hub, offer: &JobOffer) -> JobRecord {
     JobRecord::failed_offer(offer, hub.id())
 }
 
-/// Makes this robot the agent of `offer`, or says why it cannot be.
-fn become_agent(hub: &Hub, offer: &JobOffer) -> Option<String> {
+/// Makes this robot the agent of `offer` (and holds the offer, in the same lock: two copies
+/// of one offer at once start it once), or says why it cannot be. An offer it already holds
+/// is checked first: it is not refused as busy (which would re-queue a running job).
+fn become_agent(hub: &Hub, offer: &JobOffer) -> Became {
     let mut s = hub.state();
     s.expire(Instant::now());
-    if let Err(e) = offer.job.validate() {
-        Some(format!("job {}: {e}", offer.job.id))
+    let key = OfferKey::of(offer);
+    if s.offers.held(&key).is_some() {
+        Became::Held
+    } else if let Err(e) = offer.job.validate() {
+        Became::Refused(format!("job {}: {e}", offer.job.id))
     } else if s.low_battery() {
-        Some(format!("{} is low on battery", hub.id()))
+        Became::Refused(format!("{} is low on battery", hub.id()))
     } else if s.handed_over_by_my_agent(offer) {
         // A subcontract: the agent whose team this robot is in hands it the job.
         s.mode = RobotState::Agent;
         s.team_of = Some(hub.id().to_string());
         s.membership = None;
         s.stop_following();
-        None
+        s.offers.take(key);
+        Became::Agent
     } else if s.mode != RobotState::Idle || s.hold.is_some() {
-        Some(format!("{} is not idle ({:?})", hub.id(), s.mode))
+        Became::Refused(format!("{} is not idle ({:?})", hub.id(), s.mode))
     } else {
         s.mode = RobotState::Agent;
         s.team_of = Some(hub.id().to_string());
-        None
+        s.offers.take(key);
+        Became::Agent
     }
 }
 
@@ -140,7 +163,7 @@ async fn lead(
             hub.state().finish_as_agent();
         }
     }
-    hub.publish_record(&record).await;
+    hub.publish_record(&offer, &record).await;
     hub.publish_status().await;
     record
 }
@@ -196,7 +219,7 @@ pub(super) async fn take_over(hub: &Arc<Hub>, succession: Succession) {
     let mut record = first_record(hub, &offer);
     record.status = JobStatus::Committed;
     record.why = line.clone();
-    hub.publish_record(&record).await;
+    hub.publish_record(&offer, &record).await;
     hub.publish_status().await;
     hub.event(EventKind::HelperLost, &offer.job.id, Some(&lost), line)
         .await;

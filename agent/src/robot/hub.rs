@@ -12,16 +12,19 @@
 //! [`Succession`].
 //!
 //! It imports only its own rooms below it (`config`: what the robot is told; `state`: the
-//! state and its transitions; `graph`: the team graph's data) and the core, protocol and
+//! state and its transitions; `graph`: the team graph's data; `offers`: the offers it took,
+//! running and finished) and the core, protocol and
 //! mesh crates.
 
 mod config;
 mod graph;
+mod offers;
 mod state;
 
 pub(super) use config::declare_error;
 pub use config::{RobotConfig, RobotError, RobotStats, Scopes, Timing};
 pub(super) use graph::{GraphFeed, GraphHandle};
+pub(super) use offers::OfferKey;
 pub(super) use state::{fresh_token, Hold, Membership, State};
 
 use capmesh_core::odkg::Update;
@@ -32,10 +35,10 @@ use capmesh_protocol::messages::driver_to_robot::{Body, Outcome};
 use capmesh_protocol::messages::neighbour_to_agent::{Leave, Response};
 use capmesh_protocol::messages::robot_to_driver::Act;
 use capmesh_protocol::messages::robot_to_observer::{
-    Event, EventKind, JobRecord, RobotState, Status,
+    Event, EventKind, Fate, JobRecord, OfferFate, RobotState, Status,
 };
 use capmesh_protocol::messages::team::Shared;
-use capmesh_protocol::messages::to_robot::JobOffer;
+use capmesh_protocol::messages::to_robot::{JobOffer, WhatBecameOf};
 use capmesh_protocol::{Message, RobotSpec};
 use std::collections::BTreeSet;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
@@ -69,6 +72,9 @@ pub(super) struct Hub {
     performing: std::sync::atomic::AtomicUsize,
     /// Held while the body does an action: one at a time, each to its end.
     body_lock: tokio::sync::Mutex<()>,
+    /// Notified on every record it publishes as an agent (an offer held again waits on it
+    /// for its Phase 1 record).
+    records: tokio::sync::Notify,
 }
 
 /// A helper of this robot's team is lost: its liveliness token vanished (`token: None`, the
@@ -119,6 +125,7 @@ impl Hub {
             lost: Mutex::new(None),
             performing: std::sync::atomic::AtomicUsize::new(0),
             body_lock: tokio::sync::Mutex::new(()),
+            records: tokio::sync::Notify::new(),
             next_request: AtomicU64::new(seed_request_ids(&cfg.spec.id)),
             session,
             cfg,
@@ -216,12 +223,84 @@ impl Hub {
         }
     }
 
-    /// Publishes a job record on `decision(id)`.
-    pub async fn publish_record(&self, record: &JobRecord) {
+    /// Publishes a job record of `offer` on `decision(id)`, after taking it into the offers
+    /// it holds ([`offers::Offers::record`]: `committed` is running, anything else
+    /// finished), so that a question asked once the record is out finds it.
+    pub async fn publish_record(&self, offer: &JobOffer, record: &JobRecord) {
+        self.state().offers.record(OfferKey::of(offer), record);
+        self.records.notify_waiters();
         let message = Message::JobRecord(record.clone());
         let key = self.keys().decision(self.id());
         if let Err(e) = mesh::put(&self.session, &key, &message).await {
             tracing::debug!(robot = self.id(), error = %e, "decision not published");
+        }
+    }
+
+    /// The answer to `offer` when this robot already holds it (taken before: see
+    /// [`offers`]'s "Held again"): its latest record of it with a line that says so, its
+    /// final record once it finished. While its Phase 1 is not over it waits for that
+    /// record, at most `handover_timeout_ms` (what a Phase 1 may take, as an agent that
+    /// hands a job over waits for it); then, or if the robot forgot it meanwhile, a failed
+    /// record whose reason names the offer (`S2 already holds offer 7 of job2 ...`).
+    pub async fn held_again(&self, offer: &JobOffer) -> JobRecord {
+        let key = OfferKey::of(offer);
+        let deadline =
+            tokio::time::Instant::now() + Duration::from_millis(self.timing().handover_timeout_ms);
+        loop {
+            let news = self.records.notified();
+            tokio::pin!(news);
+            news.as_mut().enable();
+            let held = self.state().offers.held(&key);
+            let why = match held {
+                Some(offers::Held::Finished(r) | offers::Held::Running(Some(r))) => {
+                    return offers::again(self.id(), &key, r)
+                }
+                Some(offers::Held::Running(None)) => {
+                    if tokio::time::timeout_at(deadline, news).await.is_ok() {
+                        continue;
+                    }
+                    "its Phase 1 is not over"
+                }
+                None => "it left the robot's window meanwhile",
+            };
+            let mut record = JobRecord::failed_offer(offer, self.id());
+            record.reason = Some(format!(
+                "{} already holds offer {} of {} ({why}); not started again",
+                self.id(),
+                key.offer_id,
+                key.job
+            ));
+            return record;
+        }
+    }
+
+    /// [`Hub::held_again`] without the wait: `None` when this robot does not hold `offer` or
+    /// its Phase 1 is not over.
+    pub fn held_record(&self, offer: &JobOffer) -> Option<JobRecord> {
+        let key = OfferKey::of(offer);
+        match self.state().offers.held(&key)? {
+            offers::Held::Finished(r) | offers::Held::Running(Some(r)) => {
+                Some(offers::again(self.id(), &key, r))
+            }
+            offers::Held::Running(None) => None,
+        }
+    }
+
+    /// What became of the operator's offer `question` names, as this robot holds it; a
+    /// question that is not one (an empty or oversized job id) is refused, saying why.
+    pub fn fate_of(&self, question: &WhatBecameOf) -> OfferFate {
+        let fate = match question.validate() {
+            Err(e) => Fate::Refused(format!("not a question about an offer: {e}")),
+            Ok(()) => self
+                .state()
+                .offers
+                .fate(&OfferKey::operator(&question.job, question.offer_id)),
+        };
+        OfferFate {
+            robot: self.id().to_string(),
+            offer_id: question.offer_id,
+            job: question.job.clone(),
+            fate,
         }
     }
 
@@ -673,6 +752,9 @@ pub(super) fn expected_reply(robot: &str, request: &Message, reply: &Message) ->
         }
         (Message::Release(_) | Message::Leave(_), Message::Ack) => true,
         (Message::Hello, Message::Status(st)) => st.robot == robot,
+        (Message::WhatBecameOf(q), Message::OfferFate(f)) => {
+            f.robot == robot && f.offer_id == q.offer_id && f.job == q.job
+        }
         _ => false,
     }
 }

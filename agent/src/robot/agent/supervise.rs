@@ -162,7 +162,7 @@ pub(super) fn supervise(
                 record.reason = Some(reason);
             }
         }
-        hub.publish_record(&record).await;
+        hub.publish_record(&offer, &record).await;
         hub.publish_status().await;
     });
 }
@@ -404,5 +404,5 @@ async fn hand_over(
             record.reason = Some(reason);
         }
     }
-    hub.publish_record(&record).await;
+    hub.publish_record(&offer, &record).await;
 }

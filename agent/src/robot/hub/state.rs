@@ -1,12 +1,14 @@
 //! The robot's state, behind the hub's one lock: its mode, the hold a neighbour keeps for
 //! an agent's round ([`Hold`]), a helper's [`Membership`] of a team, the team graph it
-//! follows, its body as last reported, the requests it remembers, and its counters; and
+//! follows, its body as last reported, the requests it remembers, the offers it took
+//! ([`Offers`]), and its counters; and
 //! the transitions between them (join, leave, finish a job, renew a lease, follow a graph).
-//! Plain data below the hub: it imports only its siblings (`config`, `graph`) and the
+//! Plain data below the hub: it imports only its siblings (`config`, `graph`, `offers`) and the
 //! protocol.
 
 use super::config::{RobotConfig, RobotStats};
 use super::graph::{GraphFeed, GraphHandle};
+use super::offers::Offers;
 use capmesh_protocol::messages::driver_to_robot::Body;
 use capmesh_protocol::messages::robot_to_observer::RobotState;
 use capmesh_protocol::messages::to_robot::JobOffer;
@@ -57,6 +59,8 @@ pub(crate) struct State {
     pub last_graph: Option<GraphHandle>,
     seen: HashSet<(String, u64)>,
     seen_order: VecDeque<(String, u64)>,
+    /// The offers it took as an agent: running, and the last finished ones.
+    pub offers: Offers,
     pub stats: RobotStats,
 }
 
@@ -80,6 +84,7 @@ impl State {
             last_graph: None,
             seen: HashSet::new(),
             seen_order: VecDeque::new(),
+            offers: Offers::default(),
             stats: RobotStats::default(),
         }
     }
