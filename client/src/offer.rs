@@ -2,8 +2,8 @@
 
 use crate::ask::{ask_until_answered, Unanswered};
 use crate::{Client, ClientError};
-use capmesh_protocol::messages::robot_to_observer::JobRecord;
-use capmesh_protocol::messages::to_robot::JobOffer;
+use capmesh_protocol::messages::robot_to_observer::{JobRecord, OfferFate};
+use capmesh_protocol::messages::to_robot::{JobOffer, WhatBecameOf};
 use capmesh_protocol::Message;
 use std::time::Duration;
 
@@ -42,6 +42,51 @@ impl Client {
                 Message::JobRecord(r) => {
                     Err(format!("a record of {} for offer {}", r.agent, r.offer_id))
                 }
+                other => Err(format!("a {} message", other.kind())),
+            },
+        )
+        .await?;
+        asked.map_err(|Unanswered { detail }| ClientError::NoAnswer {
+            agent: agent.to_string(),
+            timeout,
+            detail,
+        })
+    }
+
+    /// Asks robot `agent` what became of offer `offer_id` of job `job` (an operator's offer:
+    /// one made on its `offer` key), on that same key: the first answer of `agent` about that
+    /// offer ([`OfferFate`]: never seen, running, finished with its final record, or the
+    /// question refused). Replies that do not decode, of another kind, or about another
+    /// robot or offer are skipped; no answer within `timeout` (the robot is gone, or a robot
+    /// of an older build that does not know the question) is [`ClientError::NoAnswer`].
+    pub async fn what_became_of(
+        &self,
+        agent: &str,
+        offer_id: u64,
+        job: &str,
+        timeout: Duration,
+    ) -> Result<OfferFate, ClientError> {
+        let message = Message::WhatBecameOf(WhatBecameOf {
+            offer_id,
+            job: job.to_string(),
+        });
+        let key = self.keys.offer(agent);
+        let asked = ask_until_answered(
+            &self.session,
+            &key,
+            &message,
+            timeout,
+            || format!("question to {agent} about offer {offer_id}"),
+            |m| match m {
+                Message::OfferFate(f)
+                    if f.robot == agent && f.offer_id == offer_id && f.job == job =>
+                {
+                    Ok(f)
+                }
+                Message::OfferFate(f) => Err(format!(
+                    "an answer of {} about offer {} of {}",
+                    f.robot, f.offer_id, f.job
+                )),
                 other => Err(format!("a {} message", other.kind())),
             },
         )

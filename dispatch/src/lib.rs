@@ -22,8 +22,8 @@ pub mod store;
 pub use error::{DispatchError, Result};
 pub use job::{CurrentOffer, HistoryEntry, Job, JobId, JobState, NewJob, OfferRow};
 pub use schedule::{
-    after_record, classify, next, resume, Disposition, Final, Infeasible, Next, Permanent, Resume,
-    RetryPolicy, Sight, Transient, Verdict,
+    after_asking, after_record, classify, next, resume, Disposition, Final, Infeasible, Learned,
+    Next, Permanent, Resume, RetryPolicy, Sight, Transient, Verdict,
 };
 pub use store::{Durability, Store};
 

@@ -1,8 +1,9 @@
 //! The dispatcher's decisions, as pure functions of the jobs and the clock (no I/O, no clock
 //! of their own: every function takes `now_ms`): which queued job goes next ([`next`]), what
 //! a robot's record means for its job ([`classify`], [`after_record`]), how long a re-queued
-//! job waits ([`RetryPolicy::backoff_ms`]), and what to do, after a restart, with the jobs
-//! that were in flight ([`resume`]).
+//! job waits ([`RetryPolicy::backoff_ms`]), what to do, after a restart, with the jobs
+//! that were in flight ([`resume`]), and what a robot's answer to "what became of offer N"
+//! means for its job ([`after_asking`]).
 //!
 //! # Infeasible, transient or permanent
 //!
@@ -33,6 +34,7 @@
 //! | failed | `there is no lane` (a planner bug) | `capmesh_core::plan::planner` | final: [`Final::Bug`] |
 //! | failed | `lost helper`, `vanished`, `did not take the job over`, `did not answer the handover`, `records stopped` | `agent/supervise.rs` | retry: [`Transient::TeamLost`] |
 //! | failed | `was lost and nobody took the job over`, `no final record within` | `capmesh_client::follow` (its own final record) | retry: [`Transient::TeamLost`] |
+//! | failed | `already holds offer` (the robot runs that very offer: sent again while its Phase 1 was not over) | `agent/src/robot/hub.rs` `held_again` | [`Verdict::Committed`]: follow it, never offer it elsewhere |
 //! | failed | `is not idle` | `agent.rs` `become_agent` | retry: [`Transient::Busy`] |
 //! | failed | `is low on battery` | `agent.rs` `become_agent` | retry: [`Transient::Busy`] |
 //! | failed | `is overloaded` | `robot.rs` `shed` | retry: [`Transient::Busy`] |
@@ -49,12 +51,18 @@
 //! dispatcher died may be held by that robot right now: offering it to a second robot would
 //! run it twice. So after a restart [`resume`] returns, for each such job, a [`Resume`]
 //! ("follow robot X for offer O of job J"), never a new offer: the dispatcher re-attaches to
-//! the robot responsible for it (asks it, or follows its records and liveliness) and
-//! re-queues the job only after that robot's final record says so, or after the robot is
-//! lost and no successor speaks up ([`Transient::TeamLost`]).
+//! the robot responsible for it and asks it what became of the offer (robots hold the offers
+//! they took, running and a window of finished ones, and never start one twice):
+//! [`after_asking`] turns the answer into what to do. A final record the robot kept is
+//! stored as if it had just come; a running offer is followed to its final record; an offer
+//! the robot never saw is re-queued; a robot that does not answer (gone, or of a build that
+//! does not know the question) is followed as before, and the job re-queued only after that
+//! robot's final record says so, or after the robot is lost and no successor speaks up
+//! ([`Transient::TeamLost`]). The same question is asked when an offer got no answer in
+//! time, before it is taken for lost.
 
 use crate::job::{Job, JobId, JobState};
-use capmesh_protocol::messages::robot_to_observer::{JobRecord, JobStatus};
+use capmesh_protocol::messages::robot_to_observer::{Fate, JobRecord, JobStatus, OfferFate};
 
 /// How re-queued jobs wait and how often a job is tried.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -209,11 +217,11 @@ pub fn classify(record: &JobRecord, sight: Sight) -> Verdict {
                 Verdict::Retry(Transient::NeighboursBusy(text))
             }
         }
-        JobStatus::Failed => classify_failure(&record.job, text),
+        JobStatus::Failed => classify_failure(&record.job, &record.agent, text),
     }
 }
 
-fn classify_failure(spec_id: &str, text: String) -> Verdict {
+fn classify_failure(spec_id: &str, agent: &str, text: String) -> Verdict {
     let has = |p: &str| text.contains(p);
     if text.starts_with(&format!("job {spec_id}: ")) {
         Verdict::Final(Final::Infeasible(Permanent::InvalidJob(text)))
@@ -232,6 +240,13 @@ fn classify_failure(spec_id: &str, text: String) -> Verdict {
         // Before the busy phrases: these reasons quote others (the client's own final
         // record lists every refusal of its re-offers: `L1: L1 is not idle (Busy)`).
         Verdict::Retry(Transient::TeamLost(text))
+    } else if has("already holds offer") {
+        // The robot holds this very offer and runs it: offering it elsewhere would run it
+        // twice. (After the team-lost phrases: a follower's own final record
+        // may quote a re-offer's refusal.)
+        Verdict::Committed {
+            agent: agent.to_string(),
+        }
     } else if has("is not idle") || has("is low on battery") || has("is overloaded") {
         Verdict::Retry(Transient::Busy(text))
     } else if has("acceptances kept failing") {
@@ -389,4 +404,68 @@ pub fn resume<'a>(jobs: impl IntoIterator<Item = &'a Job>) -> Vec<Resume> {
         .collect();
     out.sort_by_key(|r| r.job);
     out
+}
+
+/// What a robot's answer to "what became of offer N" (or its silence) means for a job in
+/// flight under that offer ([`after_asking`]).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Learned {
+    /// The offer finished: its final record, to store as any record ([`after_record`]).
+    Final(JobRecord),
+    /// The robot runs it as its agent: follow it to its final record, from its latest
+    /// record (`committed`), or `None` while its Phase 1 is not over.
+    Running(Option<JobRecord>),
+    /// The robot does not hold it (never offered to it, refused, or forgotten in a restart):
+    /// nobody runs it there; re-queue it, for this reason.
+    NeverSeen(String),
+    /// No answer to go by (none came, the question was refused, or the answer is not about
+    /// this offer), and why: do what the dispatcher did before it could ask.
+    Unknown(String),
+}
+
+/// What `answer`, robot `robot`'s answer to "what became of offer `offer_id` of job
+/// `spec_id`" (`None`: it gave none), means for the job: a record of another robot or offer
+/// is not believed ([`Learned::Unknown`]); a record's status decides over the answer's kind
+/// (a `committed` record is running, any other final), so the store never takes a
+/// `committed` record for a final one.
+pub fn after_asking(
+    robot: &str,
+    offer_id: u64,
+    spec_id: &str,
+    answer: Option<&OfferFate>,
+) -> Learned {
+    let Some(answer) = answer else {
+        return Learned::Unknown(format!(
+            "{robot} did not answer what became of offer {offer_id}"
+        ));
+    };
+    if answer.robot != robot || answer.offer_id != offer_id || answer.job != spec_id {
+        return Learned::Unknown(format!(
+            "an answer of {} about offer {} of {}, not {robot}'s about offer {offer_id} of {spec_id}",
+            answer.robot, answer.offer_id, answer.job
+        ));
+    }
+    let record = match &answer.fate {
+        Fate::NeverSeen => {
+            return Learned::NeverSeen(format!(
+                "{robot} does not hold offer {offer_id} (never seen, or forgotten in a restart)"
+            ))
+        }
+        Fate::Refused(why) => {
+            return Learned::Unknown(format!("{robot} refused the question: {why}"))
+        }
+        Fate::Running(None) => return Learned::Running(None),
+        Fate::Running(Some(r)) | Fate::Finished(r) => r,
+    };
+    if record.offer_id != offer_id || record.job != spec_id || record.agent != robot {
+        return Learned::Unknown(format!(
+            "{robot} answered with {}'s record of offer {} of {}",
+            record.agent, record.offer_id, record.job
+        ));
+    }
+    if record.status == JobStatus::Committed {
+        Learned::Running(Some((**record).clone()))
+    } else {
+        Learned::Final((**record).clone())
+    }
 }

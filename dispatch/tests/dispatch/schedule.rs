@@ -130,6 +130,18 @@ fn the_robots_reasons_classify_as_the_table_says() {
             Verdict::Final(Final::Misaddressed("M1 takes job offers on capmesh/f/robot/M1/offer/*; on rpc only a subcontract from its own agent".into())),
         ),
         (Failed, "there is no lane 3", NONE_BUSY, Verdict::Final(Final::Bug("there is no lane 3".into()))),
+        (
+            Failed,
+            "M1 already holds offer 7 of j (its Phase 1 is not over); not started again",
+            NONE_BUSY,
+            Verdict::Committed { agent: "M1".into() },
+        ),
+        (
+            Failed,
+            "M2 was lost and nobody took the job over; re-offered to 1 robot(s): L1: L1 already holds offer 7 of j (its Phase 1 is not over); not started again",
+            NONE_BUSY,
+            Verdict::Retry(Transient::TeamLost("M2 was lost and nobody took the job over; re-offered to 1 robot(s): L1: L1 already holds offer 7 of j (its Phase 1 is not over); not started again".into())),
+        ),
         (Failed, "something new", NONE_BUSY, Verdict::Retry(Transient::Unknown("something new".into()))),
         (
             Infeasible,

@@ -33,6 +33,7 @@ fn options(robots: &[&str]) -> Options {
         },
         robots: Some(robots.iter().map(|r| r.to_string()).collect()),
         resume_grace: Duration::from_secs(10),
+        ask_timeout: Duration::from_secs(10),
         poll: Duration::from_millis(200),
     }
 }

@@ -1,11 +1,14 @@
 //! The dispatcher's loop ([`serve`]): re-attach to the jobs in flight, then offer queued
-//! jobs to robots, follow each to its final record, and answer operators.
+//! jobs to robots, follow each to its final record, and answer operators. Where it does not
+//! know what became of an offer (re-attaching after a restart; an offer that got no answer
+//! in time) it asks the robot ([`Client::what_became_of`]) and does what
+//! [`schedule::after_asking`] says.
 
 use super::answer;
 use anyhow::{anyhow, Context, Result};
 use capmesh_client::{AnyLiveRobot, Client, ClientError, FollowOptions};
 use capmesh_dispatch::{
-    now_ms, schedule, DispatchError, Disposition, Job, JobState, Next, RetryPolicy, Store,
+    now_ms, schedule, DispatchError, Disposition, Job, JobState, Learned, Next, RetryPolicy, Store,
 };
 use capmesh_protocol::graph::ObjectKind;
 use capmesh_protocol::messages::robot_to_observer::{JobRecord, JobStatus, RobotState};
@@ -35,6 +38,10 @@ pub struct Options {
     /// How long a robot of a resumed job may take to appear after a restart before it is
     /// taken for lost.
     pub resume_grace: Duration,
+    /// How long a robot may take to answer what became of an offer (asked after a restart
+    /// and when an offer got no answer in time); one that does not is dealt with as before
+    /// robots could be asked.
+    pub ask_timeout: Duration,
     /// The longest the loop sleeps before it looks at the queue again (robots may have
     /// joined).
     pub poll: Duration,
@@ -49,6 +56,7 @@ impl Default for Options {
             follow: FollowOptions::default(),
             robots: None,
             resume_grace: Duration::from_secs(5),
+            ask_timeout: Duration::from_secs(5),
             poll: Duration::from_secs(1),
         }
     }
@@ -338,7 +346,31 @@ impl Follower {
         };
         let first = match answer {
             Ok(r) => r,
-            Err(e) => return self.lost(&job, offer_id, &format!("{robot} gave no answer: {e}")),
+            Err(e) => {
+                // The offer may have reached the robot all the same: ask before re-queueing.
+                let no_answer = format!("{robot} gave no answer: {e}");
+                let learned = tokio::select! {
+                    l = self.ask(&robot, &offer) => l,
+                    () = stopped(self.stop.clone()) => return,
+                };
+                return match learned {
+                    Learned::Final(r) => {
+                        self.record(&job, &r);
+                    }
+                    Learned::Running(Some(r)) => {
+                        if let Some(Disposition::Run { .. }) = self.record(&job, &r) {
+                            self.follow(&job, &records, &offer, r).await;
+                        }
+                    }
+                    Learned::Running(None) => {
+                        let first = committed(&offer, &robot);
+                        self.follow(&job, &records, &offer, first).await;
+                    }
+                    Learned::NeverSeen(why) | Learned::Unknown(why) => {
+                        self.lost(&job, offer_id, &format!("{no_answer}; {why}"));
+                    }
+                };
+            }
         };
         match self.record(&job, &first) {
             Some(Disposition::Run { .. }) => {}
@@ -347,9 +379,30 @@ impl Follower {
         self.follow(&job, &records, &offer, first).await;
     }
 
-    /// Re-attaches to `job`'s offer `offer_id` after a restart: follows `robot` (responsible
-    /// for it when the last run stopped) to the final record; a robot that is not on the
-    /// mesh is lost ([`Store::lost`]).
+    /// Asks `robot` what became of `offer` and what that means for the job
+    /// ([`schedule::after_asking`]; no answer within `ask_timeout` is
+    /// [`Learned::Unknown`]).
+    async fn ask(&self, robot: &str, offer: &JobOffer) -> Learned {
+        let answer = self
+            .client
+            .what_became_of(robot, offer.offer_id, &offer.job.id, self.opts.ask_timeout)
+            .await;
+        let learned = match &answer {
+            Ok(fate) => schedule::after_asking(robot, offer.offer_id, &offer.job.id, Some(fate)),
+            Err(e) => match schedule::after_asking(robot, offer.offer_id, &offer.job.id, None) {
+                Learned::Unknown(why) => Learned::Unknown(format!("{why} ({e})")),
+                other => other,
+            },
+        };
+        tracing::info!(offer_id = offer.offer_id, %robot, ?learned, "asked what became of an offer");
+        learned
+    }
+
+    /// Re-attaches to `job`'s offer `offer_id` after a restart: asks `robot` (responsible for
+    /// it when the last run stopped) what became of the offer: a final record it kept is
+    /// stored, an offer it never saw re-queued, one it runs (or a robot that does not answer)
+    /// followed to the final record; a robot that is not on the mesh is lost
+    /// ([`Store::lost`]).
     async fn resume(self, job: Job, offer_id: u64, robot: String) {
         let records = match self.client.subscribe_records().await {
             Ok(r) => r,
@@ -370,10 +423,28 @@ impl Follower {
         }
         tracing::info!(job = job.id, offer_id, %robot, "re-attached to a job in flight");
         let offer = job_offer(&job, offer_id);
-        let mut first = JobRecord::failed_offer(&offer, &robot);
-        first.status = JobStatus::Committed;
-        first.reason = None;
-        self.follow(&job, &records, &offer, first).await;
+        // Its final record may have come while no dispatcher listened: ask.
+        let learned = tokio::select! {
+            l = self.ask(&robot, &offer) => l,
+            () = stopped(self.stop.clone()) => return,
+        };
+        match learned {
+            Learned::Final(r) => {
+                self.record(&job, &r);
+            }
+            Learned::NeverSeen(why) => self.lost(&job, offer_id, &why),
+            Learned::Running(Some(r)) => {
+                // An offered job whose Phase 1 ended while no dispatcher listened: running.
+                if job.state == JobState::Offered {
+                    self.record(&job, &r);
+                }
+                self.follow(&job, &records, &offer, r).await;
+            }
+            Learned::Running(None) | Learned::Unknown(_) => {
+                let first = committed(&offer, &robot);
+                self.follow(&job, &records, &offer, first).await;
+            }
+        }
     }
 
     async fn follow(
@@ -440,6 +511,15 @@ impl Follower {
             tracing::info!(job = job.id, offer_id, "lost not stored: {e:#}");
         }
     }
+}
+
+/// A `committed` record of `offer` with `robot` responsible, to follow a job from when the
+/// robot's own record is not at hand.
+fn committed(offer: &JobOffer, robot: &str) -> JobRecord {
+    let mut first = JobRecord::failed_offer(offer, robot);
+    first.status = JobStatus::Committed;
+    first.reason = None;
+    first
 }
 
 /// The offer of `job` under `offer_id`, as the robots see it.
