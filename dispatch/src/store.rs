@@ -7,8 +7,11 @@
 //!   deadline, state, attempts, `next_try_at_ms`, the current offer, the last reason,
 //!   created and updated;
 //! - `offers`: one row per offer ever made (`AUTOINCREMENT`: an offer id is never reused,
-//!   not even after a restart or a crash), with the robot it went to, the robot responsible
-//!   for it now, and when it ended; a partial unique index allows one open offer per job;
+//!   not even after a restart or a crash; a new store's ids start after a random point of
+//!   `[2^32, 2^47)` (`offer_id_base`), so that another sender's offers on the fleet, which
+//!   count from 1, are not taken by the robots for this store's), with the robot it went to,
+//!   the robot responsible for it now, and when it ended; a partial unique index allows one
+//!   open offer per job;
 //! - `history`: append-only (triggers refuse updates and deletes), one row per transition
 //!   of a job: `(job, seq, at, from_state, to_state, reason)`.
 //!
@@ -176,6 +179,13 @@ impl Store {
         let path = self.path.clone();
         let tx = self.begin("create the schema")?;
         tx.execute_batch(SCHEMA)
+            .and_then(|()| {
+                tx.execute(
+                    "INSERT INTO sqlite_sequence (name, seq) VALUES ('offers', ?1)",
+                    [offer_id_base()],
+                )
+                .map(|_| ())
+            })
             .and_then(|()| tx.pragma_update(None, "application_id", APPLICATION_ID))
             .and_then(|()| tx.pragma_update(None, "user_version", SCHEMA_VERSION))
             .and_then(|()| tx.commit())
@@ -731,4 +741,21 @@ fn append_history(
         params![job, at_ms, from.map(JobState::name), to.name(), reason],
     )
     .map(|_| ())
+}
+
+/// Where a new store's offer ids start (the first is one more): a random point of
+/// `[2^32, 2^47)`, from std's randomly keyed SipHash over the clock. Robots tell offers apart
+/// by job and offer id (they cannot tell operators apart), and `capmesh sim` and a fleet's
+/// own offers count from 1: a store counting from 1 too would hand out ids those already
+/// used for the same job (a robot would take this store's offer for that one, held already).
+/// Below 2^53, so the ids stay exact as JSON numbers (`capmesh jobs --json`).
+fn offer_id_base() -> i64 {
+    use std::hash::{BuildHasher, Hasher};
+    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos());
+    h.write_u128(nanos);
+    let span = (1_u64 << 47) - (1_u64 << 32);
+    i64::try_from((1_u64 << 32) + h.finish() % span).unwrap_or(1 << 32)
 }

@@ -294,3 +294,30 @@ fn many_jobs_in_flight_are_each_resumed_once_with_their_robot() {
         .collect();
     assert_eq!(resumed, expected);
 }
+
+/// A new store's offer ids start at a random point of `[2^32, 2^47)` (never where a fleet's
+/// own offers, counting from 1, are), then count up by one, across a reopen too.
+#[test]
+fn offer_ids_start_at_a_random_point_far_from_1_and_count_up() {
+    let (_dir, path) = temp_store();
+    let first = {
+        let mut store: Store = open(&path);
+        let a = store.submit(&new_job("a"), 0).expect("submit");
+        let b = store.submit(&new_job("b"), 0).expect("submit");
+        let first = store.offer(a, "M1", 1).expect("offer");
+        assert_eq!(store.offer(b, "M1", 2).expect("offer"), first + 1);
+        first
+    };
+    assert!(((1 << 32)..(1 << 47)).contains(&first), "{first}");
+    let mut store: Store = open(&path);
+    let c = store.submit(&new_job("c"), 3).expect("submit");
+    assert_eq!(store.offer(c, "M1", 4).expect("offer"), first + 2);
+    let (_other_dir, other) = temp_store();
+    let mut another: Store = open(&other);
+    let d = another.submit(&new_job("d"), 0).expect("submit");
+    assert_ne!(
+        another.offer(d, "M1", 1).expect("offer"),
+        first,
+        "another store, another range"
+    );
+}
