@@ -2,7 +2,9 @@
 //! simulation's mesh, with a store in a temporary directory): a submitted job ends done; a
 //! job offered while its robot is busy is re-queued and then done; a cancelled job; the
 //! dispatcher dropped mid-job and started again on the same store follows that job to done
-//! without offering it again.
+//! without offering it again; one that was down while its job's final record came learns
+//! it by asking the robot. And the robots' side of it: an offer id a robot already holds is
+//! not started again, and the robot says what became of an offer.
 
 use super::*;
 use capmesh_client::{Client, FollowOptions};
@@ -11,6 +13,8 @@ use capmesh_orchestrator::cmd::dispatch::{serve, Options, Stats};
 use capmesh_orchestrator::placement::Layout;
 use capmesh_protocol::messages::dispatcher_to_operator::{JobDetail, JobSummary, Reply};
 use capmesh_protocol::messages::operator_to_dispatcher::{Request, Submit};
+use capmesh_protocol::messages::robot_to_observer::Fate;
+use capmesh_protocol::messages::to_robot::{JobOffer, Site};
 use capmesh_world::sites::SiteRules;
 use std::path::PathBuf;
 
@@ -100,9 +104,9 @@ async fn ask(sim: &Simulation, request: Request) -> Reply {
     .unwrap()
 }
 
-/// Submits `job` with a site laid out near `near` (the `n`-th site of this test).
-async fn submit(sim: &Simulation, s: &Scenario, job: &str, near: &str, n: u64) -> JobSummary {
-    let spec = s.job(job).unwrap().clone();
+/// `job`'s site laid out in the world near `near` (the `n`-th site of this test).
+fn lay_site(sim: &Simulation, s: &Scenario, job: &str, near: &str, n: u64) -> Option<Site> {
+    let spec = s.job(job).unwrap();
     let at = sim
         .world()
         .with_world(|w| w.body(near))
@@ -113,10 +117,16 @@ async fn submit(sim: &Simulation, s: &Scenario, job: &str, near: &str, n: u64) -
         from_agent_units: Some(4.0),
     };
     let (table, place) = rules.draw(100 + n, at);
-    let site = spec.task.as_ref().map(|task| {
+    spec.task.as_ref().map(|task| {
         sim.world()
             .add_site(&format!("{job}#d{n}"), task, table, place)
-    });
+    })
+}
+
+/// Submits `job` with a site laid out near `near` (the `n`-th site of this test).
+async fn submit(sim: &Simulation, s: &Scenario, job: &str, near: &str, n: u64) -> JobSummary {
+    let spec = s.job(job).unwrap().clone();
+    let site = lay_site(sim, s, job, near, n);
     let request = Request::Submit(Box::new(Submit {
         job: spec,
         method: Method::Passive,
@@ -312,6 +322,127 @@ async fn a_dispatcher_dropped_mid_job_and_restarted_continues_it_without_offerin
             "running -> done"
         ],
         "{d:#?}"
+    );
+    sim.stop().await;
+}
+
+/// The next record of offer `offer_id` on `decisions` that is not `committed`: its final one.
+async fn final_record_of(decisions: &Decisions, offer_id: u64) -> JobRecord {
+    within(&format!("the final record of offer {offer_id}"), async {
+        loop {
+            let sample = decisions.recv_async().await.unwrap();
+            if let Ok(capmesh_protocol::Message::JobRecord(r)) =
+                capmesh_protocol::wire::decode(&sample.payload().to_bytes())
+            {
+                if r.offer_id == offer_id && r.status != JobStatus::Committed {
+                    return r;
+                }
+            }
+        }
+    })
+    .await
+}
+
+/// What `agent` says became of offer `offer_id` of `job`.
+async fn fate(sim: &Simulation, agent: &str, offer_id: u64, job: &str) -> Fate {
+    within(
+        "the robot says what became of the offer",
+        sim.fleet()
+            .operator()
+            .what_became_of(agent, offer_id, job, Duration::from_secs(20)),
+    )
+    .await
+    .unwrap()
+    .fate
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_robot_offered_the_same_offer_id_twice_runs_the_job_once() {
+    let (s, sim, decisions) = slow_sim_watching("offer-twice", "S2").await;
+    let spec = s.job("job2").unwrap().clone();
+    let mut offer = JobOffer::new(4242, spec, Method::Passive);
+    offer.site = lay_site(&sim, &s, "job2", "S2", 1);
+    assert_eq!(fate(&sim, "S2", 4242, "job2").await, Fate::NeverSeen);
+    let offer_to_s2 = || {
+        within(
+            "S2 answers the offer",
+            sim.fleet().offer_exactly("S2", &offer),
+        )
+    };
+    let first = offer_to_s2().await.unwrap();
+    assert_eq!(first.status, JobStatus::Committed, "{first:#?}");
+    let again_line = "offer 4242 of job2 offered again: S2 already holds it; not started again";
+    // Offered again while it runs: its committed record again, not a second Phase 1 (which
+    // would have answered without that line), nor "not idle" (which would re-queue it).
+    let second = offer_to_s2().await.unwrap();
+    assert_eq!(second.status, JobStatus::Committed, "{second:#?}");
+    assert_eq!(second.history.last().map(String::as_str), Some(again_line));
+    assert_eq!(
+        (second.helpers, second.mode),
+        (first.helpers.clone(), first.mode)
+    );
+    match fate(&sim, "S2", 4242, "job2").await {
+        Fate::Running(Some(r)) => assert_eq!(r.status, JobStatus::Committed),
+        other => panic!("running: {other:?}"),
+    }
+    let done = final_record_of(&decisions, 4242).await;
+    assert_eq!(done.status, JobStatus::Done, "{done:#?}");
+    // Offered again once finished: its final record again; the job is not run twice.
+    let third = offer_to_s2().await.unwrap();
+    assert_eq!(third.status, JobStatus::Done, "{third:#?}");
+    assert_eq!(third.history.last().map(String::as_str), Some(again_line));
+    assert_eq!(
+        (third.actions, third.completion_s),
+        (done.actions, done.completion_s)
+    );
+    assert_eq!(
+        fate(&sim, "S2", 4242, "job2").await,
+        Fate::Finished(Box::new(done))
+    );
+    // Another job under the same id is another offer; a question that is not one is refused.
+    assert_eq!(fate(&sim, "S2", 4242, "job3").await, Fate::NeverSeen);
+    assert!(matches!(
+        fate(&sim, "S2", 4242, "").await,
+        Fate::Refused(why) if why.contains("must not be empty")
+    ));
+    sim.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_dispatcher_down_while_its_job_ended_learns_the_outcome_by_asking() {
+    let (s, sim, decisions) = slow_sim_watching("dispatch-asks", "S2").await;
+    let dir = tempfile::tempdir().unwrap();
+    let first = start(&sim, &store_path(&dir), options(&["S2"])).await;
+    let job = submit(&sim, &s, "job2", "S2", 1).await;
+    let running = until(&sim, job.job, &["running", "done", "failed"]).await;
+    assert_eq!(running.summary.state, "running", "{running:#?}");
+    let offer_id = running.offers[0].offer_id;
+    first.kill().await;
+    // The job ends while no dispatcher listens.
+    let done = final_record_of(&decisions, offer_id).await;
+    assert_eq!(done.status, JobStatus::Done, "{done:#?}");
+    let second = start(&sim, &store_path(&dir), options(&["S2"])).await;
+    let d = until(&sim, job.job, &["done", "failed", "cancelled"]).await;
+    let stats = second.stop().await;
+    // Done with its one offer: learned from S2 (waiting for a record that already came
+    // would have run into the job timeout and re-queued it, a second offer).
+    assert_eq!(d.summary.state, "done", "{d:#?}");
+    assert_eq!((stats.resumed, stats.offers), (1, 0));
+    assert_eq!(d.offers.len(), 1, "one offer in all: {d:#?}");
+    assert_eq!(
+        path(&d),
+        [
+            "- -> queued",
+            "queued -> offered",
+            "offered -> running",
+            "running -> done"
+        ],
+        "{d:#?}"
+    );
+    // S2 ran it once: it still holds that one run's final record.
+    assert_eq!(
+        fate(&sim, "S2", offer_id, "job2").await,
+        Fate::Finished(Box::new(done))
     );
     sim.stop().await;
 }
