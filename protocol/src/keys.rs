@@ -113,6 +113,8 @@ impl Keys {
     /// Where a robot takes job offers (from operators; robots hand a subcontract over on
     /// [`Keys::rpc`]): `.../robot/<robot>/offer/*`, under the robot's [`Keys::addressed`]
     /// queryable. An offer names no sender (access control lets only operators ask there).
+    /// Who may offer may also ask there what became of an offer
+    /// ([`crate::Message::WhatBecameOf`], answered with [`crate::Message::OfferFate`]).
     pub fn offer(&self, robot: &str) -> String {
         format!("{ROOT}/{}/robot/{robot}/offer/*", self.fleet)
     }
