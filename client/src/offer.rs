@@ -28,29 +28,15 @@ impl Client {
         timeout: Duration,
     ) -> Result<JobRecord, ClientError> {
         let message = Message::JobOffer(job_offer.clone());
-        let key = self.keys.offer(agent);
-        let asked = ask_until_answered(
-            &self.session,
-            &key,
-            &message,
-            timeout,
-            || format!("offer to {agent}"),
-            |m| match m {
-                Message::JobRecord(r) if r.agent == agent && r.offer_id == job_offer.offer_id => {
-                    Ok(r)
-                }
-                Message::JobRecord(r) => {
-                    Err(format!("a record of {} for offer {}", r.agent, r.offer_id))
-                }
-                other => Err(format!("a {} message", other.kind())),
-            },
-        )
-        .await?;
-        asked.map_err(|Unanswered { detail }| ClientError::NoAnswer {
-            agent: agent.to_string(),
-            timeout,
-            detail,
+        let what = || format!("offer to {agent}");
+        self.ask_on_offer_key(agent, &message, timeout, what, |m| match m {
+            Message::JobRecord(r) if r.agent == agent && r.offer_id == job_offer.offer_id => Ok(r),
+            Message::JobRecord(r) => {
+                Err(format!("a record of {} for offer {}", r.agent, r.offer_id))
+            }
+            other => Err(format!("a {} message", other.kind())),
         })
+        .await
     }
 
     /// Asks robot `agent` what became of offer `offer_id` of job `job` (an operator's offer:
@@ -70,27 +56,32 @@ impl Client {
             offer_id,
             job: job.to_string(),
         });
+        let what = || format!("question to {agent} about offer {offer_id}");
+        self.ask_on_offer_key(agent, &message, timeout, what, |m| match m {
+            Message::OfferFate(f) if f.robot == agent && f.offer_id == offer_id && f.job == job => {
+                Ok(f)
+            }
+            Message::OfferFate(f) => Err(format!(
+                "an answer of {} about offer {} of {}",
+                f.robot, f.offer_id, f.job
+            )),
+            other => Err(format!("a {} message", other.kind())),
+        })
+        .await
+    }
+
+    /// Asks `message` on robot `agent`'s `offer` key until a reply `wanted` takes
+    /// ([`ask_until_answered`]); none within `timeout` is [`ClientError::NoAnswer`].
+    async fn ask_on_offer_key<T>(
+        &self,
+        agent: &str,
+        message: &Message,
+        timeout: Duration,
+        what: impl Fn() -> String,
+        wanted: impl FnMut(Message) -> Result<T, String>,
+    ) -> Result<T, ClientError> {
         let key = self.keys.offer(agent);
-        let asked = ask_until_answered(
-            &self.session,
-            &key,
-            &message,
-            timeout,
-            || format!("question to {agent} about offer {offer_id}"),
-            |m| match m {
-                Message::OfferFate(f)
-                    if f.robot == agent && f.offer_id == offer_id && f.job == job =>
-                {
-                    Ok(f)
-                }
-                Message::OfferFate(f) => Err(format!(
-                    "an answer of {} about offer {} of {}",
-                    f.robot, f.offer_id, f.job
-                )),
-                other => Err(format!("a {} message", other.kind())),
-            },
-        )
-        .await?;
+        let asked = ask_until_answered(&self.session, &key, message, timeout, what, wanted).await?;
         asked.map_err(|Unanswered { detail }| ClientError::NoAnswer {
             agent: agent.to_string(),
             timeout,

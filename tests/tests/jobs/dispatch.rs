@@ -168,6 +168,30 @@ fn store_path(dir: &tempfile::TempDir) -> PathBuf {
     dir.path().join("dispatch.sqlite")
 }
 
+/// The transitions of a job done with its first offer.
+const DONE_AT_FIRST_OFFER: [&str; 4] = [
+    "- -> queued",
+    "queued -> offered",
+    "offered -> running",
+    "running -> done",
+];
+
+/// A dispatcher over a store in a fresh directory gets `job2` for S2 on `sim` and is
+/// dropped (as a crash drops it) once the job runs: the directory, the job and its offer id.
+async fn killed_while_its_job_runs(
+    sim: &Simulation,
+    s: &Scenario,
+) -> (tempfile::TempDir, i64, u64) {
+    let dir = tempfile::tempdir().unwrap();
+    let first = start(sim, &store_path(&dir), options(&["S2"])).await;
+    let job = submit(sim, s, "job2", "S2", 1).await;
+    let running = until(sim, job.job, &["running", "done", "failed"]).await;
+    assert_eq!(running.summary.state, "running", "{running:#?}");
+    let offer_id = running.offers[0].offer_id;
+    first.kill().await;
+    (dir, job.job, offer_id)
+}
+
 /// The transitions of a job, `from -> to`.
 fn path(d: &JobDetail) -> Vec<String> {
     d.history
@@ -184,16 +208,7 @@ async fn a_job_submitted_through_the_dispatcher_ends_done() {
     let job = submit(&sim, &s, "job2", "S2", 1).await;
     let d = until(&sim, job.job, &["done", "failed", "cancelled"]).await;
     assert_eq!(d.summary.state, "done", "{d:#?}");
-    assert_eq!(
-        path(&d),
-        [
-            "- -> queued",
-            "queued -> offered",
-            "offered -> running",
-            "running -> done"
-        ],
-        "{d:#?}"
-    );
+    assert_eq!(path(&d), DONE_AT_FIRST_OFFER, "{d:#?}");
     assert_eq!(d.offers.len(), 1, "{d:#?}");
     assert_eq!(d.offers[0].robot, "S2");
     assert!(d.offers[0].ended_ms.is_some());
@@ -299,30 +314,16 @@ async fn a_cancelled_job_is_never_offered() {
 #[tokio::test(flavor = "multi_thread")]
 async fn a_dispatcher_dropped_mid_job_and_restarted_continues_it_without_offering_again() {
     let (s, sim, _decisions) = slow_sim_watching("dispatch-restart", "S2").await;
-    let dir = tempfile::tempdir().unwrap();
-    let first = start(&sim, &store_path(&dir), options(&["S2"])).await;
-    let job = submit(&sim, &s, "job2", "S2", 1).await;
-    let running = until(&sim, job.job, &["running", "done", "failed"]).await;
-    assert_eq!(running.summary.state, "running", "{running:#?}");
     // Dropped as a crash drops it; then started again on the same file.
-    first.kill().await;
+    let (dir, job, _) = killed_while_its_job_runs(&sim, &s).await;
     let second = start(&sim, &store_path(&dir), options(&["S2"])).await;
-    let d = until(&sim, job.job, &["done", "failed", "cancelled"]).await;
+    let d = until(&sim, job, &["done", "failed", "cancelled"]).await;
     let stats = second.stop().await;
     assert_eq!(d.summary.state, "done", "{d:#?}");
     assert_eq!(stats.resumed, 1, "the job in flight was re-attached to");
     assert_eq!(stats.offers, 0, "and not offered again");
     assert_eq!(d.offers.len(), 1, "one offer in all: {d:#?}");
-    assert_eq!(
-        path(&d),
-        [
-            "- -> queued",
-            "queued -> offered",
-            "offered -> running",
-            "running -> done"
-        ],
-        "{d:#?}"
-    );
+    assert_eq!(path(&d), DONE_AT_FIRST_OFFER, "{d:#?}");
     sim.stop().await;
 }
 
@@ -411,34 +412,19 @@ async fn a_robot_offered_the_same_offer_id_twice_runs_the_job_once() {
 #[tokio::test(flavor = "multi_thread")]
 async fn a_dispatcher_down_while_its_job_ended_learns_the_outcome_by_asking() {
     let (s, sim, decisions) = slow_sim_watching("dispatch-asks", "S2").await;
-    let dir = tempfile::tempdir().unwrap();
-    let first = start(&sim, &store_path(&dir), options(&["S2"])).await;
-    let job = submit(&sim, &s, "job2", "S2", 1).await;
-    let running = until(&sim, job.job, &["running", "done", "failed"]).await;
-    assert_eq!(running.summary.state, "running", "{running:#?}");
-    let offer_id = running.offers[0].offer_id;
-    first.kill().await;
+    let (dir, job, offer_id) = killed_while_its_job_runs(&sim, &s).await;
     // The job ends while no dispatcher listens.
     let done = final_record_of(&decisions, offer_id).await;
     assert_eq!(done.status, JobStatus::Done, "{done:#?}");
     let second = start(&sim, &store_path(&dir), options(&["S2"])).await;
-    let d = until(&sim, job.job, &["done", "failed", "cancelled"]).await;
+    let d = until(&sim, job, &["done", "failed", "cancelled"]).await;
     let stats = second.stop().await;
     // Done with its one offer: learned from S2 (waiting for a record that already came
     // would have run into the job timeout and re-queued it, a second offer).
     assert_eq!(d.summary.state, "done", "{d:#?}");
     assert_eq!((stats.resumed, stats.offers), (1, 0));
     assert_eq!(d.offers.len(), 1, "one offer in all: {d:#?}");
-    assert_eq!(
-        path(&d),
-        [
-            "- -> queued",
-            "queued -> offered",
-            "offered -> running",
-            "running -> done"
-        ],
-        "{d:#?}"
-    );
+    assert_eq!(path(&d), DONE_AT_FIRST_OFFER, "{d:#?}");
     // S2 ran it once: it still holds that one run's final record.
     assert_eq!(
         fate(&sim, "S2", offer_id, "job2").await,
