@@ -2,8 +2,8 @@
 
 use crate::ask::{ask_until_answered, Unanswered};
 use crate::{Client, ClientError};
-use capmesh_protocol::messages::robot_to_observer::JobRecord;
-use capmesh_protocol::messages::to_robot::JobOffer;
+use capmesh_protocol::messages::robot_to_observer::{JobRecord, OfferFate};
+use capmesh_protocol::messages::to_robot::{JobOffer, WhatBecameOf};
 use capmesh_protocol::Message;
 use std::time::Duration;
 
@@ -28,24 +28,60 @@ impl Client {
         timeout: Duration,
     ) -> Result<JobRecord, ClientError> {
         let message = Message::JobOffer(job_offer.clone());
+        let what = || format!("offer to {agent}");
+        self.ask_on_offer_key(agent, &message, timeout, what, |m| match m {
+            Message::JobRecord(r) if r.agent == agent && r.offer_id == job_offer.offer_id => Ok(r),
+            Message::JobRecord(r) => {
+                Err(format!("a record of {} for offer {}", r.agent, r.offer_id))
+            }
+            other => Err(format!("a {} message", other.kind())),
+        })
+        .await
+    }
+
+    /// Asks robot `agent` what became of offer `offer_id` of job `job` (an operator's offer:
+    /// one made on its `offer` key), on that same key: the first answer of `agent` about that
+    /// offer ([`OfferFate`]: never seen, running, finished with its final record, or the
+    /// question refused). Replies that do not decode, of another kind, or about another
+    /// robot or offer are skipped; no answer within `timeout` (the robot is gone, or a robot
+    /// of an older build that does not know the question) is [`ClientError::NoAnswer`].
+    pub async fn what_became_of(
+        &self,
+        agent: &str,
+        offer_id: u64,
+        job: &str,
+        timeout: Duration,
+    ) -> Result<OfferFate, ClientError> {
+        let message = Message::WhatBecameOf(WhatBecameOf {
+            offer_id,
+            job: job.to_string(),
+        });
+        let what = || format!("question to {agent} about offer {offer_id}");
+        self.ask_on_offer_key(agent, &message, timeout, what, |m| match m {
+            Message::OfferFate(f) if f.robot == agent && f.offer_id == offer_id && f.job == job => {
+                Ok(f)
+            }
+            Message::OfferFate(f) => Err(format!(
+                "an answer of {} about offer {} of {}",
+                f.robot, f.offer_id, f.job
+            )),
+            other => Err(format!("a {} message", other.kind())),
+        })
+        .await
+    }
+
+    /// Asks `message` on robot `agent`'s `offer` key until a reply `wanted` takes
+    /// ([`ask_until_answered`]); none within `timeout` is [`ClientError::NoAnswer`].
+    async fn ask_on_offer_key<T>(
+        &self,
+        agent: &str,
+        message: &Message,
+        timeout: Duration,
+        what: impl Fn() -> String,
+        wanted: impl FnMut(Message) -> Result<T, String>,
+    ) -> Result<T, ClientError> {
         let key = self.keys.offer(agent);
-        let asked = ask_until_answered(
-            &self.session,
-            &key,
-            &message,
-            timeout,
-            || format!("offer to {agent}"),
-            |m| match m {
-                Message::JobRecord(r) if r.agent == agent && r.offer_id == job_offer.offer_id => {
-                    Ok(r)
-                }
-                Message::JobRecord(r) => {
-                    Err(format!("a record of {} for offer {}", r.agent, r.offer_id))
-                }
-                other => Err(format!("a {} message", other.kind())),
-            },
-        )
-        .await?;
+        let asked = ask_until_answered(&self.session, &key, message, timeout, what, wanted).await?;
         asked.map_err(|Unanswered { detail }| ClientError::NoAnswer {
             agent: agent.to_string(),
             timeout,
