@@ -2,7 +2,7 @@
 //!
 //! Every session of a secure fleet holds a certificate of the fleet's CA whose common name
 //! is its identity (a robot's id, an operator's, a viewer's, the physics stub's `world`, a
-//! router's), links only with TLS 1.3 and client certificates, over QUIC by default
+//! dispatcher's, a router's), links only with TLS 1.3 and client certificates, over QUIC by default
 //! ([`SecureLink`]; `transport/link/protocols: ["quic"]`, so scouting cannot fall back to
 //! TCP) and enforces the fleet's
 //! `access_control` on every link: deny by default, and per identity (by
@@ -18,7 +18,8 @@
 //! |---|---|
 //! | every member | declare subscribers and liveliness subscribers, ask liveliness, on the fleet's keys |
 //! | robot `X` | publish on `robot/X/**` (its team's graph `robot/X/odkg` too, when it is an agent); serve and answer `robot/X/*/*` (its one queryable for what is addressed to it: `robot/X/rpc/<from>`, `robot/X/offer/*`, `robot/X/body/<from>`), `robot/X/act`, `scope/*/favor/X/*` (and `scope/*/raw/X`, `capmesh bench`'s echo); the token `alive/X`; ask as itself, `robot/*/rpc/X` and `scope/*/favor/*/X`, and ask `scope/*/raw/*`, its own `robot/X/act` and, as its own driver, `robot/X/body/X` |
-//! | operator | ask `robot/*/offer/*` (offer jobs), `robot/*/act`, `world/site`, `world/snapshot` |
+//! | operator `O` | ask `robot/*/offer/*` (offer jobs), `robot/*/act`, `world/site`, `world/snapshot`; ask any dispatcher as itself, `dispatch/*/<kind>/O` for each kind a dispatcher serves (`submit`, `jobs`, `cancel`) |
+//! | dispatcher `D` (`capmesh dispatch --id D`) | serve and answer `dispatch/D/*/*` (operators' requests); ask `robot/*/offer/*` (offer the queued jobs) and, as itself, `robot/*/rpc/D` (a hello: the robots' state and pose, to choose whom to offer to) |
 //! | viewer | nothing more: it watches |
 //! | world (physics stub) | serve and answer `robot/*/act`, `world/site`, `world/snapshot`; publish `world/snapshot`; tell each robot its body, `robot/*/body/world` |
 //! | router | anything on the fleet's keys (it forwards everyone's traffic and enforces these rules itself) |
@@ -35,6 +36,7 @@
 //! zenoh-transport refuses (`patches/zenoh-transport/PATCH.md`, docs/security.md).
 
 use crate::ConfigError;
+use capmesh_protocol::messages::operator_to_dispatcher::Request;
 use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
 
@@ -82,6 +84,9 @@ pub enum Role {
     Viewer,
     /// The physics stub: serves every robot's body, the world's snapshot and sites.
     World,
+    /// A dispatcher (`capmesh dispatch`): takes operators' jobs on its own keys and offers
+    /// them to robots.
+    Dispatcher,
     /// A zenoh router: forwards and enforces.
     Router,
 }
@@ -94,6 +99,7 @@ impl Role {
             Role::Operator => "operator",
             Role::Viewer => "viewer",
             Role::World => "world",
+            Role::Dispatcher => "dispatcher",
             Role::Router => "router",
         }
     }
@@ -241,7 +247,8 @@ pub fn access_control(fleet: &str, members: &[Member]) -> Value {
                 ],
                 vec![all.clone()],
             )],
-            Role::Viewer => Vec::new(),
+            // Their rules name each one's own keys (below).
+            Role::Viewer | Role::Dispatcher => Vec::new(),
         };
         let ids: Vec<Value> = r.iter().map(|r| r["id"].clone()).collect();
         rules.extend(r);
@@ -301,11 +308,51 @@ pub fn access_control(fleet: &str, members: &[Member]) -> Value {
                 ],
             ),
         ];
-        let ids: Vec<Value> = own.iter().map(|r| r["id"].clone()).collect();
-        rules.extend(own);
-        let subject = format!("robot-{x}");
-        subjects.push(json!({ "id": subject, "cert_common_names": [x] }));
-        policies.push(json!({ "id": subject, "rules": ids, "subjects": [subject] }));
+        push_own(&mut rules, &mut subjects, &mut policies, "robot", x, own);
+    }
+    for m in members.iter().filter(|m| m.role == Role::Operator) {
+        let x = &m.name;
+        // What an operator asks a dispatcher names it as the key's last chunk
+        // (`Keys::dispatch`), so the dispatcher's keys say which operator asked.
+        let own = vec![rule(
+            format!("operator-{x}-ask"),
+            &["query"],
+            Request::KINDS
+                .iter()
+                .map(|kind| format!("{p}/dispatch/*/{kind}/{x}"))
+                .collect(),
+        )];
+        push_own(&mut rules, &mut subjects, &mut policies, "operator", x, own);
+    }
+    for m in members.iter().filter(|m| m.role == Role::Dispatcher) {
+        let x = &m.name;
+        let own = vec![
+            // Its one queryable (`Keys::dispatcher`); it answers on the key asked.
+            rule(
+                format!("dispatcher-{x}-serve"),
+                &["declare_queryable", "reply"],
+                vec![format!("{p}/dispatch/{x}/*/*")],
+            ),
+            // Job offers, as operators make them, and a hello to every robot as itself
+            // (robots answer a hello whoever asks; what else a robot takes on `rpc` needs
+            // a hold's or a membership's token, which only favor rounds give).
+            rule(
+                format!("dispatcher-{x}-ask"),
+                &["query"],
+                vec![
+                    format!("{p}/robot/*/offer/*"),
+                    format!("{p}/robot/*/rpc/{x}"),
+                ],
+            ),
+        ];
+        push_own(
+            &mut rules,
+            &mut subjects,
+            &mut policies,
+            "dispatcher",
+            x,
+            own,
+        );
     }
     let everyone: Vec<&str> = members.iter().map(|m| m.name.as_str()).collect();
     if !everyone.is_empty() {
@@ -321,6 +368,23 @@ pub fn access_control(fleet: &str, members: &[Member]) -> Value {
         "subjects": subjects,
         "policies": policies,
     })
+}
+
+/// Adds `own`, the rules of member `name` alone, under a subject and a policy of its own,
+/// `<role>-<name>`.
+fn push_own(
+    rules: &mut Vec<Value>,
+    subjects: &mut Vec<Value>,
+    policies: &mut Vec<Value>,
+    role: &str,
+    name: &str,
+    own: Vec<Value>,
+) {
+    let ids: Vec<Value> = own.iter().map(|r| r["id"].clone()).collect();
+    rules.extend(own);
+    let subject = format!("{role}-{name}");
+    subjects.push(json!({ "id": subject, "cert_common_names": [name] }));
+    policies.push(json!({ "id": subject, "rules": ids, "subjects": [subject] }));
 }
 
 /// The link protocol a secure fleet uses. Both carry TLS 1.3 with client certificates of
@@ -491,6 +555,15 @@ pub fn credentials_of(config: &zenoh::Config) -> Option<Credentials> {
         cert: path("connect_certificate")?,
         key: path("connect_private_key")?,
     })
+}
+
+/// Who a session of `config` is on its secure fleet: its certificate, checked
+/// ([`check_credentials`]: a certificate peers would refuse is an error saying why); `None`
+/// for a session of a plain fleet (no client certificate in `config`).
+pub fn identity_of(config: &zenoh::Config) -> Result<Option<CertInfo>, CredentialError> {
+    credentials_of(config)
+        .map(|creds| check_credentials(&creds))
+        .transpose()
 }
 
 /// Why a session's certificate would be refused by the fleet.
@@ -723,6 +796,207 @@ mod tests {
             config.get_json("transport/link/protocols").unwrap(),
             "[\"tls\"]"
         );
+    }
+
+    /// Whether `acl` lets the member with common name `name` send `message` on `key`: a
+    /// policy of a subject naming it holds a rule for that message and flow `ingress` whose
+    /// key expressions include `key` (as zenoh's access control decides, deny by default).
+    fn allows(acl: &Value, name: &str, message: &str, key: &str) -> bool {
+        let key = zenoh::key_expr::KeyExpr::new(key).unwrap();
+        let subjects: Vec<&Value> = acl["subjects"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|s| {
+                s["cert_common_names"]
+                    .as_array()
+                    .unwrap()
+                    .contains(&json!(name))
+            })
+            .map(|s| &s["id"])
+            .collect();
+        let rule_ids: Vec<&Value> = acl["policies"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|p| subjects.contains(&&p["subjects"][0]))
+            .flat_map(|p| p["rules"].as_array().unwrap())
+            .collect();
+        acl["rules"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|r| rule_ids.contains(&&r["id"]))
+            .filter(|r| r["flows"] == json!(["ingress"]) && r["permission"] == "allow")
+            .filter(|r| r["messages"].as_array().unwrap().contains(&json!(message)))
+            .flat_map(|r| r["key_exprs"].as_array().unwrap())
+            .any(|k| {
+                zenoh::key_expr::KeyExpr::new(k.as_str().unwrap())
+                    .unwrap()
+                    .includes(&key)
+            })
+    }
+
+    #[test]
+    fn a_dispatcher_serves_its_own_keys_and_only_operators_ask_it() {
+        let members = [
+            Member::new("M1", Role::Robot),
+            Member::new("operator", Role::Operator),
+            Member::new("ops2", Role::Operator),
+            Member::new("viewer", Role::Viewer),
+            Member::new("world", Role::World),
+            Member::new("main", Role::Dispatcher),
+            Member::new("backup", Role::Dispatcher),
+        ];
+        let acl = access_control("lab", &members);
+        let rule = |id: &str| {
+            acl["rules"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .find(|r| r["id"] == id)
+                .cloned()
+                .unwrap_or_else(|| panic!("no rule {id}"))
+        };
+        // A dispatcher's rules name its own id.
+        assert_eq!(
+            rule("dispatcher-main-serve")["key_exprs"],
+            json!(["capmesh/lab/dispatch/main/*/*"])
+        );
+        assert_eq!(
+            rule("dispatcher-main-serve")["messages"],
+            json!(["declare_queryable", "reply"])
+        );
+        assert_eq!(
+            rule("dispatcher-main-ask")["key_exprs"],
+            json!([
+                "capmesh/lab/robot/*/offer/*",
+                "capmesh/lab/robot/*/rpc/main"
+            ])
+        );
+        assert_eq!(rule("dispatcher-main-ask")["messages"], json!(["query"]));
+        // An operator asks every dispatcher as itself, each kind a dispatcher serves.
+        assert_eq!(
+            rule("operator-ops2-ask")["key_exprs"],
+            json!([
+                "capmesh/lab/dispatch/*/submit/ops2",
+                "capmesh/lab/dispatch/*/jobs/ops2",
+                "capmesh/lab/dispatch/*/cancel/ops2"
+            ])
+        );
+        // No robot rule names a dispatcher key.
+        for r in acl["rules"].as_array().unwrap() {
+            if r["id"].as_str().unwrap().starts_with("robot") {
+                assert!(!r["key_exprs"].to_string().contains("dispatch"), "{r}");
+            }
+        }
+        let submit = |d: &str, from: &str| format!("capmesh/lab/dispatch/{d}/submit/{from}");
+        let yes = [
+            ("operator", "query", submit("main", "operator")),
+            (
+                "operator",
+                "query",
+                "capmesh/lab/dispatch/backup/jobs/operator".into(),
+            ),
+            (
+                "ops2",
+                "query",
+                "capmesh/lab/dispatch/main/cancel/ops2".into(),
+            ),
+            // Operators still offer directly.
+            ("operator", "query", "capmesh/lab/robot/M1/offer/*".into()),
+            (
+                "main",
+                "declare_queryable",
+                "capmesh/lab/dispatch/main/*/*".into(),
+            ),
+            ("main", "reply", submit("main", "operator")),
+            ("main", "query", "capmesh/lab/robot/M1/offer/*".into()),
+            ("main", "query", "capmesh/lab/robot/*/rpc/main".into()),
+            (
+                "main",
+                "declare_subscriber",
+                "capmesh/lab/robot/*/decision".into(),
+            ),
+            (
+                "main",
+                "declare_liveliness_subscriber",
+                "capmesh/lab/alive/*".into(),
+            ),
+            ("main", "liveliness_query", "capmesh/lab/alive/*".into()),
+            // What robots answer the dispatcher on: their own keys.
+            ("M1", "reply", "capmesh/lab/robot/M1/offer/*".into()),
+            ("M1", "reply", "capmesh/lab/robot/M1/rpc/main".into()),
+        ];
+        let no = [
+            // An operator asks only as itself, and a robot, the world or a viewer not at all.
+            ("operator", "query", submit("main", "ops2")),
+            (
+                "operator",
+                "query",
+                "capmesh/lab/dispatch/main/*/operator".into(),
+            ),
+            ("M1", "query", submit("main", "M1")),
+            ("M1", "query", "capmesh/lab/dispatch/main/cancel/M1".into()),
+            ("world", "query", submit("main", "world")),
+            (
+                "viewer",
+                "query",
+                "capmesh/lab/dispatch/main/jobs/viewer".into(),
+            ),
+            ("main", "query", submit("backup", "main")),
+            // Nobody but the dispatcher serves its keys.
+            (
+                "M1",
+                "declare_queryable",
+                "capmesh/lab/dispatch/main/*/*".into(),
+            ),
+            (
+                "M1",
+                "declare_queryable",
+                "capmesh/lab/dispatch/M1/*/*".into(),
+            ),
+            (
+                "operator",
+                "declare_queryable",
+                "capmesh/lab/dispatch/main/*/*".into(),
+            ),
+            (
+                "backup",
+                "declare_queryable",
+                "capmesh/lab/dispatch/main/*/*".into(),
+            ),
+            ("M1", "reply", submit("main", "operator")),
+            ("backup", "reply", submit("main", "operator")),
+            // Nothing of a robot's own: its rpc in another's name, favors, keys, token.
+            ("main", "query", "capmesh/lab/robot/M1/rpc/M2".into()),
+            ("main", "query", "capmesh/lab/robot/*/rpc/*".into()),
+            ("main", "query", "capmesh/lab/scope/all/favor/*/main".into()),
+            (
+                "main",
+                "reply",
+                "capmesh/lab/scope/all/favor/main/M1".into(),
+            ),
+            (
+                "main",
+                "declare_queryable",
+                "capmesh/lab/robot/M1/*/*".into(),
+            ),
+            ("main", "put", "capmesh/lab/robot/M1/decision".into()),
+            ("main", "liveliness_token", "capmesh/lab/alive/main".into()),
+            ("main", "query", "capmesh/lab/robot/M1/act".into()),
+            ("main", "query", "capmesh/lab/world/site".into()),
+            ("main", "query", "capmesh/lab/robot/M1/body/main".into()),
+        ];
+        for (who, message, key) in &yes {
+            assert!(allows(&acl, who, message, key), "{who} may {message} {key}");
+        }
+        for (who, message, key) in &no {
+            assert!(
+                !allows(&acl, who, message, key),
+                "{who} may not {message} {key}"
+            );
+        }
     }
 
     #[test]

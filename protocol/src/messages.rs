@@ -773,6 +773,10 @@ pub mod operator_to_dispatcher {
     }
 
     impl Request {
+        /// Every kind chunk a request is asked on ([`Request::kind`]): what a secure
+        /// fleet's operators may ask a dispatcher.
+        pub const KINDS: [&'static str; 3] = ["submit", "jobs", "cancel"];
+
         /// The kind chunk of the dispatcher key it is asked on: `submit`, `jobs` (list and
         /// show: reading) or `cancel`, so that access control can say who may do which.
         pub fn kind(&self) -> &'static str {

@@ -389,6 +389,11 @@ mod tests {
         ];
         let kinds: Vec<&str> = requests.iter().map(Request::kind).collect();
         assert_eq!(kinds, ["submit", "jobs", "jobs", "cancel"]);
+        assert!(
+            kinds.iter().all(|k| Request::KINDS.contains(k)),
+            "{kinds:?}"
+        );
+        assert!(Request::KINDS.iter().all(|k| kinds.contains(k)));
         let replies = [
             Reply::Job(summary.clone()),
             Reply::Jobs(vec![summary.clone(), summary.clone()]),
