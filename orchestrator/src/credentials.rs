@@ -92,6 +92,7 @@ fn role_of(name: &str) -> Option<Role> {
         Role::Operator,
         Role::Viewer,
         Role::World,
+        Role::Dispatcher,
         Role::Router,
     ]
     .into_iter()
@@ -334,8 +335,8 @@ pub fn write(dir: &Path, plan: &Plan) -> Result<Written> {
 }
 
 /// A temporary fleet directory for an in-process fleet (`capmesh sim --secure`, benches,
-/// tests): `robots`, and [`crate::local_fleet`]'s `operator`, `viewer`, `world` and `router`,
-/// valid for a day. Removed when the returned directory is dropped.
+/// tests): `robots`, and [`crate::local_fleet`]'s `operator`, `viewer`, `world`, `dispatcher`
+/// and `router`, valid for a day. Removed when the returned directory is dropped.
 pub fn temporary(fleet: &str, robots: &[String]) -> Result<tempfile::TempDir> {
     let tmp = tempfile::Builder::new()
         .prefix("capmesh-fleet-")
@@ -345,6 +346,10 @@ pub fn temporary(fleet: &str, robots: &[String]) -> Result<tempfile::TempDir> {
     members.push(Member::new(crate::local_fleet::OPERATOR, Role::Operator));
     members.push(Member::new(crate::local_fleet::VIEWER, Role::Viewer));
     members.push(Member::new(crate::local_fleet::WORLD, Role::World));
+    members.push(Member::new(
+        crate::local_fleet::DISPATCHER,
+        Role::Dispatcher,
+    ));
     members.push(Member::new(crate::local_fleet::ROUTER, Role::Router));
     write(
         tmp.path(),
@@ -395,14 +400,15 @@ mod tests {
                 ("operator", Role::Operator),
                 ("viewer", Role::Viewer),
                 ("world", Role::World),
+                ("dispatcher", Role::Dispatcher),
             ]),
         )
         .unwrap();
         assert!(w.new_ca);
-        assert_eq!(w.issued.len(), 5);
+        assert_eq!(w.issued.len(), 6);
         assert_eq!(mode(&dir.join("ca.key")), 0o600);
         assert_eq!(mode(&dir), 0o700);
-        for name in ["M1", "S1", "operator", "viewer", "world"] {
+        for name in ["M1", "S1", "operator", "viewer", "world", "dispatcher"] {
             assert_eq!(mode(&dir.join(name).join("key.pem")), 0o600, "{name}");
             let creds = Credentials::in_fleet_dir(&dir, name);
             let info = secure::check_credentials(&creds).unwrap();
@@ -426,6 +432,18 @@ mod tests {
         }
         let viewer = zenoh::Config::from_file(dir.join("viewer").join("zenoh.json5")).unwrap();
         assert_eq!(viewer.get_json("listen/endpoints").unwrap(), "[]");
+        // A dispatcher is a service, as the world is: it listens.
+        let dispatcher =
+            zenoh::Config::from_file(dir.join("dispatcher").join("zenoh.json5")).unwrap();
+        assert_eq!(
+            dispatcher.get_json("listen/endpoints").unwrap(),
+            "[\"quic/0.0.0.0:7447\"]"
+        );
+        let members = std::fs::read_to_string(dir.join("members.json")).unwrap();
+        assert!(
+            members.contains("\"dispatcher\": \"dispatcher\""),
+            "{members}"
+        );
         // Nothing secret is in a configuration: keys are referred to by path.
         let text = std::fs::read_to_string(dir.join("M1").join("zenoh.json5")).unwrap();
         assert!(!text.contains("PRIVATE KEY") && text.contains("key.pem"));

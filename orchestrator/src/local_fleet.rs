@@ -101,6 +101,8 @@ pub const OPERATOR: &str = "operator";
 pub const VIEWER: &str = "viewer";
 /// The identity of the physics stub in a secure fleet.
 pub const WORLD: &str = "world";
+/// The identity of the dispatcher (`capmesh dispatch`) in a secure fleet.
+pub const DISPATCHER: &str = "dispatcher";
 /// The identity of the embedded router in a secure fleet.
 pub const ROUTER: &str = "router";
 

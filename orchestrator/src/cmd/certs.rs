@@ -3,7 +3,8 @@
 //!
 //! ```text
 //! capmesh certs --dir DIR [--fleet NAME] [--scenario FILE | --robot ID...]
-//!               [--operator NAME]... [--viewer NAME]... [--world NAME] [--router NAME]...
+//!               [--operator NAME]... [--viewer NAME]... [--world NAME]
+//!               [--dispatcher NAME]... [--router NAME]...
 //!               [--listen ENDPOINT]... [--connect ENDPOINT]... [--installed-at PATH]
 //!               [--days N] [--new-ca] [--reissue]
 //! ```
@@ -40,6 +41,11 @@ pub struct Args {
     /// The physics stub's name (`capmesh world`).
     #[arg(long, default_value = "world")]
     pub world: String,
+    /// A dispatcher (`capmesh dispatch --id NAME`), which takes operators' jobs and offers
+    /// them to robots (repeatable; default `dispatcher` on a new fleet, which `capmesh
+    /// dispatch`, `submit` and `jobs` use without --id and --dispatcher).
+    #[arg(long = "dispatcher", value_name = "NAME")]
+    pub dispatchers: Vec<String>,
     /// A zenoh router (zenohd) of the fleet (repeatable).
     #[arg(long = "router", value_name = "NAME")]
     pub routers: Vec<String>,
@@ -98,6 +104,11 @@ pub fn run(args: Args) -> Result<()> {
             .map(|n| Member::new(n, Role::Viewer)),
     );
     members.push(Member::new(&args.world, Role::World));
+    members.extend(
+        or_default(&args.dispatchers, crate::local_fleet::DISPATCHER)
+            .iter()
+            .map(|n| Member::new(n, Role::Dispatcher)),
+    );
     members.extend(args.routers.iter().map(|n| Member::new(n, Role::Router)));
     let plan = Plan {
         fleet: args.fleet.clone(),
