@@ -16,7 +16,7 @@
 //! **2** on bad input and when the dispatcher refuses (no such job, a job that has ended);
 //! **1** when no dispatcher answers within `--timeout-ms`.
 
-use crate::cmd::{input, mesh, CliError};
+use crate::cmd::{input, mesh, own_name, CliError};
 use anyhow::anyhow;
 use capmesh_client::Client;
 use capmesh_mesh::{MeshArgs, Mode};
@@ -32,11 +32,12 @@ const DEFAULT_MODE: Mode = Mode::Peer;
 #[derive(clap::Args, Debug, Clone)]
 pub struct Target {
     /// The dispatcher's name (its `--id`).
-    #[arg(long, value_name = "NAME", default_value = "main")]
+    #[arg(long, value_name = "NAME", default_value = crate::local_fleet::DISPATCHER)]
     pub dispatcher: String,
-    /// The operator's name: the last chunk of the key asked (access control may hold it).
-    #[arg(long = "as", value_name = "NAME", default_value = "operator")]
-    pub operator: String,
+    /// The operator's name: the last chunk of the key asked [default: the certificate's
+    /// name on a secure fleet, which it must be; else `operator`].
+    #[arg(long = "as", value_name = "NAME")]
+    pub operator: Option<String>,
     /// The fleet: `capmesh/<fleet>/...` in every key expression.
     #[arg(long, value_name = "NAME", default_value = "capmesh")]
     pub fleet: String,
@@ -112,7 +113,9 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
 pub async fn ask(target: &Target, request: &Request) -> Result<Reply, CliError> {
     let keys = Keys::new(&target.fleet).map_err(|e| input(anyhow!("--fleet: {e}")))?;
     check_chunk(&target.dispatcher).map_err(|e| input(anyhow!("--dispatcher: {e}")))?;
-    check_chunk(&target.operator).map_err(|e| input(anyhow!("--as: {e}")))?;
+    if let Some(operator) = &target.operator {
+        check_chunk(operator).map_err(|e| input(anyhow!("--as: {e}")))?;
+    }
     if target.timeout_ms == 0 {
         return Err(input(anyhow!("--timeout-ms: must be at least 1")));
     }
@@ -124,12 +127,18 @@ pub async fn ask(target: &Target, request: &Request) -> Result<Reply, CliError> 
         )));
     }
     let config = target.mesh.zenoh_config(DEFAULT_MODE).map_err(input)?;
+    let operator = own_name(
+        &config,
+        "--as",
+        target.operator.as_deref(),
+        crate::local_fleet::OPERATOR,
+    )?;
     let timeout = Duration::from_millis(target.timeout_ms);
     let started = tokio::time::Instant::now();
     let client = Client::open(config, keys, timeout).await.map_err(mesh)?;
     let left = timeout.saturating_sub(started.elapsed());
     let reply = client
-        .ask_dispatcher(&target.dispatcher, &target.operator, request, left)
+        .ask_dispatcher(&target.dispatcher, &operator, request, left)
         .await
         .map_err(mesh);
     client.close(Duration::from_secs(2)).await;

@@ -53,6 +53,31 @@ impl CliError {
     }
 }
 
+/// The name a session of `config` goes by on the keys that name it (`capmesh dispatch
+/// --id`, `capmesh submit` and `capmesh jobs --as`): on a secure fleet its certificate's
+/// common name, which `given` (the flag `flag`) must then be, since the fleet's rules let a
+/// session use no other; on a plain fleet `given`, else `default`. A certificate peers
+/// would refuse, or another name than the certificate's, is bad input, saying why.
+pub fn own_name(
+    config: &zenoh::Config,
+    flag: &str,
+    given: Option<&str>,
+    default: &str,
+) -> Result<String, CliError> {
+    let identity = capmesh_mesh::secure::identity_of(config).map_err(input)?;
+    match (identity, given) {
+        (None, given) => Ok(given.unwrap_or(default).to_string()),
+        (Some(cert), None) => Ok(cert.name),
+        (Some(cert), Some(given)) if cert.name == given => Ok(cert.name),
+        (Some(cert), Some(given)) => Err(input(anyhow::anyhow!(
+            "{flag} {given}: the session's certificate is `{}`'s, and the fleet's rules let it \
+             go by no other name (give {flag} {}, or the zenoh configuration of `{given}`)",
+            cert.name,
+            cert.name
+        ))),
+    }
+}
+
 /// Bad input.
 pub fn input(e: impl Into<anyhow::Error>) -> CliError {
     CliError::Input(e.into())

@@ -11,7 +11,9 @@
 //!
 //! It opens the store (a SQLite file, created when missing; a file that is not a dispatch
 //! store is an error naming it, exit code 2), joins the mesh with the same flags as the
-//! other commands (a peer by default), and:
+//! other commands (a peer by default; on a secure fleet `--zenoh-config` of its member in
+//! the fleet directory, `DIR/dispatcher/zenoh.json5`, and `--id` is its certificate's name,
+//! [`crate::cmd::own_name`]), and:
 //!
 //! 1. **re-attaches** to every job the store has in flight (`offered` or `running`,
 //!    [`capmesh_dispatch::Store::resume`]): it follows the robot responsible for it to its
@@ -43,7 +45,8 @@ pub mod service;
 pub use answer::{detail, summary};
 pub use service::{serve, Options, Stats};
 
-use crate::cmd::{input, mesh};
+use crate::cmd::{input, mesh, own_name};
+use crate::local_fleet::DISPATCHER;
 use anyhow::anyhow;
 use capmesh_client::{Client, FollowOptions};
 use capmesh_dispatch::{RetryPolicy, Store};
@@ -62,9 +65,10 @@ pub struct Args {
     /// The job store (a SQLite file; created when missing).
     #[arg(long, value_name = "FILE")]
     pub store: PathBuf,
-    /// The dispatcher's name: operators reach it on `.../dispatch/<NAME>/...`.
-    #[arg(long, value_name = "NAME", default_value = "main")]
-    pub id: String,
+    /// The dispatcher's name: operators reach it on `.../dispatch/<NAME>/...` [default:
+    /// the certificate's name on a secure fleet, which it must be; else `dispatcher`].
+    #[arg(long, value_name = "NAME")]
+    pub id: Option<String>,
     /// The fleet: `capmesh/<fleet>/...` in every key expression.
     #[arg(long, value_name = "NAME", default_value = "capmesh")]
     pub fleet: String,
@@ -97,7 +101,9 @@ const OPEN_TIMEOUT: Duration = Duration::from_secs(10);
 /// Runs `capmesh dispatch` until SIGINT or SIGTERM.
 pub async fn run(args: Args) -> anyhow::Result<()> {
     let keys = Keys::new(&args.fleet).map_err(|e| input(anyhow!("--fleet: {e}")))?;
-    check_chunk(&args.id).map_err(|e| input(anyhow!("--id: {e}")))?;
+    if let Some(id) = &args.id {
+        check_chunk(id).map_err(|e| input(anyhow!("--id: {e}")))?;
+    }
     let robots = match &args.robots {
         None => None,
         Some(ids) => {
@@ -142,9 +148,10 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         .into());
     }
     let config = args.mesh.zenoh_config(DEFAULT_MODE).map_err(input)?;
+    let id = own_name(&config, "--id", args.id.as_deref(), DISPATCHER)?;
     let store = Store::open(&args.store).map_err(input)?;
     let opts = Options {
-        id: args.id.clone(),
+        id: id.clone(),
         policy: RetryPolicy {
             base_ms: args.retry_base_ms,
             cap_ms: args.retry_cap_ms,
@@ -175,7 +182,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         args.store.display(),
         keys.fleet(),
         client.session().zid(),
-        keys.dispatcher(&args.id),
+        keys.dispatcher(&id),
     );
     let (tx, rx) = tokio::sync::oneshot::channel::<&'static str>();
     let shutdown = async move {

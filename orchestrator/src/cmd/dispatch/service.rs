@@ -43,7 +43,7 @@ pub struct Options {
 impl Default for Options {
     fn default() -> Self {
         Options {
-            id: "main".to_string(),
+            id: crate::local_fleet::DISPATCHER.to_string(),
             policy: RetryPolicy::default(),
             offer_timeout: Duration::from_secs(30),
             follow: FollowOptions::default(),
@@ -271,7 +271,7 @@ async fn choose(
             .find(|o| o.attributes.kind == ObjectKind::Table)
             .map(|t| [t.attributes.location[0], t.attributes.location[2]])
     });
-    let statuses = robot_statuses(client).await;
+    let statuses = robot_statuses(client, &opts.id).await;
     let mut ranked: Vec<(u32, bool, bool, u64, String)> = live
         .into_iter()
         .map(|id| {
@@ -293,11 +293,13 @@ async fn choose(
     ranked.into_iter().next().map(|(_, _, _, _, id)| id)
 }
 
-/// Every robot's status, as it answers a hello now (state and pose), by id.
+/// Every robot's status, as it answers a hello now (state and pose), by id. Asked as the
+/// dispatcher `me` (`robot/*/rpc/<me>`), the one rpc key a secure fleet lets it ask.
 async fn robot_statuses(
     client: &Client,
+    me: &str,
 ) -> BTreeMap<String, capmesh_protocol::messages::robot_to_observer::Status> {
-    let key = client.keys().rpc("*", "*");
+    let key = client.keys().rpc("*", me);
     let mut out = BTreeMap::new();
     let Ok(mut replies) =
         capmesh_mesh::call(client.session(), &key, &Message::Hello, STATUS_TIMEOUT).await
