@@ -328,6 +328,63 @@ fn dispatch_refuses_a_bad_store_and_operators_bad_input() {
     );
 }
 
+/// On a secure fleet `capmesh dispatch` goes by its certificate's name and `capmesh jobs`
+/// by the operator's: another `--id` or `--as` is exit code 2 naming both, before anything
+/// touches the mesh (the rules would let the session serve or ask nothing). `capmesh certs`
+/// gives a new fleet a `dispatcher`.
+#[test]
+fn on_a_secure_fleet_the_dispatcher_and_operators_go_by_their_certificates() {
+    let dir = tempfile::tempdir().unwrap();
+    let fleet = dir.path().join("fleet");
+    let fleet_s = fleet.to_str().unwrap();
+    let out = capmesh(&["certs", "--dir", fleet_s, "--robot", "M1"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(
+        stdout(&out).contains("dispatcher (dispatcher): cert.pem issued"),
+        "{}",
+        stdout(&out)
+    );
+    let config = |name: &str| fleet.join(name).join("zenoh.json5");
+    let store = dir.path().join("jobs.sqlite");
+    let (dispatcher, operator) = (config("dispatcher"), config("operator"));
+    fails_with(
+        &[
+            "dispatch",
+            "--store",
+            store.to_str().unwrap(),
+            "--id",
+            "dispatcher",
+            "--zenoh-config",
+            operator.to_str().unwrap(),
+        ],
+        "--id dispatcher: the session's certificate is `operator`'s",
+    );
+    fails_with(
+        &[
+            "dispatch",
+            "--store",
+            store.to_str().unwrap(),
+            "--id",
+            "main",
+            "--zenoh-config",
+            dispatcher.to_str().unwrap(),
+        ],
+        "--id main: the session's certificate is `dispatcher`'s",
+    );
+    fails_with(
+        &[
+            "jobs",
+            "list",
+            "--as",
+            "operator",
+            "--zenoh-config",
+            dispatcher.to_str().unwrap(),
+        ],
+        "--as operator: the session's certificate is `dispatcher`'s",
+    );
+    assert!(!store.exists(), "no store was made before the refusal");
+}
+
 /// A SQLite file of another application at `path`: a dispatch store made, closed, and its
 /// header's application id (offset 68, big endian) changed.
 fn another_applications_database(path: &std::path::Path) {

@@ -14,13 +14,16 @@ use capmesh_protocol::messages::operator_to_dispatcher::{Request, Submit};
 use capmesh_world::sites::SiteRules;
 use std::path::PathBuf;
 
-/// The operator's name on the dispatcher's keys.
-const OPERATOR: &str = "tests";
+/// The operator's name on the dispatcher's keys (on a secure fleet, its certificate's).
+pub(super) const OPERATOR: &str = capmesh_orchestrator::local_fleet::OPERATOR;
+
+/// The dispatcher's name (on a secure fleet, its certificate's).
+pub(super) const DISPATCHER: &str = capmesh_orchestrator::local_fleet::DISPATCHER;
 
 /// A dispatcher that offers only to `robots`, quick to retry.
-fn options(robots: &[&str]) -> Options {
+pub(super) fn options(robots: &[&str]) -> Options {
     Options {
-        id: "main".into(),
+        id: DISPATCHER.into(),
         policy: RetryPolicy {
             base_ms: 300,
             cap_ms: 2_000,
@@ -41,17 +44,21 @@ fn options(robots: &[&str]) -> Options {
 type Served = Result<Stats, Box<dyn std::error::Error + Send + Sync>>;
 
 /// A running dispatcher: its task and how to stop it.
-struct Running {
+pub(super) struct Running {
     task: tokio::task::JoinHandle<Served>,
     stop: tokio::sync::oneshot::Sender<()>,
     client: Client,
 }
 
-/// Starts the dispatcher on a session of its own on `sim`'s mesh, over the store at `path`.
-async fn start(sim: &Simulation, path: &Path, opts: Options) -> Running {
-    let session = within("dispatcher session", sim.fleet().open_session())
-        .await
-        .unwrap();
+/// Starts the dispatcher on a session of its own on `sim`'s mesh (as [`DISPATCHER`] on a
+/// secure fleet), over the store at `path`.
+pub(super) async fn start(sim: &Simulation, path: &Path, opts: Options) -> Running {
+    let session = within(
+        "dispatcher session",
+        sim.fleet().open_session_as(DISPATCHER),
+    )
+    .await
+    .unwrap();
     let client = within(
         "dispatcher client",
         Client::new(session, sim.fleet().keys().clone()),
@@ -69,7 +76,7 @@ async fn start(sim: &Simulation, path: &Path, opts: Options) -> Running {
 
 impl Running {
     /// Stops it as a signal does, and what it did.
-    async fn stop(self) -> Stats {
+    pub(super) async fn stop(self) -> Stats {
         let _ = self.stop.send(());
         let stats = within("dispatcher stops", self.task)
             .await
@@ -88,19 +95,28 @@ impl Running {
 }
 
 /// Asks the dispatcher as the operator does.
-async fn ask(sim: &Simulation, request: Request) -> Reply {
+pub(super) async fn ask(sim: &Simulation, request: Request) -> Reply {
     within(
         "the dispatcher answers",
-        sim.fleet()
-            .operator()
-            .ask_dispatcher("main", OPERATOR, &request, Duration::from_secs(20)),
+        sim.fleet().operator().ask_dispatcher(
+            DISPATCHER,
+            OPERATOR,
+            &request,
+            Duration::from_secs(20),
+        ),
     )
     .await
     .unwrap()
 }
 
 /// Submits `job` with a site laid out near `near` (the `n`-th site of this test).
-async fn submit(sim: &Simulation, s: &Scenario, job: &str, near: &str, n: u64) -> JobSummary {
+pub(super) async fn submit(
+    sim: &Simulation,
+    s: &Scenario,
+    job: &str,
+    near: &str,
+    n: u64,
+) -> JobSummary {
     let spec = s.job(job).unwrap().clone();
     let at = sim
         .world()
@@ -140,7 +156,7 @@ async fn show(sim: &Simulation, job: i64) -> JobDetail {
 }
 
 /// Waits until `job` is in one of `states` (asked every 200 ms) and returns it.
-async fn until(sim: &Simulation, job: i64, states: &[&str]) -> JobDetail {
+pub(super) async fn until(sim: &Simulation, job: i64, states: &[&str]) -> JobDetail {
     within(&format!("job {job} in {states:?}"), async {
         loop {
             let d = show(sim, job).await;
@@ -153,12 +169,12 @@ async fn until(sim: &Simulation, job: i64, states: &[&str]) -> JobDetail {
     .await
 }
 
-fn store_path(dir: &tempfile::TempDir) -> PathBuf {
+pub(super) fn store_path(dir: &tempfile::TempDir) -> PathBuf {
     dir.path().join("dispatch.sqlite")
 }
 
 /// The transitions of a job, `from -> to`.
-fn path(d: &JobDetail) -> Vec<String> {
+pub(super) fn path(d: &JobDetail) -> Vec<String> {
     d.history
         .iter()
         .map(|h| format!("{} -> {}", h.from.as_deref().unwrap_or("-"), h.to))
