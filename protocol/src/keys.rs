@@ -4,7 +4,7 @@
 //! |---|---|---|
 //! | `capmesh/<fleet>/scope/<scope>/favor/<id>/<from>` | queryable of robot `<id>` on its own scope (`.../scope/<own>/favor/<id>/*`); robot `<from>` asks as `.../favor/*/<from>` on each scope of its neighbourhood | favor and capability requests (Phase 1 rounds); the answer comes back on `.../favor/<id>/<from>` |
 //! | `capmesh/<fleet>/robot/<id>/offer/*` | robot `<id>`'s one queryable for what is addressed to it (`.../robot/<id>/*/*`, [`Keys::addressed`]), kind chunk `offer` | job offers from operators (`capmesh inject`, `capmesh sim`) |
-//! | `capmesh/<fleet>/robot/<id>/rpc/<from>` | the same queryable (`.../robot/<id>/*/*`), kind chunk `rpc`; robot `<from>` asks on its own chunk | what robots say to each other: acceptances, renewals, releases, leaves, steps, a subcontract handed over |
+//! | `capmesh/<fleet>/robot/<id>/rpc/<from>` | the same queryable (`.../robot/<id>/*/*`), kind chunk `rpc`; robot `<from>` asks on its own chunk | what robots say to each other: acceptances, renewals, releases, leaves, steps, a subcontract handed over; a dispatcher's hello (`<from>` its name), answered with the robot's status |
 //! | `capmesh/<fleet>/robot/<id>/telemetry` | robot `<id>`'s one declared publisher (sent only when someone subscribes) | its status (state, LED, pose, battery) and its events (favor traffic, actions, for the viewer) |
 //! | `capmesh/<fleet>/robot/<id>/decision` | put of robot `<id>` (no declared publisher: an operator always waits for it) | each Phase 1 outcome it reached as an agent |
 //! | `capmesh/<fleet>/alive/<id>` | liveliness token of robot `<id>` | presence |
@@ -13,7 +13,7 @@
 //! | `capmesh/<fleet>/world/snapshot` | publication and queryable of the physics stub | the world, for observers |
 //! | `capmesh/<fleet>/world/site` | queryable of the physics stub (`capmesh world`) | job sites laid out and cleared |
 //! | `capmesh/<fleet>/robot/<agent>/odkg` | publication of the team's agent | the ODKG updates of `<agent>`'s team |
-//! | `capmesh/<fleet>/dispatch/<dispatcher>/<kind>/<from>` | queryable of dispatcher `<dispatcher>` (`.../dispatch/<dispatcher>/*/*`, [`Keys::dispatcher`]); operator `<from>` asks on its own chunk, kind `submit`, `jobs` (list, show) or `cancel` | operators' requests to the dispatcher (`capmesh submit`, `capmesh jobs`), answered with the job(s); the dispatcher offers jobs on the robots' `offer` keys as any operator does |
+//! | `capmesh/<fleet>/dispatch/<dispatcher>/<kind>/<from>` | queryable of dispatcher `<dispatcher>` (`.../dispatch/<dispatcher>/*/*`, [`Keys::dispatcher`]); operator `<from>` asks on its own chunk, kind `submit`, `jobs` (list, show) or `cancel` | operators' requests to the dispatcher (`capmesh submit`, `capmesh jobs`), answered with the job(s); the dispatcher offers jobs on the robots' `offer` keys as any operator does, and asks their status with a hello on `robot/*/rpc/<dispatcher>` |
 //!
 //! *Scopes* are how a favor request reaches only the agent's neighbourhood: a robot answers
 //! requests on one scope, its own, and an agent asks on every scope of its neighbourhood
@@ -136,7 +136,8 @@ impl Keys {
 
     /// Where robot `from` asks `robot` (acceptances, renewals, releases, leaves, steps,
     /// hand-overs): `robot`'s request/reply endpoint, on `from`'s own chunk. An observer that
-    /// names no robot asks as `*` (only [`crate::Message::Hello`] is answered to it).
+    /// names no robot asks as `*` (only [`crate::Message::Hello`] is answered to it), and a
+    /// dispatcher its hello as its own name (the one rpc key a secure fleet lets it ask).
     pub fn rpc(&self, robot: &str, from: &str) -> String {
         format!("{ROOT}/{}/robot/{robot}/rpc/{from}", self.fleet)
     }
