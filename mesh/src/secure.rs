@@ -370,6 +370,25 @@ pub fn access_control(fleet: &str, members: &[Member]) -> Value {
     })
 }
 
+/// Whether the fleet's rules `acl` ([`access_control`]) hold rules of `name`'s own in
+/// `role`: true for each robot, operator and dispatcher of the fleet (whose rules name
+/// them), false for any other name or role (a fleet directory written before the role had
+/// rules of its own, say).
+pub fn names_member(acl: &Value, name: &str, role: Role) -> bool {
+    let subject = format!("{}-{name}", role.name());
+    acl["subjects"].as_array().is_some_and(|subjects| {
+        subjects
+            .iter()
+            .any(|s| s["id"] == subject.as_str() && s["cert_common_names"] == json!([name]))
+    })
+}
+
+/// The `access_control` section of a zenoh configuration, if it has one.
+pub fn acl_of(config: &zenoh::Config) -> Option<Value> {
+    let json = config.get_json("access_control").ok()?;
+    serde_json::from_str(&json).ok()
+}
+
 /// Adds `own`, the rules of member `name` alone, under a subject and a policy of its own,
 /// `<role>-<name>`.
 fn push_own(
@@ -997,6 +1016,20 @@ mod tests {
                 "{who} may not {message} {key}"
             );
         }
+        assert!(names_member(&acl, "main", Role::Dispatcher));
+        assert!(names_member(&acl, "ops2", Role::Operator));
+        assert!(!names_member(&acl, "operator", Role::Dispatcher));
+        assert!(!names_member(&acl, "world", Role::Dispatcher));
+        // What a member's zenoh configuration holds is read back.
+        let creds = Credentials::in_fleet_dir(Path::new("/nonexistent"), "main");
+        let mut config = zenoh::Config::default();
+        assert!(!acl_of(&config).is_some_and(|a| names_member(&a, "main", Role::Dispatcher)));
+        secure(&mut config, &creds, &acl, SecureLink::default()).unwrap();
+        assert!(names_member(
+            &acl_of(&config).unwrap(),
+            "main",
+            Role::Dispatcher
+        ));
     }
 
     #[test]

@@ -329,9 +329,9 @@ fn dispatch_refuses_a_bad_store_and_operators_bad_input() {
 }
 
 /// On a secure fleet `capmesh dispatch` goes by its certificate's name and `capmesh jobs`
-/// by the operator's: another `--id` or `--as` is exit code 2 naming both, before anything
-/// touches the mesh (the rules would let the session serve or ask nothing). `capmesh certs`
-/// gives a new fleet a `dispatcher`.
+/// by the operator's: another `--id` or `--as` is exit code 2 naming both, and so is a
+/// dispatcher the rules do not name, before anything touches the mesh (the rules would let
+/// the session serve or ask nothing). `capmesh certs` gives a new fleet a `dispatcher`.
 #[test]
 fn on_a_secure_fleet_the_dispatcher_and_operators_go_by_their_certificates() {
     let dir = tempfile::tempdir().unwrap();
@@ -370,6 +370,17 @@ fn on_a_secure_fleet_the_dispatcher_and_operators_go_by_their_certificates() {
             dispatcher.to_str().unwrap(),
         ],
         "--id main: the session's certificate is `dispatcher`'s",
+    );
+    // Another member's configuration, by its own name: no dispatcher in the rules.
+    fails_with(
+        &[
+            "dispatch",
+            "--store",
+            store.to_str().unwrap(),
+            "--zenoh-config",
+            operator.to_str().unwrap(),
+        ],
+        "`operator` is no dispatcher in the fleet's rules",
     );
     fails_with(
         &[

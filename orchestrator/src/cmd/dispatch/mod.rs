@@ -50,6 +50,7 @@ use crate::local_fleet::DISPATCHER;
 use anyhow::anyhow;
 use capmesh_client::{Client, FollowOptions};
 use capmesh_dispatch::{RetryPolicy, Store};
+use capmesh_mesh::secure::{self, Role};
 use capmesh_mesh::{MeshArgs, Mode};
 use capmesh_protocol::keys::{check_chunk, Keys};
 use std::collections::BTreeSet;
@@ -149,6 +150,16 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
     }
     let config = args.mesh.zenoh_config(DEFAULT_MODE).map_err(input)?;
     let id = own_name(&config, "--id", args.id.as_deref(), DISPATCHER)?;
+    // The rules drop a queryable they do not allow without a word: say it now.
+    let rules = secure::acl_of(&config).filter(|_| secure::credentials_of(&config).is_some());
+    if rules.is_some_and(|acl| !secure::names_member(&acl, &id, Role::Dispatcher)) {
+        return Err(input(anyhow!(
+            "`{id}` is no dispatcher in the fleet's rules (its zenoh configuration's \
+             access_control): nobody could reach it. Add it with `capmesh certs --dir DIR \
+             --dispatcher {id}` and give the new rules to every member"
+        ))
+        .into());
+    }
     let store = Store::open(&args.store).map_err(input)?;
     let opts = Options {
         id: id.clone(),
