@@ -134,7 +134,13 @@ fn lay_site(sim: &Simulation, s: &Scenario, job: &str, near: &str, n: u64) -> Op
 }
 
 /// Submits `job` with a site laid out near `near` (the `n`-th site of this test).
-pub(super) async fn submit(sim: &Simulation, s: &Scenario, job: &str, near: &str, n: u64) -> JobSummary {
+pub(super) async fn submit(
+    sim: &Simulation,
+    s: &Scenario,
+    job: &str,
+    near: &str,
+    n: u64,
+) -> JobSummary {
     let spec = s.job(job).unwrap().clone();
     let site = lay_site(sim, s, job, near, n);
     let request = Request::Submit(Box::new(Submit {
